@@ -1,0 +1,12 @@
+"""Exceptions for expected failures: bad input files, arguments and models.
+
+The CLI turns these into a one-line message and exit status 2, with no traceback.
+"""
+
+
+class NfarmError(Exception):
+    """Base of every error nfarm raises on purpose."""
+
+
+class InputError(NfarmError, ValueError):
+    """A file, argument or array that does not meet its documented format."""

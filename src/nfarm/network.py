@@ -1,0 +1,193 @@
+"""The neural rule base and the whole neuro-fuzzy controller built around it.
+
+A :class:`NeuroFuzzyController` is fuzzifier -> one sigmoid hidden layer ->
+sigmoid output memberships -> centroid defuzzifier -> clip to the step bound.
+Its weights live in PyTorch for training (:meth:`module`); ``act`` runs the same
+arithmetic in NumPy for speed. Models are saved as ``.npz`` arrays plus a JSON
+card and load without unpickling anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nfarm.errors import InputError
+from nfarm.files import atomic_write
+from nfarm.fuzzy import FuzzySpec, centroid, input_normalizer, output_normalizer, triangular
+from nfarm.task import KELLY1996, Task
+
+FORMAT = "nfarm-model-1"
+WEIGHTS = ("w1", "b1", "w2", "b2")
+
+
+@dataclass(frozen=True)
+class NeuroFuzzyController:
+    """A trained controller; ``act`` maps (n, 7) observations to (n, 3) delta theta.
+
+    Commands are clipped to the step bound and, as in the paper, not to the joint limits.
+    """
+
+    spec: FuzzySpec
+    w1: np.ndarray  # (hidden, n_inputs)
+    b1: np.ndarray  # (hidden,)
+    w2: np.ndarray  # (n_outputs, hidden)
+    b2: np.ndarray  # (n_outputs,)
+    task: Task = KELLY1996
+    card: dict[str, Any] = field(default_factory=dict)
+    """What made the model: preset, data, seed, training figures, versions."""
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def n_inputs(self) -> int:
+        return n_inputs(self.spec)
+
+    @property
+    def n_outputs(self) -> int:
+        return n_outputs(self.spec)
+
+    # -- acting ---------------------------------------------------------------
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = check_obs(obs)
+        hidden = _sigmoid(encode_inputs(self.spec, obs, self.task) @ self.w1.T + self.b1)
+        return decode_outputs(self.spec, _sigmoid(hidden @ self.w2.T + self.b2), self.task)
+
+    def module(self) -> Any:
+        """The rule base as a ``torch.nn.Sequential`` holding these weights."""
+        import torch
+
+        net = rule_base(self.n_inputs, self.spec.hidden, self.n_outputs)
+        with torch.no_grad():
+            net[0].weight.copy_(torch.from_numpy(self.w1))
+            net[0].bias.copy_(torch.from_numpy(self.b1))
+            net[2].weight.copy_(torch.from_numpy(self.w2))
+            net[2].bias.copy_(torch.from_numpy(self.b2))
+        return net
+
+    @classmethod
+    def from_module(cls, spec: FuzzySpec, net: Any, task: Task = KELLY1996,
+                    card: dict | None = None) -> NeuroFuzzyController:
+        weights = [p.detach().cpu().double().numpy().copy() for p in
+                   (net[0].weight, net[0].bias, net[2].weight, net[2].bias)]
+        return cls(spec, *weights, task=task, card=card or {})
+
+    # -- files ----------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model as ``.npz`` (arrays only) atomically."""
+        meta = {"format": FORMAT, "spec": {"name": self.spec.name, "n_sets": self.spec.n_sets,
+                                           "hidden": self.spec.hidden,
+                                           "concentrated": self.spec.concentrated},
+                "task": self.task.name, "card": self.card}
+        arrays = {k: getattr(self, k) for k in WEIGHTS}
+        arrays["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
+        return atomic_write(path, lambda f: np.savez(f, **arrays), mode="wb")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, task: Task = KELLY1996) -> NeuroFuzzyController:
+        """Read a model file; never unpickles; every defect is an InputError."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such model file") from None
+        except (ValueError, OSError, EOFError, KeyError) as exc:
+            raise InputError(f"{path}: not an nfarm model file ({_first_line(exc)})") from None
+        except Exception as exc:  # zipfile and zlib raise their own types on corrupt archives
+            raise InputError(f"{path}: not an nfarm model file ({type(exc).__name__})") from None
+        missing = [k for k in (*WEIGHTS, "meta") if k not in arrays]
+        if missing:
+            raise InputError(f"{path}: model file lacks {missing}")
+        try:
+            meta = json.loads(arrays["meta"].astype(np.uint8).tobytes().decode("utf-8"))
+            if meta.get("format") != FORMAT:
+                raise InputError(f"{path}: unknown model format {meta.get('format')!r}")
+            if meta.get("task") != task.name:
+                raise InputError(f"{path}: model is for task {meta.get('task')!r}, not {task.name!r}")
+            s = meta["spec"]
+            spec = FuzzySpec(str(s["name"]), int(s["n_sets"]), int(s["hidden"]), bool(s["concentrated"]))
+        except InputError:
+            raise
+        except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: bad model metadata ({_first_line(exc)})") from None
+        model = cls(spec, *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS), task=task,
+                    card=meta.get("card") if isinstance(meta.get("card"), dict) else {})
+        expected = {"w1": (spec.hidden, model.n_inputs), "b1": (spec.hidden,),
+                    "w2": (model.n_outputs, spec.hidden), "b2": (model.n_outputs,)}
+        for k, shape in expected.items():
+            value = getattr(model, k)
+            if value.shape != shape:
+                raise InputError(f"{path}: weight {k} has shape {value.shape}, expected {shape}")
+            if not np.all(np.isfinite(value)):
+                raise InputError(f"{path}: weight {k} holds NaN or infinity")
+        return model
+
+
+def n_inputs(spec: FuzzySpec) -> int:
+    return 7 * max(spec.n_sets, 1)
+
+
+def n_outputs(spec: FuzzySpec) -> int:
+    return 3 * max(spec.n_sets, 1)
+
+
+def encode_inputs(spec: FuzzySpec, obs: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
+    """Fuzzifier: (n, 7) observations -> (n, n_inputs) memberships."""
+    u = input_normalizer(task).transform(obs)
+    if not spec.fuzzy:
+        return u
+    return triangular(u, spec.input_centres()).reshape(len(u), -1)
+
+
+def encode_outputs(spec: FuzzySpec, dtheta: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
+    """Fuzzify delta theta (n, 3) into the network's targets (n, n_outputs)."""
+    u = output_normalizer(task).transform(dtheta)
+    if not spec.fuzzy:
+        return u
+    return triangular(u, spec.output_centres()).reshape(len(u), -1)
+
+
+def decode_outputs(spec: FuzzySpec, y: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
+    """Defuzzifier: (n, n_outputs) memberships -> (n, 3) delta theta, clipped to the step bound."""
+    if spec.fuzzy:
+        y = centroid(y.reshape(len(y), 3, -1), spec.output_centres())
+    step = output_normalizer(task).inverse(y)
+    return np.clip(step, -task.max_step, task.max_step)
+
+
+def rule_base(n_inputs: int, hidden: int, n_outputs: int) -> Any:
+    """Input memberships -> sigmoid hidden layer -> sigmoid output memberships."""
+    from torch import nn
+
+    return nn.Sequential(nn.Linear(n_inputs, hidden), nn.Sigmoid(),
+                         nn.Linear(hidden, n_outputs), nn.Sigmoid()).double()
+
+
+def check_obs(obs: Any) -> np.ndarray:
+    """Observations as a finite float array of shape (n, 7); a single (7,) row is a batch of one."""
+    obs = np.asarray(obs, dtype=float)
+    if obs.ndim == 1:
+        obs = obs[None]
+    if obs.ndim != 2 or obs.shape[1] != 7:
+        raise InputError(f"observations must have shape (n, 7), got {obs.shape}")
+    if not np.all(np.isfinite(obs)):
+        raise InputError("observations must be finite (no NaN or infinity)")
+    return obs
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).splitlines() or [type(exc).__name__])[0][:200]

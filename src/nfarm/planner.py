@@ -1,0 +1,348 @@
+"""The expert: a resolution-complete planner over a joint-space grid.
+
+For one scenario it marks the grid nodes where the arm is within its limits and
+clear of the obstacle, finds the nodes from which one legal step reaches the goal,
+and runs Dijkstra backwards from them over the 26-connected grid. The result is
+a cost-to-go over the whole grid, so the planner tells the best move from *any*
+state (what DAgger needs), not only along its own path. Moves are legal by
+construction: grid spacing <= the step bound, every visited node is checked.
+
+Edge costs are joint-space lengths, raised near the obstacle and the joint limits
+(a soft margin) so the teacher keeps its distance where it can, which makes it
+easier to imitate; the search stays complete because the margin is a cost, not a wall.
+Ties are broken the same way every time (fixed neighbour order).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+from functools import cached_property
+
+import numba
+import numpy as np
+
+from nfarm.task import KELLY1996, Task
+
+EDGE_MARGIN = 1e-6  # [rad] grid nodes stay this far inside the joint limits
+CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than the radius
+GOAL_SLACK = 0.9  # planned final configurations lie within this fraction of the tolerance
+OBSTACLE_MARGIN = 0.15  # [m] soft margin around the obstacle surface
+OBSTACLE_WEIGHT = 3.0  # cost factor added at the obstacle surface
+LIMIT_MARGIN = 0.15  # [rad] soft margin inside the joint limits
+LIMIT_WEIGHT = 1.0  # cost factor added at a joint limit
+FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step
+ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A regular grid over the joint limits, spacing at most ``spacing`` per joint."""
+
+    low: np.ndarray  # (3,) [rad]
+    step: np.ndarray  # (3,) [rad]
+    shape: tuple[int, int, int]
+
+    @classmethod
+    def for_task(cls, task: Task, spacing: float | None = None) -> Grid:
+        spacing = task.max_step if spacing is None else spacing
+        low = task.qlim[:, 0] + EDGE_MARGIN
+        span = task.qlim[:, 1] - task.qlim[:, 0] - 2 * EDGE_MARGIN
+        intervals = np.ceil(span / spacing - 1e-9).astype(int)
+        return cls(low, span / intervals, tuple(int(n) + 1 for n in intervals))
+
+    @cached_property
+    def nodes(self) -> np.ndarray:
+        """Every node's configuration, of shape (*shape, 3)."""
+        axes = [self.low[d] + self.step[d] * np.arange(self.shape[d]) for d in range(3)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+
+
+@dataclass(frozen=True)
+class Field:
+    """The cost-to-go of one world over a grid."""
+
+    cost: np.ndarray  # (n_nodes,) float64, inf where the goal cannot be reached
+    factor: np.ndarray  # (n_nodes,) cost factor of entering each node, inf where blocked
+
+
+class Expert:
+    """The planner as a policy: ``act(obs)`` gives the best legal move from any state.
+
+    The world (obstacle, goal) is rebuilt from the observation itself, so the
+    expert drives any batch of runs with no binding step; cost-to-go fields are
+    cached per world (least recently used first out).
+    """
+
+    name = "expert"
+    chunk_size = 32  # rollouts advance this many runs at once (one field each)
+
+    def __init__(self, task: Task = KELLY1996, *, spacing: float | None = None, cache_size: int = 64):
+        self.task = task
+        self.grid = Grid.for_task(task, spacing)
+        if np.any(self.grid.step > task.max_step):
+            raise ValueError("grid spacing must not exceed the step bound")
+        self.cache_size = cache_size
+        self._cache: OrderedDict[tuple, Field] = OrderedDict()
+        offsets = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        self._offsets = offsets  # candidate nodes around a state: floor index + offset
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_cache": OrderedDict()}  # worker processes plan afresh
+
+    # -- fields --------------------------------------------------------------
+
+    def field(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
+        """The cost-to-go for one world, computed once and cached."""
+        key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        result = self._plan(np.array(key[:2]), np.array(key[2:]))
+        self._cache[key] = result
+        if len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        return result
+
+    def _plan(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
+        task, grid = self.task, self.grid
+        geometry = _geometry(task, grid)
+        factor = _node_factor(geometry.points, float(obstacle[0]), float(obstacle[1]),
+                              task.obstacle_radius, geometry.limit_term)
+        near = np.linalg.norm(geometry.end_effector - goal, axis=-1)
+        source = np.full(len(factor), np.inf)
+        candidates = np.flatnonzero((near <= geometry.reach + task.goal_tolerance) & np.isfinite(factor))
+        if len(candidates):
+            step, ok = self._finish(geometry.nodes[candidates], obstacle, goal)
+            done = near[candidates] <= GOAL_SLACK * task.goal_tolerance
+            source[candidates[ok]] = np.linalg.norm(step[ok], axis=-1)
+            source[candidates[done]] = 0.0
+        cost = _dijkstra(factor, source, grid.shape, grid.step)
+        return Field(cost, factor.astype(np.float32))
+
+    def _finish(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A final step from each of (m, 3) states onto the goal; (step (m, 3), valid (m,)).
+
+        Damped least squares inside the step box and the joint limits.
+        """
+        task = self.task
+        bound = task.max_step * (1 - 1e-9)
+        low, high = task.qlim[:, 0] + EDGE_MARGIN, task.qlim[:, 1] - EDGE_MARGIN
+        step = np.zeros_like(theta)
+        for _ in range(FINISH_ITERATIONS):
+            q = theta + step
+            error = goal - task.fkine(q)
+            jac = task.jacobian(q)
+            jjt = jac @ np.swapaxes(jac, -1, -2) + 1e-4 * np.eye(2)
+            dq = np.einsum("...ji,...j->...i", jac, np.linalg.solve(jjt, error[..., None])[..., 0])
+            step = np.clip(step + dq, -bound, bound)
+            step = np.clip(theta + step, low, high) - theta
+        q = theta + step
+        ok = (np.linalg.norm(task.fkine(q) - goal, axis=-1) <= GOAL_SLACK * task.goal_tolerance) & (
+            task.clearance(q, obstacle) >= task.obstacle_radius + CLEARANCE_SLACK)
+        ok &= np.all(np.abs(step) <= task.max_step, axis=-1) & task.within_limits(q)
+        return step, ok
+
+    # -- acting --------------------------------------------------------------
+
+    def best_moves(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Best next move and its cost-to-go for each of (n, 7) observations.
+
+        Returns (dtheta (n, 3), cost (n,)); cost is inf and dtheta zero where the
+        goal cannot be reached from that state.
+        """
+        obs = np.asarray(obs, dtype=float).reshape(-1, 7)
+        theta, obstacle, goal = self.task.world_from_obs(obs)
+        keys = np.round(np.concatenate([obstacle, goal], axis=-1), ROUND_DIGITS)
+        moves = np.zeros((len(obs), 3))
+        costs = np.full(len(obs), np.inf)
+        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        for g, row in enumerate(first):
+            rows = np.flatnonzero(group.reshape(-1) == g)
+            world = self.field(keys[row, :2], keys[row, 2:])
+            moves[rows], costs[rows] = self._moves_in(world, theta[rows], keys[row, :2], keys[row, 2:])
+        return moves, costs
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
+        return self.best_moves(obs)[0]
+
+    def _moves_in(self, world: Field, theta: np.ndarray, obstacle: np.ndarray,
+                  goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        grid, task = self.grid, self.task
+        base = np.floor((theta - grid.low) / grid.step).astype(int)
+        index = base[:, None, :] + self._offsets[None]  # (m, 125, 3)
+        inside = np.all((index >= 0) & (index < np.array(grid.shape)), axis=-1)
+        index = np.clip(index, 0, np.array(grid.shape) - 1)
+        flat = np.ravel_multi_index(tuple(np.moveaxis(index, -1, 0)), grid.shape)
+        target = grid.low + index * grid.step
+        delta = target - theta[:, None, :]
+        reach = np.max(np.abs(delta), axis=-1)
+        legal = inside & (reach <= task.max_step) & (reach > 1e-12)
+        score = np.linalg.norm(delta, axis=-1) * world.factor[flat] + world.cost[flat]
+        score = np.where(legal, score, np.inf)
+        best = np.argmin(score, axis=1)
+        rows = np.arange(len(theta))
+        moves = delta[rows, best]
+        costs = score[rows, best]
+        near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
+        if np.any(near):
+            step, ok = self._finish(theta[near], obstacle, goal)
+            finish_cost = np.where(ok, np.linalg.norm(step, axis=-1), np.inf)
+            take = finish_cost <= costs[near]
+            idx = np.flatnonzero(near)[take]
+            moves[idx], costs[idx] = step[take], finish_cost[take]
+        moves[~np.isfinite(costs)] = 0.0
+        return moves, costs
+
+    def solvable(self, obs: np.ndarray) -> np.ndarray:
+        """True where the planner reaches the goal from the observed state."""
+        return np.isfinite(self.best_moves(obs)[1])
+
+
+def _one_step_reach(task: Task) -> float:
+    """How far one step can move the end-effector at most [m]."""
+    lengths = np.asarray(task.link_lengths)
+    return float(task.max_step * sum(lengths[i:].sum() for i in range(3)))
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """What every world's plan needs of a grid, computed once per grid."""
+
+    nodes: np.ndarray  # (N, 3) [rad]
+    points: np.ndarray  # (N, 4, 2) joint positions [m]
+    end_effector: np.ndarray  # (N, 2) [m]
+    reach: np.ndarray  # (N,) how far one step can move the end-effector [m]
+    limit_term: np.ndarray  # (N,) cost factor 1 + joint-limit margin term
+
+
+_GEOMETRY: dict[tuple, _Geometry] = {}
+
+
+def _geometry(task: Task, grid: Grid) -> _Geometry:
+    key = (task.link_lengths, tuple(grid.low), tuple(grid.step), grid.shape)
+    if key not in _GEOMETRY:
+        _GEOMETRY.clear()
+        nodes = grid.nodes.reshape(-1, 3)
+        points = task.fkine_all(nodes)
+        end_effector = np.ascontiguousarray(points[:, 3])
+        reach = task.max_step * np.linalg.norm(end_effector[:, None] - points[:, :3], axis=-1).sum(-1)
+        to_limit = np.min(np.minimum(nodes - task.qlim[:, 0], task.qlim[:, 1] - nodes), axis=-1)
+        limit_term = 1.0 + LIMIT_WEIGHT * np.clip(1 - to_limit / LIMIT_MARGIN, 0, 1)
+        _GEOMETRY[key] = _Geometry(nodes, points, end_effector, reach, limit_term)
+    return _GEOMETRY[key]
+
+
+@numba.njit(cache=True)
+def _node_factor(points, ox, oy, radius, limit_term):  # pragma: no cover
+    """Cost factor of entering each node: the limit term plus the obstacle margin term,
+    inf where a link is closer to the obstacle than the radius plus the slack."""
+    out = np.empty(points.shape[0])
+    for n in range(points.shape[0]):
+        best = np.inf
+        for s in range(3):
+            ax, ay = points[n, s, 0], points[n, s, 1]
+            bx, by = points[n, s + 1, 0], points[n, s + 1, 1]
+            dx, dy = bx - ax, by - ay
+            length2 = dx * dx + dy * dy
+            t = ((ox - ax) * dx + (oy - ay) * dy) / length2 if length2 > 0 else 0.0
+            t = min(max(t, 0.0), 1.0)
+            ex, ey = ax + t * dx - ox, ay + t * dy - oy
+            best = min(best, math.sqrt(ex * ex + ey * ey))
+        surface = best - radius
+        if surface < CLEARANCE_SLACK:
+            out[n] = np.inf
+        else:
+            out[n] = limit_term[n] + OBSTACLE_WEIGHT * min(max(1.0 - surface / OBSTACLE_MARGIN, 0.0), 1.0)
+    return out
+
+
+def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int],
+              step: np.ndarray) -> np.ndarray:
+    """Cost-to-go from every node to the cheapest source, moving to 26 neighbours.
+
+    The grid is padded with a blocked border so that neighbours are flat offsets.
+    """
+    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    offsets = offsets[np.any(offsets != 0, axis=1)]
+    lengths = np.linalg.norm(offsets * step, axis=1)
+    padded = tuple(n + 2 for n in shape)
+    flat_offsets = offsets @ np.array([padded[1] * padded[2], padded[2], 1])
+    pad_factor = np.pad(factor.reshape(shape), 1, constant_values=np.inf).reshape(-1)
+    pad_dist = np.pad(source.reshape(shape), 1, constant_values=np.inf).reshape(-1)
+    finite = factor[np.isfinite(factor)]
+    if len(finite):
+        width = lengths.min() * finite.min()  # no edge is shorter than a bucket
+        n_buckets = int(lengths.max() * finite.max() / width) + 2
+        capacity = 2 * len(pad_dist)
+        start = pad_dist.copy()
+        while not _dial_kernel(pad_factor, pad_dist, flat_offsets, lengths, width, n_buckets, capacity):
+            capacity *= 2  # rare: more entries queued at once than the pool holds
+            pad_dist[:] = start
+    return pad_dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1)
+
+
+@numba.njit(cache=True)
+def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity):  # pragma: no cover
+    """Dijkstra in place with buckets as wide as the shortest edge (Dinitz): every
+    node in the lowest bucket is final, so no heap is needed. Buckets form a ring of
+    linked lists; ``factor`` is inf on blocked nodes, the border included. Returns
+    False if more than ``capacity`` entries were queued at once."""
+    size = dist.shape[0]
+    head = np.full(n_buckets, -1, np.int64)
+    node = np.empty(capacity, np.int64)
+    after = np.empty(capacity, np.int64)
+    free = -1  # recycled entries
+    used = 0
+    done = np.zeros(size, np.bool_)
+    pending = 0
+    current = size * n_buckets
+    for v in range(size):
+        if dist[v] < np.inf:
+            b = int(dist[v] / width)
+            current = min(current, b)
+            node[used] = v
+            after[used] = head[b % n_buckets]
+            head[b % n_buckets] = used
+            used += 1
+            pending += 1
+    while pending > 0:
+        slot = current % n_buckets
+        e = head[slot]
+        head[slot] = -1
+        while e != -1:
+            u = node[e]
+            following = after[e]
+            after[e] = free
+            free = e
+            pending -= 1
+            e = following
+            if done[u] or int(dist[u] / width) != current:
+                continue
+            done[u] = True
+            base = dist[u]
+            step_cost = factor[u]
+            for o in range(offsets.shape[0]):
+                v = u + offsets[o]
+                if done[v] or factor[v] == np.inf:
+                    continue
+                candidate = base + lengths[o] * step_cost  # the arm moves v -> u, entering u
+                if candidate < dist[v]:
+                    dist[v] = candidate
+                    if free != -1:
+                        entry = free
+                        free = after[free]
+                    else:
+                        if used == capacity:
+                            return False
+                        entry = used
+                        used += 1
+                    b = int(candidate / width) % n_buckets
+                    node[entry] = v
+                    after[entry] = head[b]
+                    head[b] = entry
+                    pending += 1
+        current += 1
+    return True

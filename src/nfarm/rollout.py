@@ -1,0 +1,190 @@
+"""Batched runs of a policy over scenarios, and the trajectory file format (TASK.md).
+
+Every run of a chunk advances together, one ``policy.act`` call per step for all
+runs still going; finished runs drop out. Any object with ``name`` and
+``act(obs (n, 7)) -> (n, 3)`` is a policy; an optional ``chunk_size`` caps how
+many runs it drives at once.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from nfarm.errors import InputError, NfarmError
+from nfarm.files import read_json, write_json
+from nfarm.scenarios import Scenarios
+from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
+
+DEFAULT_CHUNK = 4096
+
+
+class Policy(Protocol):
+    name: str
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """The runs of one policy over a batch of scenarios, in scenario order."""
+
+    policy: str
+    ids: np.ndarray
+    """Scenario ids, of shape (n,)."""
+    outcome: np.ndarray
+    """Outcome codes (index into ``task.OUTCOMES``), of shape (n,)."""
+    thetas: tuple[np.ndarray, ...]
+    """Per run, every configuration visited, of shape (steps + 1, 3), theta(0) first."""
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def counts(self, mask: np.ndarray | None = None) -> dict[str, int]:
+        outcome = self.outcome if mask is None else self.outcome[mask]
+        return {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES)}
+
+    def to_json(self, task: Task = KELLY1996) -> dict:
+        return {
+            "task": task.name,
+            "policy": self.policy,
+            "runs": [{"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
+                     for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True)],
+        }
+
+    @staticmethod
+    def concatenate(parts: list[Trajectories], policy: str) -> Trajectories:
+        if not parts:
+            return Trajectories(policy, np.zeros(0, np.int64), np.zeros(0, np.int8), ())
+        return Trajectories(policy, np.concatenate([p.ids for p in parts]),
+                            np.concatenate([p.outcome for p in parts]),
+                            tuple(t for p in parts for t in p.thetas))
+
+
+def rollout(policy: Policy, scenarios: Scenarios, *, task: Task = KELLY1996,
+            chunk_size: int | None = None, workers: int = 1, progress: bool = False) -> Trajectories:
+    """Run ``policy`` once from every scenario; ``workers > 1`` spreads chunks over processes."""
+    size = chunk_size or getattr(policy, "chunk_size", DEFAULT_CHUNK)
+    chunks = [scenarios[i:i + size] for i in range(0, len(scenarios), size)]
+    parts: list[Trajectories] = []
+    bar = _progress(len(scenarios), f"rollout {policy.name}", progress)
+    for part in _map_chunks(policy, chunks, task, workers):
+        parts.append(part)
+        bar.update(len(part))
+    bar.close()
+    return Trajectories.concatenate(parts, policy.name)
+
+
+def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) -> Trajectories:
+    """Run one chunk of scenarios in lockstep."""
+    n = len(scenarios)
+    path = np.empty((n, task.max_steps + 1, 3))
+    path[:, 0] = scenarios.theta0
+    steps = np.zeros(n, dtype=np.int64)
+    outcome = np.full(n, TIMEOUT, dtype=np.int8)
+    active = np.arange(n)
+    theta = scenarios.theta0.copy()
+    for t in range(task.max_steps):
+        if len(active) == 0:
+            break
+        obs = task.observe(theta, scenarios.obstacle[active], scenarios.goal[active])
+        action = np.asarray(policy.act(obs), dtype=float)
+        if action.shape != (len(active), 3) or not np.all(np.isfinite(action)):
+            raise NfarmError(f"policy {policy.name!r} returned an invalid action "
+                             f"(shape {action.shape}, expected ({len(active)}, 3), finite)")
+        theta = _legal_step(theta, np.clip(action, -task.max_step, task.max_step), task.max_step)
+        path[active, t + 1] = theta
+        steps[active] = t + 1
+        code = task.judge(theta, scenarios.obstacle[active], scenarios.goal[active])
+        ended = code != RUNNING
+        outcome[active[ended]] = code[ended]
+        active, theta = active[~ended], theta[~ended]
+    thetas = tuple(path[i, : steps[i] + 1].copy() for i in range(n))
+    return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas)
+
+
+def _legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:
+    """theta + action, nudged by an ulp where rounding made a stored step exceed the bound."""
+    new = theta + action
+    for _ in range(4):
+        over = np.abs(new - theta) > bound
+        if not over.any():
+            break
+        new = np.where(over, np.nextafter(new, theta), new)
+    return new
+
+
+def _map_chunks(policy: Policy, chunks: list[Scenarios], task: Task, workers: int) -> Iterator[Trajectories]:
+    if workers <= 1 or len(chunks) <= 1:
+        for chunk in chunks:
+            yield rollout_chunk(policy, chunk, task)
+        return
+    context = multiprocessing.get_context("fork")  # spawn would re-run a script without a main guard
+    with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context) as pool:
+        yield from pool.map(rollout_chunk, [policy] * len(chunks), chunks, [task] * len(chunks))
+
+
+def default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def save_trajectories(path: str | os.PathLike, runs: Trajectories, task: Task = KELLY1996) -> None:
+    """Write a trajectory file (TASK.md format) atomically."""
+    write_json(path, runs.to_json(task))
+
+
+def load_trajectories(path: str | os.PathLike, task: Task = KELLY1996) -> Trajectories:
+    """Read and validate a trajectory file."""
+    data = read_json(path)
+    where = str(path)
+    if not isinstance(data, dict) or set(data) != {"task", "policy", "runs"}:
+        raise InputError(f"{where}: must be an object with keys 'task', 'policy', 'runs'")
+    if data["task"] != task.name:
+        raise InputError(f"{where}: 'task' must be {task.name!r}")
+    if not isinstance(data["runs"], list) or not isinstance(data["policy"], str):
+        raise InputError(f"{where}: 'runs' must be a list and 'policy' a string")
+    ids, outcomes, thetas = [], [], []
+    for k, run in enumerate(data["runs"]):
+        if not isinstance(run, dict) or set(run) != {"id", "outcome", "thetas"}:
+            raise InputError(f"{where}: run {k} must have keys 'id', 'outcome', 'thetas'")
+        if not isinstance(run["id"], int) or run["outcome"] not in OUTCOMES:
+            raise InputError(f"{where}: run {k}: bad 'id' or 'outcome'")
+        t = _theta_rows(run["thetas"], f"{where}: run {k}: 'thetas'")
+        ids.append(run["id"])
+        outcomes.append(OUTCOMES.index(run["outcome"]))
+        thetas.append(t)
+    return Trajectories(data["policy"], np.array(ids, dtype=np.int64), np.array(outcomes, dtype=np.int8),
+                        tuple(thetas))
+
+
+def _theta_rows(value: Any, where: str) -> np.ndarray:
+    if not isinstance(value, list) or not value or not all(
+            isinstance(row, list) and len(row) == 3 and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in row) for row in value):
+        raise InputError(f"{where} must be a non-empty list of [t1, t2, t3] numbers")
+    out = np.array(value, dtype=float)
+    if not np.all(np.isfinite(out)):
+        raise InputError(f"{where} must be finite")
+    return out
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="run", leave=False)

@@ -1,0 +1,138 @@
+"""The reach-past-an-obstacle task of ``shared/TASK.md``: arm, world and outcome rules.
+
+This module is the top of the data flow: every other module judges runs with it.
+All functions broadcast over leading batch dimensions; one arm is a batch of one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nfarm.errors import InputError
+
+# Outcome codes, in the order TASK.md's names are listed. RUNNING marks a run
+# whose last configuration ended nothing yet.
+RUNNING = -1
+SUCCESS, COLLISION, JOINT_LIMIT, TIMEOUT = 0, 1, 2, 3
+OUTCOMES = ("success", "collision", "joint_limit", "timeout")
+
+
+def _default_qlim() -> np.ndarray:
+    return np.array([[0.0, np.pi], [-5 * np.pi / 6, 5 * np.pi / 6], [-5 * np.pi / 6, 5 * np.pi / 6]])
+
+
+@dataclass(frozen=True)
+class Task:
+    """A planar three-link arm, a disk obstacle and a point goal (defaults: TASK.md).
+
+    Joint angles are relative (theta2 from link 1's axis, theta3 from link 2's),
+    in radians, counter-clockwise positive; the base sits at the origin.
+    """
+
+    link_lengths: tuple[float, float, float] = (1.0, 0.8, 0.6)  # [m]
+    qlim: np.ndarray = field(default_factory=_default_qlim)  # (3, 2) [rad]
+    obstacle_radius: float = 0.2  # [m]
+    goal_tolerance: float = 0.05  # [m]
+    max_step: float = 0.05  # [rad] per joint per step
+    max_steps: int = 400  # steps before a run is a timeout
+    name: str = "kelly1996"
+
+    def __post_init__(self) -> None:
+        qlim = np.asarray(self.qlim, dtype=float)
+        if qlim.shape != (3, 2) or not np.all(qlim[:, 0] < qlim[:, 1]):
+            raise InputError("Task.qlim must be a (3, 2) array of increasing [low, high] pairs")
+        if len(self.link_lengths) != 3 or min(self.link_lengths) <= 0:
+            raise InputError("Task.link_lengths must be three positive lengths")
+        qlim.setflags(write=False)
+        object.__setattr__(self, "qlim", qlim)
+
+    @property
+    def reach(self) -> float:
+        """Largest distance of the end-effector from the base [m]."""
+        return float(sum(self.link_lengths))
+
+    # -- kinematics -------------------------------------------------------
+
+    def fkine_all(self, theta: np.ndarray) -> np.ndarray:
+        """Joint positions p0, p1, p2 and end-effector e, of shape (..., 4, 2)."""
+        theta = np.asarray(theta, dtype=float)
+        absolute = np.cumsum(theta, axis=-1)  # link angles from the base's x axis
+        steps = np.stack([np.cos(absolute), np.sin(absolute)], axis=-1)
+        steps = steps * np.asarray(self.link_lengths)[:, None]
+        points = np.cumsum(steps, axis=-2)
+        base = np.zeros(points.shape[:-2] + (1, 2))
+        return np.concatenate([base, points], axis=-2)
+
+    def fkine(self, theta: np.ndarray) -> np.ndarray:
+        """End-effector position e of shape (..., 2)."""
+        return self.fkine_all(theta)[..., 3, :]
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """d e / d theta, of shape (..., 2, 3)."""
+        points = self.fkine_all(theta)
+        lever = points[..., 3:4, :] - points[..., :3, :]  # (..., 3, 2): joint i to e
+        return np.stack([-lever[..., 1], lever[..., 0]], axis=-2)
+
+    # -- the world --------------------------------------------------------
+
+    def clearance(self, theta: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
+        """Distance from the obstacle centre to the nearest link, of shape (...)."""
+        points = self.fkine_all(theta)
+        return segment_distance(np.asarray(obstacle, dtype=float)[..., None, :], points[..., :3, :],
+                                points[..., 1:, :]).min(axis=-1)
+
+    def touches(self, theta: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
+        """True where some link is closer than the obstacle radius to its centre."""
+        return self.clearance(theta, obstacle) < self.obstacle_radius
+
+    def within_limits(self, theta: np.ndarray) -> np.ndarray:
+        """True where every joint lies inside its closed limit interval."""
+        theta = np.asarray(theta, dtype=float)
+        return np.all((theta >= self.qlim[:, 0]) & (theta <= self.qlim[:, 1]), axis=-1)
+
+    def at_goal(self, theta: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """True where the end-effector is within the goal tolerance."""
+        distance = np.linalg.norm(self.fkine(theta) - np.asarray(goal, dtype=float), axis=-1)
+        return distance <= self.goal_tolerance
+
+    def observe(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The controller's seven inputs (Table 1), of shape (..., 7).
+
+        theta1, theta2, theta3, xo - xe, yo - ye, xg - xe, yg - ye.
+        """
+        theta = np.asarray(theta, dtype=float)
+        e = self.fkine(theta)
+        return np.concatenate([theta, np.asarray(obstacle) - e, np.asarray(goal) - e], axis=-1)
+
+    def world_from_obs(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Invert :meth:`observe`: (theta, obstacle, goal) from observations (..., 7)."""
+        obs = np.asarray(obs, dtype=float)
+        theta = obs[..., :3]
+        e = self.fkine(theta)
+        return theta, obs[..., 3:5] + e, obs[..., 5:7] + e
+
+    def judge(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Outcome code of a newly reached configuration, in TASK.md's order.
+
+        joint_limit first, then collision, then success; RUNNING where none holds.
+        """
+        code = np.full(np.shape(theta)[:-1], RUNNING, dtype=np.int8)
+        code[self.at_goal(theta, goal)] = SUCCESS
+        code[self.touches(theta, obstacle)] = COLLISION
+        code[~self.within_limits(theta)] = JOINT_LIMIT
+        return code
+
+
+def segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from ``point`` to the segment a-b; all (..., 2), broadcast; result (...)."""
+    ab = b - a
+    ap = point - a
+    length2 = np.sum(ab * ab, axis=-1)
+    t = np.clip(np.sum(ap * ab, axis=-1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    nearest = a + t[..., None] * ab
+    return np.linalg.norm(point - nearest, axis=-1)
+
+
+KELLY1996 = Task()
