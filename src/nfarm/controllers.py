@@ -18,7 +18,7 @@ from nfarm.task import KELLY1996, Task
 
 DAMPING = 0.05  # [m] damped least squares: J^T (J J^T + DAMPING^2 I)^-1
 REPULSION_RANGE = 0.25  # [m] links closer than this to the obstacle surface are pushed away
-REPULSION_GAIN = 0.02  # repulsive step per unit of (1/clearance - 1/range) [rad m]
+REPULSION_GAIN = 0.1  # repulsive step per unit of (1/clearance - 1/range) [rad m]
 
 
 class Greedy:

@@ -21,8 +21,14 @@ from nfarm.errors import InputError
 from nfarm.files import atomic_write
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, rollout
-from nfarm.scenarios import (ANGLES, GOAL_OBSTACLE_GAP, GOAL_RADII, OBSTACLE_RADII, START_GOAL_GAP,
-                             Scenarios)
+from nfarm.scenarios import (
+    ANGLES,
+    GOAL_OBSTACLE_GAP,
+    GOAL_RADII,
+    OBSTACLE_RADII,
+    START_GOAL_GAP,
+    Scenarios,
+)
 from nfarm.task import KELLY1996, SUCCESS, Task
 
 DEFAULT_SAMPLES = 2150  # as in the paper
@@ -54,8 +60,12 @@ class Demonstrations:
 
     def save(self, path: str | os.PathLike) -> Path:
         meta = json.dumps({"format": FORMAT, "settings": self.settings}, sort_keys=True)
-        arrays = {"obs": self.obs, "actions": self.actions, "episode": self.episode,
-                  "meta": np.frombuffer(meta.encode(), dtype=np.uint8)}
+        arrays = {
+            "obs": self.obs,
+            "actions": self.actions,
+            "episode": self.episode,
+            "meta": np.frombuffer(meta.encode(), dtype=np.uint8),
+        }
         return atomic_write(path, lambda f: np.savez(f, **arrays), mode="wb")
 
     @classmethod
@@ -82,7 +92,12 @@ class Demonstrations:
         if obs.dtype.kind not in "fiu" or actions.dtype.kind not in "fiu" or arrays["episode"].dtype.kind not in "iu":
             raise InputError(f"{path}: dataset arrays must be numeric")
         obs, actions = obs.astype(float), actions.astype(float)
-        if obs.ndim != 2 or obs.shape[1:] != (7,) or actions.shape != (len(obs), 3) or arrays["episode"].shape != (len(obs),):
+        if (
+            obs.ndim != 2
+            or obs.shape[1:] != (7,)
+            or actions.shape != (len(obs), 3)
+            or arrays["episode"].shape != (len(obs),)
+        ):
             raise InputError(f"{path}: dataset needs obs (n, 7), actions (n, 3) and episode (n,)")
         if len(obs) == 0:
             raise InputError(f"{path}: dataset holds no samples")
@@ -92,8 +107,9 @@ class Demonstrations:
         return cls(obs, actions, arrays["episode"].astype(np.int64), settings)
 
 
-def samples_from_runs(runs: Trajectories, scenarios: Scenarios, task: Task = KELLY1996,
-                      successful_only: bool = True) -> Demonstrations:
+def samples_from_runs(
+    runs: Trajectories, scenarios: Scenarios, task: Task = KELLY1996, successful_only: bool = True
+) -> Demonstrations:
     """Every move of every run as one sample (inputs before the move, the move)."""
     obs, actions, episode = [], [], []
     for k, thetas in enumerate(runs.thetas):
@@ -132,12 +148,20 @@ def paper_scenarios(n_cycles: int, *, rng: np.random.Generator, task: Task = KEL
                 obstacle.append(o)
                 goal.append(g)
     n = len(theta0)
-    return Scenarios(np.arange(n), np.array(theta0).reshape(n, 3), np.array(obstacle).reshape(n, 2),
-                     np.array(goal).reshape(n, 2))
+    return Scenarios(
+        np.arange(n), np.array(theta0).reshape(n, 3), np.array(obstacle).reshape(n, 2), np.array(goal).reshape(n, 2)
+    )
 
 
-def make_demos(n_samples: int = DEFAULT_SAMPLES, *, rng: np.random.Generator, expert: Expert | None = None,
-               task: Task = KELLY1996, workers: int = 1, progress: bool = False) -> Demonstrations:
+def make_demos(
+    n_samples: int = DEFAULT_SAMPLES,
+    *,
+    rng: np.random.Generator,
+    expert: Expert | None = None,
+    task: Task = KELLY1996,
+    workers: int = 1,
+    progress: bool = False,
+) -> Demonstrations:
     """Record the expert under the paper's protocol until ``n_samples`` moves are collected."""
     if n_samples < 1:
         raise InputError(f"--samples must be at least 1, got {n_samples}")
@@ -146,20 +170,24 @@ def make_demos(n_samples: int = DEFAULT_SAMPLES, *, rng: np.random.Generator, ex
     scenarios = paper_scenarios(1 + n_samples // (10 * pairs_per_cycle), rng=rng, task=task)
     parts, total, start = [], 0, 0
     while total < n_samples:
-        batch = max(expert.chunk_size, math.ceil((n_samples - total) / SAMPLES_PER_RUN_GUESS))
+        batch = math.ceil((n_samples - total) / SAMPLES_PER_RUN_GUESS)
         if start >= len(scenarios):
             raise InputError("the protocol ran out of solvable runs before reaching --samples")
-        chunk = scenarios[start:start + batch]
-        demos = samples_from_runs(rollout(expert, chunk, task=task, workers=workers, progress=progress),
-                                  chunk, task)
+        chunk = scenarios[start : start + batch]
+        demos = samples_from_runs(rollout(expert, chunk, task=task, workers=workers, progress=progress), chunk, task)
         parts.append(Demonstrations(demos.obs, demos.actions, demos.episode + start))
         total += len(demos)
         start += batch
     obs = np.concatenate([p.obs for p in parts])[:n_samples]
     actions = np.concatenate([p.actions for p in parts])[:n_samples]
     episode = np.concatenate([p.episode for p in parts])[:n_samples]
-    settings = {"samples": n_samples, "protocol": "paper", "expert": expert.name,
-                "runs": int(len(np.unique(episode))), "task": task.name}
+    settings = {
+        "samples": n_samples,
+        "protocol": "paper",
+        "expert": expert.name,
+        "runs": int(len(np.unique(episode))),
+        "task": task.name,
+    }
     return Demonstrations(obs, actions, episode, settings)
 
 

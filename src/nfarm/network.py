@@ -74,20 +74,29 @@ class NeuroFuzzyController:
         return net
 
     @classmethod
-    def from_module(cls, spec: FuzzySpec, net: Any, task: Task = KELLY1996,
-                    card: dict | None = None) -> NeuroFuzzyController:
-        weights = [p.detach().cpu().double().numpy().copy() for p in
-                   (net[0].weight, net[0].bias, net[2].weight, net[2].bias)]
+    def from_module(
+        cls, spec: FuzzySpec, net: Any, task: Task = KELLY1996, card: dict | None = None
+    ) -> NeuroFuzzyController:
+        weights = [
+            p.detach().cpu().double().numpy().copy() for p in (net[0].weight, net[0].bias, net[2].weight, net[2].bias)
+        ]
         return cls(spec, *weights, task=task, card=card or {})
 
     # -- files ----------------------------------------------------------------
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the model as ``.npz`` (arrays only) atomically."""
-        meta = {"format": FORMAT, "spec": {"name": self.spec.name, "n_sets": self.spec.n_sets,
-                                           "hidden": self.spec.hidden,
-                                           "concentrated": self.spec.concentrated},
-                "task": self.task.name, "card": self.card}
+        meta = {
+            "format": FORMAT,
+            "spec": {
+                "name": self.spec.name,
+                "n_sets": self.spec.n_sets,
+                "hidden": self.spec.hidden,
+                "concentrated": self.spec.concentrated,
+            },
+            "task": self.task.name,
+            "card": self.card,
+        }
         arrays = {k: getattr(self, k) for k in WEIGHTS}
         arrays["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
         return atomic_write(path, lambda f: np.savez(f, **arrays), mode="wb")
@@ -120,10 +129,18 @@ class NeuroFuzzyController:
             raise
         except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as exc:
             raise InputError(f"{path}: bad model metadata ({_first_line(exc)})") from None
-        model = cls(spec, *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS), task=task,
-                    card=meta.get("card") if isinstance(meta.get("card"), dict) else {})
-        expected = {"w1": (spec.hidden, model.n_inputs), "b1": (spec.hidden,),
-                    "w2": (model.n_outputs, spec.hidden), "b2": (model.n_outputs,)}
+        model = cls(
+            spec,
+            *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS),
+            task=task,
+            card=meta.get("card") if isinstance(meta.get("card"), dict) else {},
+        )
+        expected = {
+            "w1": (spec.hidden, model.n_inputs),
+            "b1": (spec.hidden,),
+            "w2": (model.n_outputs, spec.hidden),
+            "b2": (model.n_outputs,),
+        }
         for k, shape in expected.items():
             value = getattr(model, k)
             if value.shape != shape:
@@ -169,8 +186,7 @@ def rule_base(n_inputs: int, hidden: int, n_outputs: int) -> Any:
     """Input memberships -> sigmoid hidden layer -> sigmoid output memberships."""
     from torch import nn
 
-    return nn.Sequential(nn.Linear(n_inputs, hidden), nn.Sigmoid(),
-                         nn.Linear(hidden, n_outputs), nn.Sigmoid()).double()
+    return nn.Sequential(nn.Linear(n_inputs, hidden), nn.Sigmoid(), nn.Linear(hidden, n_outputs), nn.Sigmoid()).double()
 
 
 def check_obs(obs: Any) -> np.ndarray:

@@ -108,8 +108,9 @@ class Expert:
     def _plan(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
         task, grid = self.task, self.grid
         geometry = _geometry(task, grid)
-        factor = _node_factor(geometry.points, float(obstacle[0]), float(obstacle[1]),
-                              task.obstacle_radius, geometry.limit_term)
+        factor = _node_factor(
+            geometry.points, float(obstacle[0]), float(obstacle[1]), task.obstacle_radius, geometry.limit_term
+        )
         near = np.linalg.norm(geometry.end_effector - goal, axis=-1)
         source = np.full(len(factor), np.inf)
         candidates = np.flatnonzero((near <= geometry.reach + task.goal_tolerance) & np.isfinite(factor))
@@ -140,7 +141,8 @@ class Expert:
             step = np.clip(theta + step, low, high) - theta
         q = theta + step
         ok = (np.linalg.norm(task.fkine(q) - goal, axis=-1) <= GOAL_SLACK * task.goal_tolerance) & (
-            task.clearance(q, obstacle) >= task.obstacle_radius + CLEARANCE_SLACK)
+            task.clearance(q, obstacle) >= task.obstacle_radius + CLEARANCE_SLACK
+        )
         ok &= np.all(np.abs(step) <= task.max_step, axis=-1) & task.within_limits(q)
         return step, ok
 
@@ -168,8 +170,9 @@ class Expert:
         """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
         return self.best_moves(obs)[0]
 
-    def _moves_in(self, world: Field, theta: np.ndarray, obstacle: np.ndarray,
-                  goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _moves_in(
+        self, world: Field, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         grid, task = self.grid, self.task
         base = np.floor((theta - grid.low) / grid.step).astype(int)
         index = base[:, None, :] + self._offsets[None]  # (m, 125, 3)
@@ -259,8 +262,7 @@ def _node_factor(points, ox, oy, radius, limit_term):  # pragma: no cover
     return out
 
 
-def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int],
-              step: np.ndarray) -> np.ndarray:
+def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int], step: np.ndarray) -> np.ndarray:
     """Cost-to-go from every node to the cheapest source, moving to 26 neighbours.
 
     The grid is padded with a blocked border so that neighbours are flat offsets.

@@ -54,24 +54,36 @@ class Trajectories:
         return {
             "task": task.name,
             "policy": self.policy,
-            "runs": [{"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
-                     for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True)],
+            "runs": [
+                {"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
+                for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True)
+            ],
         }
 
     @staticmethod
     def concatenate(parts: list[Trajectories], policy: str) -> Trajectories:
         if not parts:
             return Trajectories(policy, np.zeros(0, np.int64), np.zeros(0, np.int8), ())
-        return Trajectories(policy, np.concatenate([p.ids for p in parts]),
-                            np.concatenate([p.outcome for p in parts]),
-                            tuple(t for p in parts for t in p.thetas))
+        return Trajectories(
+            policy,
+            np.concatenate([p.ids for p in parts]),
+            np.concatenate([p.outcome for p in parts]),
+            tuple(t for p in parts for t in p.thetas),
+        )
 
 
-def rollout(policy: Policy, scenarios: Scenarios, *, task: Task = KELLY1996,
-            chunk_size: int | None = None, workers: int = 1, progress: bool = False) -> Trajectories:
+def rollout(
+    policy: Policy,
+    scenarios: Scenarios,
+    *,
+    task: Task = KELLY1996,
+    chunk_size: int | None = None,
+    workers: int = 1,
+    progress: bool = False,
+) -> Trajectories:
     """Run ``policy`` once from every scenario; ``workers > 1`` spreads chunks over processes."""
     size = chunk_size or getattr(policy, "chunk_size", DEFAULT_CHUNK)
-    chunks = [scenarios[i:i + size] for i in range(0, len(scenarios), size)]
+    chunks = [scenarios[i : i + size] for i in range(0, len(scenarios), size)]
     parts: list[Trajectories] = []
     bar = _progress(len(scenarios), f"rollout {policy.name}", progress)
     for part in _map_chunks(policy, chunks, task, workers):
@@ -96,8 +108,10 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
         obs = task.observe(theta, scenarios.obstacle[active], scenarios.goal[active])
         action = np.asarray(policy.act(obs), dtype=float)
         if action.shape != (len(active), 3) or not np.all(np.isfinite(action)):
-            raise NfarmError(f"policy {policy.name!r} returned an invalid action "
-                             f"(shape {action.shape}, expected ({len(active)}, 3), finite)")
+            raise NfarmError(
+                f"policy {policy.name!r} returned an invalid action "
+                f"(shape {action.shape}, expected ({len(active)}, 3), finite)"
+            )
         theta = _legal_step(theta, np.clip(action, -task.max_step, task.max_step), task.max_step)
         path[active, t + 1] = theta
         steps[active] = t + 1
@@ -159,14 +173,20 @@ def load_trajectories(path: str | os.PathLike, task: Task = KELLY1996) -> Trajec
         ids.append(run["id"])
         outcomes.append(OUTCOMES.index(run["outcome"]))
         thetas.append(t)
-    return Trajectories(data["policy"], np.array(ids, dtype=np.int64), np.array(outcomes, dtype=np.int8),
-                        tuple(thetas))
+    return Trajectories(data["policy"], np.array(ids, dtype=np.int64), np.array(outcomes, dtype=np.int8), tuple(thetas))
 
 
 def _theta_rows(value: Any, where: str) -> np.ndarray:
-    if not isinstance(value, list) or not value or not all(
-            isinstance(row, list) and len(row) == 3 and all(
-                isinstance(v, int | float) and not isinstance(v, bool) for v in row) for row in value):
+    if (
+        not isinstance(value, list)
+        or not value
+        or not all(
+            isinstance(row, list)
+            and len(row) == 3
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in row)
+            for row in value
+        )
+    ):
         raise InputError(f"{where} must be a non-empty list of [t1, t2, t3] numbers")
     out = np.array(value, dtype=float)
     if not np.all(np.isfinite(out)):

@@ -55,8 +55,12 @@ class Scenarios:
         return {
             "task": task.name,
             "scenarios": [
-                {"id": int(i), "theta0": [float(v) for v in t], "obstacle": [float(v) for v in o],
-                 "goal": [float(v) for v in g]}
+                {
+                    "id": int(i),
+                    "theta0": [float(v) for v in t],
+                    "obstacle": [float(v) for v in o],
+                    "goal": [float(v) for v in g],
+                }
                 for i, t, o, g in zip(self.ids, self.theta0, self.obstacle, self.goal, strict=True)
             ],
         }
@@ -125,7 +129,11 @@ def parse_scenarios(data: Any, source: str = "scenarios", task: Task = KELLY1996
         keys = set(entry)
         if keys != {"id", "theta0", "obstacle", "goal"}:
             missing = {"id", "theta0", "obstacle", "goal"} - keys
-            detail = f"missing {sorted(missing)}" if missing else f"unknown {sorted(keys - {'id', 'theta0', 'obstacle', 'goal'})}"
+            detail = (
+                f"missing {sorted(missing)}"
+                if missing
+                else f"unknown {sorted(keys - {'id', 'theta0', 'obstacle', 'goal'})}"
+            )
             raise InputError(f"{where}: {detail} key(s)")
         sid = entry["id"]
         if not isinstance(sid, int) or isinstance(sid, bool):

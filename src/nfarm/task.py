@@ -80,8 +80,9 @@ class Task:
     def clearance(self, theta: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
         """Distance from the obstacle centre to the nearest link, of shape (...)."""
         points = self.fkine_all(theta)
-        return segment_distance(np.asarray(obstacle, dtype=float)[..., None, :], points[..., :3, :],
-                                points[..., 1:, :]).min(axis=-1)
+        return segment_distance(
+            np.asarray(obstacle, dtype=float)[..., None, :], points[..., :3, :], points[..., 1:, :]
+        ).min(axis=-1)
 
     def touches(self, theta: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
         """True where some link is closer than the obstacle radius to its centre."""

@@ -9,7 +9,14 @@ import numpy as np
 
 from nfarm.demos import Demonstrations
 from nfarm.fuzzy import FuzzySpec
-from nfarm.network import NeuroFuzzyController, encode_inputs, encode_outputs, n_inputs, n_outputs, rule_base
+from nfarm.network import (
+    NeuroFuzzyController,
+    encode_inputs,
+    encode_outputs,
+    n_inputs,
+    n_outputs,
+    rule_base,
+)
 from nfarm.task import KELLY1996, Task
 
 DEFAULT_EPOCHS = 2000
@@ -40,8 +47,14 @@ class TrainReport:
         return float(self.rms_history[-1])
 
 
-def fit(spec: FuzzySpec, demos: Demonstrations, settings: TrainSettings = TrainSettings(), *,
-        task: Task = KELLY1996, progress: bool = False) -> tuple[NeuroFuzzyController, TrainReport]:
+def fit(
+    spec: FuzzySpec,
+    demos: Demonstrations,
+    settings: TrainSettings = TrainSettings(),
+    *,
+    task: Task = KELLY1996,
+    progress: bool = False,
+) -> tuple[NeuroFuzzyController, TrainReport]:
     """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve."""
     import torch
 
@@ -68,9 +81,16 @@ def fit(spec: FuzzySpec, demos: Demonstrations, settings: TrainSettings = TrainS
         history[-1] = torch.mean((net(x) - y) ** 2).item()  # the error of the weights kept
     history = np.sqrt(history)
     seconds = time.perf_counter() - start
-    card = {"preset": spec.name, "samples": len(demos), "data": demos.settings, "seed": settings.seed,
-            "epochs": settings.epochs, "lr": settings.lr, "final_rms": float(history[-1]),
-            "versions": versions()}
+    card = {
+        "preset": spec.name,
+        "samples": len(demos),
+        "data": demos.settings,
+        "seed": settings.seed,
+        "epochs": settings.epochs,
+        "lr": settings.lr,
+        "final_rms": float(history[-1]),
+        "versions": versions(),
+    }
     return NeuroFuzzyController.from_module(spec, net, task, card), TrainReport(history, seconds)
 
 
@@ -81,4 +101,3 @@ def versions() -> dict[str, str]:
     from nfarm import __version__
 
     return {"nfarm": __version__, "numpy": numpy.__version__, "torch": torch.__version__}
-

@@ -1,0 +1,267 @@
+"""The ``nfarm`` command: one subcommand per stage, each a thin layer over the library.
+
+Expected errors (bad files, arguments, models) print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from nfarm import __version__
+from nfarm.errors import NfarmError
+
+EXAMPLES = {
+    "scenarios": "nfarm scenarios --n 1000 --seed 1 --out scenarios.json",
+    "demos": "nfarm demos --out demos.npz --samples 2150 --seed 0",
+    "train": "nfarm train --preset fnn7 --data demos.npz --out fnn7.npz",
+    "rollout": "nfarm rollout --policy fnn7.npz --scenarios scenarios.json --out runs.json",
+    "evaluate": "nfarm evaluate --policy fnn7.npz --n 1000 --seed 1",
+    "check": "nfarm check --scenarios scenarios.json --trajectories runs.json",
+    "reproduce": "nfarm reproduce --out results",
+    "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
+}
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
+    )
+    parser.add_argument("--version", action="version", version=f"nfarm {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text, epilog=f"example: {EXAMPLES[name]}")
+        p.add_argument("--quiet", action="store_true", help="no progress output")
+        return p
+
+    p = command("scenarios", "Draw random scenarios (TASK.md) into a scenario file.")
+    p.add_argument("--n", type=_count, required=True, help="number of scenarios")
+    p.add_argument("--seed", type=int, required=True, help="random seed")
+    p.add_argument("--out", required=True, help="scenario file to write (JSON)")
+
+    p = command("demos", "Record expert demonstrations under the paper's protocol.")
+    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--samples", type=_positive, default=2150, help="number of samples (default 2150)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
+
+    p = command("train", "Train a controller preset on a dataset.")
+    p.add_argument("--preset", required=True, help="fnn1 .. fnn7 or mlp")
+    p.add_argument("--data", help="dataset file (default: make the default demonstrations)")
+    p.add_argument("--out", required=True, help="model file to write (.npz)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
+
+    p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
+    p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
+    p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
+    p.add_argument("--out", required=True, help="trajectory file to write (JSON)")
+    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores for the expert)")
+
+    p = command("evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
+    p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
+    p.add_argument("--n", type=_positive, default=1000, help="number of scenarios (default 1000)")
+    p.add_argument("--seed", type=int, default=1, help="scenario seed (default 1)")
+    p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
+    p.add_argument("--json", help="also write the rates to this JSON file")
+    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
+
+    p = command("check", "Check a trajectory file against the rules of TASK.md.")
+    p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
+    p.add_argument("--trajectories", required=True, help="trajectory file (JSON)")
+
+    p = command("reproduce", "Regenerate the paper's experiment: models, report and figures.")
+    p.add_argument("--out", default="results", help="results folder (default results/)")
+    p.add_argument("--seeds", type=_positive, default=3, help="training seeds per controller (default 3)")
+    p.add_argument("--n", type=_positive, default=1000, help="evaluation scenarios (default 1000)")
+    p.add_argument("--samples", type=_positive, default=2150, help="demonstration samples (default 2150)")
+    p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
+    p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
+    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
+
+    p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
+    p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except NfarmError as exc:
+        print(f"nfarm: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nfarm: interrupted; no partial output was written", file=sys.stderr)
+        return 130
+
+
+def _scenarios(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nfarm.scenarios import sample_scenarios, save_scenarios
+
+    save_scenarios(args.out, sample_scenarios(args.n, rng=np.random.default_rng(args.seed)))
+    _say(args, f"wrote {args.n} scenarios to {args.out}")
+    return 0
+
+
+def _demos(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nfarm.demos import make_demos
+    from nfarm.rollout import default_workers
+
+    demos = make_demos(
+        args.samples,
+        rng=np.random.default_rng(args.seed),
+        workers=args.workers or default_workers(),
+        progress=not args.quiet,
+    )
+    demos.save(args.out)
+    _say(args, f"wrote {len(demos)} samples from {demos.settings['runs']} expert runs to {args.out}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nfarm.demos import Demonstrations, make_demos
+    from nfarm.fuzzy import preset
+    from nfarm.rollout import default_workers
+    from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit
+
+    spec = preset(args.preset)
+    if args.data:
+        demos = Demonstrations.load(args.data)
+    else:
+        demos = make_demos(rng=np.random.default_rng(0), workers=default_workers(), progress=not args.quiet)
+    model, report = fit(
+        spec, demos, TrainSettings(epochs=args.epochs or DEFAULT_EPOCHS, seed=args.seed), progress=not args.quiet
+    )
+    model.save(args.out)
+    _say(
+        args,
+        f"trained {spec.name} on {len(demos)} samples in {report.seconds:.1f} s: "
+        f"final RMS {report.final_rms:.4f}; wrote {args.out}",
+    )
+    return 0
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from nfarm.controllers import load_policy
+    from nfarm.rollout import default_workers, rollout, save_trajectories
+    from nfarm.scenarios import load_scenarios
+
+    policy = load_policy(args.policy)
+    scenarios = load_scenarios(args.scenarios)
+    workers = args.workers or (default_workers() if policy.name == "expert" else 1)
+    runs = rollout(policy, scenarios, workers=workers, progress=not args.quiet)
+    save_trajectories(args.out, runs)
+    counts = ", ".join(f"{k} {v}" for k, v in runs.counts().items())
+    _say(args, f"{policy.name} on {len(runs)} scenarios: {counts}; wrote {args.out}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nfarm.controllers import load_policy
+    from nfarm.evaluate import evaluate, expert_verdicts
+    from nfarm.files import write_json
+    from nfarm.scenarios import load_scenarios, sample_scenarios
+
+    policy = load_policy(args.policy)
+    if args.scenarios:
+        scenarios = load_scenarios(args.scenarios)
+    else:
+        scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
+    solvable, _ = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
+    result, _ = evaluate(policy, scenarios, solvable, workers=1, progress=not args.quiet)
+    print(result.table())
+    if args.json:
+        write_json(args.json, result.to_json(), indent=2)
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from nfarm.check import check_runs
+    from nfarm.rollout import load_trajectories
+    from nfarm.scenarios import load_scenarios
+
+    problems = check_runs(load_scenarios(args.scenarios), load_trajectories(args.trajectories))
+    for line in problems:
+        print(line)
+    print(f"{len(problems)} problem(s) found")
+    return 1 if problems else 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from nfarm.reproduce import PAPER_PRESETS, ReproduceSettings, reproduce
+    from nfarm.rollout import default_workers
+    from nfarm.train import DEFAULT_EPOCHS
+
+    presets = tuple(p.strip() for p in args.presets.split(",")) if args.presets else PAPER_PRESETS
+    try:
+        settings = ReproduceSettings(
+            seeds=tuple(range(args.seeds)),
+            n_scenarios=args.n,
+            samples=args.samples,
+            epochs=args.epochs or DEFAULT_EPOCHS,
+            presets=presets,
+            workers=args.workers or default_workers(),
+        )
+    except ValueError as exc:
+        raise NfarmError(str(exc)) from None
+    reproduce(args.out, settings, progress=not args.quiet)
+    return 0
+
+
+def _plot_mf(args: argparse.Namespace) -> int:
+    from nfarm.fuzzy import preset
+    from nfarm.plots import plot_memberships
+
+    spec = preset(args.preset)
+    if not spec.fuzzy:
+        raise NfarmError(f"preset {spec.name} has no membership functions")
+    plot_memberships(spec, args.out)
+    _say(args, f"wrote {args.out}")
+    return 0
+
+
+def _say(args: argparse.Namespace, message: str) -> None:
+    if not args.quiet:
+        print(message)
+
+
+COMMANDS = {
+    "scenarios": _scenarios,
+    "demos": _demos,
+    "train": _train,
+    "rollout": _rollout,
+    "evaluate": _evaluate,
+    "check": _check,
+    "reproduce": _reproduce,
+    "plot-mf": _plot_mf,
+}
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,414 @@
+"""The paper's whole experiment, regenerated: demonstrations, the seven FNNs and the
+plain network over several training seeds, each evaluated on the same random
+scenarios beside the expert and the reactive baselines; a summary, a report and
+the figures."""
+
+from __future__ import annotations
+
+import multiprocessing
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nfarm.controllers import Greedy, PotentialField
+from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
+from nfarm.evaluate import EvalResult, evaluate, expert_verdicts
+from nfarm.files import atomic_write, write_json
+from nfarm.fuzzy import PRESETS, preset
+from nfarm.network import NeuroFuzzyController
+from nfarm.rollout import default_workers, save_trajectories
+from nfarm.scenarios import Scenarios, sample_scenarios, save_scenarios
+from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
+from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit, versions
+
+PAPER_PRESETS = tuple(PRESETS)  # fnn1 .. fnn7, mlp
+
+
+@dataclass(frozen=True)
+class ReproduceSettings:
+    """Everything that fixes the numbers of one ``nfarm reproduce`` run."""
+
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Training seeds (network initialisation) per controller."""
+    n_scenarios: int = 1000
+    """Random evaluation scenarios, shared by every controller."""
+    scenario_seed: int = 2026
+    samples: int = DEFAULT_SAMPLES
+    demo_seed: int = 0
+    epochs: int = DEFAULT_EPOCHS
+    presets: tuple[str, ...] = PAPER_PRESETS
+    workers: int = field(default_factory=default_workers)
+
+    def __post_init__(self) -> None:
+        if not self.seeds:
+            raise ValueError("at least one training seed is needed")
+        for name in self.presets:
+            preset(name)
+
+
+def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task]) -> dict[str, Any]:
+    """Train one preset with one seed and evaluate it: a pure function of its arguments."""
+    import torch
+
+    torch.set_num_threads(1)
+    name, seed, demos, scenarios, solvable, epochs, task = args
+    model, report = fit(preset(name), demos, TrainSettings(epochs=epochs, seed=seed), task=task)
+    result, runs = evaluate(model, scenarios, solvable, task=task)
+    return {
+        "preset": name,
+        "seed": seed,
+        "model": model,
+        "final_rms": report.final_rms,
+        "train_seconds": report.seconds,
+        "result": result,
+        "runs": runs if seed == 0 else None,
+    }
+
+
+def reproduce(
+    out: str | Path = "results",
+    settings: ReproduceSettings = ReproduceSettings(),
+    *,
+    task: Task = KELLY1996,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the experiment and write ``out``: summary.json, REPORT.md, figures, models/."""
+    out = Path(out)
+    started = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def log(message: str) -> None:
+        if progress:
+            print(f"[{time.perf_counter() - started:6.1f}s] {message}", flush=True)
+
+    scenarios = sample_scenarios(settings.n_scenarios, rng=np.random.default_rng(settings.scenario_seed), task=task)
+    save_scenarios(out / "scenarios.json", scenarios, task)
+    log(f"planning {len(scenarios)} scenarios with the expert")
+    t = time.perf_counter()
+    solvable, expert_runs = expert_verdicts(scenarios, task=task, workers=settings.workers, progress=progress)
+    timings["expert"] = time.perf_counter() - t
+    save_trajectories(out / "trajectories" / "expert.json", expert_runs, task)
+
+    log(f"recording {settings.samples} demonstration samples")
+    t = time.perf_counter()
+    demos = make_demos(
+        settings.samples,
+        rng=np.random.default_rng(settings.demo_seed),
+        task=task,
+        workers=settings.workers,
+        progress=progress,
+    )
+    demos.save(out / "demos.npz")
+    timings["demos"] = time.perf_counter() - t
+
+    results: dict[str, list[EvalResult]] = {}
+    rms: dict[str, list[float]] = {}
+    train_seconds: dict[str, list[float]] = {}
+    jobs = [
+        (name, seed, demos, scenarios, solvable, settings.epochs, task)
+        for name in settings.presets
+        for seed in settings.seeds
+    ]
+    log(
+        f"training and evaluating {len(jobs)} controllers ({len(settings.presets)} presets x "
+        f"{len(settings.seeds)} seeds)"
+    )
+    t = time.perf_counter()
+    for cell in _run_cells(jobs, settings.workers, progress):
+        name, seed = cell["preset"], cell["seed"]
+        results.setdefault(name, []).append(cell["result"])
+        rms.setdefault(name, []).append(cell["final_rms"])
+        train_seconds.setdefault(name, []).append(cell["train_seconds"])
+        model: NeuroFuzzyController = cell["model"]
+        card = {**model.card, "evaluation": cell["result"].to_json()}
+        model = NeuroFuzzyController(model.spec, model.w1, model.b1, model.w2, model.b2, task, card)
+        model.save(out / "models" / (f"{name}.npz" if seed == settings.seeds[0] else f"{name}-seed{seed}.npz"))
+        if cell["runs"] is not None:
+            save_trajectories(out / "trajectories" / f"{name}.json", cell["runs"], task)
+    timings["controllers"] = time.perf_counter() - t
+
+    log("evaluating the expert and the reactive baselines")
+    baselines: dict[str, EvalResult] = {}
+    expert_steps = int(sum(len(x) - 1 for x in expert_runs.thetas))
+    baselines["expert"] = EvalResult(
+        "expert", expert_runs.counts(), expert_runs.counts(solvable), timings["expert"], expert_steps
+    )
+    for policy in (Greedy(task), PotentialField(task)):
+        baselines[policy.name], runs = evaluate(policy, scenarios, solvable, task=task)
+        save_trajectories(out / "trajectories" / f"{policy.name}.json", runs, task)
+
+    summary = _summary(settings, results, rms, train_seconds, baselines, demos, solvable)
+    timings["total"] = time.perf_counter() - started
+    summary["timings_seconds"] = timings
+    write_json(out / "summary.json", summary, indent=2)
+    _figures(out, summary, scenarios, expert_runs, results, task)
+    atomic_write(out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
+    log(f"done: {out}/REPORT.md")
+    return summary
+
+
+def _run_cells(jobs: list, workers: int, progress: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="controllers", unit="model", disable=not progress, leave=False)
+    if workers <= 1:
+        for job in jobs:
+            yield _cell(job)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            for cell in pool.map(_cell, jobs):
+                yield cell
+                bar.update()
+    bar.close()
+
+
+def _rate_stats(results: list[EvalResult], solvable: bool = False) -> dict[str, dict[str, float]]:
+    """Mean and sample std over seeds of each outcome rate, and the pooled 95% interval."""
+    out = {}
+    for name in OUTCOMES:
+        values = np.array([r.rates(solvable)[name]["rate"] for r in results])
+        out[name] = {
+            "mean": float(values.mean()),
+            "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
+            "per_seed": values.tolist(),
+        }
+    return out
+
+
+def _summary(
+    settings: ReproduceSettings,
+    results: dict[str, list[EvalResult]],
+    rms: dict[str, list[float]],
+    train_seconds: dict[str, list[float]],
+    baselines: dict[str, EvalResult],
+    demos: Demonstrations,
+    solvable: np.ndarray,
+) -> dict[str, Any]:
+    controllers = {}
+    for name, runs in results.items():
+        spec = preset(name)
+        controllers[name] = {
+            "n_sets": spec.n_sets,
+            "hidden": spec.hidden,
+            "concentrated": spec.concentrated,
+            "final_rms": {
+                "mean": float(np.mean(rms[name])),
+                "std": float(np.std(rms[name], ddof=1)) if len(rms[name]) > 1 else 0.0,
+                "per_seed": rms[name],
+            },
+            "rates": _rate_stats(runs),
+            "solvable_rates": _rate_stats(runs, solvable=True),
+            "train_seconds_mean": float(np.mean(train_seconds[name])),
+            "decisions_per_second": float(sum(r.steps for r in runs) / max(sum(r.seconds for r in runs), 1e-9)),
+        }
+    return {
+        "task": KELLY1996.name,
+        "settings": {**asdict(settings), "seeds": list(settings.seeds), "presets": list(settings.presets)},
+        "versions": {**versions(), "python": platform.python_version()},
+        "scenarios": {"n": int(len(solvable)), "solvable": int(solvable.sum())},
+        "demos": {"samples": len(demos), **demos.settings},
+        "controllers": controllers,
+        "baselines": {name: r.to_json() for name, r in baselines.items()},
+        "claims": _claims(controllers),
+    }
+
+
+def _claims(c: dict[str, Any]) -> dict[str, Any]:
+    """The paper's findings, checked against this run's numbers."""
+
+    def success(name: str) -> float:
+        return c[name]["rates"]["success"]["mean"]
+
+    def collision(name: str) -> float:
+        return c[name]["rates"]["collision"]["mean"]
+
+    out: dict[str, Any] = {}
+    fnns = [n for n in c if n.startswith("fnn")]
+    if fnns:
+        best = max(fnns, key=success)
+        out["best_controller"] = {
+            "name": best,
+            "success": success(best),
+            "collision": collision(best),
+            "paper_collision": 0.17,
+        }
+    if "fnn1" in c and any(n in c for n in ("fnn6", "fnn7")):
+        fine = min(c[n]["final_rms"]["mean"] for n in ("fnn6", "fnn7") if n in c)
+        coarse = c["fnn1"]["final_rms"]["mean"]
+        out["more_sets_lower_rms"] = {
+            "fnn1": coarse,
+            "best_15_sets": fine,
+            "reduction": 1 - fine / coarse,
+            "paper_reduction": 0.5,
+            "holds": bool(1 - fine / coarse >= 0.4),
+        }
+    pairs = [(u, k) for u, k in (("fnn2", "fnn3"), ("fnn4", "fnn5"), ("fnn6", "fnn7")) if u in c and k in c]
+    if pairs:
+        gains = {k: (success(k) - success(u)) / max(success(u), 1e-9) for u, k in pairs}
+        out["concentrated_sets_gain"] = {
+            "relative_success_gain": gains,
+            "paper_gain": 0.25,
+            "holds": bool(all(g > 0.25 for g in gains.values())),
+        }
+    if "mlp" in c and fnns:
+        best = max(fnns, key=success)
+        out["fuzzification_helps"] = {
+            "mlp_success": success("mlp"),
+            "best_fnn_success": success(best),
+            "holds": bool(success(best) > success("mlp")),
+        }
+    return out
+
+
+def _figures(
+    out: Path,
+    summary: dict[str, Any],
+    scenarios: Scenarios,
+    expert_runs: Any,
+    results: dict[str, list[EvalResult]],
+    task: Task,
+) -> None:
+    from nfarm import plots
+    from nfarm.rollout import rollout
+
+    figures = out / "figures"
+    c = summary["controllers"]
+    names = list(c)
+    plots.plot_rms(
+        names,
+        [c[n]["final_rms"]["mean"] for n in names],
+        [c[n]["final_rms"]["std"] for n in names],
+        figures / "fig10_rms_error.png",
+    )
+    every = names + list(summary["baselines"])
+    rates = {o: [] for o in OUTCOMES}
+    spread = {o: [] for o in OUTCOMES}
+    for n in every:
+        for o in OUTCOMES:
+            if n in c:
+                rates[o].append(c[n]["rates"][o]["mean"])
+                spread[o].append(c[n]["rates"][o]["std"])
+            else:
+                rates[o].append(summary["baselines"][n]["rates"][o]["rate"])
+                spread[o].append(0.0)
+    plots.plot_outcomes(
+        every,
+        rates,
+        spread,
+        figures / "fig12_outcomes.png",
+        f"Outcomes over {summary['scenarios']['n']} random runs (mean ± std over seeds)",
+    )
+    for name in (n for n in names if preset(n).fuzzy):
+        plots.plot_memberships(preset(name), figures / f"mf_{name}.png")
+    best = summary["claims"].get("best_controller", {}).get("name")
+    model = NeuroFuzzyController.load(out / "models" / f"{best}.npz", task) if best else None
+    shown = []
+    if model is not None:
+        runs = rollout(model, scenarios, task=task)
+        for k in np.flatnonzero(runs.outcome == SUCCESS)[:2]:
+            shown.append(
+                (
+                    runs.thetas[k],
+                    scenarios.obstacle[k],
+                    scenarios.goal[k],
+                    f"{best}, scenario {int(scenarios.ids[k])}: success in {len(runs.thetas[k]) - 1} steps",
+                )
+            )
+    for k in np.flatnonzero(expert_runs.outcome == SUCCESS)[: max(0, 2 - len(shown))]:
+        shown.append(
+            (
+                expert_runs.thetas[k],
+                scenarios.obstacle[k],
+                scenarios.goal[k],
+                f"expert, scenario {int(scenarios.ids[k])}: success in {len(expert_runs.thetas[k]) - 1} steps",
+            )
+        )
+    if shown:
+        plots.plot_runs(shown, figures / "fig11_runs.png", task)
+
+
+def report_markdown(summary: dict[str, Any]) -> str:
+    """REPORT.md: tables of every controller and the paper's claims checked."""
+    c, b, s = summary["controllers"], summary["baselines"], summary["scenarios"]
+    seeds = summary["settings"]["seeds"]
+    lines = [
+        "# nfarm reproduce: Kelly, Challoo et al. (1996) on the TASK.md task",
+        "",
+        f"{s['n']} random scenarios (seed {summary['settings']['scenario_seed']}); the expert solves "
+        f"{s['solvable']} of them. {summary['demos']['samples']} demonstration samples from "
+        f"{summary['demos'].get('runs', '?')} expert runs under the paper's protocol. Training seeds {seeds}; "
+        "rates are mean ± std over seeds, in percent of all scenarios.",
+        "",
+        "| controller | sets | hidden | final RMS | success | collision | joint_limit | timeout | success (solvable) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in c.items():
+        r, rs = row["rates"], row["solvable_rates"]
+        lines.append(
+            f"| {name} | {row['n_sets'] or 'crisp'}{' conc.' if row['concentrated'] else ''} | "
+            f"{row['hidden']} | {row['final_rms']['mean']:.4f} ± {row['final_rms']['std']:.4f} | "
+            + " | ".join(_pm(r[o]) for o in OUTCOMES)
+            + f" | {_pm(rs['success'])} |"
+        )
+    for name, row in b.items():
+        r, rs = row["rates"], row["solvable_rates"]
+        lines.append(
+            f"| {name} | - | - | - | "
+            + " | ".join(f"{100 * r[o]['rate']:.1f}" for o in OUTCOMES)
+            + f" | {100 * rs['success']['rate']:.1f} |"
+        )
+    lines += ["", "## The paper's findings, checked", ""]
+    claims = summary["claims"]
+    if "best_controller" in claims:
+        x = claims["best_controller"]
+        lines.append(
+            f"- **Best controller collides in 17% of runs (paper).** Our best FNN by success is "
+            f"{x['name']}: {100 * x['success']:.1f}% success, {100 * x['collision']:.1f}% collisions. "
+            + ("Comparable." if abs(x["collision"] - 0.17) < 0.07 else "Not the same figure.")
+            + " The rest of its runs end at a joint limit or stall, as the paper reports for its failures."
+        )
+    if "more_sets_lower_rms" in claims:
+        x = claims["more_sets_lower_rms"]
+        lines.append(
+            f"- **More fuzzy sets lower the RMS training error by ~50% (paper).** fnn1 "
+            f"{x['fnn1']:.4f} -> best 15-set {x['best_15_sets']:.4f}: {100 * x['reduction']:.0f}% lower. "
+            + ("Confirmed." if x["holds"] else "Not confirmed.")
+        )
+    if "concentrated_sets_gain" in claims:
+        x = claims["concentrated_sets_gain"]
+        gains = ", ".join(f"{k} {100 * v:+.0f}%" for k, v in x["relative_success_gain"].items())
+        lines.append(
+            f"- **Problem-aware (concentrated) sets improve performance by >25% (paper).** Relative "
+            f"success gain over the uniform preset of the same size: {gains}. "
+            + ("Confirmed." if x["holds"] else "Not confirmed on every pair.")
+        )
+    if "fuzzification_helps" in claims:
+        x = claims["fuzzification_helps"]
+        lines.append(
+            f"- **A plain network without fuzzification fails to generalise (paper).** mlp "
+            f"{100 * x['mlp_success']:.1f}% success vs best FNN {100 * x['best_fnn_success']:.1f}%. "
+            + ("Confirmed." if x["holds"] else "Not confirmed.")
+        )
+    t = summary["timings_seconds"]
+    lines += [
+        "",
+        "## Timings",
+        "",
+        f"expert on all scenarios {t['expert']:.1f} s, demonstrations {t['demos']:.1f} s, "
+        f"training and evaluating every controller {t['controllers']:.1f} s, total {t['total']:.1f} s.",
+        "",
+        "Figures: `figures/fig10_rms_error.png`, `figures/fig12_outcomes.png`, "
+        "`figures/fig11_runs.png`, `figures/mf_*.png`. Models: `models/`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _pm(rate: dict[str, float]) -> str:
+    return f"{100 * rate['mean']:.1f} ± {100 * rate['std']:.1f}"

@@ -1,0 +1,99 @@
+"""A smoke test of every command on a tiny budget, and the CLI's handling of bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from contract import judge_file
+
+from nfarm.cli import main
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli")
+
+
+def run(*argv):
+    return main([str(a) for a in argv])
+
+
+def test_every_command_end_to_end(workdir, capsys):
+    w = workdir
+    assert run("scenarios", "--n", 4, "--seed", 3, "--out", w / "s.json") == 0
+    assert len(json.loads((w / "s.json").read_text())["scenarios"]) == 4
+    assert run("demos", "--out", w / "d.npz", "--samples", 60, "--seed", 1, "--workers", 1, "--quiet") == 0
+    assert np.load(w / "d.npz")["obs"].shape == (60, 7)
+    assert run("train", "--preset", "fnn2", "--data", w / "d.npz", "--out", w / "m.npz", "--epochs", 20, "--quiet") == 0
+    for policy in ("expert", w / "m.npz", "greedy"):
+        assert run("rollout", "--policy", policy, "--scenarios", w / "s.json", "--out", w / "r.json", "--quiet") == 0
+        judge_file(json.loads((w / "s.json").read_text()), json.loads((w / "r.json").read_text()))
+        assert run("check", "--scenarios", w / "s.json", "--trajectories", w / "r.json") == 0
+    capsys.readouterr()
+    assert run("evaluate", "--policy", w / "m.npz", "--n", 3, "--seed", 2, "--json", w / "e.json", "--quiet") == 0
+    assert "success" in capsys.readouterr().out
+    assert json.loads((w / "e.json").read_text())["n"] == 3
+    assert run("plot-mf", "--preset", "fnn7", "--out", w / "mf.png", "--quiet") == 0
+    assert (w / "mf.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_reproduce_tiny(workdir):
+    out = workdir / "results"
+    argv = [
+        "reproduce",
+        "--out",
+        out,
+        "--n",
+        4,
+        "--seeds",
+        2,
+        "--presets",
+        "fnn1,fnn7,mlp",
+        "--epochs",
+        5,
+        "--samples",
+        60,
+        "--workers",
+        1,
+        "--quiet",
+    ]
+    assert run(*argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["controllers"]) == {"fnn1", "fnn7", "mlp"}
+    assert len(summary["controllers"]["fnn1"]["final_rms"]["per_seed"]) == 2
+    assert summary["scenarios"]["n"] == 4
+    for name in ("fnn1", "fnn7", "mlp"):
+        assert (out / "models" / f"{name}.npz").exists()
+        judge_file(
+            json.loads((out / "scenarios.json").read_text()),
+            json.loads((out / "trajectories" / f"{name}.json").read_text()),
+        )
+    for figure in ("fig10_rms_error", "fig12_outcomes", "fig11_runs", "mf_fnn7"):
+        assert (out / "figures" / f"{figure}.png").exists()
+    assert "paper" in (out / "REPORT.md").read_text()
+
+
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"task": "kelly1996", "scenarios": [{"id": 0}]}')
+    out = tmp_path / "out.json"
+    for argv in (
+        ["rollout", "--policy", "greedy", "--scenarios", bad, "--out", out],
+        ["rollout", "--policy", tmp_path / "missing.npz", "--scenarios", bad, "--out", out],
+    ):
+        proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *map(str, argv)], capture_output=True, text=True)
+        assert proc.returncode == 2
+        assert "Traceback" not in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("nfarm: error:")
+        assert not out.exists()
+
+
+def test_existing_output_is_kept_when_input_is_bad(tmp_path):
+    out = tmp_path / "out.json"
+    out.write_text("precious")
+    (tmp_path / "bad.json").write_text("{")
+    assert run("rollout", "--policy", "greedy", "--scenarios", tmp_path / "bad.json", "--out", out) == 2
+    assert out.read_text() == "precious"
+    assert list(tmp_path.iterdir()) == sorted(tmp_path.iterdir()) and len(list(tmp_path.iterdir())) == 2

@@ -1,0 +1,131 @@
+import pickle
+
+import numpy as np
+import pytest
+
+from nfarm.demos import Demonstrations
+from nfarm.errors import InputError
+from nfarm.fuzzy import preset
+from nfarm.network import NeuroFuzzyController
+from nfarm.train import TrainSettings, fit
+
+
+@pytest.fixture(scope="module")
+def demos():
+    """A small synthetic dataset: move toward the goal, a smooth function of the inputs."""
+    rng = np.random.default_rng(0)
+    obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (400, 3)), rng.uniform(-2, 2, (400, 4))], axis=1)
+    actions = 0.05 * np.tanh(np.stack([obs[:, 5], obs[:, 6], obs[:, 5] - obs[:, 6]], axis=1))
+    return Demonstrations(obs, actions, np.arange(400) // 40)
+
+
+@pytest.mark.parametrize("name", ["fnn1", "fnn7", "mlp"])
+def test_training_lowers_the_error(demos, name):
+    model, report = fit(preset(name), demos, TrainSettings(epochs=150, lr=0.01))
+    assert report.rms_history.shape == (150,)
+    assert report.final_rms < 0.6 * report.rms_history[0]
+    assert model.card["final_rms"] == pytest.approx(report.final_rms)
+
+
+def test_same_seed_same_weights(demos):
+    a, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
+    b, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
+    c, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=5))
+    np.testing.assert_array_equal(a.w1, b.w1)
+    assert not np.array_equal(a.w1, c.w1)
+
+
+def test_act_is_bounded_and_matches_the_torch_model(demos):
+    import torch
+
+    model, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30))
+    obs = demos.obs[:64]
+    action = model.act(obs)
+    assert action.shape == (64, 3) and np.all(np.abs(action) <= 0.05)
+    from nfarm.network import decode_outputs, encode_inputs
+
+    with torch.no_grad():
+        y = model.module()(torch.from_numpy(encode_inputs(model.spec, obs))).numpy()
+    np.testing.assert_allclose(action, decode_outputs(model.spec, y), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(model.act(obs[3]), action[3:4], rtol=1e-12, atol=1e-15)  # a row is a batch of one
+
+
+def test_act_rejects_bad_observations(demos):
+    model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
+    with pytest.raises(InputError, match="shape"):
+        model.act(np.zeros((4, 6)))
+    with pytest.raises(InputError, match="finite"):
+        model.act(np.full((2, 7), np.nan))
+
+
+def test_save_load_round_trip(tmp_path, demos):
+    model, _ = fit(preset("fnn5"), demos, TrainSettings(epochs=5))
+    path = tmp_path / "m.npz"
+    model.save(path)
+    back = NeuroFuzzyController.load(path)
+    assert back.spec == model.spec and back.card["preset"] == "fnn5"
+    np.testing.assert_array_equal(back.act(demos.obs), model.act(demos.obs))
+
+
+class Payload:
+    def __reduce__(self):
+        import pathlib
+
+        return (pathlib.Path.touch, (pathlib.Path(MARKER),))
+
+
+MARKER = ""
+
+
+def test_pickled_model_is_refused_and_never_runs(tmp_path):
+    global MARKER
+    MARKER = str(tmp_path / "payload-ran")
+    path = tmp_path / "evil.npz"
+    np.savez(
+        path,
+        w1=np.array([Payload()], dtype=object),
+        b1=np.zeros(1),
+        w2=np.zeros(1),
+        b2=np.zeros(1),
+        meta=np.zeros(1, np.uint8),
+    )
+    raw = tmp_path / "evil.pkl"
+    raw.write_bytes(pickle.dumps(Payload()))
+    for bad in (path, raw):
+        with pytest.raises(InputError):
+            NeuroFuzzyController.load(bad)
+    assert not (tmp_path / "payload-ran").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"garbage", b"PK\x03\x04truncated"])
+def test_corrupt_model_files(tmp_path, content):
+    path = tmp_path / "m.npz"
+    path.write_bytes(content)
+    with pytest.raises(InputError, match="not an nfarm model"):
+        NeuroFuzzyController.load(path)
+
+
+def test_model_with_wrong_shapes(tmp_path, demos):
+    model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
+    bad = NeuroFuzzyController(model.spec, model.w1[:, :5], model.b1, model.w2, model.b2)
+    bad.save(tmp_path / "m.npz")
+    with pytest.raises(InputError, match="shape"):
+        NeuroFuzzyController.load(tmp_path / "m.npz")
+
+
+def test_dataset_round_trip_and_bad_files(tmp_path, demos):
+    demos.save(tmp_path / "d.npz")
+    back = Demonstrations.load(tmp_path / "d.npz")
+    np.testing.assert_array_equal(back.obs, demos.obs)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="not an nfarm dataset"):
+        Demonstrations.load(tmp_path / "bad.npz")
+    np.savez(
+        tmp_path / "nan.npz",
+        obs=np.full((2, 7), np.nan),
+        actions=np.zeros((2, 3)),
+        episode=np.zeros(2, int),
+        meta=np.frombuffer(b'{"format": "nfarm-demos-1"}', np.uint8),
+    )
+    with pytest.raises(InputError, match="NaN"):
+        Demonstrations.load(tmp_path / "nan.npz")
