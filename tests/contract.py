@@ -18,7 +18,7 @@ MAX_STEPS = 400
 def joints(theta):
     x = y = a = 0.0
     points = [(0.0, 0.0)]
-    for length, t in zip(L, theta):
+    for length, t in zip(L, theta, strict=True):
         a += t
         x += length * math.cos(a)
         y += length * math.sin(a)
@@ -34,7 +34,7 @@ def point_segment(p, a, b):
 
 
 def outcome_of(theta, obstacle, goal):
-    if any(not (lo <= t <= hi) for t, (lo, hi) in zip(theta, LIMITS)):
+    if any(not (lo <= t <= hi) for t, (lo, hi) in zip(theta, LIMITS, strict=True)):
         return "joint_limit"
     pts = joints(theta)
     if min(point_segment(obstacle, pts[i], pts[i + 1]) for i in range(3)) < R_OBSTACLE:
@@ -51,7 +51,7 @@ def judge_run(scenario, run):
     assert thetas[0] == scenario["theta0"], "run must start at theta0"
     assert len(thetas) - 1 <= MAX_STEPS
     for k in range(1, len(thetas)):
-        for a, b in zip(thetas[k - 1], thetas[k]):
+        for a, b in zip(thetas[k - 1], thetas[k], strict=True):
             assert abs(b - a) <= MAX_STEP, f"step {k} too large: {abs(b - a)!r}"
         verdict = outcome_of(thetas[k], scenario["obstacle"], scenario["goal"])
         if verdict is not None:
@@ -64,5 +64,5 @@ def judge_run(scenario, run):
 def judge_file(scenarios_json, trajectories_json):
     assert trajectories_json["task"] == "kelly1996"
     assert len(trajectories_json["runs"]) == len(scenarios_json["scenarios"])
-    for scenario, run in zip(scenarios_json["scenarios"], trajectories_json["runs"]):
+    for scenario, run in zip(scenarios_json["scenarios"], trajectories_json["runs"], strict=True):
         judge_run(scenario, run)
