@@ -130,15 +130,17 @@ class Expert:
         task = self.task
         bound = task.max_step * (1 - 1e-9)
         low, high = task.qlim[:, 0] + EDGE_MARGIN, task.qlim[:, 1] - EDGE_MARGIN
-        step = np.zeros_like(theta)
-        for _ in range(FINISH_ITERATIONS):
-            q = theta + step
-            error = goal - task.fkine(q)
-            jac = task.jacobian(q)
-            jjt = jac @ np.swapaxes(jac, -1, -2) + 1e-4 * np.eye(2)
-            dq = np.einsum("...ji,...j->...i", jac, np.linalg.solve(jjt, error[..., None])[..., 0])
-            step = np.clip(step + dq, -bound, bound)
-            step = np.clip(theta + step, low, high) - theta
+        theta = np.ascontiguousarray(theta, dtype=float)
+        step = _dls_kernel(
+            theta,
+            float(goal[0]),
+            float(goal[1]),
+            np.asarray(task.link_lengths, float),
+            bound,
+            low,
+            high,
+            FINISH_ITERATIONS,
+        )
         q = theta + step
         ok = (np.linalg.norm(task.fkine(q) - goal, axis=-1) <= GOAL_SLACK * task.goal_tolerance) & (
             task.clearance(q, obstacle) >= task.obstacle_radius + CLEARANCE_SLACK
@@ -239,6 +241,39 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
 
 
 @numba.njit(cache=True)
+def _dls_kernel(theta, gx, gy, lengths, bound, low, high, iterations):  # pragma: no cover
+    """Damped-least-squares steps toward (gx, gy) from each row of ``theta`` (m, 3),
+    kept inside the box |step| <= bound and the limits [low, high]."""
+    out = np.zeros_like(theta)
+    for n in range(theta.shape[0]):
+        s0 = s1 = s2 = 0.0
+        for _ in range(iterations):
+            a1 = theta[n, 0] + s0
+            a2 = a1 + theta[n, 1] + s1
+            a3 = a2 + theta[n, 2] + s2
+            c1, c2, c3 = lengths[0] * math.cos(a1), lengths[1] * math.cos(a2), lengths[2] * math.cos(a3)
+            d1, d2, d3 = lengths[0] * math.sin(a1), lengths[1] * math.sin(a2), lengths[2] * math.sin(a3)
+            ex, ey = gx - (c1 + c2 + c3), gy - (d1 + d2 + d3)
+            # Jacobian columns: d e / d theta_j = (-y lever, x lever) from joint j to e
+            j0x, j0y = -(d1 + d2 + d3), c1 + c2 + c3
+            j1x, j1y = -(d2 + d3), c2 + c3
+            j2x, j2y = -d3, c3
+            a = j0x * j0x + j1x * j1x + j2x * j2x + 1e-4
+            b = j0x * j0y + j1x * j1y + j2x * j2y
+            d = j0y * j0y + j1y * j1y + j2y * j2y + 1e-4
+            det = a * d - b * b
+            wx, wy = (d * ex - b * ey) / det, (a * ey - b * ex) / det
+            s0 = min(max(s0 + j0x * wx + j0y * wy, -bound), bound)
+            s1 = min(max(s1 + j1x * wx + j1y * wy, -bound), bound)
+            s2 = min(max(s2 + j2x * wx + j2y * wy, -bound), bound)
+            s0 = min(max(theta[n, 0] + s0, low[0]), high[0]) - theta[n, 0]
+            s1 = min(max(theta[n, 1] + s1, low[1]), high[1]) - theta[n, 1]
+            s2 = min(max(theta[n, 2] + s2, low[2]), high[2]) - theta[n, 2]
+        out[n, 0], out[n, 1], out[n, 2] = s0, s1, s2
+    return out
+
+
+@numba.njit(cache=True)
 def _node_factor(points, ox, oy, radius, limit_term):  # pragma: no cover
     """Cost factor of entering each node: the limit term plus the obstacle margin term,
     inf where a link is closer to the obstacle than the radius plus the slack."""
@@ -265,7 +300,8 @@ def _node_factor(points, ox, oy, radius, limit_term):  # pragma: no cover
 def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int], step: np.ndarray) -> np.ndarray:
     """Cost-to-go from every node to the cheapest source, moving to 26 neighbours.
 
-    The grid is padded with a blocked border so that neighbours are flat offsets.
+    The grid is padded with a blocked border so that neighbours are flat offsets, and
+    blocked nodes hold the cost -1, which no relaxation can lower.
     """
     offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
     offsets = offsets[np.any(offsets != 0, axis=1)]
@@ -273,25 +309,28 @@ def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int
     padded = tuple(n + 2 for n in shape)
     flat_offsets = offsets @ np.array([padded[1] * padded[2], padded[2], 1])
     pad_factor = np.pad(factor.reshape(shape), 1, constant_values=np.inf).reshape(-1)
-    pad_dist = np.pad(source.reshape(shape), 1, constant_values=np.inf).reshape(-1)
+    start = np.pad(source.reshape(shape), 1, constant_values=np.inf).reshape(-1)
+    start[~np.isfinite(pad_factor)] = -1.0
+    dist = start.copy()
     finite = factor[np.isfinite(factor)]
     if len(finite):
         width = lengths.min() * finite.min()  # no edge is shorter than a bucket
         n_buckets = int(lengths.max() * finite.max() / width) + 2
-        capacity = 2 * len(pad_dist)
-        start = pad_dist.copy()
-        while not _dial_kernel(pad_factor, pad_dist, flat_offsets, lengths, width, n_buckets, capacity):
+        capacity = 2 * len(dist)
+        while not _dial_kernel(pad_factor, dist, flat_offsets, lengths, 1.0 / width, n_buckets, capacity):
             capacity *= 2  # rare: more entries queued at once than the pool holds
-            pad_dist[:] = start
-    return pad_dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1)
+            dist[:] = start
+    dist[dist < 0] = np.inf
+    return dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1)
 
 
 @numba.njit(cache=True)
-def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity):  # pragma: no cover
+def _dial_kernel(factor, dist, offsets, lengths, inv_width, n_buckets, capacity):  # pragma: no cover
     """Dijkstra in place with buckets as wide as the shortest edge (Dinitz): every
     node in the lowest bucket is final, so no heap is needed. Buckets form a ring of
-    linked lists; ``factor`` is inf on blocked nodes, the border included. Returns
-    False if more than ``capacity`` entries were queued at once."""
+    linked lists. Blocked nodes hold -1 in ``dist`` and are never relaxed; finished
+    nodes cannot be lowered either, so each neighbour costs one load. Returns False
+    if more than ``capacity`` entries were queued at once."""
     size = dist.shape[0]
     head = np.full(n_buckets, -1, np.int64)
     node = np.empty(capacity, np.int64)
@@ -302,8 +341,8 @@ def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity):  #
     pending = 0
     current = size * n_buckets
     for v in range(size):
-        if dist[v] < np.inf:
-            b = int(dist[v] / width)
+        if 0.0 <= dist[v] < np.inf:
+            b = int(dist[v] * inv_width)
             current = min(current, b)
             node[used] = v
             after[used] = head[b % n_buckets]
@@ -321,15 +360,13 @@ def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity):  #
             free = e
             pending -= 1
             e = following
-            if done[u] or int(dist[u] / width) != current:
+            if done[u] or int(dist[u] * inv_width) != current:
                 continue
             done[u] = True
             base = dist[u]
             step_cost = factor[u]
             for o in range(offsets.shape[0]):
                 v = u + offsets[o]
-                if done[v] or factor[v] == np.inf:
-                    continue
                 candidate = base + lengths[o] * step_cost  # the arm moves v -> u, entering u
                 if candidate < dist[v]:
                     dist[v] = candidate
@@ -341,7 +378,7 @@ def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity):  #
                             return False
                         entry = used
                         used += 1
-                    b = int(candidate / width) % n_buckets
+                    b = int(candidate * inv_width) % n_buckets
                     node[entry] = v
                     after[entry] = head[b]
                     head[b] = entry
