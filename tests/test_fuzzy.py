@@ -59,3 +59,14 @@ def test_memberships_hand_worked():
 def test_spec_validation():
     with pytest.raises(InputError):
         FuzzySpec("x", 1, 10)
+
+
+def test_local_centroid_follows_the_stronger_of_two_peaks():
+    from nfarm.fuzzy import local_centroid
+
+    centres = np.array([uniform_centres(7)])
+    mu = np.array([[[0.9, 0.3, 0.0, 0.0, 0.0, 0.2, 0.8]]])  # two strategies: far left and far right
+    assert centroid(mu, centres)[0, 0] == pytest.approx(0.5, abs=0.05)  # the plain centroid lands between
+    assert local_centroid(mu, centres)[0, 0] == pytest.approx(0.3 / 1.2 / 6)
+    x = np.random.default_rng(0).uniform(0, 1, (200, 1))
+    np.testing.assert_allclose(local_centroid(triangular(x, centres), centres), x, atol=1e-12)

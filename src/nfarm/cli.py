@@ -16,6 +16,7 @@ EXAMPLES = {
     "scenarios": "nfarm scenarios --n 1000 --seed 1 --out scenarios.json",
     "demos": "nfarm demos --out demos.npz --samples 2150 --seed 0",
     "train": "nfarm train --preset fnn7 --data demos.npz --out fnn7.npz",
+    "fit": "nfarm fit --out flagship.npz",
     "rollout": "nfarm rollout --policy fnn7.npz --scenarios scenarios.json --out runs.json",
     "evaluate": "nfarm evaluate --policy fnn7.npz --n 1000 --seed 1",
     "check": "nfarm check --scenarios scenarios.json --trajectories runs.json",
@@ -67,6 +68,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
+
+    p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
+    p.add_argument("--out", required=True, help="model file to write (.npz)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 14; 0 = plain imitation)")
+    p.add_argument("--scenarios", type=_positive, default=None, help="learner runs per round (default 250)")
+    p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
+    p.add_argument(
+        "--heuristics",
+        default="limits,collisions,oscillation",
+        help="comma-separated safety layers, or 'none' (default: all three)",
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
@@ -165,6 +179,32 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit(args: argparse.Namespace) -> int:
+    from nfarm.dagger import DaggerSettings, train_flagship
+    from nfarm.rollout import default_workers
+
+    heuristics = () if args.heuristics == "none" else tuple(h.strip() for h in args.heuristics.split(",") if h.strip())
+    defaults = DaggerSettings()
+    try:
+        settings = DaggerSettings(
+            initial_samples=args.samples,
+            iterations=defaults.iterations if args.iterations is None else args.iterations,
+            scenarios_per_iteration=args.scenarios or defaults.scenarios_per_iteration,
+            heuristics=heuristics,
+            seed=args.seed,
+            workers=args.workers or default_workers(),
+        )
+    except ValueError as exc:
+        raise NfarmError(str(exc)) from None
+    model, report = train_flagship(settings, progress=not args.quiet)
+    model.save(args.out)
+    _say(
+        args,
+        f"trained the flagship in {report.seconds:.0f} s with {report.expert_labels} expert labels; wrote {args.out}",
+    )
+    return 0
+
+
 def _rollout(args: argparse.Namespace) -> int:
     from nfarm.controllers import load_policy
     from nfarm.rollout import default_workers, rollout, save_trajectories
@@ -255,6 +295,7 @@ COMMANDS = {
     "scenarios": _scenarios,
     "demos": _demos,
     "train": _train,
+    "fit": _fit,
     "rollout": _rollout,
     "evaluate": _evaluate,
     "check": _check,

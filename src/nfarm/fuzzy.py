@@ -34,8 +34,13 @@ class FuzzySpec:
     n_sets: int
     hidden: int
     concentrated: bool = False
+    defuzzifier: str = "centroid"
+    """``centroid`` (the paper's) or ``local``: the centroid of the strongest output set
+    and its two neighbours, which does not average two distant strategies."""
 
     def __post_init__(self) -> None:
+        if self.defuzzifier not in ("centroid", "local"):
+            raise InputError(f"{self.name}: defuzzifier must be 'centroid' or 'local'")
         if self.n_sets == 1 or self.n_sets < 0:
             raise InputError(f"{self.name}: n_sets must be 0 (plain network) or at least 2")
         if self.hidden < 1:
@@ -116,6 +121,25 @@ def centroid(mu: np.ndarray, centres: np.ndarray) -> np.ndarray:
     total = mu.sum(axis=-1)
     weighted = (mu * centres).sum(axis=-1)
     return np.where(total > 0, weighted / np.where(total > 0, total, 1.0), 0.5)
+
+
+def local_centroid(mu: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """The centroid of the strongest set and its neighbours only; (..., d, n) -> (..., d).
+
+    Where the memberships have two separate peaks (two strategies), this follows
+    the stronger one instead of landing between them.
+    """
+    n = mu.shape[-1]
+    peak = np.argmax(mu, axis=-1)[..., None]
+    index = np.clip(peak + np.arange(-1, 2), 0, n - 1)
+    inside = (peak + np.arange(-1, 2) >= 0) & (peak + np.arange(-1, 2) < n)
+    weight = np.take_along_axis(mu, index, axis=-1) * inside
+    at = np.take_along_axis(np.broadcast_to(centres, mu.shape), index, axis=-1)
+    total = weight.sum(axis=-1)
+    return np.where(total > 0, (weight * at).sum(axis=-1) / np.where(total > 0, total, 1.0), 0.5)
+
+
+DEFUZZIFIERS = {"centroid": centroid, "local": local_centroid}
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ card and load without unpickling anything.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
@@ -19,7 +20,8 @@ import numpy as np
 
 from nfarm.errors import InputError
 from nfarm.files import atomic_write
-from nfarm.fuzzy import FuzzySpec, centroid, input_normalizer, output_normalizer, triangular
+from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
+from nfarm.heuristics import check_heuristics, guard
 from nfarm.task import KELLY1996, Task
 
 FORMAT = "nfarm-model-1"
@@ -30,7 +32,9 @@ WEIGHTS = ("w1", "b1", "w2", "b2")
 class NeuroFuzzyController:
     """A trained controller; ``act`` maps (n, 7) observations to (n, 3) delta theta.
 
-    Commands are clipped to the step bound and, as in the paper, not to the joint limits.
+    Commands are clipped to the step bound and, as in the paper, not to the joint
+    limits, unless ``heuristics`` names the safety layers to apply (see
+    :mod:`nfarm.heuristics`).
     """
 
     spec: FuzzySpec
@@ -41,6 +45,22 @@ class NeuroFuzzyController:
     task: Task = KELLY1996
     card: dict[str, Any] = field(default_factory=dict)
     """What made the model: preset, data, seed, training figures, versions."""
+    heuristics: tuple[str, ...] = ()
+    input_centres: np.ndarray | None = None
+    """Learned set centres of the inputs, of shape (7, n_sets); None keeps the preset's."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
+        if self.input_centres is not None:
+            centres = np.asarray(self.input_centres, dtype=float)
+            if (
+                centres.shape != (7, self.spec.n_sets)
+                or not np.all(np.isfinite(centres))
+                or not np.all(np.diff(centres, axis=1) > 0)
+                or not np.allclose(centres[:, [0, -1]], [0.0, 1.0])
+            ):
+                raise ValueError("input_centres must be (7, n_sets), increasing from 0 to 1")
+            object.__setattr__(self, "input_centres", centres)
 
     @property
     def name(self) -> str:
@@ -57,9 +77,16 @@ class NeuroFuzzyController:
     # -- acting ---------------------------------------------------------------
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = check_obs(obs)
-        hidden = _sigmoid(encode_inputs(self.spec, obs, self.task) @ self.w1.T + self.b1)
+        return guard(self.raw_act, check_obs(obs), self.heuristics, self.task)
+
+    def raw_act(self, obs: np.ndarray) -> np.ndarray:
+        """The network's command alone, before any heuristic."""
+        hidden = _sigmoid(encode_inputs(self.spec, obs, self.task, self.input_centres) @ self.w1.T + self.b1)
         return decode_outputs(self.spec, _sigmoid(hidden @ self.w2.T + self.b2), self.task)
+
+    def with_(self, **changes: Any) -> NeuroFuzzyController:
+        """A copy with some fields replaced (heuristics, card)."""
+        return dataclasses.replace(self, **changes)
 
     def module(self) -> Any:
         """The rule base as a ``torch.nn.Sequential`` holding these weights."""
@@ -93,11 +120,15 @@ class NeuroFuzzyController:
                 "n_sets": self.spec.n_sets,
                 "hidden": self.spec.hidden,
                 "concentrated": self.spec.concentrated,
+                "defuzzifier": self.spec.defuzzifier,
             },
             "task": self.task.name,
             "card": self.card,
+            "heuristics": list(self.heuristics),
         }
         arrays = {k: getattr(self, k) for k in WEIGHTS}
+        if self.input_centres is not None:
+            arrays["input_centres"] = self.input_centres
         arrays["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
         return atomic_write(path, lambda f: np.savez(f, **arrays), mode="wb")
 
@@ -124,17 +155,31 @@ class NeuroFuzzyController:
             if meta.get("task") != task.name:
                 raise InputError(f"{path}: model is for task {meta.get('task')!r}, not {task.name!r}")
             s = meta["spec"]
-            spec = FuzzySpec(str(s["name"]), int(s["n_sets"]), int(s["hidden"]), bool(s["concentrated"]))
+            spec = FuzzySpec(
+                str(s["name"]),
+                int(s["n_sets"]),
+                int(s["hidden"]),
+                bool(s["concentrated"]),
+                str(s.get("defuzzifier", "centroid")),
+            )
         except InputError:
             raise
         except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as exc:
             raise InputError(f"{path}: bad model metadata ({_first_line(exc)})") from None
-        model = cls(
-            spec,
-            *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS),
-            task=task,
-            card=meta.get("card") if isinstance(meta.get("card"), dict) else {},
-        )
+        heuristics = meta.get("heuristics", [])
+        if not isinstance(heuristics, list) or not all(isinstance(h, str) for h in heuristics):
+            raise InputError(f"{path}: 'heuristics' must be a list of names")
+        try:
+            model = cls(
+                spec,
+                *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS),
+                task=task,
+                card=meta.get("card") if isinstance(meta.get("card"), dict) else {},
+                heuristics=tuple(heuristics),
+                input_centres=arrays.get("input_centres"),
+            )
+        except (ValueError, TypeError) as exc:
+            raise InputError(f"{path}: {_first_line(exc)}") from None
         expected = {
             "w1": (spec.hidden, model.n_inputs),
             "b1": (spec.hidden,),
@@ -158,12 +203,14 @@ def n_outputs(spec: FuzzySpec) -> int:
     return 3 * max(spec.n_sets, 1)
 
 
-def encode_inputs(spec: FuzzySpec, obs: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
-    """Fuzzifier: (n, 7) observations -> (n, n_inputs) memberships."""
+def encode_inputs(
+    spec: FuzzySpec, obs: np.ndarray, task: Task = KELLY1996, centres: np.ndarray | None = None
+) -> np.ndarray:
+    """Fuzzifier: (n, 7) observations -> (n, n_inputs) memberships (preset or given centres)."""
     u = input_normalizer(task).transform(obs)
     if not spec.fuzzy:
         return u
-    return triangular(u, spec.input_centres()).reshape(len(u), -1)
+    return triangular(u, spec.input_centres() if centres is None else centres).reshape(len(u), -1)
 
 
 def encode_outputs(spec: FuzzySpec, dtheta: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
@@ -177,7 +224,7 @@ def encode_outputs(spec: FuzzySpec, dtheta: np.ndarray, task: Task = KELLY1996) 
 def decode_outputs(spec: FuzzySpec, y: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
     """Defuzzifier: (n, n_outputs) memberships -> (n, 3) delta theta, clipped to the step bound."""
     if spec.fuzzy:
-        y = centroid(y.reshape(len(y), 3, -1), spec.output_centres())
+        y = DEFUZZIFIERS[spec.defuzzifier](y.reshape(len(y), 3, -1), spec.output_centres())
     step = output_normalizer(task).inverse(y)
     return np.clip(step, -task.max_step, task.max_step)
 

@@ -172,6 +172,26 @@ class Expert:
         """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
         return self.best_moves(obs)[0]
 
+    def smoothed_moves(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """The mean move over the expert's next ``horizon`` steps (fewer if it arrives).
+
+        A smoother label than the single grid move, whose zig-zag between
+        neighbouring directions a network would have to average anyway.
+        """
+        obs = np.asarray(obs, dtype=float).reshape(-1, 7)
+        theta, obstacle, goal = self.task.world_from_obs(obs)
+        first, cost = self.best_moves(obs)
+        position, moving = theta + first, np.isfinite(cost)
+        taken = moving.astype(float)
+        for _ in range(horizon - 1):
+            moving &= ~self.task.at_goal(position, goal)
+            if not moving.any():
+                break
+            step, _ = self.best_moves(self.task.observe(position[moving], obstacle[moving], goal[moving]))
+            position[moving] += step
+            taken += moving
+        return np.where(taken[:, None] > 0, (position - theta) / np.maximum(taken, 1)[:, None], 0.0), cost
+
     def _moves_in(
         self, world: Field, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nfarm.demos import Demonstrations
-from nfarm.fuzzy import FuzzySpec
+from nfarm.fuzzy import FuzzySpec, input_normalizer
 from nfarm.network import (
     NeuroFuzzyController,
     encode_inputs,
@@ -30,10 +31,14 @@ class TrainSettings:
     epochs: int = DEFAULT_EPOCHS
     lr: float = DEFAULT_LR
     seed: int = 0
+    batch_size: int | None = None
+    """Samples per Adam step; None is full batch (the paper's setting)."""
+    learn_centres: bool = False
+    """Train the input sets' centres jointly with the network (the ANFIS idea)."""
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or not self.lr > 0:
-            raise ValueError("epochs must be >= 1 and lr > 0")
+        if self.epochs < 1 or not self.lr > 0 or (self.batch_size is not None and self.batch_size < 1):
+            raise ValueError("epochs must be >= 1, lr > 0 and batch_size >= 1")
 
 
 @dataclass(frozen=True)
@@ -53,18 +58,44 @@ def fit(
     settings: TrainSettings = TrainSettings(),
     *,
     task: Task = KELLY1996,
+    init: NeuroFuzzyController | None = None,
     progress: bool = False,
 ) -> tuple[NeuroFuzzyController, TrainReport]:
-    """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve."""
+    """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve.
+
+    ``init`` starts from a trained model's weights (DAgger's warm start) instead of
+    a seeded random initialisation. An epoch is one pass over the data.
+    """
     import torch
 
     start = time.perf_counter()
-    x = torch.from_numpy(encode_inputs(spec, demos.obs, task))
+    learn = settings.learn_centres and spec.fuzzy
+    if learn:  # fuzzify inside the graph, so gradients reach the centres
+        x = torch.from_numpy(input_normalizer(task).transform(demos.obs))
+        start_centres = (
+            init.input_centres if init is not None and init.input_centres is not None else spec.input_centres()
+        )
+        gaps = torch.nn.Parameter(torch.from_numpy(np.log(np.diff(start_centres, axis=1))))
+    else:
+        centres = init.input_centres if init is not None else None
+        x = torch.from_numpy(encode_inputs(spec, demos.obs, task, centres))
     y = torch.from_numpy(encode_outputs(spec, demos.actions, task))
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(settings.seed)
-        net = rule_base(n_inputs(spec), spec.hidden, n_outputs(spec))
-    optimiser = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    generator = torch.Generator().manual_seed(settings.seed)
+    if init is not None:
+        net = init.module()
+    else:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(settings.seed)
+            net = rule_base(n_inputs(spec), spec.hidden, n_outputs(spec))
+    parameters = [*net.parameters(), gaps] if learn else list(net.parameters())
+    optimiser = torch.optim.Adam(parameters, lr=settings.lr)
+    batch = settings.batch_size or len(x)
+
+    def forward(rows: Any) -> Any:
+        if not learn:
+            return net(x[rows])
+        return net(torch_triangular(x[rows], centres_from(gaps)).reshape(len(x[rows]), -1))
+
     history = np.empty(settings.epochs)
     epochs = range(settings.epochs)
     if progress:
@@ -72,13 +103,18 @@ def fit(
 
         epochs = tqdm(epochs, desc=f"train {spec.name}", unit="epoch", leave=False, miniters=100)
     for epoch in epochs:
-        optimiser.zero_grad()
-        loss = torch.mean((net(x) - y) ** 2)
-        loss.backward()
-        optimiser.step()
-        history[epoch] = loss.item()
+        order = torch.randperm(len(x), generator=generator) if batch < len(x) else None
+        total = 0.0
+        for first in range(0, len(x), batch):
+            rows = slice(first, first + batch) if order is None else order[first : first + batch]
+            optimiser.zero_grad()
+            loss = torch.mean((forward(rows) - y[rows]) ** 2)
+            loss.backward()
+            optimiser.step()
+            total += loss.item() * (min(first + batch, len(x)) - first)
+        history[epoch] = total / len(x)
     with torch.no_grad():
-        history[-1] = torch.mean((net(x) - y) ** 2).item()  # the error of the weights kept
+        history[-1] = torch.mean((forward(slice(None)) - y) ** 2).item()  # the error of the weights kept
     history = np.sqrt(history)
     seconds = time.perf_counter() - start
     card = {
@@ -88,10 +124,39 @@ def fit(
         "seed": settings.seed,
         "epochs": settings.epochs,
         "lr": settings.lr,
+        "batch_size": settings.batch_size,
         "final_rms": float(history[-1]),
         "versions": versions(),
     }
-    return NeuroFuzzyController.from_module(spec, net, task, card), TrainReport(history, seconds)
+    model = NeuroFuzzyController.from_module(spec, net, task, card)
+    if learn:
+        card["learned_centres"] = True
+        model = model.with_(input_centres=centres_from(gaps).detach().numpy().copy(), card=card)
+    elif init is not None and init.input_centres is not None:
+        model = model.with_(input_centres=init.input_centres)
+    return model, TrainReport(history, seconds)
+
+
+def centres_from(log_gaps: Any) -> Any:
+    """Increasing centres from 0 to 1 whose gaps are the softmax of ``log_gaps`` (7, n-1)."""
+    import torch
+
+    gaps = torch.softmax(log_gaps, dim=1)
+    return torch.cat([torch.zeros_like(gaps[:, :1]), torch.cumsum(gaps, dim=1)], dim=1)
+
+
+def torch_triangular(u: Any, centres: Any) -> Any:
+    """:func:`nfarm.fuzzy.triangular` in PyTorch, differentiable in the centres; u (b, d) in [0, 1]."""
+    import torch
+
+    x = u[..., None]
+    left = torch.cat([centres[:, :1] - 1.0, centres[:, :-1]], dim=1)
+    right = torch.cat([centres[:, 1:], centres[:, -1:] + 1.0], dim=1)
+    rise = (x - left) / (centres - left)
+    fall = (right - x) / (right - centres)
+    rise = torch.cat([torch.ones_like(rise[..., :1]), rise[..., 1:]], dim=-1)
+    fall = torch.cat([fall[..., :-1], torch.ones_like(fall[..., -1:])], dim=-1)
+    return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 
 def versions() -> dict[str, str]:

@@ -1,0 +1,160 @@
+"""The flagship: a neuro-fuzzy controller trained with DAgger and guarded by heuristics.
+
+DAgger (Ross et al., 2011): train on the paper's demonstrations, run the learner
+on fresh random scenarios, ask the expert for the best move at every state the
+learner visited (its cost-to-go answers for any state), add those labels to the
+data and retrain; repeat. The learner then sees the states its own mistakes lead
+to, which plain imitation never shows it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nfarm.demos import Demonstrations, make_demos
+from nfarm.fuzzy import FuzzySpec
+from nfarm.heuristics import HEURISTICS, check_heuristics
+from nfarm.network import NeuroFuzzyController
+from nfarm.planner import Expert
+from nfarm.rollout import Trajectories, default_workers, rollout
+from nfarm.scenarios import Scenarios, sample_scenarios
+from nfarm.task import KELLY1996, SUCCESS, Task
+from nfarm.train import TrainSettings, fit, versions
+
+FLAGSHIP = FuzzySpec("flagship", n_sets=15, hidden=400, concentrated=True, defuzzifier="local")
+LABEL_HORIZON = 5  # expert labels are its mean move over this many steps
+STATES_PER_RUN = 150  # a stalled run adds no more than this many (near-identical) states
+
+
+@dataclass(frozen=True)
+class DaggerSettings:
+    """How the flagship is trained; the defaults are ``nfarm fit``'s."""
+
+    spec: FuzzySpec = FLAGSHIP
+    initial_samples: int = 2150
+    """Paper-protocol demonstrations the first model is trained on."""
+    iterations: int = 8
+    """DAgger rounds; 0 is plain imitation of the demonstrations."""
+    scenarios_per_iteration: int = 200
+    heuristics: tuple[str, ...] = HEURISTICS
+    """Safety layers the learner runs with, while collecting states and when deployed."""
+    first_epochs: int = 100
+    epochs: int = 10
+    """Passes over the aggregated data in each round (warm-started)."""
+    batch_size: int = 256
+    lr: float = 3e-3
+    seed: int = 0
+    workers: int = field(default_factory=default_workers)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
+        if self.iterations < 0 or self.scenarios_per_iteration < 1 or self.initial_samples < 1:
+            raise ValueError("iterations >= 0, scenarios_per_iteration >= 1 and initial_samples >= 1 are needed")
+
+
+@dataclass(frozen=True)
+class DaggerReport:
+    rounds: list[dict[str, Any]]
+    """Per round: labels added, data size, the learner's success on that round's scenarios."""
+    expert_labels: int
+    seconds: float
+
+
+def train_flagship(
+    settings: DaggerSettings = DaggerSettings(), *, task: Task = KELLY1996, progress: bool = False
+) -> tuple[NeuroFuzzyController, DaggerReport]:
+    """Demonstrations, then DAgger rounds; returns the deployed controller and a report."""
+    start = time.perf_counter()
+    seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 1)
+    demos = make_demos(
+        settings.initial_samples,
+        rng=np.random.default_rng(seeds[0]),
+        task=task,
+        workers=settings.workers,
+        progress=progress,
+    )
+    train = TrainSettings(
+        epochs=settings.first_epochs, lr=settings.lr, seed=settings.seed, batch_size=settings.batch_size
+    )
+    model, report = fit(settings.spec, demos, train, task=task, progress=progress)
+    model = model.with_(heuristics=settings.heuristics)
+    obs, actions = [demos.obs], [demos.actions]
+    rounds, labels = [], 0
+    for round_index in range(settings.iterations):
+        scenarios = sample_scenarios(
+            settings.scenarios_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
+        )
+        runs = rollout(model, scenarios, task=task)
+        new_obs, new_actions = label_visited(runs, scenarios, task=task, workers=settings.workers)
+        obs.append(new_obs)
+        actions.append(new_actions)
+        labels += len(new_obs)
+        data = Demonstrations(np.concatenate(obs), np.concatenate(actions), np.zeros(sum(map(len, obs)), np.int64))
+        train = TrainSettings(
+            epochs=settings.epochs, lr=settings.lr, seed=settings.seed + round_index + 1, batch_size=settings.batch_size
+        )
+        model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
+        model = model.with_(heuristics=settings.heuristics)
+        rounds.append(
+            {
+                "round": round_index + 1,
+                "learner_success": float(np.mean(runs.outcome == SUCCESS)),
+                "labels_added": int(len(new_obs)),
+                "samples": int(len(data)),
+                "final_rms": report.final_rms,
+            }
+        )
+        if progress:
+            r = rounds[-1]
+            print(
+                f"DAgger round {r['round']}: learner success {100 * r['learner_success']:.1f}% on "
+                f"{len(scenarios)} scenarios, +{r['labels_added']} expert labels, {r['samples']} samples",
+                flush=True,
+            )
+    seconds = time.perf_counter() - start
+    card = {
+        **model.card,
+        "preset": settings.spec.name,
+        "recipe": "dagger",
+        "dagger": {**asdict(settings), "spec": asdict(settings.spec), "heuristics": list(settings.heuristics)},
+        "expert_labels": labels,
+        "rounds": rounds,
+        "train_seconds": seconds,
+        "versions": versions(),
+    }
+    return model.with_(card=card), DaggerReport(rounds, labels, seconds)
+
+
+def label_visited(
+    runs: Trajectories, scenarios: Scenarios, *, task: Task = KELLY1996, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """The expert's (smoothed) best move at the states the runs visited before they ended.
+
+    States from which the goal cannot be reached are left out. Returns obs (m, 7)
+    and actions (m, 3).
+    """
+    states = [
+        task.observe(t[:-1][:STATES_PER_RUN], scenarios.obstacle[k], scenarios.goal[k])
+        for k, t in enumerate(runs.thetas)
+    ]
+    size = Expert.chunk_size
+    chunks = [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
+    if workers > 1 and len(chunks) > 1:
+        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=multiprocessing.get_context("fork")) as pool:
+            answers = list(pool.map(_label_chunk, chunks, [task] * len(chunks)))
+    else:
+        answers = [_label_chunk(chunk, task) for chunk in chunks]
+    obs = np.concatenate(chunks) if chunks else np.zeros((0, 7))
+    moves = np.concatenate([a[0] for a in answers]) if answers else np.zeros((0, 3))
+    reachable = np.concatenate([np.isfinite(a[1]) for a in answers]) if answers else np.zeros(0, bool)
+    return obs[reachable], moves[reachable]
+
+
+def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray]:
+    return Expert(task).smoothed_moves(obs, LABEL_HORIZON)

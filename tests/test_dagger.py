@@ -1,0 +1,57 @@
+import numpy as np
+from contract import judge_file
+
+from nfarm.dagger import DaggerSettings, label_visited, train_flagship
+from nfarm.fuzzy import FuzzySpec
+from nfarm.network import NeuroFuzzyController
+from nfarm.planner import Expert
+from nfarm.rollout import rollout
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996 as T
+
+TINY = FuzzySpec("tiny", 5, 20, concentrated=True, defuzzifier="local")
+
+
+def test_labels_are_the_experts_moves_at_visited_states(rng):
+    sc = sample_scenarios(2, rng=rng)
+    runs = rollout(Expert(), sc)
+    obs, moves = label_visited(runs, sc)
+    assert len(obs) == sum(len(t) - 1 for t in runs.thetas)
+    assert np.all(np.abs(moves) <= T.max_step)
+    np.testing.assert_allclose(obs[0, :3], sc.theta0[0])
+
+
+def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):
+    settings = DaggerSettings(
+        spec=TINY, initial_samples=80, iterations=2, scenarios_per_iteration=3, first_epochs=3, epochs=2, workers=1
+    )
+    model, report = train_flagship(settings)
+    assert len(report.rounds) == 2 and report.expert_labels > 0
+    assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80
+    assert model.heuristics == ("limits", "collisions", "oscillation")
+    model.save(tmp_path / "f.npz")
+    back = NeuroFuzzyController.load(tmp_path / "f.npz")
+    assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels
+    sc = sample_scenarios(10, rng=np.random.default_rng(4))
+    runs = rollout(back, sc)
+    judge_file(sc.to_json(), runs.to_json())
+    assert runs.counts()["collision"] == 0 and runs.counts()["joint_limit"] == 0
+
+
+def test_learned_centres_lower_the_error_and_survive_saving(tmp_path):
+    from nfarm.demos import Demonstrations
+    from nfarm.fuzzy import preset
+    from nfarm.train import TrainSettings, fit
+
+    rng = np.random.default_rng(0)
+    obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (300, 3)), rng.uniform(-1, 1, (300, 4))], axis=1)
+    actions = 0.05 * np.tanh(8 * obs[:, 5:8].clip(-1, 1))[:, [0, 1, 0]]  # sharp near zero distance
+    demos = Demonstrations(obs, actions, np.zeros(300, np.int64))
+    fixed, a = fit(preset("fnn2"), demos, TrainSettings(epochs=200))
+    learned, b = fit(preset("fnn2"), demos, TrainSettings(epochs=200, learn_centres=True))
+    assert b.final_rms < a.final_rms
+    assert not np.allclose(learned.input_centres, preset("fnn2").input_centres())
+    learned.save(tmp_path / "m.npz")
+    back = NeuroFuzzyController.load(tmp_path / "m.npz")
+    np.testing.assert_array_equal(back.input_centres, learned.input_centres)
+    np.testing.assert_array_equal(back.act(obs), learned.act(obs))
