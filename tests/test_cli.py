@@ -39,6 +39,38 @@ def test_every_command_end_to_end(workdir, capsys):
     assert (w / "mf.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_fit_and_sample_study_tiny(workdir, capsys):
+    w = workdir
+    argv = [
+        "fit",
+        "--out",
+        w / "f.npz",
+        "--iterations",
+        1,
+        "--scenarios",
+        2,
+        "--samples",
+        60,
+        "--expert-scenarios",
+        1,
+        "--workers",
+        1,
+        "--quiet",
+    ]
+    assert run(*argv) == 0
+    from nfarm import load_policy
+
+    policy = load_policy(str(w / "f.npz"))
+    assert policy.heuristics == ("limits", "collisions", "oscillation") and policy.card["expert_labels"] > 0
+    argv = ["study-samples", "--out", w / "study", "--sizes", "20,40", "--seeds", 2, "--n", 3, "--epochs", 5, "--quiet"]
+    assert run(*argv) == 0
+    summary = json.loads((w / "study" / "samples.json").read_text())
+    assert {(r["preset"], r["samples"]) for r in summary["table"]} == {
+        (p, n) for p in ("fnn6", "fnn7") for n in (20, 40)
+    }
+    assert (w / "study" / "samples.png").exists() and "Answer" in (w / "study" / "SAMPLES.md").read_text()
+
+
 def test_reproduce_tiny(workdir):
     out = workdir / "results"
     argv = [

@@ -5,7 +5,7 @@ from contract import judge_file
 from nfarm.heuristics import check_heuristics, guard
 from nfarm.rollout import rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import COLLISION, JOINT_LIMIT
+from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
 from nfarm.task import KELLY1996 as T
 
 
@@ -42,17 +42,16 @@ def test_collisions_stop_short_of_the_obstacle():
     assert np.all(T.clearance(runs.thetas[0], sc.obstacle[0]) >= T.obstacle_radius)
 
 
-def test_oscillation_continues_along_what_two_commands_share():
-    def bouncing(obs):  # joint 1 flips around theta1 = 1, joint 2 keeps moving
-        up = obs[:, 0] < 1.0
-        return np.stack([np.where(up, 0.05, -0.05), np.full(len(obs), 0.02), np.zeros(len(obs))], axis=1)
+def test_oscillation_is_left_by_a_reactive_step():
+    def bouncing(obs):  # joint 1 flips around theta1 = 1 and nothing else moves: a two-point cycle
+        return np.stack([np.where(obs[:, 0] < 1.0, 0.05, -0.05), np.zeros(len(obs)), np.zeros(len(obs))], axis=1)
 
-    sc = one([0.98, 0.0, 0.0], [-2.0, 0.5], [0.0, 0.45])
-    plain = np.diff(rollout(Guarded(bouncing, ()), sc).thetas[0][:20], axis=0)
-    assert np.sum(plain[1:, 0] * plain[:-1, 0] < 0) > 10  # bounces back and forth
-    kept = np.diff(rollout(Guarded(bouncing, ("oscillation",)), sc).thetas[0][:20], axis=0)
-    assert np.sum(kept[1:, 0] * kept[:-1, 0] < 0) <= 1
-    assert kept[5:, 1].mean() > plain[5:, 1].mean()  # joint 2 goes on, faster
+    goal = T.fkine(np.array([1.0, 0.6, 0.4]))  # reached by moving joints 2 and 3
+    sc = one([0.98, 0.0, 0.0], [-2.0, 0.5], goal)
+    plain = rollout(Guarded(bouncing, ()), sc)
+    steps = np.diff(plain.thetas[0], axis=0)[:, 0]
+    assert plain.outcome[0] == TIMEOUT and np.mean(steps[1:] * steps[:-1] < 0) > 0.9
+    assert rollout(Guarded(bouncing, ("oscillation",)), sc).outcome[0] == SUCCESS
 
 
 def test_guarded_runs_obey_the_rules(rng):

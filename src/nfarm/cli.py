@@ -22,6 +22,7 @@ EXAMPLES = {
     "check": "nfarm check --scenarios scenarios.json --trajectories runs.json",
     "reproduce": "nfarm reproduce --out results",
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
+    "study-samples": "nfarm study-samples --out results/samples",
 }
 
 
@@ -72,9 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 14; 0 = plain imitation)")
+    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 10; 0 = plain imitation)")
     p.add_argument("--scenarios", type=_positive, default=None, help="learner runs per round (default 250)")
     p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
+    p.add_argument(
+        "--expert-scenarios",
+        type=_count,
+        default=None,
+        help="random scenarios whose expert runs join the first data set (default 300)",
+    )
     p.add_argument(
         "--heuristics",
         default="limits,collisions,oscillation",
@@ -107,7 +114,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=_positive, default=2150, help="demonstration samples (default 2150)")
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
     p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
+    p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 10 min more)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
+
+    p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
+    p.add_argument("--out", default="results/samples", help="folder to write (default results/samples)")
+    p.add_argument("--full", action="store_true", help="the full grid: up to 20000 samples, 5 seeds, 1000 scenarios")
+    p.add_argument("--sizes", default=None, help="comma-separated sample counts (overrides the grid's)")
+    p.add_argument("--seeds", type=_positive, default=None, help="seeds (default 3, or 5 with --full)")
+    p.add_argument("--n", type=_positive, default=None, help="evaluation scenarios (default 300, or 1000 with --full)")
+    p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
 
     p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
@@ -190,6 +206,7 @@ def _fit(args: argparse.Namespace) -> int:
             initial_samples=args.samples,
             iterations=defaults.iterations if args.iterations is None else args.iterations,
             scenarios_per_iteration=args.scenarios or defaults.scenarios_per_iteration,
+            expert_scenarios=defaults.expert_scenarios if args.expert_scenarios is None else args.expert_scenarios,
             heuristics=heuristics,
             seed=args.seed,
             workers=args.workers or default_workers(),
@@ -267,10 +284,42 @@ def _reproduce(args: argparse.Namespace) -> int:
             epochs=args.epochs or DEFAULT_EPOCHS,
             presets=presets,
             workers=args.workers or default_workers(),
+            flagship=args.flagship,
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None
     reproduce(args.out, settings, progress=not args.quiet)
+    return 0
+
+
+def _study_samples(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from nfarm.study import SampleStudySettings, sample_study
+
+    settings = SampleStudySettings.full() if args.full else SampleStudySettings()
+    changes: dict = {}
+    if args.sizes:
+        try:
+            changes["sizes"] = tuple(sorted({int(x) for x in args.sizes.split(",")}))
+        except ValueError:
+            raise NfarmError(f"--sizes must be comma-separated integers, got {args.sizes!r}") from None
+        if min(changes["sizes"]) < 1:
+            raise NfarmError("--sizes must be positive")
+    if args.seeds:
+        changes["seeds"] = tuple(range(args.seeds))
+    if args.n:
+        changes["n_scenarios"] = args.n
+    if args.epochs:
+        changes["epochs"] = args.epochs
+    summary = sample_study(args.out, dataclasses.replace(settings, **changes), progress=not args.quiet)
+    for name, answer in summary["answer"].items():
+        _say(
+            args,
+            f"{name}: enough from {answer['enough']} samples (best {100 * answer['best_success']:.1f}% "
+            f"at {answer['best_size']})",
+        )
+    _say(args, f"wrote {args.out}/SAMPLES.md")
     return 0
 
 
@@ -301,6 +350,7 @@ COMMANDS = {
     "check": _check,
     "reproduce": _reproduce,
     "plot-mf": _plot_mf,
+    "study-samples": _study_samples,
 }
 
 

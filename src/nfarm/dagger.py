@@ -39,16 +39,22 @@ class DaggerSettings:
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = 2150
     """Paper-protocol demonstrations the first model is trained on."""
-    iterations: int = 8
+    iterations: int = 10
     """DAgger rounds; 0 is plain imitation of the demonstrations."""
-    scenarios_per_iteration: int = 200
+    scenarios_per_iteration: int = 250
     heuristics: tuple[str, ...] = HEURISTICS
     """Safety layers the learner runs with, while collecting states and when deployed."""
+    expert_scenarios: int = 300
+    """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100
     epochs: int = 10
     """Passes over the aggregated data in each round (warm-started)."""
+    polish_epochs: int = 20
+    """Final passes over all the data at a third of the learning rate."""
     batch_size: int = 256
     lr: float = 3e-3
+    learn_centres: bool = False
+    """Train the input sets' centres with the network (ANFIS)."""
     seed: int = 0
     workers: int = field(default_factory=default_workers)
 
@@ -71,7 +77,7 @@ def train_flagship(
 ) -> tuple[NeuroFuzzyController, DaggerReport]:
     """Demonstrations, then DAgger rounds; returns the deployed controller and a report."""
     start = time.perf_counter()
-    seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 1)
+    seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 3)
     demos = make_demos(
         settings.initial_samples,
         rng=np.random.default_rng(seeds[0]),
@@ -79,13 +85,29 @@ def train_flagship(
         workers=settings.workers,
         progress=progress,
     )
+    labels = 0
+    if settings.expert_scenarios:  # the expert's own runs from random starts widen the first data set
+        scenarios = sample_scenarios(settings.expert_scenarios, rng=np.random.default_rng(seeds[-1]), task=task)
+        runs = rollout(Expert(task), scenarios, task=task, workers=settings.workers, progress=progress)
+        more_obs, more_actions = label_visited(runs, scenarios, task=task, workers=settings.workers)
+        labels += len(more_obs)
+        demos = Demonstrations(
+            np.concatenate([demos.obs, more_obs]),
+            np.concatenate([demos.actions, more_actions]),
+            np.zeros(len(demos) + len(more_obs), np.int64),
+            demos.settings,
+        )
     train = TrainSettings(
-        epochs=settings.first_epochs, lr=settings.lr, seed=settings.seed, batch_size=settings.batch_size
+        epochs=settings.first_epochs,
+        lr=settings.lr,
+        seed=settings.seed,
+        batch_size=settings.batch_size,
+        learn_centres=settings.learn_centres,
     )
     model, report = fit(settings.spec, demos, train, task=task, progress=progress)
     model = model.with_(heuristics=settings.heuristics)
     obs, actions = [demos.obs], [demos.actions]
-    rounds, labels = [], 0
+    rounds = []
     for round_index in range(settings.iterations):
         scenarios = sample_scenarios(
             settings.scenarios_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
@@ -97,7 +119,11 @@ def train_flagship(
         labels += len(new_obs)
         data = Demonstrations(np.concatenate(obs), np.concatenate(actions), np.zeros(sum(map(len, obs)), np.int64))
         train = TrainSettings(
-            epochs=settings.epochs, lr=settings.lr, seed=settings.seed + round_index + 1, batch_size=settings.batch_size
+            epochs=settings.epochs,
+            lr=settings.lr,
+            seed=settings.seed + round_index + 1,
+            batch_size=settings.batch_size,
+            learn_centres=settings.learn_centres,
         )
         model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
         model = model.with_(heuristics=settings.heuristics)
@@ -117,6 +143,16 @@ def train_flagship(
                 f"{len(scenarios)} scenarios, +{r['labels_added']} expert labels, {r['samples']} samples",
                 flush=True,
             )
+    if settings.polish_epochs and settings.iterations:
+        train = TrainSettings(
+            epochs=settings.polish_epochs,
+            lr=settings.lr / 3,
+            seed=settings.seed + settings.iterations + 1,
+            batch_size=settings.batch_size,
+            learn_centres=settings.learn_centres,
+        )
+        model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
+        model = model.with_(heuristics=settings.heuristics)
     seconds = time.perf_counter() - start
     card = {
         **model.card,

@@ -6,8 +6,8 @@
   (with a small margin) is shortened, and failing that replaced by a step that
   moves the arm away from the obstacle, or by no move at all;
 - ``oscillation``: a two-step look-ahead spots a command the policy would undo
-  at once (the two-point oscillation the paper reports) and continues along the
-  part of the command that the next one keeps, instead of bouncing back.
+  at once (the two-point oscillation the paper reports) and takes a reactive
+  step instead (toward the goal, pushed off the obstacle), which leaves the cycle.
 
 Each works from the observation alone (the world is rebuilt from it), so the
 layer gives the same answer through a rollout, an environment or an exported model.
@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from nfarm.reactive import reactive_step
 from nfarm.task import KELLY1996, Task
 
 HEURISTICS = ("limits", "collisions", "oscillation")
@@ -108,10 +109,7 @@ def _avoid_reversal(
     reverses = dot < REVERSAL * np.maximum(norms, 1e-12)
     if not reverses.any():
         return step
-    # keep what the two commands agree on: the sum, scaled up to a full step
-    combined = step[reverses] + after[reverses]
-    largest = np.max(np.abs(combined), axis=-1, keepdims=True)
+    # the way out: a reactive step toward the goal and off the obstacle
     step = step.copy()
-    step[reverses] = task.max_step * combined / np.maximum(largest, 1e-12)
-    step[reverses & (norms < 1e-12)] = 0.0
+    step[reverses] = reactive_step(theta[reverses], obstacle[reverses], goal[reverses], repel=True, task=task)
     return step

@@ -43,6 +43,8 @@ class ReproduceSettings:
     epochs: int = DEFAULT_EPOCHS
     presets: tuple[str, ...] = PAPER_PRESETS
     workers: int = field(default_factory=default_workers)
+    flagship: bool = False
+    """Also train the flagship (``nfarm fit``'s defaults) and evaluate it on the same scenarios."""
 
     def __post_init__(self) -> None:
         if not self.seeds:
@@ -141,8 +143,28 @@ def reproduce(
     for policy in (Greedy(task), PotentialField(task)):
         baselines[policy.name], runs = evaluate(policy, scenarios, solvable, task=task)
         save_trajectories(out / "trajectories" / f"{policy.name}.json", runs, task)
+    flagship_card = None
+    if settings.flagship:
+        from nfarm.dagger import DaggerSettings, train_flagship
+
+        log("training the flagship (demonstrations + DAgger + heuristics)")
+        t = time.perf_counter()
+        flagship, report = train_flagship(DaggerSettings(workers=settings.workers), task=task, progress=progress)
+        timings["flagship"] = time.perf_counter() - t
+        result, runs = evaluate(flagship, scenarios, solvable, task=task)
+        baselines = {"flagship": result, **baselines}
+        flagship.with_(card={**flagship.card, "evaluation": result.to_json()}).save(out / "models" / "flagship.npz")
+        save_trajectories(out / "trajectories" / "flagship.json", runs, task)
+        flagship_card = {
+            "train_seconds": report.seconds,
+            "expert_labels": report.expert_labels,
+            "rounds": report.rounds,
+            "decisions_per_second": result.steps / max(result.seconds, 1e-9),
+        }
 
     summary = _summary(settings, results, rms, train_seconds, baselines, demos, solvable)
+    if flagship_card is not None:
+        summary["flagship"] = flagship_card
     timings["total"] = time.perf_counter() - started
     summary["timings_seconds"] = timings
     write_json(out / "summary.json", summary, indent=2)
@@ -395,13 +417,24 @@ def report_markdown(summary: dict[str, Any]) -> str:
             f"{100 * x['mlp_success']:.1f}% success vs best FNN {100 * x['best_fnn_success']:.1f}%. "
             + ("Confirmed." if x["holds"] else "Not confirmed.")
         )
+    if "flagship" in summary:
+        f, r = summary["flagship"], b["flagship"]["rates"]
+        lines.append(
+            f"- **Beyond the paper: the flagship** (15 concentrated sets, 400 hidden nodes, local-centroid "
+            f"defuzzifier, DAgger with {f['expert_labels']} expert labels, the limit, collision and oscillation "
+            f"heuristics): {100 * r['success']['rate']:.1f}% success, {100 * r['collision']['rate']:.1f}% "
+            f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
+            f"trained in {f['train_seconds']:.0f} s."
+        )
     t = summary["timings_seconds"]
     lines += [
         "",
         "## Timings",
         "",
         f"expert on all scenarios {t['expert']:.1f} s, demonstrations {t['demos']:.1f} s, "
-        f"training and evaluating every controller {t['controllers']:.1f} s, total {t['total']:.1f} s.",
+        f"training and evaluating every controller {t['controllers']:.1f} s"
+        + (f", the flagship {t['flagship']:.1f} s" if "flagship" in t else "")
+        + f", total {t['total']:.1f} s.",
         "",
         "Figures: `figures/fig10_rms_error.png`, `figures/fig12_outcomes.png`, "
         "`figures/fig11_runs.png`, `figures/mf_*.png`. Models: `models/`.",

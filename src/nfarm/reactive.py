@@ -1,0 +1,54 @@
+"""Reactive steps from the geometry alone: damped least squares toward the goal, and a
+repulsive potential field off the obstacle. The ``greedy`` and ``field`` baselines are
+these steps; the oscillation heuristic uses the field step as its way out."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nfarm.task import KELLY1996, Task
+
+DAMPING = 0.05  # [m] damped least squares: J^T (J J^T + DAMPING^2 I)^-1
+REPULSION_RANGE = 0.25  # [m] links closer than this to the obstacle surface are pushed away
+REPULSION_GAIN = 0.1  # repulsive step per unit of (1/clearance - 1/range) [rad m]
+
+
+def toward_goal(theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
+    """The damped-least-squares joint step that moves the end-effector onto the goal; (n, 3)."""
+    jac = task.jacobian(theta)
+    error = goal - task.fkine(theta)
+    jjt = jac @ np.swapaxes(jac, -1, -2) + DAMPING**2 * np.eye(2)
+    return np.einsum("nji,nj->ni", jac, np.linalg.solve(jjt, error[..., None])[..., 0])
+
+
+def repulsion(theta: np.ndarray, obstacle: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
+    """Joint step pushing each link's nearest point off the obstacle, inside the range; (n, 3)."""
+    points = task.fkine_all(theta)  # (n, 4, 2)
+    push = np.zeros_like(theta)
+    for link in range(3):
+        a, b = points[:, link], points[:, link + 1]
+        ab = b - a
+        t = np.clip(np.sum((obstacle - a) * ab, -1) / np.sum(ab * ab, -1), 0.0, 1.0)
+        nearest = a + t[:, None] * ab
+        away = nearest - obstacle
+        distance = np.linalg.norm(away, axis=-1)
+        surface = np.maximum(distance - task.obstacle_radius, 1e-3)
+        gain = np.where(surface < REPULSION_RANGE, REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE), 0.0)
+        direction = away / np.maximum(distance, 1e-9)[:, None]
+        for joint in range(link + 1):  # joints up to this link move the nearest point
+            lever = nearest - points[:, joint]
+            column = np.stack([-lever[:, 1], lever[:, 0]], axis=-1)
+            push[:, joint] += gain * np.sum(column * direction, -1)
+    return push
+
+
+def reactive_step(
+    theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, *, repel: bool, task: Task = KELLY1996
+) -> np.ndarray:
+    """Toward the goal (plus repulsion), at most one step per joint, stopping at the limits."""
+    step = toward_goal(theta, goal, task)
+    if repel:
+        step = step + repulsion(theta, obstacle, task)
+    largest = np.max(np.abs(step), axis=-1, keepdims=True)
+    step = step * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
+    return np.clip(theta + step, task.qlim[:, 0], task.qlim[:, 1]) - theta
