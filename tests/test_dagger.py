@@ -21,9 +21,26 @@ def test_labels_are_the_experts_moves_at_visited_states(rng):
     np.testing.assert_allclose(obs[0, :3], sc.theta0[0])
 
 
+def test_labels_read_off_the_experts_path_equal_its_smoothed_moves(rng):
+    from nfarm.dagger import LABEL_HORIZON, smoothed_path_labels
+
+    sc = sample_scenarios(2, rng=rng)
+    runs = rollout(Expert(), sc)
+    obs, labels = smoothed_path_labels(runs, sc)
+    planned, _ = Expert().smoothed_moves(obs, LABEL_HORIZON)
+    np.testing.assert_allclose(labels, planned, atol=1e-12)
+
+
 def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):
     settings = DaggerSettings(
-        spec=TINY, initial_samples=80, iterations=2, scenarios_per_iteration=3, first_epochs=3, epochs=2, workers=1
+        spec=TINY,
+        initial_samples=80,
+        expert_scenarios=2,
+        iterations=2,
+        scenarios_per_iteration=3,
+        first_epochs=3,
+        epochs=2,
+        workers=1,
     )
     model, report = train_flagship(settings)
     assert len(report.rounds) == 2 and report.expert_labels > 0
