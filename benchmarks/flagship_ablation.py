@@ -32,7 +32,7 @@ from nfarm.evaluate import evaluate, expert_verdicts
 from nfarm.files import write_json
 from nfarm.fuzzy import centroid, local_centroid, preset
 from nfarm.heuristics import HEURISTICS
-from nfarm.network import _sigmoid, encode_inputs
+from nfarm.network import NeuroFuzzyController, _sigmoid, encode_inputs
 from nfarm.planner import Expert
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996 as T
@@ -69,6 +69,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="benchmarks/results/ablation.json")
     parser.add_argument("--n", type=int, default=1000)
+    parser.add_argument("--flagship", help="a trained flagship model to reuse instead of training one")
     args = parser.parse_args()
     scenarios = sample_scenarios(args.n, rng=np.random.default_rng(2026))
     solvable, _ = expert_verdicts(scenarios, progress=True)
@@ -97,15 +98,20 @@ def main() -> None:
         ("flagship net, imitation only", DaggerSettings(iterations=0, heuristics=())),
         ("flagship net, imitation + heuristics", DaggerSettings(iterations=0)),
         ("DAgger, no heuristics", DaggerSettings(heuristics=())),
-        ("DAgger + heuristics (flagship)", DaggerSettings()),
+        ("DAgger + heuristics (flagship)", None if args.flagship else DaggerSettings()),
         (
             "flagship with centroid defuzzifier",
             DaggerSettings(spec=dataclasses.replace(FLAGSHIP, defuzzifier="centroid")),
         ),
         ("flagship with learned centres", DaggerSettings(learn_centres=True)),
     ):
-        model, report = train_flagship(settings)
-        runs = record(name, model, report.seconds, report.expert_labels)
+        if settings is None:
+            model = NeuroFuzzyController.load(args.flagship)
+            seconds, labels = model.card["train_seconds"], model.card["expert_labels"]
+        else:
+            model, report = train_flagship(settings)
+            seconds, labels = report.seconds, report.expert_labels
+        runs = record(name, model, seconds, labels)
         if name.startswith("DAgger + heuristics"):
             flagship, flagship_runs = model, runs
             for dropped in HEURISTICS:

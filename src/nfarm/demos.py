@@ -8,7 +8,6 @@ the seven inputs before the move and the delta theta taken.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.files import atomic_write
+from nfarm.files import read_npz, write_npz
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, rollout
 from nfarm.scenarios import (
@@ -59,34 +58,17 @@ class Demonstrations:
         return len(self.obs)
 
     def save(self, path: str | os.PathLike) -> Path:
-        meta = json.dumps({"format": FORMAT, "settings": self.settings}, sort_keys=True)
-        arrays = {
-            "obs": self.obs,
-            "actions": self.actions,
-            "episode": self.episode,
-            "meta": np.frombuffer(meta.encode(), dtype=np.uint8),
-        }
-        return atomic_write(path, lambda f: np.savez(f, **arrays), mode="wb")
+        arrays = {"obs": self.obs, "actions": self.actions, "episode": self.episode}
+        return write_npz(path, arrays, {"format": FORMAT, "settings": self.settings})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demonstrations:
         """Read a dataset file; never unpickles; every defect is an InputError."""
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such dataset file") from None
-        except Exception as exc:  # numpy, zipfile and zlib each raise their own on bad files
-            raise InputError(f"{path}: not an nfarm dataset ({type(exc).__name__})") from None
-        for key in ("obs", "actions", "episode", "meta"):
+        arrays, meta = read_npz(path, "dataset")
+        for key in ("obs", "actions", "episode"):
             if key not in arrays:
                 raise InputError(f"{path}: dataset lacks {key!r}")
-        try:
-            meta = json.loads(arrays["meta"].astype(np.uint8).tobytes().decode("utf-8"))
-        except (ValueError, UnicodeDecodeError):
-            raise InputError(f"{path}: dataset metadata is not JSON") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        if meta.get("format") != FORMAT:
             raise InputError(f"{path}: unknown dataset format")
         obs, actions = arrays["obs"], arrays["actions"]
         if obs.dtype.kind not in "fiu" or actions.dtype.kind not in "fiu" or arrays["episode"].dtype.kind not in "iu":

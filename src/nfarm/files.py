@@ -9,6 +9,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from nfarm.errors import InputError
 
 MAX_JSON_BYTES = 512 * 1024 * 1024  # refuse absurd files before parsing them
@@ -77,3 +79,30 @@ def read_json(path: str | os.PathLike) -> Any:
 
 def _reject_constant(name: str) -> None:
     raise InputError(f"non-standard JSON constant {name}")
+
+
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
+    """Write arrays plus a JSON ``meta`` record as one ``.npz`` file, atomically."""
+    payload = {**arrays, "meta": np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)}
+    return atomic_write(path, lambda f: np.savez(f, **payload), mode="wb")
+
+
+def read_npz(path: str | os.PathLike, kind: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays and the JSON meta record of a file :func:`write_npz` wrote; never unpickles."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such {kind} file") from None
+    except Exception as exc:  # numpy, zipfile and zlib each raise their own on bad files
+        raise InputError(f"{path}: not an nfarm {kind} file ({type(exc).__name__})") from None
+    if "meta" not in arrays:
+        raise InputError(f"{path}: {kind} file lacks its metadata")
+    try:
+        meta = json.loads(arrays.pop("meta").astype(np.uint8).tobytes().decode("utf-8"))
+    except (ValueError, TypeError, UnicodeDecodeError):
+        raise InputError(f"{path}: {kind} metadata is not JSON") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{path}: {kind} metadata must be a JSON object")
+    return arrays, meta

@@ -10,7 +10,6 @@ card and load without unpickling anything.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.files import atomic_write
+from nfarm.files import read_npz, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
 from nfarm.heuristics import check_heuristics, guard
 from nfarm.task import KELLY1996, Task
@@ -129,27 +128,16 @@ class NeuroFuzzyController:
         arrays = {k: getattr(self, k) for k in WEIGHTS}
         if self.input_centres is not None:
             arrays["input_centres"] = self.input_centres
-        arrays["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
-        return atomic_write(path, lambda f: np.savez(f, **arrays), mode="wb")
+        return write_npz(path, arrays, meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike, task: Task = KELLY1996) -> NeuroFuzzyController:
         """Read a model file; never unpickles; every defect is an InputError."""
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such model file") from None
-        except (ValueError, OSError, EOFError, KeyError) as exc:
-            raise InputError(f"{path}: not an nfarm model file ({_first_line(exc)})") from None
-        except Exception as exc:  # zipfile and zlib raise their own types on corrupt archives
-            raise InputError(f"{path}: not an nfarm model file ({type(exc).__name__})") from None
-        missing = [k for k in (*WEIGHTS, "meta") if k not in arrays]
+        arrays, meta = read_npz(path, "model")
+        missing = [k for k in WEIGHTS if k not in arrays]
         if missing:
             raise InputError(f"{path}: model file lacks {missing}")
         try:
-            meta = json.loads(arrays["meta"].astype(np.uint8).tobytes().decode("utf-8"))
             if meta.get("format") != FORMAT:
                 raise InputError(f"{path}: unknown model format {meta.get('format')!r}")
             if meta.get("task") != task.name:
