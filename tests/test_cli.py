@@ -129,3 +129,33 @@ def test_existing_output_is_kept_when_input_is_bad(tmp_path):
     assert run("rollout", "--policy", "greedy", "--scenarios", tmp_path / "bad.json", "--out", out) == 2
     assert out.read_text() == "precious"
     assert list(tmp_path.iterdir()) == sorted(tmp_path.iterdir()) and len(list(tmp_path.iterdir())) == 2
+
+
+def test_same_seed_same_bytes(tmp_path):
+    """Every sampling command, run twice with the same seed, writes byte-identical files."""
+    for k in (1, 2):
+        w = tmp_path / str(k)
+        assert run("scenarios", "--n", 3, "--seed", 5, "--out", w / "s.json", "--quiet") == 0
+        assert run("demos", "--out", w / "d.npz", "--samples", 50, "--seed", 2, "--workers", 1, "--quiet") == 0
+        assert (
+            run(
+                "train",
+                "--preset",
+                "fnn3",
+                "--data",
+                w / "d.npz",
+                "--out",
+                w / "m.npz",
+                "--epochs",
+                10,
+                "--seed",
+                3,
+                "--quiet",
+            )
+            == 0
+        )
+        assert (
+            run("rollout", "--policy", w / "m.npz", "--scenarios", w / "s.json", "--out", w / "r.json", "--quiet") == 0
+        )
+    for name in ("s.json", "d.npz", "m.npz", "r.json"):
+        assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes(), name
