@@ -116,9 +116,7 @@ def main() -> None:
             flagship, flagship_runs = model, runs
             for dropped in HEURISTICS:
                 kept = tuple(h for h in HEURISTICS if h != dropped)
-                record(
-                    f"flagship without '{dropped}'", model.with_(heuristics=kept), report.seconds, report.expert_labels
-                )
+                record(f"flagship without '{dropped}'", model.with_(heuristics=kept), seconds, labels)
     summary = {"rows": rows, "bimodality": bimodality(flagship, flagship_runs, scenarios)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_json(args.out, summary, indent=2)
