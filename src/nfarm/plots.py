@@ -152,9 +152,16 @@ def plot_sample_study(table: list[dict[str, Any]], path: str | os.PathLike) -> N
             label=name,
         )
         right.errorbar(n, [r["rms"] for r in rows], yerr=[r["rms_ci"] for r in rows], marker="o", capsize=3, label=name)
-    left.set(xscale="log", xlabel="Demonstration samples", ylabel="Success (%)", title="Success rate")
-    right.set(xscale="log", xlabel="Demonstration samples", ylabel="Final RMS error", title="Training error")
+    from matplotlib.ticker import NullFormatter
+
+    sizes = sorted({row["samples"] for row in table})
+    left.set(xscale="log", xlabel="Demonstration samples", ylabel="Success (%)", title="Success rate (95% CI)")
+    right.set(xscale="log", xlabel="Demonstration samples", ylabel="Final RMS error", title="Training error (95% CI)")
+    left.set_ylim(bottom=0)
+    right.set_ylim(bottom=0)
     for ax in (left, right):
+        ax.set_xticks(sizes, [str(n) for n in sizes])
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     _save(fig, path)
