@@ -40,7 +40,8 @@ from nfarm.train import TrainSettings, fit
 
 
 def bimodality(model, runs, scenarios, limit=20000):
-    """How often an output variable has two separate peaks, and each defuzzifier's error there."""
+    """How often an output variable has two separate peaks, and each defuzzifier's error there
+    (against the expert's move), over ``limit`` decisions drawn at random from the runs."""
     obs = np.concatenate(
         [T.observe(t[:-1], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(runs.thetas)]
     )
