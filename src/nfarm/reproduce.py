@@ -68,7 +68,7 @@ def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task
         "final_rms": report.final_rms,
         "train_seconds": report.seconds,
         "result": result,
-        "runs": runs if seed == 0 else None,
+        "runs": runs,
     }
 
 
@@ -120,6 +120,7 @@ def reproduce(
         f"training and evaluating {len(jobs)} controllers ({len(settings.presets)} presets x "
         f"{len(settings.seeds)} seeds)"
     )
+    first_runs: dict[str, Any] = {}
     t = time.perf_counter()
     for cell in _run_cells(jobs, settings.workers, progress):
         name, seed = cell["preset"], cell["seed"]
@@ -127,10 +128,11 @@ def reproduce(
         rms.setdefault(name, []).append(cell["final_rms"])
         train_seconds.setdefault(name, []).append(cell["train_seconds"])
         model: NeuroFuzzyController = cell["model"]
-        card = {**model.card, "evaluation": cell["result"].to_json()}
-        model = NeuroFuzzyController(model.spec, model.w1, model.b1, model.w2, model.b2, task, card)
-        model.save(out / "models" / (f"{name}.npz" if seed == settings.seeds[0] else f"{name}-seed{seed}.npz"))
-        if cell["runs"] is not None:
+        model = model.with_(card={**model.card, "evaluation": cell["result"].to_json()})
+        first = seed == settings.seeds[0]
+        model.save(out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz"))
+        if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
+            first_runs[name] = cell["runs"]
             save_trajectories(out / "trajectories" / f"{name}.json", cell["runs"], task)
     timings["controllers"] = time.perf_counter() - t
 
@@ -168,7 +170,7 @@ def reproduce(
     timings["total"] = time.perf_counter() - started
     summary["timings_seconds"] = timings
     write_json(out / "summary.json", summary, indent=2)
-    _figures(out, summary, scenarios, expert_runs, results, task)
+    _figures(out, summary, scenarios, expert_runs, first_runs, task)
     atomic_write(out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
     log(f"done: {out}/REPORT.md")
     return summary
@@ -293,11 +295,11 @@ def _figures(
     summary: dict[str, Any],
     scenarios: Scenarios,
     expert_runs: Any,
-    results: dict[str, list[EvalResult]],
+    first_runs: dict[str, Any],
     task: Task,
 ) -> None:
+    """The figures; Figure 11 draws successful runs of the best preset's first seed (the saved model)."""
     from nfarm import plots
-    from nfarm.rollout import rollout
 
     figures = out / "figures"
     c = summary["controllers"]
@@ -329,10 +331,9 @@ def _figures(
     for name in (n for n in names if preset(n).fuzzy):
         plots.plot_memberships(preset(name), figures / f"mf_{name}.png")
     best = summary["claims"].get("best_controller", {}).get("name")
-    model = NeuroFuzzyController.load(out / "models" / f"{best}.npz", task) if best else None
     shown = []
-    if model is not None:
-        runs = rollout(model, scenarios, task=task)
+    if best:
+        runs = first_runs[best]
         for k in np.flatnonzero(runs.outcome == SUCCESS)[:2]:
             shown.append(
                 (
