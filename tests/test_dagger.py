@@ -22,13 +22,16 @@ def test_labels_are_the_experts_moves_at_visited_states(rng):
 
 
 def test_labels_read_off_the_experts_path_equal_its_smoothed_moves(rng):
-    from nfarm.dagger import LABEL_HORIZON, smoothed_path_labels
+    from nfarm.dagger import LABEL_HORIZON
+    from nfarm.demos import samples_from_runs
 
     sc = sample_scenarios(2, rng=rng)
     runs = rollout(Expert(), sc)
-    obs, labels = smoothed_path_labels(runs, sc)
-    planned, _ = Expert().smoothed_moves(obs, LABEL_HORIZON)
-    np.testing.assert_allclose(labels, planned, atol=1e-12)
+    read = samples_from_runs(runs, sc, horizon=LABEL_HORIZON)
+    planned, _ = Expert().smoothed_moves(read.obs, LABEL_HORIZON)
+    np.testing.assert_allclose(read.actions, planned, atol=1e-12)
+    single = samples_from_runs(runs, sc)
+    np.testing.assert_array_equal(single.actions, np.concatenate([np.diff(t, axis=0) for t in runs.thetas]))
 
 
 def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):

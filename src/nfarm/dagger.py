@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.demos import Demonstrations, make_demos
+from nfarm.demos import Demonstrations, make_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, check_heuristics
 from nfarm.network import NeuroFuzzyController
@@ -89,7 +89,8 @@ def train_flagship(
     if settings.expert_scenarios:  # the expert's own runs from random starts widen the first data set
         scenarios = sample_scenarios(settings.expert_scenarios, rng=np.random.default_rng(seeds[-1]), task=task)
         runs = rollout(Expert(task), scenarios, task=task, workers=settings.workers, progress=progress)
-        more_obs, more_actions = smoothed_path_labels(runs, scenarios, task=task)
+        more = samples_from_runs(runs, scenarios, task, horizon=LABEL_HORIZON)
+        more_obs, more_actions = more.obs, more.actions
         labels += len(more_obs)
         demos = Demonstrations(
             np.concatenate([demos.obs, more_obs]),
@@ -190,25 +191,6 @@ def label_visited(
     moves = np.concatenate([a[0] for a in answers]) if answers else np.zeros((0, 3))
     reachable = np.concatenate([np.isfinite(a[1]) for a in answers]) if answers else np.zeros(0, bool)
     return obs[reachable], moves[reachable]
-
-
-def smoothed_path_labels(
-    runs: Trajectories, scenarios: Scenarios, *, task: Task = KELLY1996
-) -> tuple[np.ndarray, np.ndarray]:
-    """The expert's own successful runs as labelled states, with the labels
-    :meth:`Expert.smoothed_moves` gives (the mean of the next moves along the path),
-    read off the path instead of planning again."""
-    obs, actions = [], []
-    for k, thetas in enumerate(runs.thetas):
-        if runs.outcome[k] != SUCCESS:
-            continue
-        steps = len(thetas) - 1
-        ahead = np.minimum(np.arange(steps) + LABEL_HORIZON, steps)
-        actions.append((thetas[ahead] - thetas[:-1]) / (ahead - np.arange(steps))[:, None])
-        obs.append(task.observe(thetas[:-1], scenarios.obstacle[k], scenarios.goal[k]))
-    if not obs:
-        return np.zeros((0, 7)), np.zeros((0, 3))
-    return np.concatenate(obs), np.concatenate(actions)
 
 
 def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray]:

@@ -90,16 +90,27 @@ class Demonstrations:
 
 
 def samples_from_runs(
-    runs: Trajectories, scenarios: Scenarios, task: Task = KELLY1996, successful_only: bool = True
+    runs: Trajectories,
+    scenarios: Scenarios,
+    task: Task = KELLY1996,
+    successful_only: bool = True,
+    horizon: int = 1,
 ) -> Demonstrations:
-    """Every move of every run as one sample (inputs before the move, the move)."""
+    """Every move of every run as one sample (inputs before the move, the move).
+
+    ``horizon > 1`` labels each state with the mean of the next ``horizon`` moves
+    (fewer near the end), which is what :meth:`Expert.smoothed_moves` gives along
+    the expert's own path, read off the path instead of planning again.
+    """
     obs, actions, episode = [], [], []
     for k, thetas in enumerate(runs.thetas):
         if successful_only and runs.outcome[k] != SUCCESS:
             continue
         before = thetas[:-1]
+        steps = np.arange(len(before))
+        ahead = np.minimum(steps + horizon, len(before))
         obs.append(task.observe(before, scenarios.obstacle[k], scenarios.goal[k]))
-        actions.append(np.diff(thetas, axis=0))
+        actions.append((thetas[ahead] - before) / (ahead - steps)[:, None])
         episode.append(np.full(len(before), k))
     if not obs:
         return Demonstrations(np.zeros((0, 7)), np.zeros((0, 3)), np.zeros(0, np.int64))
