@@ -23,6 +23,7 @@ EXAMPLES = {
     "reproduce": "nfarm reproduce --out results",
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
     "study-samples": "nfarm study-samples --out results/samples",
+    "studio": "nfarm studio --port 8765 --data studio",
 }
 
 
@@ -128,6 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
     p.add_argument("--out", required=True, help="PNG file to write")
+
+    p = command("studio", "Teleoperate the arm in the browser: record demonstrations, train and compare controllers.")
+    p.add_argument("--port", type=_count, default=8765, help="port (default 8765; 0 picks a free one)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this machine only)")
+    p.add_argument("--data", default="studio", help="folder for saved sessions and models (default ./studio)")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser")
     return parser
 
 
@@ -335,6 +342,13 @@ def _plot_mf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _studio(args: argparse.Namespace) -> int:
+    from nfarm.studio import serve
+
+    serve(args.data, host=args.host, port=args.port, open_browser=not args.no_browser, quiet=args.quiet)
+    return 0
+
+
 def _say(args: argparse.Namespace, message: str) -> None:
     if not args.quiet:
         print(message)
@@ -351,6 +365,7 @@ COMMANDS = {
     "reproduce": _reproduce,
     "plot-mf": _plot_mf,
     "study-samples": _study_samples,
+    "studio": _studio,
 }
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,11 +61,13 @@ def fit(
     task: Task = KELLY1996,
     init: NeuroFuzzyController | None = None,
     progress: bool = False,
+    on_epoch: Callable[[int, float], None] | None = None,
 ) -> tuple[NeuroFuzzyController, TrainReport]:
     """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve.
 
     ``init`` starts from a trained model's weights (DAgger's warm start) instead of
-    a seeded random initialisation. An epoch is one pass over the data.
+    a seeded random initialisation. An epoch is one pass over the data;
+    ``on_epoch(epochs done, RMS error)`` is called after each.
     """
     import torch
 
@@ -113,6 +116,8 @@ def fit(
             optimiser.step()
             total += loss.item() * (min(first + batch, len(x)) - first)
         history[epoch] = total / len(x)
+        if on_epoch is not None:
+            on_epoch(epoch + 1, float(np.sqrt(history[epoch])))
     with torch.no_grad():
         history[-1] = torch.mean((forward(slice(None)) - y) ** 2).item()  # the error of the weights kept
     history = np.sqrt(history)

@@ -1,0 +1,421 @@
+"""The studio's web server (FastAPI): the page, and a JSON API over the task, the recorder and the trainer.
+
+The server holds all the rules; the page only draws what it is sent and sends
+keys. Guards: only loopback (or the bound) host names are served (no DNS
+rebinding), state-changing requests from another origin get 403, bodies over
+``MAX_BODY`` get 413, and bad input of every kind gets a 4xx with one line.
+"""
+
+from __future__ import annotations
+
+import functools
+import secrets
+import threading
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import FastAPI, Header, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field
+
+from nfarm.demos import Demonstrations, paper_scenarios
+from nfarm.errors import NfarmError
+from nfarm.scenarios import sample_scenarios
+from nfarm.studio.jobs import Busy, JobBoard, TrainJob, TrainJobSettings
+from nfarm.studio.session import (
+    NotFound,
+    RunEnded,
+    SessionStore,
+    file_in,
+    parse_scenario_text,
+    safe_name,
+    task_json,
+)
+from nfarm.task import KELLY1996, OUTCOMES, Task
+
+STATIC = Path(__file__).parent / "static"
+MAX_BODY = 2 * 1024 * 1024  # [bytes] largest request body accepted
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+SESSION_HEADER = "X-Nfarm-Session"
+BASELINE_POLICIES = ("expert", "greedy", "field")
+MAX_SEED = 2**63 - 1
+STEP = KELLY1996.max_step  # [rad]
+
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
+Name = Annotated[str, Field(min_length=1, max_length=200)]
+SessionId = Annotated[str | None, Header(alias=SESSION_HEADER, max_length=64)]
+
+
+class Body(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class NewSession(Body):
+    seed: Seed = 1
+
+
+class NoArguments(Body):
+    pass
+
+
+class Step(Body):
+    dtheta: Annotated[list[Annotated[float, Field(ge=-STEP, le=STEP)]], Field(min_length=3, max_length=3)]
+    """The move of each joint [rad], at most the task's step bound."""
+
+
+class RandomScenario(Body):
+    seed: Seed
+
+
+class ScenarioText(Body):
+    text: Annotated[str, Field(min_length=1, max_length=MAX_BODY // 2)]
+    """A scenario file (TASK.md) or one scenario object {theta0, obstacle, goal}."""
+    index: Annotated[int, Field(ge=0, le=1_000_000)] = 0
+    label: Annotated[str, Field(max_length=100)] = "typed in"
+
+
+class PaperScenario(Body):
+    seed: Seed = 0
+    index: Annotated[int, Field(ge=0, le=1_000_000)] = 0
+
+
+class Save(Body):
+    name: Name
+    successful_only: bool = True
+    overwrite: bool = False
+
+
+class PolicyRun(Body):
+    policy: Name
+    """expert, greedy, field, or the name of a model in the data folder."""
+
+
+class Train(Body):
+    sessions: Annotated[list[Name], Field(max_length=200)] = []
+    expert_samples: Annotated[int, Field(ge=0, le=20000)] = 0
+    preset: Annotated[str, Field(max_length=20)] = "fnn3"
+    epochs: Annotated[int, Field(ge=1, le=5000)] = 300
+    eval_scenarios: Annotated[int, Field(ge=0, le=500)] = 20
+    seed: Seed = 0
+    name: Name = "studio-model"
+
+
+def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KELLY1996) -> FastAPI:
+    """The studio app; recorded sessions go to ``data_dir``, trained models to ``data_dir/models``."""
+    data = Path(data_dir).resolve()
+    models = data / "models"
+    sessions = SessionStore()
+    jobs = JobBoard()
+    expert_lock = threading.Lock()
+    baselines: dict[str, Any] = {}
+
+    app = FastAPI(
+        title="nfarm studio",
+        version="1",
+        description="Teleoperate the arm of Kelly et al. (1996), record demonstrations, train and compare controllers.",
+        docs_url=None,  # the interactive docs load scripts from a CDN; /openapi.json describes the API
+        redoc_url=None,
+    )
+    app.add_middleware(Guard, hosts={*LOOPBACK, host})
+    _add_error_handlers(app)
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    @functools.lru_cache(maxsize=8)
+    def protocol(seed: int):
+        return paper_scenarios(1, rng=np.random.default_rng(seed), task=task)
+
+    def state(session: Any, **extra: Any) -> dict[str, Any]:
+        return {**session.state(), **extra}
+
+    @app.get("/", include_in_schema=False)
+    def page() -> FileResponse:
+        return FileResponse(STATIC / "index.html", media_type="text/html")
+
+    @app.get("/api/task")
+    def get_task() -> dict[str, Any]:
+        """The task's constants (TASK.md): link lengths, limits, radius, tolerance, step bound."""
+        return task_json(task)
+
+    @app.post("/api/session")
+    def new_session(body: NewSession) -> dict[str, Any]:
+        """Issue a session (one per page load) on a random scenario drawn with ``seed``."""
+        scenario = sample_scenarios(1, rng=np.random.default_rng(body.seed), task=task)
+        return {**state(sessions.create(scenario, f"random, seed {body.seed}", task)), "task": task_json(task)}
+
+    @app.get("/api/state")
+    def get_state(session_id: SessionId = None) -> dict[str, Any]:
+        with sessions.lock:
+            return state(sessions.get(session_id))
+
+    @app.post("/api/step")
+    def step(body: Step, session_id: SessionId = None) -> dict[str, Any]:
+        """Move the joints by ``dtheta`` and judge the new configuration with the task's rules."""
+        with sessions.lock:
+            session = sessions.get(session_id)
+            session.step(np.array(body.dtheta))
+            return state(session)
+
+    @app.post("/api/reset")
+    def reset(body: NoArguments, session_id: SessionId = None) -> dict[str, Any]:
+        """Start the current scenario again (a run in progress is recorded as a timeout)."""
+        with sessions.lock:
+            session = sessions.get(session_id)
+            session.reset()
+            return state(session)
+
+    @app.post("/api/scenario/random")
+    def random_scenario(body: RandomScenario, session_id: SessionId = None) -> dict[str, Any]:
+        scenario = sample_scenarios(1, rng=np.random.default_rng(body.seed), task=task)
+        with sessions.lock:
+            session = sessions.get(session_id)
+            session.set_scenario(scenario, f"random, seed {body.seed}")
+            return state(session)
+
+    @app.post("/api/scenario/json")
+    def json_scenario(body: ScenarioText, session_id: SessionId = None) -> dict[str, Any]:
+        """A scenario typed in, or read from a scenario file by the page."""
+        scenario = parse_scenario_text(body.text, body.index, task)
+        with sessions.lock:
+            session = sessions.get(session_id)
+            session.set_scenario(scenario, f"{body.label}, scenario {body.index}")
+            return state(session)
+
+    @app.post("/api/scenario/paper")
+    def paper_scenario(body: PaperScenario, session_id: SessionId = None) -> dict[str, Any]:
+        """The paper's protocol: obstacle and goal cells in a seeded order, from both extremes."""
+        scenarios = protocol(body.seed)
+        index = body.index % len(scenarios)
+        source = f"paper protocol, seed {body.seed}: {index + 1} of {len(scenarios)}"
+        with sessions.lock:
+            session = sessions.get(session_id)
+            session.set_scenario(scenarios[index], source)
+            return state(session, paper={"seed": body.seed, "index": index, "total": len(scenarios)})
+
+    @app.post("/api/save")
+    def save(body: Save, session_id: SessionId = None) -> dict[str, Any]:
+        """Save the recorded runs as a dataset that ``nfarm train --data`` reads."""
+        path = file_in(data, body.name)
+        with sessions.lock:
+            demos = sessions.get(session_id).demonstrations(body.successful_only)
+        if not len(demos):
+            what = "successful run" if body.successful_only else "finished run"
+            raise NfarmError(f"nothing to save yet: no {what} recorded in this session")
+        if path.exists() and not body.overwrite:
+            raise Conflict(f"{path.name} exists already; pick another name or overwrite it")
+        demos.save(path)
+        return {"file": path.name, "samples": len(demos), "runs": demos.settings["runs"]}
+
+    @app.get("/api/sessions")
+    def list_sessions() -> list[dict[str, Any]]:
+        """Saved session files in the data folder, newest first."""
+        return [_describe_dataset(p) for p in _newest_first(data)]
+
+    @app.get("/api/models")
+    def list_models() -> dict[str, Any]:
+        """The policies that can be run: the baselines and the models in the data folder."""
+        return {"baselines": list(BASELINE_POLICIES), "models": [_describe_model(p, task) for p in _newest_first(models)]}
+
+    @app.post("/api/run")
+    def run_policy(body: PolicyRun, session_id: SessionId = None) -> dict[str, Any]:
+        """Run a controller on the session's scenario; every configuration and joint position, to animate."""
+        from nfarm.controllers import load_policy
+        from nfarm.network import NeuroFuzzyController
+        from nfarm.rollout import rollout
+
+        with sessions.lock:
+            scenario = sessions.get(session_id).scenario
+        if body.policy in BASELINE_POLICIES:
+            policy = baselines.setdefault(body.policy, load_policy(body.policy, task))
+        else:
+            path = file_in(models, body.policy)
+            if not path.is_file():
+                raise NotFound(f"no model {body.policy!r} in the data folder")
+            policy = NeuroFuzzyController.load(path, task)
+        start = time.perf_counter()
+        if body.policy == "expert":
+            with expert_lock:  # the expert's field cache is not shared between threads
+                runs = rollout(policy, scenario, task=task)
+        else:
+            runs = rollout(policy, scenario, task=task)
+        thetas = runs.thetas[0]
+        return {
+            "policy": policy.name,
+            "outcome": OUTCOMES[int(runs.outcome[0])],
+            "steps": len(thetas) - 1,
+            "seconds": time.perf_counter() - start,
+            "thetas": thetas.tolist(),
+            "arms": task.fkine_all(thetas).tolist(),
+        }
+
+    @app.post("/api/train", status_code=202)
+    def train(body: Train) -> dict[str, Any]:
+        """Start training a controller from saved sessions (and expert samples) in the background."""
+        parts = []
+        for name in body.sessions:
+            path = file_in(data, name)
+            if not path.is_file():
+                raise NotFound(f"no saved session {name!r} in the data folder")
+            parts.append(Demonstrations.load(path))
+        if not parts and not body.expert_samples:
+            raise NfarmError("pick at least one saved session or some expert samples to train on")
+        settings = TrainJobSettings(
+            preset=body.preset,
+            epochs=body.epochs,
+            expert_samples=body.expert_samples,
+            eval_scenarios=body.eval_scenarios,
+            seed=body.seed,
+            model_path=file_in(models, body.name),
+        )
+        job = jobs.start(TrainJob(secrets.token_urlsafe(8), settings, parts, task))
+        return job.status()
+
+    @app.get("/api/train/{job_id}")
+    def train_status(job_id: str) -> dict[str, Any]:
+        return jobs.get(job_id).status()
+
+    return app
+
+
+class Conflict(NfarmError):
+    """The request clashes with what exists (a file of that name)."""
+
+
+def _newest_first(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    return sorted(folder.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def _describe_dataset(path: Path) -> dict[str, Any]:
+    try:
+        demos = Demonstrations.load(path)
+    except NfarmError as exc:
+        return {"name": path.stem, "file": path.name, "error": str(exc).removeprefix(f"{path}: ")}
+    return {
+        "name": path.stem,
+        "file": path.name,
+        "samples": len(demos),
+        "runs": int(len(np.unique(demos.episode))),
+        "protocol": demos.settings.get("protocol", "?"),
+    }
+
+
+def _describe_model(path: Path, task: Task) -> dict[str, Any]:
+    from nfarm.network import NeuroFuzzyController
+
+    try:
+        model = NeuroFuzzyController.load(path, task)
+    except NfarmError as exc:
+        return {"name": path.stem, "error": str(exc).removeprefix(f"{path}: ")}
+    return {"name": path.stem, "preset": model.spec.name, "samples": model.card.get("samples")}
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    def reply(status: int, message: str) -> JSONResponse:
+        return JSONResponse({"error": message}, status_code=status)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        problems = []
+        for error in exc.errors()[:3]:
+            where = ".".join(str(p) for p in error.get("loc", ()) if p != "body") or "body"
+            problems.append(f"{where}: {error.get('msg', 'invalid')}")
+        return reply(422, "; ".join(problems) or "invalid request")
+
+    statuses = ((RunEnded, 409), (Conflict, 409), (Busy, 409), (NotFound, 404), (NfarmError, 400), (ValueError, 400))
+
+    @app.exception_handler(Exception)
+    async def failed(request: Request, exc: Exception) -> JSONResponse:
+        for kind, status in statuses:
+            if isinstance(exc, kind):
+                return reply(status, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return reply(500, f"internal error ({type(exc).__name__}); the server keeps running")
+
+    for kind, _ in statuses:
+        app.add_exception_handler(kind, failed)
+
+
+class Guard:
+    """ASGI middleware: allowed Host names, same-origin state changes, a body size limit, safe headers."""
+
+    def __init__(self, app: Any, hosts: set[str], max_body: int = MAX_BODY):
+        self.app = app
+        self.hosts = hosts
+        self.max_body = max_body
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
+        host = headers.get("host", "")
+        if _hostname(host) not in self.hosts:
+            await _refuse(send, 400, f"host {host[:100]!r} is not served (only {', '.join(sorted(self.hosts))})")
+            return
+        if scope["method"] not in ("GET", "HEAD", "OPTIONS"):
+            origin = headers.get("origin")
+            if origin is not None and origin != f"{scope.get('scheme', 'http')}://{host}":
+                await _refuse(send, 403, f"cross-origin request from {origin[:100]!r} refused")
+                return
+            length = headers.get("content-length", "0")
+            if not length.isdigit() or int(length) > self.max_body:
+                await _refuse(send, 413, f"request body over {self.max_body} bytes (or a bad Content-Length)")
+                return
+            body, more = [], True
+            size = 0
+            while more:
+                message = await receive()
+                if message["type"] == "http.disconnect":
+                    return
+                size += len(message.get("body", b""))
+                if size > self.max_body:
+                    await _refuse(send, 413, f"request body over {self.max_body} bytes")
+                    return
+                body.append(message.get("body", b""))
+                more = message.get("more_body", False)
+            replay = [{"type": "http.request", "body": b"".join(body), "more_body": False}]
+
+            async def receive_again() -> dict:
+                return replay.pop() if replay else await receive()
+
+            await self.app(scope, receive_again, _with_safe_headers(send))
+            return
+        await self.app(scope, receive, _with_safe_headers(send))
+
+
+SAFE_HEADERS = [
+    (b"content-security-policy", b"default-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"x-frame-options", b"DENY"),
+    (b"referrer-policy", b"no-referrer"),
+    (b"cache-control", b"no-store"),
+]
+
+
+def _with_safe_headers(send: Any) -> Any:
+    async def sending(message: dict) -> None:
+        if message["type"] == "http.response.start":
+            message = {**message, "headers": [*message.get("headers", []), *SAFE_HEADERS]}
+        await send(message)
+
+    return sending
+
+
+def _hostname(host: str) -> str:
+    """The name part of a Host header: 'a:1' -> 'a', '[::1]:1' -> '::1'."""
+    if host.startswith("["):
+        return host[1 : host.find("]")] if "]" in host else host
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
+async def _refuse(send: Any, status: int, message: str) -> None:
+    import json
+
+    payload = json.dumps({"error": message}).encode()
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode())]
+    await send({"type": "http.response.start", "status": status, "headers": [*headers, *SAFE_HEADERS]})
+    await send({"type": "http.response.body", "body": payload})
