@@ -25,7 +25,9 @@ def serve(
 
         from nfarm.studio.app import create_app
     except ImportError as exc:
-        raise NfarmError(f"the studio needs the 'studio' extra: pip install 'nfarm[studio]' ({exc.name} missing)") from None
+        raise NfarmError(
+            f"the studio needs the 'studio' extra: pip install 'nfarm[studio]' ({exc.name} missing)"
+        ) from None
     import socket
 
     if not 0 <= port <= 65535:

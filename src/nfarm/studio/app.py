@@ -20,6 +20,7 @@ from fastapi import FastAPI, Header, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
 from pydantic import BaseModel, ConfigDict, Field
 
 from nfarm.demos import Demonstrations, paper_scenarios
@@ -32,7 +33,6 @@ from nfarm.studio.session import (
     SessionStore,
     file_in,
     parse_scenario_text,
-    safe_name,
     task_json,
 )
 from nfarm.task import KELLY1996, OUTCOMES, Task
@@ -217,7 +217,10 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
     @app.get("/api/models")
     def list_models() -> dict[str, Any]:
         """The policies that can be run: the baselines and the models in the data folder."""
-        return {"baselines": list(BASELINE_POLICIES), "models": [_describe_model(p, task) for p in _newest_first(models)]}
+        return {
+            "baselines": list(BASELINE_POLICIES),
+            "models": [_describe_model(p, task) for p in _newest_first(models)],
+        }
 
     @app.post("/api/run")
     def run_policy(body: PolicyRun, session_id: SessionId = None) -> dict[str, Any]:
@@ -325,6 +328,10 @@ def _add_error_handlers(app: FastAPI) -> None:
             where = ".".join(str(p) for p in error.get("loc", ()) if p != "body") or "body"
             problems.append(f"{where}: {error.get('msg', 'invalid')}")
         return reply(422, "; ".join(problems) or "invalid request")
+
+    @app.exception_handler(HTTPException)
+    async def http_error(request: Request, exc: HTTPException) -> JSONResponse:
+        return JSONResponse({"error": str(exc.detail)}, status_code=exc.status_code, headers=exc.headers)
 
     statuses = ((RunEnded, 409), (Conflict, 409), (Busy, 409), (NotFound, 404), (NfarmError, 400), (ValueError, 400))
 
