@@ -9,6 +9,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,7 +159,9 @@ def test_scenarios_random_typed_file_and_paper(client):
 def test_policy_run_matches_the_library_rollout(client):
     h = open_session(client, HIT)
     run = client.post("/api/run", json={"policy": "greedy"}, headers=h).json()
-    scenario = Scenarios(np.zeros(1, int), np.array([HIT["theta0"]]), np.array([HIT["obstacle"]]), np.array([HIT["goal"]]))
+    scenario = Scenarios(
+        np.zeros(1, int), np.array([HIT["theta0"]]), np.array([HIT["obstacle"]]), np.array([HIT["goal"]])
+    )
     expected = rollout(Greedy(), scenario)
     assert run["thetas"] == expected.thetas[0].tolist() and run["steps"] == len(expected.thetas[0]) - 1
     assert run["outcome"] == ["success", "collision", "joint_limit", "timeout"][expected.outcome[0]]
@@ -272,7 +275,7 @@ def _request(url: str, data: bytes | None = None) -> tuple[int, bytes]:
 def _listening_addresses(port: int) -> set[str]:
     """Local addresses of the sockets listening on ``port``, from /proc/net/tcp (hex, little-endian)."""
     addresses = set()
-    for line in open("/proc/net/tcp").read().splitlines()[1:]:
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
         local, state = line.split()[1], line.split()[3]
         address, hex_port = local.split(":")
         if int(hex_port, 16) == port and state == "0A":

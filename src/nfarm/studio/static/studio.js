@@ -283,8 +283,8 @@ async function save() {
   await act(async () => {
     const body = { name: $("save-name").value, successful_only: $("successful-only").checked };
     const saved = await api("POST", "/api/save", body);
-    say(`saved ${saved.samples} samples from ${saved.runs} runs to ${saved.file}`);
     await refreshLists();
+    say(`saved ${saved.samples} samples from ${saved.runs} runs to ${saved.file}`);
   });
 }
 
