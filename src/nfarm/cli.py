@@ -6,11 +6,16 @@ Expected errors (bad files, arguments, models) print one line and exit with stat
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from nfarm import __version__
-from nfarm.errors import NfarmError
+from nfarm.errors import NfarmError, Terminated
+
+MAX_MESSAGE_CHARS = 400  # an error message is one line of at most this many characters
+MAX_SEED = 2**32 - 1
 
 EXAMPLES = {
     "scenarios": "nfarm scenarios --n 1000 --seed 1 --out scenarios.json",
@@ -24,6 +29,20 @@ EXAMPLES = {
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
     "study-samples": "nfarm study-samples --out results/samples",
 }
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error printed as one line (and exit status 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_SEED}], got {value}")
+    return value
 
 
 def _positive(text: str) -> int:
@@ -41,7 +60,7 @@ def _count(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
     )
     parser.add_argument("--version", action="version", version=f"nfarm {__version__}")
@@ -53,26 +72,26 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     p = command("scenarios", "Draw random scenarios (TASK.md) into a scenario file.")
-    p.add_argument("--n", type=_count, required=True, help="number of scenarios")
-    p.add_argument("--seed", type=int, required=True, help="random seed")
+    p.add_argument("--n", type=_positive, required=True, help="number of scenarios")
+    p.add_argument("--seed", type=_seed, required=True, help="random seed")
     p.add_argument("--out", required=True, help="scenario file to write (JSON)")
 
     p = command("demos", "Record expert demonstrations under the paper's protocol.")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
     p.add_argument("--samples", type=_positive, default=2150, help="number of samples (default 2150)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
 
     p = command("train", "Train a controller preset on a dataset.")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7 or mlp")
     p.add_argument("--data", help="dataset file (default: make the default demonstrations)")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="training seed (default 0)")
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
 
     p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 10; 0 = plain imitation)")
     p.add_argument("--scenarios", type=_positive, default=None, help="learner runs per round (default 250)")
     p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
@@ -98,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
     p.add_argument("--n", type=_positive, default=1000, help="number of scenarios (default 1000)")
-    p.add_argument("--seed", type=int, default=1, help="scenario seed (default 1)")
+    p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
     p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
     p.add_argument("--json", help="also write the rates to this JSON file")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
@@ -132,15 +151,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; expected errors print one line (exit 2), an interrupt exits 130 (SIGTERM 143)."""
     args = build_parser().parse_args(argv)
+    previous = _on_sigterm(_terminate)
     try:
         return COMMANDS[args.command](args)
     except NfarmError as exc:
-        print(f"nfarm: error: {exc}", file=sys.stderr)
+        print(f"nfarm: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("nfarm: terminated; finished outputs are complete, no partial output was written", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print("nfarm: interrupted; no partial output was written", file=sys.stderr)
+        print("nfarm: interrupted; finished outputs are complete, no partial output was written", file=sys.stderr)
         return 130
+    finally:
+        _on_sigterm(previous)
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def _on_sigterm(handler: object) -> object:
+    """Install a SIGTERM handler (main thread only); returns the previous one."""
+    import threading
+
+    if handler is None or threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _one_line(message: str) -> str:
+    text = " ".join(message.split())
+    return text if len(text) <= MAX_MESSAGE_CHARS else text[: MAX_MESSAGE_CHARS - 3] + "..."
 
 
 def _scenarios(args: argparse.Namespace) -> int:

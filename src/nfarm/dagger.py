@@ -9,9 +9,7 @@ to, which plain imitation never shows it.
 
 from __future__ import annotations
 
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -21,6 +19,7 @@ from nfarm.demos import Demonstrations, make_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, check_heuristics
 from nfarm.network import NeuroFuzzyController
+from nfarm.parallel import process_map
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
@@ -183,8 +182,7 @@ def label_visited(
     size = Expert.chunk_size
     chunks = [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
     if workers > 1 and len(chunks) > 1:
-        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=multiprocessing.get_context("fork")) as pool:
-            answers = list(pool.map(_label_chunk, chunks, [task] * len(chunks)))
+        answers = list(process_map(_label_chunk, chunks, [task] * len(chunks), workers=workers))
     else:
         answers = [_label_chunk(chunk, task) for chunk in chunks]
     obs = np.concatenate(chunks) if chunks else np.zeros((0, 7))

@@ -64,7 +64,7 @@ class Demonstrations:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demonstrations:
         """Read a dataset file; never unpickles; every defect is an InputError."""
-        arrays, meta = read_npz(path, "dataset")
+        arrays, meta = read_npz(path, "dataset", frozenset(("obs", "actions", "episode")))
         for key in ("obs", "actions", "episode"):
             if key not in arrays:
                 raise InputError(f"{path}: dataset lacks {key!r}")
@@ -85,7 +85,9 @@ class Demonstrations:
             raise InputError(f"{path}: dataset holds no samples")
         if not (np.all(np.isfinite(obs)) and np.all(np.isfinite(actions))):
             raise InputError(f"{path}: dataset holds NaN or infinity")
-        settings = meta.get("settings") if isinstance(meta.get("settings"), dict) else {}
+        settings = meta.get("settings", {})
+        if not isinstance(settings, dict):
+            raise InputError(f"{path}: dataset 'settings' must be a JSON object")
         return cls(obs, actions, arrays["episode"].astype(np.int64), settings)
 
 

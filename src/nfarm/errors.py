@@ -10,3 +10,7 @@ class NfarmError(Exception):
 
 class InputError(NfarmError, ValueError):
     """A file, argument or array that does not meet its documented format."""
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised by the CLI's SIGTERM handler, so a terminated command unwinds like Ctrl-C."""

@@ -7,6 +7,7 @@ scenarios' content, because planning 1000 worlds takes minutes.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
@@ -17,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from nfarm.errors import NfarmError
 from nfarm.planner import Expert
 from nfarm.rollout import Policy, Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios
@@ -126,7 +128,17 @@ def expert_verdicts(
         try:
             with np.load(path, allow_pickle=False) as data:
                 outcome, lengths, flat = data["outcome"], data["lengths"], data["thetas"]
+            n = len(scenarios)
+            if (
+                outcome.shape != (n,)
+                or lengths.shape != (n,)
+                or flat.shape != (int(lengths.sum()), 3)
+                or not np.all((lengths >= 1) & (outcome >= 0) & (outcome < len(OUTCOMES)))
+            ):
+                raise ValueError("damaged cache entry")
             thetas = tuple(np.split(flat, np.cumsum(lengths)[:-1]))
+            if n and not np.array_equal(np.stack([t[0] for t in thetas]), scenarios.theta0):
+                raise ValueError("cache entry of other scenarios")
             runs = Trajectories(expert.name, scenarios.ids.copy(), outcome, thetas)
             return runs.outcome == SUCCESS, runs
         except (OSError, ValueError, KeyError):
@@ -137,7 +149,8 @@ def expert_verdicts(
 
         lengths = np.array([len(t) for t in runs.thetas])
         flat = np.concatenate(runs.thetas) if len(runs) else np.zeros((0, 3))
-        atomic_write(path, lambda f: np.savez(f, outcome=runs.outcome, lengths=lengths, thetas=flat), mode="wb")
+        with contextlib.suppress(NfarmError):  # an unwritable cache only costs the next run its planning time
+            atomic_write(path, lambda f: np.savez(f, outcome=runs.outcome, lengths=lengths, thetas=flat), mode="wb")
     return runs.outcome == SUCCESS, runs
 
 

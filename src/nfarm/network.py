@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.files import read_npz, write_npz
+from nfarm.files import read_npz, short, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
 from nfarm.heuristics import check_heuristics, guard
-from nfarm.task import KELLY1996, Task
+from nfarm.task import KELLY1996, Task, check_obs
 
 FORMAT = "nfarm-model-1"
 WEIGHTS = ("w1", "b1", "w2", "b2")
@@ -133,36 +133,26 @@ class NeuroFuzzyController:
     @classmethod
     def load(cls, path: str | os.PathLike, task: Task = KELLY1996) -> NeuroFuzzyController:
         """Read a model file; never unpickles; every defect is an InputError."""
-        arrays, meta = read_npz(path, "model")
+        arrays, meta = read_npz(path, "model", frozenset((*WEIGHTS, "input_centres")))
         missing = [k for k in WEIGHTS if k not in arrays]
         if missing:
             raise InputError(f"{path}: model file lacks {missing}")
-        try:
-            if meta.get("format") != FORMAT:
-                raise InputError(f"{path}: unknown model format {meta.get('format')!r}")
-            if meta.get("task") != task.name:
-                raise InputError(f"{path}: model is for task {meta.get('task')!r}, not {task.name!r}")
-            s = meta["spec"]
-            spec = FuzzySpec(
-                str(s["name"]),
-                int(s["n_sets"]),
-                int(s["hidden"]),
-                bool(s["concentrated"]),
-                str(s.get("defuzzifier", "centroid")),
-            )
-        except InputError:
-            raise
-        except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: bad model metadata ({_first_line(exc)})") from None
-        heuristics = meta.get("heuristics", [])
+        if meta.get("format") != FORMAT:
+            raise InputError(f"{path}: unknown model format {short(meta.get('format'))}")
+        if meta.get("task") != task.name:
+            raise InputError(f"{path}: model is for task {short(meta.get('task'))}, not {task.name!r}")
+        spec = _spec_from_meta(meta.get("spec"), path)
+        heuristics, card = meta.get("heuristics", []), meta.get("card", {})
         if not isinstance(heuristics, list) or not all(isinstance(h, str) for h in heuristics):
             raise InputError(f"{path}: 'heuristics' must be a list of names")
+        if not isinstance(card, dict):
+            raise InputError(f"{path}: 'card' must be a JSON object")
         try:
             model = cls(
                 spec,
                 *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS),
                 task=task,
-                card=meta.get("card") if isinstance(meta.get("card"), dict) else {},
+                card=card,
                 heuristics=tuple(heuristics),
                 input_centres=arrays.get("input_centres"),
             )
@@ -224,16 +214,29 @@ def rule_base(n_inputs: int, hidden: int, n_outputs: int) -> Any:
     return nn.Sequential(nn.Linear(n_inputs, hidden), nn.Sigmoid(), nn.Linear(hidden, n_outputs), nn.Sigmoid()).double()
 
 
-def check_obs(obs: Any) -> np.ndarray:
-    """Observations as a finite float array of shape (n, 7); a single (7,) row is a batch of one."""
-    obs = np.asarray(obs, dtype=float)
-    if obs.ndim == 1:
-        obs = obs[None]
-    if obs.ndim != 2 or obs.shape[1] != 7:
-        raise InputError(f"observations must have shape (n, 7), got {obs.shape}")
-    if not np.all(np.isfinite(obs)):
-        raise InputError("observations must be finite (no NaN or infinity)")
-    return obs
+SPEC_FIELDS = {"name": str, "n_sets": int, "hidden": int, "concentrated": bool, "defuzzifier": str}
+MAX_SETS, MAX_HIDDEN = 1000, 100_000
+
+
+def _spec_from_meta(s: Any, path: str | os.PathLike) -> FuzzySpec:
+    """The FuzzySpec a model file records, every field type-checked (bool is not an int here)."""
+    if not isinstance(s, dict):
+        raise InputError(f"{path}: model metadata 'spec' must be an object")
+    missing = [k for k in SPEC_FIELDS if k not in s and k != "defuzzifier"]
+    unknown = sorted(set(s) - set(SPEC_FIELDS))
+    if missing or unknown:
+        raise InputError(f"{path}: model metadata 'spec': missing {missing}, unknown {short(unknown)}")
+    values = {"defuzzifier": "centroid", **s}
+    for key, kind in SPEC_FIELDS.items():
+        value = values[key]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise InputError(f"{path}: model metadata 'spec'.{key} must be {kind.__name__}, got {short(value)}")
+    if not 0 <= values["n_sets"] <= MAX_SETS or not 1 <= values["hidden"] <= MAX_HIDDEN:
+        raise InputError(f"{path}: model metadata 'spec': n_sets or hidden out of range")
+    try:
+        return FuzzySpec(**values)
+    except InputError as exc:
+        raise InputError(f"{path}: model metadata 'spec': {exc}") from None
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from functools import cached_property
 import numba
 import numpy as np
 
-from nfarm.task import KELLY1996, Task
+from nfarm.task import KELLY1996, Task, check_obs
 
 EDGE_MARGIN = 1e-6  # [rad] grid nodes stay this far inside the joint limits
 CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than the radius
@@ -156,7 +156,7 @@ class Expert:
         Returns (dtheta (n, 3), cost (n,)); cost is inf and dtheta zero where the
         goal cannot be reached from that state.
         """
-        obs = np.asarray(obs, dtype=float).reshape(-1, 7)
+        obs = check_obs(obs)
         theta, obstacle, goal = self.task.world_from_obs(obs)
         keys = np.round(np.concatenate([obstacle, goal], axis=-1), ROUND_DIGITS)
         moves = np.zeros((len(obs), 3))
@@ -178,7 +178,7 @@ class Expert:
         A smoother label than the single grid move, whose zig-zag between
         neighbouring directions a network would have to average anyway.
         """
-        obs = np.asarray(obs, dtype=float).reshape(-1, 7)
+        obs = check_obs(obs)
         theta, obstacle, goal = self.task.world_from_obs(obs)
         first, cost = self.best_moves(obs)
         position, moving = theta + first, np.isfinite(cost)

@@ -5,10 +5,8 @@ the figures."""
 
 from __future__ import annotations
 
-import multiprocessing
 import platform
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ from nfarm.evaluate import EvalResult, evaluate, expert_verdicts
 from nfarm.files import atomic_write, write_json
 from nfarm.fuzzy import PRESETS, preset
 from nfarm.network import NeuroFuzzyController
+from nfarm.parallel import process_map
 from nfarm.rollout import default_workers, save_trajectories
 from nfarm.scenarios import Scenarios, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
@@ -185,10 +184,9 @@ def _run_cells(jobs: list, workers: int, progress: bool):
             yield _cell(job)
             bar.update()
     else:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            for cell in pool.map(_cell, jobs):
-                yield cell
-                bar.update()
+        for cell in process_map(_cell, jobs, workers=workers):
+            yield cell
+            bar.update()
     bar.close()
 
 

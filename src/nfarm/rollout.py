@@ -8,18 +8,17 @@ many runs it drives at once.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
 from nfarm.errors import InputError, NfarmError
-from nfarm.files import read_json, write_json
-from nfarm.scenarios import Scenarios
+from nfarm.files import read_json, short, write_json
+from nfarm.parallel import process_map
+from nfarm.scenarios import Scenarios, check_keys, number_list
 from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
 
 DEFAULT_CHUNK = 4096
@@ -139,9 +138,7 @@ def _map_chunks(policy: Policy, chunks: list[Scenarios], task: Task, workers: in
         for chunk in chunks:
             yield rollout_chunk(policy, chunk, task)
         return
-    context = multiprocessing.get_context("fork")  # spawn would re-run a script without a main guard
-    with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context) as pool:
-        yield from pool.map(rollout_chunk, [policy] * len(chunks), chunks, [task] * len(chunks))
+    yield from process_map(rollout_chunk, [policy] * len(chunks), chunks, [task] * len(chunks), workers=workers)
 
 
 def default_workers() -> int:
@@ -154,44 +151,41 @@ def save_trajectories(path: str | os.PathLike, runs: Trajectories, task: Task = 
 
 
 def load_trajectories(path: str | os.PathLike, task: Task = KELLY1996) -> Trajectories:
-    """Read and validate a trajectory file."""
+    """Read and validate a trajectory file; every problem names the file, the run and the field."""
     data = read_json(path)
     where = str(path)
-    if not isinstance(data, dict) or set(data) != {"task", "policy", "runs"}:
-        raise InputError(f"{where}: must be an object with keys 'task', 'policy', 'runs'")
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: top level must be a JSON object")
+    check_keys(data, ("task", "policy", "runs"), where)
     if data["task"] != task.name:
-        raise InputError(f"{where}: 'task' must be {task.name!r}")
-    if not isinstance(data["runs"], list) or not isinstance(data["policy"], str):
-        raise InputError(f"{where}: 'runs' must be a list and 'policy' a string")
+        raise InputError(f"{where}: 'task' must be {task.name!r}, got {short(data['task'])}")
+    if not isinstance(data["policy"], str):
+        raise InputError(f"{where}: 'policy' must be a string")
+    if not isinstance(data["runs"], list):
+        raise InputError(f"{where}: 'runs' must be a list")
     ids, outcomes, thetas = [], [], []
     for k, run in enumerate(data["runs"]):
-        if not isinstance(run, dict) or set(run) != {"id", "outcome", "thetas"}:
-            raise InputError(f"{where}: run {k} must have keys 'id', 'outcome', 'thetas'")
-        if not isinstance(run["id"], int) or run["outcome"] not in OUTCOMES:
-            raise InputError(f"{where}: run {k}: bad 'id' or 'outcome'")
-        t = _theta_rows(run["thetas"], f"{where}: run {k}: 'thetas'")
-        ids.append(run["id"])
+        at = f"{where}: run {k}"
+        if not isinstance(run, dict):
+            raise InputError(f"{at}: must be a JSON object")
+        check_keys(run, ("id", "outcome", "thetas"), at)
+        rid = run["id"]
+        if not isinstance(rid, int) or isinstance(rid, bool) or not -(2**63) <= rid < 2**63:
+            raise InputError(f"{at}: 'id' must be a 64-bit integer, got {short(rid)}")
+        if run["outcome"] not in OUTCOMES:
+            raise InputError(
+                f"{at} (id {rid}): 'outcome' must be one of {', '.join(OUTCOMES)}, got {short(run['outcome'])}"
+            )
+        ids.append(rid)
         outcomes.append(OUTCOMES.index(run["outcome"]))
-        thetas.append(t)
+        thetas.append(_theta_rows(run["thetas"], f"{at} (id {rid}): 'thetas'"))
     return Trajectories(data["policy"], np.array(ids, dtype=np.int64), np.array(outcomes, dtype=np.int8), tuple(thetas))
 
 
 def _theta_rows(value: Any, where: str) -> np.ndarray:
-    if (
-        not isinstance(value, list)
-        or not value
-        or not all(
-            isinstance(row, list)
-            and len(row) == 3
-            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in row)
-            for row in value
-        )
-    ):
+    if not isinstance(value, list) or not value:
         raise InputError(f"{where} must be a non-empty list of [t1, t2, t3] numbers")
-    out = np.array(value, dtype=float)
-    if not np.all(np.isfinite(out)):
-        raise InputError(f"{where} must be finite")
-    return out
+    return np.stack([number_list(row, 3, f"{where}[{i}]") for i, row in enumerate(value)])
 
 
 class _NoBar:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.files import read_json, write_json
+from nfarm.files import read_json, short, write_json
 from nfarm.task import KELLY1996, Task
 
 OBSTACLE_RADII = (1.25, 2.2)  # [m] polar radius range of the obstacle centre
@@ -21,6 +21,9 @@ GOAL_RADII = (0.4, 2.3)  # [m] polar radius range of the goal
 ANGLES = (0.0, math.pi)  # [rad] polar angle range of both
 GOAL_OBSTACLE_GAP = 0.15  # [m] |g - o| >= obstacle radius + this
 START_GOAL_GAP = 0.3  # [m] |e(0) - g| >= this
+MAX_SCENARIOS = 1_000_000  # a scenario file holds at most this many
+MAX_COORDINATE = 1000.0  # [m] obstacle and goal coordinates in a file lie within +-this
+ENTRY_KEYS = ("id", "theta0", "obstacle", "goal")
 
 
 @dataclass(frozen=True)
@@ -109,45 +112,47 @@ def save_scenarios(path: str | os.PathLike, scenarios: Scenarios, task: Task = K
 
 
 def parse_scenarios(data: Any, source: str = "scenarios", task: Task = KELLY1996) -> Scenarios:
-    """Validate a parsed scenario file; every problem names the entry and field."""
+    """Validate a parsed scenario file; every problem names the file, the entry and the field."""
     if not isinstance(data, dict):
         raise InputError(f"{source}: top level must be a JSON object")
-    extra = set(data) - {"task", "scenarios"}
-    if extra:
-        raise InputError(f"{source}: unknown key(s) {sorted(extra)}")
-    if data.get("task") != task.name:
-        raise InputError(f"{source}: 'task' must be {task.name!r}, got {data.get('task')!r}")
-    entries = data.get("scenarios")
+    check_keys(data, ("task", "scenarios"), source)
+    if data["task"] != task.name:
+        raise InputError(f"{source}: 'task' must be {task.name!r}, got {short(data['task'])}")
+    entries = data["scenarios"]
     if not isinstance(entries, list):
         raise InputError(f"{source}: 'scenarios' must be a list")
+    if not entries:
+        raise InputError(f"{source}: 'scenarios' holds no scenario")
+    if len(entries) > MAX_SCENARIOS:
+        raise InputError(f"{source}: {len(entries)} scenarios, at most {MAX_SCENARIOS}")
     ids, theta0, obstacle, goal = [], [], [], []
     seen: set[int] = set()
     for k, entry in enumerate(entries):
         where = f"{source}: scenario {k}"
         if not isinstance(entry, dict):
             raise InputError(f"{where}: must be a JSON object")
-        keys = set(entry)
-        if keys != {"id", "theta0", "obstacle", "goal"}:
-            missing = {"id", "theta0", "obstacle", "goal"} - keys
-            detail = (
-                f"missing {sorted(missing)}"
-                if missing
-                else f"unknown {sorted(keys - {'id', 'theta0', 'obstacle', 'goal'})}"
-            )
-            raise InputError(f"{where}: {detail} key(s)")
+        check_keys(entry, ENTRY_KEYS, where)
         sid = entry["id"]
-        if not isinstance(sid, int) or isinstance(sid, bool):
-            raise InputError(f"{where}: 'id' must be an integer")
+        if not isinstance(sid, int) or isinstance(sid, bool) or not -(2**63) <= sid < 2**63:
+            raise InputError(f"{where}: 'id' must be a 64-bit integer, got {short(sid)}")
         if sid in seen:
             raise InputError(f"{where}: duplicate id {sid}")
         seen.add(sid)
-        t = _vector(entry["theta0"], 3, f"{where} (id {sid}): 'theta0'")
-        if not task.within_limits(t):
-            raise InputError(f"{where} (id {sid}): 'theta0' lies outside the joint limits")
+        where = f"{where} (id {sid})"
+        t = number_list(entry["theta0"], 3, f"{where}: 'theta0'")
+        outside = np.flatnonzero((t < task.qlim[:, 0]) | (t > task.qlim[:, 1]))
+        if len(outside):
+            j = int(outside[0])
+            low, high = task.qlim[j]
+            raise InputError(
+                f"{where}: 'theta0'[{j}] = {t[j]:.6g} lies outside the joint limits [{low:.6g}, {high:.6g}]"
+            )
+        o = number_list(entry["obstacle"], 2, f"{where}: 'obstacle'", MAX_COORDINATE)
+        g = number_list(entry["goal"], 2, f"{where}: 'goal'", MAX_COORDINATE)
         ids.append(sid)
         theta0.append(t)
-        obstacle.append(_vector(entry["obstacle"], 2, f"{where} (id {sid}): 'obstacle'"))
-        goal.append(_vector(entry["goal"], 2, f"{where} (id {sid}): 'goal'"))
+        obstacle.append(o)
+        goal.append(g)
     return Scenarios(
         np.array(ids, dtype=np.int64),
         np.array(theta0, dtype=float).reshape(-1, 3),
@@ -156,17 +161,33 @@ def parse_scenarios(data: Any, source: str = "scenarios", task: Task = KELLY1996
     )
 
 
+def check_keys(entry: dict, keys: tuple[str, ...], where: str) -> None:
+    """Refuse a JSON object whose keys are not exactly ``keys``, naming the missing or unknown ones."""
+    missing = [k for k in keys if k not in entry]
+    if missing:
+        raise InputError(f"{where}: missing key(s) {missing}")
+    unknown = sorted(set(entry) - set(keys))
+    if unknown:
+        raise InputError(f"{where}: unknown key(s) {short(unknown)}")
+
+
 def load_scenarios(path: str | os.PathLike, task: Task = KELLY1996) -> Scenarios:
     """Read and validate a scenario file."""
     return parse_scenarios(read_json(path), str(path), task)
 
 
-def _vector(value: Any, length: int, where: str) -> np.ndarray:
+def number_list(value: Any, length: int, where: str, bound: float | None = None) -> np.ndarray:
+    """A JSON list of ``length`` finite numbers (within +-``bound``) as a float array."""
     if not isinstance(value, list) or len(value) != length:
         raise InputError(f"{where} must be a list of {length} numbers")
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
         raise InputError(f"{where} must hold numbers only")
-    out = np.array(value, dtype=float)
+    try:
+        out = np.array(value, dtype=float)
+    except OverflowError:
+        raise InputError(f"{where} holds a number too large for a float") from None
     if not np.all(np.isfinite(out)):
         raise InputError(f"{where} must be finite (no NaN or infinity)")
+    if bound is not None and np.any(np.abs(out) > bound):
+        raise InputError(f"{where} must lie within +-{bound:g}")
     return out

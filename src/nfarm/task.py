@@ -126,6 +126,28 @@ class Task:
         return code
 
 
+def check_obs(obs: object) -> np.ndarray:
+    """Observations as a finite float array of shape (n, 7); a single (7,) row is a batch of one.
+
+    Anything else (a wrong shape, strings, complex or boolean values, NaN, infinity)
+    is an InputError: every policy's ``act`` calls this first.
+    """
+    try:
+        raw = np.asarray(obs)
+    except (ValueError, TypeError):
+        raise InputError("observations must be an array of numbers of shape (n, 7)") from None
+    if raw.dtype.kind not in "fiu":
+        raise InputError(f"observations must be real numbers, got dtype {raw.dtype}")
+    obs = raw.astype(float, copy=False)
+    if obs.ndim == 1:
+        obs = obs[None]
+    if obs.ndim != 2 or obs.shape[1] != 7:
+        raise InputError(f"observations must have shape (n, 7), got {raw.shape}")
+    if not np.all(np.isfinite(obs)):
+        raise InputError("observations must be finite (no NaN or infinity)")
+    return obs
+
+
 def segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance from ``point`` to the segment a-b; all (..., 2), broadcast; result (...)."""
     ab = b - a

@@ -1,0 +1,43 @@
+"""Process pools that stop at once on an error or an interrupt (Ctrl-C, SIGTERM).
+
+``concurrent.futures`` waits for every queued task on its way out of a ``with``
+block, so an interrupted command would run on for minutes; this pool terminates
+its workers instead. Workers ignore SIGINT and keep the default SIGTERM, so only
+the parent reacts to an interrupt, and reports it once.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+
+def process_map(fn: Callable[..., Any], *iterables: Iterable[Any], workers: int) -> Iterator[Any]:
+    """``map(fn, *iterables)`` over forked worker processes, results in order.
+
+    Fork, not spawn: spawn would re-run a script that lacks a main guard.
+    """
+    jobs = [(fn, args) for args in zip(*iterables, strict=True)]
+    if not jobs:
+        return
+    pool = multiprocessing.get_context("fork").Pool(min(workers, len(jobs)), initializer=_worker_signals)
+    try:
+        yield from pool.imap(_call, jobs)
+        pool.close()
+    except BaseException:  # an error, Ctrl-C, SIGTERM or an abandoned iterator: stop every worker now
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _call(job: tuple[Callable[..., Any], tuple[Any, ...]]) -> Any:
+    fn, args = job
+    return fn(*args)
+
+
+def _worker_signals() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
