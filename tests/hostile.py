@@ -82,7 +82,7 @@ def _scenario_texts() -> dict[str, str | bytes]:
         "latin1_in_string": body.replace("kelly1996", "kelly1996\xe9").encode("latin-1"),
         "nul_bytes": b"\x00" * 64,
         "nested_top": "[" * 100_000 + "]" * 100_000,
-        "nested_in_entry": with_entry(theta0=0).replace(': 0', ": " + "[" * 50_000 + "]" * 50_000),
+        "nested_in_entry": with_entry(theta0=0).replace(": 0", ": " + "[" * 50_000 + "]" * 50_000),
         "huge_integer": raw_field("theta0", "[" + "9" * 5000 + ", 0, 0]"),
         "float_overflow_int": raw_field("theta0", "[" + "1" + "0" * 400 + ", 0, 0]"),
         "inf_literal": raw_field("goal", "[1e999, 0]"),
