@@ -47,7 +47,7 @@ def test_file_round_trip_keeps_full_precision(tmp_path, rng):
         ("", "empty"),
         ("{not json", "invalid JSON"),
         ('{"task": "other", "scenarios": []}', "'task' must be"),
-        ('{"task": "kelly1996"}', "'scenarios' must be a list"),
+        ('{"task": "kelly1996"}', r"missing key\(s\) \['scenarios'\]"),
         (
             '{"task": "kelly1996", "scenarios": [{"id": 0, "theta0": [0, 0], "obstacle": [1, 1], "goal": [1, 0]}]}',
             "theta0",

@@ -5,6 +5,8 @@ the figures."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import platform
 import time
 from dataclasses import asdict, dataclass, field
@@ -15,12 +17,13 @@ import numpy as np
 
 from nfarm.controllers import Greedy, PotentialField
 from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
+from nfarm.errors import InputError
 from nfarm.evaluate import EvalResult, evaluate, expert_verdicts
-from nfarm.files import atomic_write, write_json
+from nfarm.files import atomic_write, read_json, write_json
 from nfarm.fuzzy import PRESETS, preset
 from nfarm.network import NeuroFuzzyController
 from nfarm.parallel import process_map
-from nfarm.rollout import default_workers, save_trajectories
+from nfarm.rollout import default_workers, load_trajectories, save_trajectories
 from nfarm.scenarios import Scenarios, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit, versions
@@ -95,44 +98,69 @@ def reproduce(
     timings["expert"] = time.perf_counter() - t
     save_trajectories(out / "trajectories" / "expert.json", expert_runs, task)
 
-    log(f"recording {settings.samples} demonstration samples")
     t = time.perf_counter()
-    demos = make_demos(
-        settings.samples,
-        rng=np.random.default_rng(settings.demo_seed),
-        task=task,
-        workers=settings.workers,
-        progress=progress,
-    )
-    demos.save(out / "demos.npz")
+    checkpoints = Checkpoints(out / "checkpoints")
+    demos_key = fingerprint(samples=settings.samples, seed=settings.demo_seed, task=task.name)
+    if checkpoints.get("demos", demos_key) is not None and (out / "demos.npz").exists():
+        log("reusing the demonstrations of an earlier run with the same settings")
+        demos = Demonstrations.load(out / "demos.npz")
+    else:
+        log(f"recording {settings.samples} demonstration samples")
+        demos = make_demos(
+            settings.samples,
+            rng=np.random.default_rng(settings.demo_seed),
+            task=task,
+            workers=settings.workers,
+            progress=progress,
+        )
+        demos.save(out / "demos.npz")
+        checkpoints.put("demos", demos_key, {})
     timings["demos"] = time.perf_counter() - t
+    inputs = fingerprint(
+        demos=[demos.obs, demos.actions], scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal]
+    )
 
     results: dict[str, list[EvalResult]] = {}
     rms: dict[str, list[float]] = {}
     train_seconds: dict[str, list[float]] = {}
+    cells: dict[tuple[str, int], dict[str, Any]] = {}
+    for name in settings.presets:
+        for seed in settings.seeds:
+            key = fingerprint(inputs=inputs, preset=name, seed=seed, epochs=settings.epochs, task=task.name)
+            cell = _finished_cell(checkpoints, out, name, seed, seed == settings.seeds[0], key, task)
+            if cell is not None:
+                cells[name, seed] = cell
     jobs = [
         (name, seed, demos, scenarios, solvable, settings.epochs, task)
         for name in settings.presets
         for seed in settings.seeds
+        if (name, seed) not in cells
     ]
     log(
         f"training and evaluating {len(jobs)} controllers ({len(settings.presets)} presets x "
-        f"{len(settings.seeds)} seeds)"
+        f"{len(settings.seeds)} seeds"
+        + (f"; {len(cells)} reused from an earlier run with the same settings)" if cells else ")")
     )
     first_runs: dict[str, Any] = {}
     t = time.perf_counter()
     for cell in _run_cells(jobs, settings.workers, progress):
         name, seed = cell["preset"], cell["seed"]
-        results.setdefault(name, []).append(cell["result"])
-        rms.setdefault(name, []).append(cell["final_rms"])
-        train_seconds.setdefault(name, []).append(cell["train_seconds"])
         model: NeuroFuzzyController = cell["model"]
         model = model.with_(card={**model.card, "evaluation": cell["result"].to_json()})
         first = seed == settings.seeds[0]
         model.save(out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz"))
         if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
-            first_runs[name] = cell["runs"]
             save_trajectories(out / "trajectories" / f"{name}.json", cell["runs"], task)
+        key = fingerprint(inputs=inputs, preset=name, seed=seed, epochs=settings.epochs, task=task.name)
+        checkpoints.put(f"{name}-seed{seed}", key, _cell_record(cell))  # last: the pieces above are complete
+        cells[name, seed] = cell
+    for name in settings.presets:
+        for seed in settings.seeds:
+            cell = cells[name, seed]
+            results.setdefault(name, []).append(cell["result"])
+            rms.setdefault(name, []).append(cell["final_rms"])
+            train_seconds.setdefault(name, []).append(cell["train_seconds"])
+        first_runs[name] = cells[name, settings.seeds[0]]["runs"]
     timings["controllers"] = time.perf_counter() - t
 
     log("evaluating the expert and the reactive baselines")
@@ -148,20 +176,30 @@ def reproduce(
     if settings.flagship:
         from nfarm.dagger import DaggerSettings, train_flagship
 
-        log("training the flagship (demonstrations + DAgger + heuristics)")
+        dagger = DaggerSettings(workers=settings.workers)
+        key = fingerprint(inputs=inputs, dagger={**asdict(dagger), "workers": None}, task=task.name)
+        record = checkpoints.get("flagship", key)
         t = time.perf_counter()
-        flagship, report = train_flagship(DaggerSettings(workers=settings.workers), task=task, progress=progress)
+        finished = [out / "models" / "flagship.npz", out / "trajectories" / "flagship.json"]
+        if record is not None and all(path.exists() for path in finished):
+            log("reusing the flagship of an earlier run with the same settings")
+            result, flagship_card = EvalResult(**record["result"]), record["card"]
+        else:
+            log("training the flagship (demonstrations + DAgger + heuristics)")
+            flagship, report = train_flagship(dagger, task=task, progress=progress)
+            result, runs = evaluate(flagship, scenarios, solvable, task=task)
+            card = {**flagship.card, "evaluation": result.to_json()}
+            flagship.with_(card=card).save(out / "models" / "flagship.npz")
+            save_trajectories(out / "trajectories" / "flagship.json", runs, task)
+            flagship_card = {
+                "train_seconds": report.seconds,
+                "expert_labels": report.expert_labels,
+                "rounds": report.rounds,
+                "decisions_per_second": result.steps / max(result.seconds, 1e-9),
+            }
+            checkpoints.put("flagship", key, {"result": asdict(result), "card": flagship_card})
         timings["flagship"] = time.perf_counter() - t
-        result, runs = evaluate(flagship, scenarios, solvable, task=task)
         baselines = {"flagship": result, **baselines}
-        flagship.with_(card={**flagship.card, "evaluation": result.to_json()}).save(out / "models" / "flagship.npz")
-        save_trajectories(out / "trajectories" / "flagship.json", runs, task)
-        flagship_card = {
-            "train_seconds": report.seconds,
-            "expert_labels": report.expert_labels,
-            "rounds": report.rounds,
-            "decisions_per_second": result.steps / max(result.seconds, 1e-9),
-        }
 
     summary = _summary(settings, results, rms, train_seconds, baselines, demos, solvable)
     if flagship_card is not None:
@@ -173,6 +211,83 @@ def reproduce(
     atomic_write(out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
     log(f"done: {out}/REPORT.md")
     return summary
+
+
+class Checkpoints:
+    """One small JSON record per finished piece of a run, with the fingerprint of what made it.
+
+    A piece is reused only when its record exists and its fingerprint matches the
+    current settings and inputs; each record is written after the piece's own files,
+    so a record always stands for complete files.
+    """
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+
+    def get(self, name: str, key: str) -> dict[str, Any] | None:
+        path = self.folder / f"{name}.json"
+        if not path.exists():
+            return None
+        try:
+            record = read_json(path)
+        except InputError:
+            return None  # a damaged record only means the piece is made again
+        if not isinstance(record, dict) or record.get("key") != key or not isinstance(record.get("data"), dict):
+            return None
+        return record["data"]
+
+    def put(self, name: str, key: str, data: dict[str, Any]) -> None:
+        write_json(self.folder / f"{name}.json", {"key": key, "data": data}, indent=1)
+
+
+def fingerprint(**parts: Any) -> str:
+    """A digest of settings (JSON values) and arrays (their bytes): equal inputs, equal digests."""
+    h = hashlib.sha256()
+
+    def feed(value: Any) -> None:
+        if isinstance(value, np.ndarray):
+            h.update(f"array{value.dtype.str}{value.shape}".encode())
+            h.update(np.ascontiguousarray(value).tobytes())
+        elif isinstance(value, list | tuple):
+            h.update(b"[")
+            for item in value:
+                feed(item)
+            h.update(b"]")
+        else:
+            h.update(json.dumps(value, sort_keys=True).encode())
+
+    for name in sorted(parts):
+        h.update(name.encode())
+        feed(parts[name])
+    return h.hexdigest()
+
+
+def _cell_record(cell: dict[str, Any]) -> dict[str, Any]:
+    return {"final_rms": cell["final_rms"], "train_seconds": cell["train_seconds"], "result": asdict(cell["result"])}
+
+
+def _finished_cell(
+    checkpoints: Checkpoints, out: Path, name: str, seed: int, first: bool, key: str, task: Task
+) -> dict[str, Any] | None:
+    """A controller cell an earlier run finished with the same settings, or None."""
+    record = checkpoints.get(f"{name}-seed{seed}", key)
+    model = out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz")
+    runs_file = out / "trajectories" / f"{name}.json"
+    if record is None or not model.exists() or (first and not runs_file.exists()):
+        return None
+    try:
+        runs = load_trajectories(runs_file, task) if first else None
+        result = EvalResult(**record["result"])
+        return {
+            "preset": name,
+            "seed": seed,
+            "final_rms": record["final_rms"],
+            "train_seconds": record["train_seconds"],
+            "result": result,
+            "runs": runs,
+        }
+    except (InputError, KeyError, TypeError):
+        return None
 
 
 def _run_cells(jobs: list, workers: int, progress: bool):

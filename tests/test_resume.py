@@ -1,0 +1,108 @@
+"""Interrupted long commands: nothing half-written, and a rerun reuses what was finished."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from nfarm import reproduce as reproduce_module
+from nfarm.cli import main
+from nfarm.reproduce import ReproduceSettings, reproduce
+
+TINY = ReproduceSettings(seeds=(0, 1), n_scenarios=3, samples=30, epochs=5, presets=("fnn1", "mlp"), workers=1)
+TIMING_KEYS = {"timings_seconds", "train_seconds_mean", "decisions_per_second", "seconds", "train_seconds"}
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k not in TIMING_KEYS}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _counting_cells(monkeypatch, fail_at=None):
+    calls = []
+    real = reproduce_module._cell
+
+    def cell(job):
+        calls.append(job[:2])
+        if len(calls) == fail_at:
+            raise KeyboardInterrupt
+        return real(job)
+
+    monkeypatch.setattr(reproduce_module, "_cell", cell)
+    return calls
+
+
+def test_interrupted_reproduce_resumes_to_the_same_results(tmp_path, monkeypatch):
+    reference = tmp_path / "reference"
+    reproduce(reference, TINY, progress=False)
+
+    out = tmp_path / "resumed"
+    calls = _counting_cells(monkeypatch, fail_at=3)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(out, TINY, progress=False)
+    assert calls == [("fnn1", 0), ("fnn1", 1), ("mlp", 0)]
+    assert not list(out.rglob("*.tmp")) and not (out / "summary.json").exists()
+    assert {p.name for p in (out / "checkpoints").iterdir()} == {"demos.json", "fnn1-seed0.json", "fnn1-seed1.json"}
+
+    calls = _counting_cells(monkeypatch)
+    summary = reproduce(out, TINY, progress=False)
+    assert calls == [("mlp", 0), ("mlp", 1)], "finished controllers must be reused, not trained again"
+    assert _without_timings(summary) == _without_timings(json.loads((reference / "summary.json").read_text()))
+    done, ref = _files(out), _files(reference)
+    for name in ref:
+        if name.startswith(("models/", "trajectories/", "demos", "scenarios")):
+            assert done[name] == ref[name], name
+
+    calls = _counting_cells(monkeypatch)
+    reproduce(
+        out, ReproduceSettings(**{**TINY.__dict__, "epochs": 6, "seeds": (0,), "presets": ("fnn1",)}), progress=False
+    )
+    assert calls == [("fnn1", 0)], "a finished controller trained with other settings must be trained again"
+
+
+def test_a_damaged_checkpoint_is_recomputed(tmp_path, monkeypatch):
+    out = tmp_path / "results"
+    settings = ReproduceSettings(**{**TINY.__dict__, "seeds": (0,), "presets": ("fnn1",)})
+    reproduce(out, settings, progress=False)
+    (out / "checkpoints" / "fnn1-seed0.json").write_text("{ truncated")
+    (out / "trajectories" / "fnn1.json").unlink()
+    calls = _counting_cells(monkeypatch)
+    reproduce(out, settings, progress=False)
+    assert calls == [("fnn1", 0)] and (out / "trajectories" / "fnn1.json").exists()
+
+
+def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
+    out = tmp_path / "results"
+    argv = ["reproduce", "--out", out, "--n", 4, "--seeds", 3, "--presets", "fnn1,fnn2", "--epochs", 200]
+    argv += ["--samples", 60, "--workers", 1, "--quiet"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nfarm.cli", *map(str, argv)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ},
+    )
+    first = out / "checkpoints" / "fnn1-seed0.json"
+    deadline = time.monotonic() + 240
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "reproduce ended before it could be interrupted: " + proc.stderr.read()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("nfarm: terminated")
+    assert not list(out.rglob("*.tmp")) and not (out / "summary.json").exists()
+    assert main([str(a) for a in argv]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["controllers"]["fnn2"]["final_rms"]["per_seed"]) == 3
