@@ -81,7 +81,7 @@ def main() -> None:
         rows.append(
             {
                 "variant": name,
-                "train_seconds": round(seconds, 1),
+                "train_seconds": None if seconds is None else round(seconds, 1),
                 "expert_labels": labels,
                 **{k: v / result.n for k, v in result.counts.items()},
             }
@@ -108,7 +108,7 @@ def main() -> None:
     ):
         if settings is None:
             model = NeuroFuzzyController.load(args.flagship)
-            seconds, labels = model.card["train_seconds"], model.card["expert_labels"]
+            seconds, labels = model.card.get("train_seconds"), model.card["expert_labels"]  # older files only
         else:
             model, report = train_flagship(settings)
             seconds, labels = report.seconds, report.expert_labels

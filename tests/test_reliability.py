@@ -217,3 +217,15 @@ def test_bad_values_are_one_line_exit_2(argv, message, capsys, tmp_path, monkeyp
     err = capsys.readouterr().err
     assert err.startswith("nfarm: error: ") and err.count("\n") == 1 and message in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_fit_and_evaluate_twice_with_the_same_seed_write_identical_bytes(tmp_path, corpus):
+    """Timings stay out of the files (the CLI prints them), so the same command writes the same bytes."""
+    for k in (1, 2):
+        w = tmp_path / str(k)
+        argv = ["fit", "--out", w / "f.npz", "--iterations", 1, "--scenarios", 1, "--samples", 20]
+        assert main([*map(str, argv), "--expert-scenarios", "1", "--workers", "1", "--seed", "3", "--quiet"]) == 0
+        argv = ["evaluate", "--policy", w / "f.npz", "--scenarios", corpus["scenario_file"], "--json", w / "e.json"]
+        assert main([*map(str, argv), "--quiet"]) == 0
+    for name in ("f.npz", "e.json"):
+        assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes(), name

@@ -161,7 +161,6 @@ def train_flagship(
         "dagger": {**asdict(settings), "spec": asdict(settings.spec), "heuristics": list(settings.heuristics)},
         "expert_labels": labels,
         "rounds": rounds,
-        "train_seconds": seconds,
         "versions": versions(),
     }
     return model.with_(card=card), DaggerReport(rounds, labels, seconds)
