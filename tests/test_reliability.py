@@ -229,3 +229,33 @@ def test_fit_and_evaluate_twice_with_the_same_seed_write_identical_bytes(tmp_pat
         assert main([*map(str, argv), "--quiet"]) == 0
     for name in ("f.npz", "e.json"):
         assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes(), name
+
+
+def _fails_on_two(x):
+    if x == 2:
+        raise ValueError("worker failed")
+    return x
+
+
+def _slow(x):
+    import time
+
+    time.sleep(0.5)
+    return x
+
+
+def test_worker_pools_stop_at_once_on_an_error_or_an_interrupt():
+    import multiprocessing
+    import time
+
+    from nfarm.parallel import process_map
+
+    assert list(process_map(_fails_on_two, [0, 1], workers=2)) == [0, 1]
+    with pytest.raises(ValueError, match="worker failed"):
+        list(process_map(_fails_on_two, range(6), workers=2))
+    assert multiprocessing.active_children() == []
+    start = time.monotonic()
+    jobs = process_map(_slow, range(40), workers=2)
+    assert next(jobs) == 0
+    jobs.close()  # what a KeyboardInterrupt in the consumer does: the 38 queued jobs never run
+    assert time.monotonic() - start < 5 and multiprocessing.active_children() == []
