@@ -1,0 +1,302 @@
+"""ONNX export of a whole controller: normalisation, fuzzification, rule base,
+defuzzification, clipping and the model's heuristics, as one graph (n, 7) -> (n, 3).
+
+The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of
+``nfarm.fuzzy``, ``nfarm.heuristics``, ``nfarm.reactive`` and ``nfarm.task``)
+without data-dependent control flow: every branch the NumPy code takes row by
+row is computed for all rows and chosen with ``where``. It runs in float64, so
+ONNX Runtime's output matches ``act`` to rounding (the tests hold it to 1e-5).
+PyTorch and onnxscript are needed to export; running the file needs only
+``onnxruntime`` and NumPy.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nfarm.errors import NfarmError
+from nfarm.files import atomic_write
+from nfarm.fuzzy import input_normalizer, output_normalizer
+from nfarm.heuristics import COLLISION_MARGIN, LIMIT_MARGIN, REVERSAL, SHORTER
+from nfarm.network import NeuroFuzzyController
+from nfarm.reactive import DAMPING, REPULSION_GAIN, REPULSION_RANGE
+
+OPSET = 18
+INPUT, OUTPUT = "obs", "dtheta"
+
+
+def export_onnx(model: NeuroFuzzyController, path: str | os.PathLike) -> Path:
+    """Write ``model`` (with its heuristics) as an ONNX graph, atomically; returns the path."""
+    try:
+        import onnx
+        import torch
+    except ImportError as exc:
+        raise NfarmError(f"{exc.name} is missing: ONNX export needs pip install 'nfarm[onnx]'") from None
+    graph = controller_module(model)
+    example = torch.zeros((4, 7), dtype=torch.float64)
+    batch = torch.export.Dim("n", min=1)
+    try:
+        with _quiet_exporter():
+            program = torch.onnx.export(
+                graph,
+                (example,),
+                dynamo=True,
+                input_names=[INPUT],
+                output_names=[OUTPUT],
+                dynamic_shapes=({0: batch},),
+                opset_version=OPSET,
+                optimize=True,
+                verbose=False,
+            )
+    except ImportError as exc:
+        raise NfarmError(f"{exc.name} is missing: ONNX export needs pip install 'nfarm[onnx]'") from None
+    proto = program.model_proto
+    proto.doc_string = f"nfarm controller {model.name}: obs (n, 7) -> dtheta (n, 3) [rad]"
+    onnx.helper.set_model_props(proto, onnx_metadata(model))
+    onnx.checker.check_model(proto)
+    return atomic_write(path, lambda f: f.write(proto.SerializeToString()), mode="wb")
+
+
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Silence the exporter's notes on optional packages (torchvision) and its deprecation warnings."""
+    logger = logging.getLogger("torch.onnx")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logger.setLevel(level)
+
+
+def onnx_metadata(model: NeuroFuzzyController) -> dict[str, str]:
+    """What the ONNX file says about itself (``metadata_props``)."""
+    from nfarm import __version__
+
+    return {
+        "nfarm_version": __version__,
+        "preset": model.spec.name,
+        "heuristics": ",".join(model.heuristics) or "none",
+        "task": model.task.name,
+        "inputs": "theta1, theta2, theta3, xo - xe, yo - ye, xg - xe, yg - ye",
+        "outputs": "dtheta1, dtheta2, dtheta3 [rad], each within +-max_step",
+        "card": json.dumps(model.card, sort_keys=True),
+    }
+
+
+def controller_module(model: NeuroFuzzyController) -> Any:
+    """``model.act`` as a ``torch.nn.Module`` on float64 tensors (n, 7) -> (n, 3)."""
+    import torch
+
+    class Controller(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            spec, task = model.spec, model.task
+            self.fuzzy, self.defuzzifier, self.heuristics = spec.fuzzy, spec.defuzzifier, model.heuristics
+            self.max_step, self.radius = task.max_step, task.obstacle_radius
+            inputs, outputs = input_normalizer(task), output_normalizer(task)
+            constants = {
+                "w1": model.w1,
+                "b1": model.b1,
+                "w2": model.w2,
+                "b2": model.b2,
+                "in_low": inputs.low,
+                "in_span": inputs.high - inputs.low,
+                "out_low": outputs.low,
+                "out_span": outputs.high - outputs.low,
+                "qlim": task.qlim,
+                "lengths": np.asarray(task.link_lengths, dtype=float),
+            }
+            if spec.fuzzy:
+                centres = spec.input_centres() if model.input_centres is None else model.input_centres
+                constants["in_centres"] = centres
+                constants["out_centres"] = spec.output_centres()
+            for name, value in constants.items():
+                self.register_buffer(name, torch.as_tensor(np.array(value, dtype=np.float64)))
+
+        def forward(self, obs: Any) -> Any:
+            return self.guard(obs) if self.heuristics else self.raw(obs)
+
+        # -- the network (nfarm.network / nfarm.fuzzy) ----------------------
+
+        def raw(self, obs: Any) -> Any:
+            u = torch.clamp((obs - self.in_low) / self.in_span, 0.0, 1.0)
+            x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
+            hidden = _sigmoid(x @ self.w1.T + self.b1)
+            y = _sigmoid(hidden @ self.w2.T + self.b2)
+            if self.fuzzy:
+                mu = y.reshape(y.shape[0], 3, -1)
+                defuzzify = _local_centroid if self.defuzzifier == "local" else _centroid
+                y = defuzzify(mu, self.out_centres)
+            step = self.out_low + y * self.out_span
+            return torch.clamp(step, -self.max_step, self.max_step)
+
+        # -- the heuristics (nfarm.heuristics) ------------------------------
+
+        def guard(self, obs: Any) -> Any:
+            step = self.raw(obs)
+            theta, obstacle, goal = self.world_from_obs(obs)
+            if "oscillation" in self.heuristics:
+                after = self.raw(self.observe(theta + step, obstacle, goal))
+                dot = torch.sum(step * after, dim=-1)
+                norms = torch.linalg.vector_norm(step, dim=-1) * torch.linalg.vector_norm(after, dim=-1)
+                reverses = dot < REVERSAL * torch.clamp(norms, min=1e-12)
+                escape = self.reactive_step(theta, obstacle, goal)
+                step = torch.where(reverses[:, None], escape, step)
+            if "limits" in self.heuristics:
+                step = self.within_limits(theta, step)
+            if "collisions" in self.heuristics:
+                step = self.avoid_contact(theta, step, obstacle)
+            return step
+
+        def within_limits(self, theta: Any, step: Any) -> Any:
+            low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
+            floor, ceiling = torch.minimum(low, theta), torch.maximum(high, theta)
+            return torch.minimum(torch.maximum(theta + step, floor), ceiling) - theta
+
+        def avoid_contact(self, theta: Any, step: Any, obstacle: Any) -> Any:
+            # every candidate of the NumPy cascade is judged at once: the command, its shorter
+            # versions, and the clearance probes for the step away from the obstacle
+            h = 1e-4
+            fractions = (1.0, *SHORTER)
+            probes = torch.cat(
+                [theta[:, None, :] + h * torch.eye(3, dtype=theta.dtype), theta[:, None, :]]
+                + [theta[:, None, :] + step[:, None, :] * f for f in fractions],
+                dim=1,
+            )
+            clear = self.clearance(probes, obstacle[:, None, :])
+            grad = (clear[:, :3] - clear[:, 3:4]) / h
+            largest = torch.amax(torch.abs(grad), dim=-1, keepdim=True)
+            away = self.max_step * grad / torch.clamp(largest, min=1e-12)
+            if "limits" in self.heuristics:
+                away = self.within_limits(theta, away)
+            safe = clear[:, 4:] >= self.radius + COLLISION_MARGIN
+            away_safe = self.clearance(theta + away, obstacle) >= self.radius + COLLISION_MARGIN
+            chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
+            for k in reversed(range(len(fractions))):
+                chosen = torch.where(safe[:, k, None], step * fractions[k], chosen)
+            return chosen
+
+        # -- the reactive step (nfarm.reactive) -----------------------------
+
+        def reactive_step(self, theta: Any, obstacle: Any, goal: Any) -> Any:
+            points = self.fkine_all(theta)
+            step = self.toward_goal(points, goal) + self.repulsion(points, theta, obstacle)
+            largest = torch.amax(torch.abs(step), dim=-1, keepdim=True)
+            step = step * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
+            return torch.minimum(torch.maximum(theta + step, self.qlim[:, 0]), self.qlim[:, 1]) - theta
+
+        def toward_goal(self, points: Any, goal: Any) -> Any:
+            lever = points[:, 3:4, :] - points[:, :3, :]
+            jx, jy = -lever[..., 1], lever[..., 0]  # the Jacobian's rows, (n, 3) each
+            ex, ey = (goal - points[:, 3, :]).unbind(-1)
+            a = torch.sum(jx * jx, -1) + DAMPING**2
+            b = torch.sum(jx * jy, -1)
+            d = torch.sum(jy * jy, -1) + DAMPING**2
+            det = a * d - b * b
+            vx, vy = (d * ex - b * ey) / det, (a * ey - b * ex) / det  # (J J^T + D^2 I)^-1 error
+            return jx * vx[:, None] + jy * vy[:, None]
+
+        def repulsion(self, points: Any, theta: Any, obstacle: Any) -> Any:
+            push = [torch.zeros_like(theta[:, 0]) for _ in range(3)]
+            for link in range(3):
+                a, b = points[:, link], points[:, link + 1]
+                ab = b - a
+                t = torch.clamp(torch.sum((obstacle - a) * ab, -1) / torch.sum(ab * ab, -1), 0.0, 1.0)
+                nearest = a + t[:, None] * ab
+                away = nearest - obstacle
+                distance = torch.linalg.vector_norm(away, dim=-1)
+                surface = torch.clamp(distance - self.radius, min=1e-3)
+                gain = torch.where(
+                    surface < REPULSION_RANGE,
+                    REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE),
+                    torch.zeros_like(surface),
+                )
+                direction = away / torch.clamp(distance, min=1e-9)[:, None]
+                for joint in range(link + 1):
+                    lever = nearest - points[:, joint]
+                    push[joint] = push[joint] + gain * (-lever[:, 1] * direction[:, 0] + lever[:, 0] * direction[:, 1])
+            return torch.stack(push, dim=-1)
+
+        # -- the task (nfarm.task) ------------------------------------------
+
+        def fkine_all(self, theta: Any) -> Any:
+            absolute = torch.cumsum(theta, dim=-1)
+            steps = torch.stack([torch.cos(absolute), torch.sin(absolute)], dim=-1) * self.lengths[:, None]
+            points = torch.cumsum(steps, dim=-2)
+            return torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)
+
+        def observe(self, theta: Any, obstacle: Any, goal: Any) -> Any:
+            e = self.fkine_all(theta)[:, 3]
+            return torch.cat([theta, obstacle - e, goal - e], dim=-1)
+
+        def world_from_obs(self, obs: Any) -> tuple[Any, Any, Any]:
+            theta = obs[:, :3]
+            e = self.fkine_all(theta)[:, 3]
+            return theta, obs[:, 3:5] + e, obs[:, 5:7] + e
+
+        def clearance(self, theta: Any, obstacle: Any) -> Any:
+            """Distance from the obstacle to the nearest link; theta (..., 3), obstacle (..., 2)."""
+            points = self.fkine_all(theta)
+            a, b = points[..., :3, :], points[..., 1:, :]
+            p = obstacle[..., None, :]
+            ab = b - a
+            length2 = torch.sum(ab * ab, -1)
+            t = torch.clamp(torch.sum((p - a) * ab, -1) / length2, 0.0, 1.0)
+            return torch.amin(torch.linalg.vector_norm(p - (a + t[..., None] * ab), dim=-1), dim=-1)
+
+    return Controller().eval()
+
+
+def _sigmoid(x: Any) -> Any:
+    import torch
+
+    return 0.5 * (1.0 + torch.tanh(0.5 * x))
+
+
+def _triangular(x: Any, centres: Any) -> Any:
+    """:func:`nfarm.fuzzy.triangular` for x (n, d) and fixed centres (d, k): (n, d, k)."""
+    import torch
+
+    x = torch.minimum(torch.maximum(x, centres[:, 0]), centres[:, -1])[..., None]
+    left = torch.cat([centres[:, :1] - 1.0, centres[:, :-1]], dim=1)
+    right = torch.cat([centres[:, 1:], centres[:, -1:] + 1.0], dim=1)
+    rise = (x - left) / (centres - left)
+    fall = (right - x) / (right - centres)
+    first = torch.arange(centres.shape[1]) == 0
+    last = torch.arange(centres.shape[1]) == centres.shape[1] - 1
+    rise = torch.where(first, torch.ones_like(rise), rise)
+    fall = torch.where(last, torch.ones_like(fall), fall)
+    return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
+
+
+def _centroid(mu: Any, centres: Any) -> Any:
+    import torch
+
+    total = mu.sum(-1)
+    weighted = (mu * centres).sum(-1)
+    return torch.where(total > 0, weighted / torch.where(total > 0, total, torch.ones_like(total)), 0.5)
+
+
+def _local_centroid(mu: Any, centres: Any) -> Any:
+    import torch
+
+    n = mu.shape[-1]
+    around = torch.argmax(mu, dim=-1, keepdim=True) + torch.arange(-1, 2)
+    inside = (around >= 0) & (around < n)
+    index = torch.clamp(around, 0, n - 1)
+    weight = torch.gather(mu, -1, index) * inside
+    at = torch.gather(centres.expand(mu.shape), -1, index)
+    total = weight.sum(-1)
+    return torch.where(total > 0, (weight * at).sum(-1) / torch.where(total > 0, total, torch.ones_like(total)), 0.5)
