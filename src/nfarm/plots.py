@@ -165,3 +165,84 @@ def plot_sample_study(table: list[dict[str, Any]], path: str | os.PathLike) -> N
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     _save(fig, path)
+
+
+class RunCanvas:
+    """One figure redrawn frame by frame: the arm now, the path of its end-effector so far,
+    the obstacle, the goal and a caption. ``frame`` returns an RGB image (height, width, 3)."""
+
+    def __init__(self, task: Task = KELLY1996, size: tuple[float, float] = (6.0, 3.6), dpi: int = 80):
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle
+
+        self.task = task
+        self.figure = Figure(figsize=size, dpi=dpi)
+        ax = self.figure.add_subplot()
+        self.obstacle = ax.add_patch(Circle((0, 0), task.obstacle_radius, color=COLOURS["collision"], alpha=0.6))
+        self.goal = ax.add_patch(Circle((0, 0), task.goal_tolerance, color=COLOURS["success"], alpha=0.9))
+        (self.trail,) = ax.plot([], [], color="#1d3557", lw=1.2, ls="--", label="end-effector path")
+        (self.arm,) = ax.plot([], [], "-o", color="#333333", ms=4, lw=3, label="arm")
+        self.caption = ax.set_title("", fontsize=10)
+        reach = task.reach
+        ax.set(xlim=(-reach - 0.1, reach + 0.1), ylim=(-1.0, reach + 0.1), aspect="equal", xlabel="x [m]")
+        ax.set_ylabel("y [m]")
+        ax.plot([-0.15, 0.15], [0, 0], color="#333333", lw=4)  # the base
+        ax.legend(
+            [self.obstacle, self.goal, self.trail, self.arm],
+            ["obstacle", "goal", "end-effector path", "arm"],
+            fontsize=7,
+            loc="lower left",
+        )
+        ax.grid(alpha=0.2)
+        self.figure.tight_layout()
+
+    def frame(self, thetas: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, caption: str = "") -> np.ndarray:
+        """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        points = self.task.fkine_all(np.asarray(thetas, dtype=float).reshape(-1, 3))
+        self.obstacle.set_center(tuple(obstacle))
+        self.goal.set_center(tuple(goal))
+        self.trail.set_data(points[:, 3, 0], points[:, 3, 1])
+        self.arm.set_data(points[-1, :, 0], points[-1, :, 1])
+        self.caption.set_text(caption)
+        canvas = FigureCanvasAgg(self.figure)
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def animate_run(
+    thetas: np.ndarray,
+    obstacle: np.ndarray,
+    goal: np.ndarray,
+    outcome: str,
+    path: str | os.PathLike,
+    *,
+    title: str = "",
+    task: Task = KELLY1996,
+    max_frames: int = 100,
+    fps: int = 15,
+    progress: bool = False,
+) -> int:
+    """An animated GIF of one run, ending on its outcome; returns the number of frames."""
+    from PIL import Image
+    from tqdm import tqdm
+
+    steps = len(thetas) - 1
+    shown = np.unique(np.linspace(0, steps, min(max_frames, steps + 1)).round().astype(int))
+    canvas = RunCanvas(task)
+    frames = []
+    for k in tqdm(shown, desc="animate", unit="frame", leave=False, disable=not progress):
+        ended = k == steps
+        caption = f"{title}: {outcome.replace('_', ' ')} after {steps} steps" if ended else f"{title}: step {k}"
+        frames.append(Image.fromarray(canvas.frame(thetas[: k + 1], obstacle, goal, caption)).quantize(colors=64))
+    durations = [round(1000 / fps)] * len(frames)
+    durations[-1] = 2000  # hold the outcome
+    atomic_write(
+        path,
+        lambda f: frames[0].save(
+            f, format="GIF", save_all=True, append_images=frames[1:], duration=durations, loop=0, disposal=1
+        ),
+        mode="wb",
+    )
+    return len(frames)

@@ -112,7 +112,7 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
                 f"policy {policy.name!r} returned an invalid action "
                 f"(shape {action.shape}, expected ({len(active)}, 3), finite)"
             )
-        theta = _legal_step(theta, np.clip(action, -task.max_step, task.max_step), task.max_step)
+        theta = legal_step(theta, np.clip(action, -task.max_step, task.max_step), task.max_step)
         path[active, t + 1] = theta
         steps[active] = t + 1
         code = task.judge(theta, scenarios.obstacle[active], scenarios.goal[active])
@@ -123,7 +123,7 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
     return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas)
 
 
-def _legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:
+def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:
     """theta + action, nudged by an ulp where rounding made a stored step exceed the bound."""
     new = theta + action
     for _ in range(4):
