@@ -23,6 +23,9 @@ EXAMPLES = {
     "reproduce": "nfarm reproduce --out results",
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
     "study-samples": "nfarm study-samples --out results/samples",
+    "export": "nfarm export fnn7.npz --onnx fnn7.onnx",
+    "animate": "nfarm animate --policy fnn7.npz --seed 3 --out run.gif",
+    "info": "nfarm info fnn7.npz",
 }
 
 
@@ -102,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
     p.add_argument("--json", help="also write the rates to this JSON file")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
+    p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
 
     p = command("check", "Check a trajectory file against the rules of TASK.md.")
     p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
@@ -128,6 +132,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
     p.add_argument("--out", required=True, help="PNG file to write")
+
+    p = command("export", "Export a model, heuristics included, as one ONNX graph: obs (n, 7) -> dtheta (n, 3).")
+    p.add_argument("model", help="model file (.npz)")
+    p.add_argument("--onnx", required=True, help="ONNX file to write")
+    p.add_argument(
+        "--check", type=_count, default=1000, help="random observations to compare in ONNX Runtime (0: none)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the check's observations (default 0)")
+
+    p = command("animate", "Animate one run of a policy as a GIF: arm, obstacle, goal, trail and outcome.")
+    p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenario drawn when no --scenario is given")
+    p.add_argument("--scenario", help="scenario file (JSON) to take the scenario from")
+    p.add_argument("--index", type=_count, default=0, help="position of the scenario in --scenario's file (default 0)")
+    p.add_argument("--out", required=True, help="GIF file to write")
+    p.add_argument("--frames", type=_positive, default=100, help="most frames to draw (default 100)")
+    p.add_argument("--fps", type=_positive, default=15, help="frames per second (default 15)")
+
+    p = command("info", "Show a model's card: preset, training data, seed, versions and evaluation figures.")
+    p.add_argument("model", help="model file (.npz)")
+    p.add_argument("--json", action="store_true", help="print the card as JSON")
     return parser
 
 
@@ -255,6 +280,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(result.table())
     if args.json:
         write_json(args.json, result.to_json(), indent=2)
+    if args.record:
+        from nfarm.card import with_evaluation
+        from nfarm.network import NeuroFuzzyController
+
+        if not isinstance(policy, NeuroFuzzyController):
+            raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
+        where = {"file": args.scenarios} if args.scenarios else {"seed": args.seed, "n": args.n}
+        with_evaluation(policy, result, where).save(args.policy)
+        _say(args, f"recorded the evaluation in {args.policy}")
     return 0
 
 
@@ -335,6 +369,72 @@ def _plot_mf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from nfarm.export import check_onnx, export_onnx
+    from nfarm.network import NeuroFuzzyController
+
+    model = NeuroFuzzyController.load(args.model)
+    with tqdm(total=2 if args.check else 1, desc="export", unit="stage", leave=False, disable=args.quiet) as bar:
+        export_onnx(model, args.onnx)
+        bar.update()
+        worst = check_onnx(model, args.onnx, args.check, seed=args.seed) if args.check else None
+        bar.update(bool(args.check))
+    heuristics = ", ".join(model.heuristics) or "no heuristics"
+    _say(args, f"wrote {args.onnx}: {model.name} with {heuristics}, input 'obs' (n, 7), output 'dtheta' (n, 3)")
+    if worst is not None:
+        _say(args, f"ONNX Runtime matches act() on {args.check} random observations: max difference {worst:.1e} rad")
+    return 0
+
+
+def _animate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nfarm.controllers import load_policy
+    from nfarm.errors import InputError
+    from nfarm.plots import animate_run
+    from nfarm.rollout import rollout
+    from nfarm.scenarios import load_scenarios, sample_scenarios
+    from nfarm.task import OUTCOMES
+
+    policy = load_policy(args.policy)
+    if args.scenario:
+        scenarios = load_scenarios(args.scenario)
+        if args.index >= len(scenarios):
+            raise InputError(f"{args.scenario}: --index {args.index} is out of range ({len(scenarios)} scenarios)")
+        scenario = scenarios[args.index]
+    else:
+        scenario = sample_scenarios(1, rng=np.random.default_rng(args.seed))
+    runs = rollout(policy, scenario)
+    outcome = OUTCOMES[int(runs.outcome[0])]
+    title = f"{policy.name}, scenario {int(scenario.ids[0])}"
+    frames = animate_run(
+        runs.thetas[0],
+        scenario.obstacle[0],
+        scenario.goal[0],
+        outcome,
+        args.out,
+        title=title,
+        max_frames=args.frames,
+        fps=args.fps,
+        progress=not args.quiet,
+    )
+    _say(args, f"{title}: {outcome} after {len(runs.thetas[0]) - 1} steps; wrote {frames} frames to {args.out}")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    import json
+
+    from nfarm.card import card_text
+    from nfarm.network import NeuroFuzzyController
+
+    model = NeuroFuzzyController.load(args.model)
+    print(json.dumps(model.card, indent=2, sort_keys=True) if args.json else card_text(model, args.model))
+    return 0
+
+
 def _say(args: argparse.Namespace, message: str) -> None:
     if not args.quiet:
         print(message)
@@ -351,6 +451,9 @@ COMMANDS = {
     "reproduce": _reproduce,
     "plot-mf": _plot_mf,
     "study-samples": _study_samples,
+    "export": _export,
+    "animate": _animate,
+    "info": _info,
 }
 
 

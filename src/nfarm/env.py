@@ -118,7 +118,8 @@ class ArmEnv(gym.Env):
 
             self._canvas = RunCanvas(self.task)
         caption = f"step {len(self._path) - 1}" + ("" if self._outcome == RUNNING_NAME else f": {self._outcome}")
-        return self._canvas.frame(np.array(self._path), self._scenario.obstacle[0], self._scenario.goal[0], caption)
+        s, outcome = self._scenario, None if self._outcome == RUNNING_NAME else self._outcome
+        return self._canvas.frame(np.array(self._path), s.obstacle[0], s.goal[0], caption, outcome)
 
     def _obs(self) -> np.ndarray:
         s = self._scenario
@@ -215,7 +216,10 @@ class ArmVectorEnv(VectorEnv):
         frames = []
         for i, (canvas, path, s) in enumerate(zip(self._canvases, self._paths, self._scenarios, strict=False)):
             done = "" if self._outcomes[i] == RUNNING_NAME else f": {self._outcomes[i]}"
-            frames.append(canvas.frame(np.array(path), s.obstacle[0], s.goal[0], f"step {len(path) - 1}{done}"))
+            outcome = None if self._outcomes[i] == RUNNING_NAME else self._outcomes[i]
+            frames.append(
+                canvas.frame(np.array(path), s.obstacle[0], s.goal[0], f"step {len(path) - 1}{done}", outcome)
+            )
         return tuple(frames)
 
     def _obs(self) -> np.ndarray:

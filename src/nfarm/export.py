@@ -29,6 +29,8 @@ from nfarm.fuzzy import input_normalizer, output_normalizer
 from nfarm.heuristics import COLLISION_MARGIN, LIMIT_MARGIN, REVERSAL, SHORTER
 from nfarm.network import NeuroFuzzyController
 from nfarm.reactive import DAMPING, REPULSION_GAIN, REPULSION_RANGE
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996, Task
 
 OPSET = 18
 INPUT, OUTPUT = "obs", "dtheta"
@@ -300,3 +302,31 @@ def _local_centroid(mu: Any, centres: Any) -> Any:
     at = torch.gather(centres.expand(mu.shape), -1, index)
     total = weight.sum(-1)
     return torch.where(total > 0, (weight * at).sum(-1) / torch.where(total > 0, total, torch.ones_like(total)), 0.5)
+
+
+def check_onnx(model: NeuroFuzzyController, path: str | os.PathLike, n: int = 1000, *, seed: int = 0) -> float:
+    """Largest |ONNX Runtime - model.act| over ``n`` random observations [rad]."""
+    try:
+        import onnxruntime
+    except ImportError:
+        raise NfarmError("onnxruntime is missing: checking the export needs pip install 'nfarm[onnx]'") from None
+    obs = random_observations(n, rng=np.random.default_rng(seed), task=model.task)
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (dtheta,) = session.run([OUTPUT], {INPUT: obs})
+    return float(np.max(np.abs(dtheta - model.act(obs)))) if n else 0.0
+
+
+def random_observations(n: int, *, rng: np.random.Generator, task: Task = KELLY1996) -> np.ndarray:
+    """Observations (n, 7) of random scenarios at random configurations within the limits,
+    half of them with the obstacle moved next to the arm, where the heuristics act."""
+    scenarios = sample_scenarios(n, rng=rng, task=task)
+    theta = rng.uniform(task.qlim[:, 0], task.qlim[:, 1], (n, 3))
+    points = task.fkine_all(theta)
+    link = rng.integers(0, 3, n)
+    along = rng.uniform(0, 1, (n, 1))
+    on_arm = points[np.arange(n), link] + along * (points[np.arange(n), link + 1] - points[np.arange(n), link])
+    angle = rng.uniform(0, 2 * np.pi, n)
+    offset = (task.obstacle_radius + rng.uniform(0.0, 0.1, n))[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+    near = rng.uniform(size=n) < 0.5
+    obstacle = np.where(near[:, None], on_arm + offset, scenarios.obstacle)
+    return task.observe(theta, obstacle, scenarios.goal)

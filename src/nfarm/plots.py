@@ -180,32 +180,38 @@ class RunCanvas:
         ax = self.figure.add_subplot()
         self.obstacle = ax.add_patch(Circle((0, 0), task.obstacle_radius, color=COLOURS["collision"], alpha=0.6))
         self.goal = ax.add_patch(Circle((0, 0), task.goal_tolerance, color=COLOURS["success"], alpha=0.9))
-        (self.trail,) = ax.plot([], [], color="#1d3557", lw=1.2, ls="--", label="end-effector path")
-        (self.arm,) = ax.plot([], [], "-o", color="#333333", ms=4, lw=3, label="arm")
+        (self.start,) = ax.plot([], [], "-o", color="#bbbbbb", ms=3, lw=2)
+        (self.trail,) = ax.plot([], [], color="#1d3557", lw=1.2, ls="--")
+        (self.arm,) = ax.plot([], [], "-o", color="#333333", ms=4, lw=3)
         self.caption = ax.set_title("", fontsize=10)
         reach = task.reach
         ax.set(xlim=(-reach - 0.1, reach + 0.1), ylim=(-1.0, reach + 0.1), aspect="equal", xlabel="x [m]")
         ax.set_ylabel("y [m]")
         ax.plot([-0.15, 0.15], [0, 0], color="#333333", lw=4)  # the base
         ax.legend(
-            [self.obstacle, self.goal, self.trail, self.arm],
-            ["obstacle", "goal", "end-effector path", "arm"],
+            [self.obstacle, self.goal, self.start, self.arm, self.trail],
+            ["obstacle", "goal", "start", "arm", "end-effector path"],
             fontsize=7,
             loc="lower left",
         )
         ax.grid(alpha=0.2)
         self.figure.tight_layout()
 
-    def frame(self, thetas: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, caption: str = "") -> np.ndarray:
-        """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm."""
+    def frame(
+        self, thetas: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, caption: str = "", outcome: str | None = None
+    ) -> np.ndarray:
+        """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm;
+        an ``outcome`` colours the caption."""
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         points = self.task.fkine_all(np.asarray(thetas, dtype=float).reshape(-1, 3))
         self.obstacle.set_center(tuple(obstacle))
         self.goal.set_center(tuple(goal))
+        self.start.set_data(points[0, :, 0], points[0, :, 1])
         self.trail.set_data(points[:, 3, 0], points[:, 3, 1])
         self.arm.set_data(points[-1, :, 0], points[-1, :, 1])
         self.caption.set_text(caption)
+        self.caption.set_color(COLOURS.get(outcome or "", "black"))
         canvas = FigureCanvasAgg(self.figure)
         canvas.draw()
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
@@ -235,7 +241,8 @@ def animate_run(
     for k in tqdm(shown, desc="animate", unit="frame", leave=False, disable=not progress):
         ended = k == steps
         caption = f"{title}: {outcome.replace('_', ' ')} after {steps} steps" if ended else f"{title}: step {k}"
-        frames.append(Image.fromarray(canvas.frame(thetas[: k + 1], obstacle, goal, caption)).quantize(colors=64))
+        picture = canvas.frame(thetas[: k + 1], obstacle, goal, caption, outcome if ended else None)
+        frames.append(Image.fromarray(picture).quantize(colors=64))
     durations = [round(1000 / fps)] * len(frames)
     durations[-1] = 2000  # hold the outcome
     atomic_write(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -121,6 +122,7 @@ def fit(
         "preset": spec.name,
         "samples": len(demos),
         "data": demos.settings,
+        "data_sha256": demos_digest(demos),
         "seed": settings.seed,
         "epochs": settings.epochs,
         "lr": settings.lr,
@@ -159,10 +161,27 @@ def torch_triangular(u: Any, centres: Any) -> Any:
     return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 
+def demos_digest(demos: Demonstrations) -> str:
+    """SHA-256 of a dataset's arrays: which data trained a model."""
+    h = hashlib.sha256()
+    for array in (demos.obs, demos.actions, demos.episode):
+        h.update(np.ascontiguousarray(array).tobytes())
+    return h.hexdigest()
+
+
 def versions() -> dict[str, str]:
+    import platform
+
     import numpy
+    import scipy
     import torch
 
     from nfarm import __version__
 
-    return {"nfarm": __version__, "numpy": numpy.__version__, "torch": torch.__version__}
+    return {
+        "nfarm": __version__,
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "torch": torch.__version__,
+    }

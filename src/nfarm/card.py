@@ -1,0 +1,89 @@
+"""The model card: what made a saved model and how it did, kept in the model file's ``card``
+and shown by ``nfarm info``. Training writes the first part (preset, data, seed, versions);
+``nfarm evaluate --record`` and ``nfarm reproduce`` add the evaluation figures."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from nfarm.evaluate import EvalResult
+from nfarm.network import NeuroFuzzyController
+from nfarm.task import OUTCOMES
+
+
+def with_evaluation(model: NeuroFuzzyController, result: EvalResult, scenarios: dict[str, Any]) -> NeuroFuzzyController:
+    """The model with ``result`` recorded in its card; ``scenarios`` says which ones (seed and n, or file)."""
+    return model.with_(card={**model.card, "evaluation": {**result.to_json(), "scenarios": scenarios}})
+
+
+def card_text(model: NeuroFuzzyController, source: str = "") -> str:
+    """The card as plain text, one fact a line."""
+    card, spec = model.card, model.spec
+    if spec.fuzzy:
+        kind = "concentrated" if spec.concentrated else "uniform"
+        network = f"{spec.n_sets} fuzzy sets per variable ({kind}), {spec.hidden} hidden nodes, "
+        network += f"{spec.defuzzifier} defuzzifier"
+    else:
+        network = f"plain network, crisp inputs and outputs, {spec.hidden} hidden nodes"
+    lines = [
+        f"model {source or spec.name}",
+        f"  preset: {card.get('preset', spec.name)}: {network}",
+        "  input sets: " + ("learned" if model.input_centres is not None else "the preset's"),
+        f"  heuristics: {', '.join(model.heuristics) or 'none'}",
+        f"  task: {model.task.name}",
+        "training",
+    ]
+    lines += _training(card) or ["  (not recorded)"]
+    versions = card.get("versions")
+    lines.append("versions: " + (", ".join(f"{k} {v}" for k, v in versions.items()) if versions else "(not recorded)"))
+    lines += _evaluation(card.get("evaluation"))
+    return "\n".join(lines)
+
+
+def _training(card: dict[str, Any]) -> list[str]:
+    lines = []
+    if card.get("recipe") == "dagger":
+        rounds = card.get("rounds") or []
+        line = f"  recipe: DAgger, {len(rounds)} rounds, {card.get('expert_labels', '?')} expert labels"
+        if rounds:
+            line += f"; learner success in the last round {100 * rounds[-1]['learner_success']:.1f}%"
+        lines.append(line)
+    elif "epochs" in card:
+        lines.append("  recipe: backpropagation on demonstrations")
+    data = card.get("data")
+    if "samples" in card:
+        line = f"  data: {card['samples']} samples"
+        if isinstance(data, dict) and data:
+            line += " (" + ", ".join(f"{k} {v}" for k, v in data.items() if k != "samples") + ")"
+        if "data_sha256" in card:
+            line += f", sha256 {card['data_sha256'][:16]}"
+        lines.append(line)
+    settings = [f"{k} {card[k]}" for k in ("seed", "epochs", "lr", "batch_size") if k in card]
+    if settings:
+        lines.append("  settings: " + ", ".join(settings))
+    if "final_rms" in card:
+        lines.append(f"  final RMS training error: {card['final_rms']:.4f}")
+    if "train_seconds" in card:
+        lines.append(f"  training time: {card['train_seconds']:.0f} s")
+    return lines
+
+
+def _evaluation(evaluation: Any) -> list[str]:
+    if not isinstance(evaluation, dict) or "rates" not in evaluation:
+        return ["evaluation: none recorded (nfarm evaluate --policy MODEL --record adds it)"]
+    scenarios = evaluation.get("scenarios") or {}
+    where = ", ".join(f"{k} {v}" for k, v in scenarios.items())
+    lines = [
+        f"evaluation: {evaluation['n']} scenarios{f' ({where})' if where else ''}, "
+        f"{evaluation['n_solvable']} solvable by the expert",
+        f"  {'outcome':<12}{'all':>24}{'solvable':>24}",
+    ]
+    for name in OUTCOMES:
+        cells = [_rate(evaluation[key][name]) for key in ("rates", "solvable_rates")]
+        lines.append(f"  {name:<12}{cells[0]:>24}{cells[1]:>24}")
+    return lines
+
+
+def _rate(rate: dict[str, Any]) -> str:
+    low, high = rate["ci95"]
+    return f"{100 * rate['rate']:.1f}% [{100 * low:.1f}, {100 * high:.1f}]"
