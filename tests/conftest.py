@@ -11,3 +11,19 @@ def rng() -> np.random.Generator:
 def _private_cache(tmp_path, monkeypatch):
     """The expert's verdict cache lives in each test's own folder."""
     monkeypatch.setenv("NFARM_CACHE", str(tmp_path / "cache"))
+
+
+@pytest.fixture(scope="session")
+def tiny_model():
+    """A small trained controller with every heuristic, learned-looking input sets and the local centroid."""
+    from nfarm.demos import Demonstrations
+    from nfarm.fuzzy import FuzzySpec
+    from nfarm.train import TrainSettings, fit
+
+    rng = np.random.default_rng(0)
+    obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (300, 3)), rng.uniform(-2, 2, (300, 4))], axis=1)
+    actions = 0.05 * np.tanh(np.stack([obs[:, 5], obs[:, 6], obs[:, 5] - obs[:, 6]], axis=1))
+    spec = FuzzySpec("tiny", 5, 16, concentrated=True, defuzzifier="local")
+    model, _ = fit(spec, Demonstrations(obs, actions, np.arange(300) // 30), TrainSettings(epochs=40, seed=1))
+    centres = np.tile([0.0, 0.2, 0.45, 0.7, 1.0], (7, 1))
+    return model.with_(heuristics=("limits", "collisions", "oscillation"), input_centres=centres)
