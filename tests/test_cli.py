@@ -39,6 +39,44 @@ def test_every_command_end_to_end(workdir, capsys):
     assert (w / "mf.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_export_animate_info_and_record(workdir, capsys):
+    from PIL import Image
+
+    w = workdir
+    assert run("export", w / "m.npz", "--onnx", w / "m.onnx", "--check", 200) == 0
+    assert "max difference" in capsys.readouterr().out and (w / "m.onnx").stat().st_size > 0
+    assert run("animate", "--policy", w / "m.npz", "--seed", 3, "--out", w / "run.gif", "--frames", 12, "--quiet") == 0
+    gif = Image.open(w / "run.gif")
+    assert gif.format == "GIF" and gif.n_frames > 1
+    argv = ["animate", "--policy", "greedy", "--scenario", w / "s.json", "--index", 2, "--out", w / "g.gif", "--quiet"]
+    assert run(*argv) == 0 and Image.open(w / "g.gif").n_frames > 1
+    capsys.readouterr()
+    assert run("info", w / "m.npz") == 0
+    text = capsys.readouterr().out
+    assert "preset: fnn2" in text and "60 samples" in text and "torch" in text and "none recorded" in text
+    assert run("evaluate", "--policy", w / "m.npz", "--n", 3, "--seed", 2, "--record", "--quiet") == 0
+    capsys.readouterr()
+    assert run("info", w / "m.npz") == 0
+    text = capsys.readouterr().out
+    assert "evaluation: 3 scenarios drawn with seed 2" in text and "success" in text
+    assert run("info", w / "m.npz", "--json") == 0
+    assert json.loads(capsys.readouterr().out)["evaluation"]["n"] == 3
+
+
+def test_new_commands_reject_bad_input(workdir, tmp_path, capsys):
+    w = workdir
+    for argv in (
+        ["animate", "--policy", "greedy", "--scenario", w / "s.json", "--index", 9, "--out", tmp_path / "x.gif"],
+        ["export", tmp_path / "missing.npz", "--onnx", tmp_path / "x.onnx"],
+        ["info", w / "s.json"],
+        ["evaluate", "--policy", "greedy", "--n", 2, "--record", "--quiet"],
+    ):
+        assert run(*argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("nfarm: error:") and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x.gif").exists() and not (tmp_path / "x.onnx").exists()
+
+
 def test_fit_and_sample_study_tiny(workdir, capsys):
     w = workdir
     argv = [

@@ -72,10 +72,14 @@ def _evaluation(evaluation: Any) -> list[str]:
     if not isinstance(evaluation, dict) or "rates" not in evaluation:
         return ["evaluation: none recorded (nfarm evaluate --policy MODEL --record adds it)"]
     scenarios = evaluation.get("scenarios") or {}
-    where = ", ".join(f"{k} {v}" for k, v in scenarios.items())
+    if "file" in scenarios:
+        where = f" from {scenarios['file']}"
+    elif "seed" in scenarios:
+        where = f" drawn with seed {scenarios['seed']}"
+    else:
+        where = ""
     lines = [
-        f"evaluation: {evaluation['n']} scenarios{f' ({where})' if where else ''}, "
-        f"{evaluation['n_solvable']} solvable by the expert",
+        f"evaluation: {evaluation['n']} scenarios{where}, {evaluation['n_solvable']} solvable by the expert",
         f"  {'outcome':<12}{'all':>24}{'solvable':>24}",
     ]
     for name in OUTCOMES:

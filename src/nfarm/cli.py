@@ -268,9 +268,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     from nfarm.controllers import load_policy
     from nfarm.evaluate import evaluate, expert_verdicts
     from nfarm.files import write_json
+    from nfarm.network import NeuroFuzzyController
     from nfarm.scenarios import load_scenarios, sample_scenarios
 
     policy = load_policy(args.policy)
+    if args.record and not isinstance(policy, NeuroFuzzyController):
+        raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
     if args.scenarios:
         scenarios = load_scenarios(args.scenarios)
     else:
@@ -282,10 +285,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         write_json(args.json, result.to_json(), indent=2)
     if args.record:
         from nfarm.card import with_evaluation
-        from nfarm.network import NeuroFuzzyController
 
-        if not isinstance(policy, NeuroFuzzyController):
-            raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
         where = {"file": args.scenarios} if args.scenarios else {"seed": args.seed, "n": args.n}
         with_evaluation(policy, result, where).save(args.policy)
         _say(args, f"recorded the evaluation in {args.policy}")

@@ -1,0 +1,49 @@
+"""ONNX export: ONNX Runtime's output equals ``act`` (heuristics included) to 1e-5."""
+
+import json
+
+import numpy as np
+import onnx
+import onnxruntime
+import pytest
+
+from nfarm.demos import Demonstrations
+from nfarm.export import export_onnx, random_observations
+from nfarm.fuzzy import preset
+from nfarm.train import TrainSettings, fit
+
+
+def run_onnx(path, obs):
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return session.run(None, {"obs": obs})[0]
+
+
+@pytest.fixture(scope="module")
+def plain_models():
+    rng = np.random.default_rng(3)
+    obs = rng.uniform(-2, 2, (200, 7))
+    actions = rng.uniform(-0.05, 0.05, (200, 3))
+    demos = Demonstrations(obs, actions, np.arange(200) // 20)
+    return {name: fit(preset(name), demos, TrainSettings(epochs=20))[0] for name in ("fnn2", "mlp")}
+
+
+def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
+    path = export_onnx(tiny_model, tmp_path / "tiny.onnx")
+    obs = random_observations(3000, rng=np.random.default_rng(0))
+    expected = tiny_model.act(obs)
+    # the heuristics do change many of these commands, so the test covers them
+    assert np.mean(np.any(np.abs(expected - tiny_model.raw_act(obs)) > 1e-6, axis=1)) > 0.2
+    np.testing.assert_allclose(run_onnx(path, obs), expected, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(run_onnx(path, obs[:1]), expected[:1], rtol=0, atol=1e-5)  # any batch size
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["heuristics"] == "limits,collisions,oscillation" and json.loads(meta["card"]) == tiny_model.card
+
+
+@pytest.mark.parametrize("name", ["fnn2", "mlp"])
+def test_onnx_matches_act_without_heuristics(plain_models, name, tmp_path):
+    model = plain_models[name]
+    path = export_onnx(model, tmp_path / f"{name}.onnx")
+    obs = random_observations(1000, rng=np.random.default_rng(1))
+    out = run_onnx(path, obs)
+    assert out.shape == (1000, 3) and out.dtype == np.float64
+    np.testing.assert_allclose(out, model.act(obs), rtol=0, atol=1e-5)
