@@ -41,17 +41,12 @@ def card_text(model: NeuroFuzzyController, source: str = "") -> str:
 
 
 def _training(card: dict[str, Any]) -> list[str]:
-    lines = []
-    if card.get("recipe") == "dagger":
-        rounds = card.get("rounds") or []
-        line = f"  recipe: DAgger, {len(rounds)} rounds, {card.get('expert_labels', '?')} expert labels"
-        if rounds:
-            line += f"; learner success in the last round {100 * rounds[-1]['learner_success']:.1f}%"
-        lines.append(line)
-    elif "epochs" in card:
-        lines.append("  recipe: backpropagation on demonstrations")
-    data = card.get("data")
+    dagger = card.get("dagger") if card.get("recipe") == "dagger" else None
+    if isinstance(dagger, dict):
+        return _dagger(card, dagger)
+    lines = ["  recipe: backpropagation on demonstrations"] if "epochs" in card else []
     if "samples" in card:
+        data = card.get("data")
         line = f"  data: {card['samples']} samples"
         if isinstance(data, dict) and data:
             line += " (" + ", ".join(f"{k} {v}" for k, v in data.items() if k != "samples") + ")"
@@ -63,6 +58,25 @@ def _training(card: dict[str, Any]) -> list[str]:
         lines.append("  settings: " + ", ".join(settings))
     if "final_rms" in card:
         lines.append(f"  final RMS training error: {card['final_rms']:.4f}")
+    return lines
+
+
+def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
+    rounds = card.get("rounds") or []
+    line = (
+        f"  recipe: DAgger, {dagger.get('iterations')} rounds of {dagger.get('scenarios_per_iteration')} learner runs"
+    )
+    line += f", {card.get('expert_labels', '?')} expert labels"
+    if rounds:
+        line += f"; learner success in the last round {100 * rounds[-1]['learner_success']:.1f}%"
+    lines = [
+        line,
+        f"  data: {dagger.get('initial_samples')} demonstrations and the expert's runs from "
+        f"{dagger.get('expert_scenarios')} scenarios, then the labels; {card.get('samples', '?')} samples in the end",
+        f"  settings: seed {dagger.get('seed')}, epochs {dagger.get('first_epochs')} first, "
+        f"{dagger.get('epochs')} a round, {dagger.get('polish_epochs')} polish; lr {dagger.get('lr')}, "
+        f"batch_size {dagger.get('batch_size')}",
+    ]
     if "train_seconds" in card:
         lines.append(f"  training time: {card['train_seconds']:.0f} s")
     return lines

@@ -1,6 +1,6 @@
 """The task of TASK.md as a Gymnasium environment, ``nfarm/Kelly1996-v0``, single and vectorised.
 
-Registered on ``import nfarm`` when Gymnasium is installed (``pip install 'nfarm[rl]'``).
+Registered on ``import nfarm`` when Gymnasium is installed (``pip install 'nfarm[gym]'``).
 The rules are ``nfarm.task``'s and the step rule is ``nfarm.rollout``'s, so an
 episode through the environment is the run ``nfarm rollout`` makes.
 """
@@ -23,7 +23,7 @@ try:
     from gymnasium.vector import AutoresetMode, VectorEnv
     from gymnasium.vector.utils import batch_space
 except ImportError as exc:  # pragma: no cover - the message is the point
-    raise ImportError("nfarm.env needs Gymnasium: pip install 'nfarm[rl]'") from exc
+    raise ImportError("nfarm.env needs Gymnasium: pip install 'nfarm[gym]'") from exc
 
 PROGRESS_GAIN = 10.0  # reward per metre the end-effector comes closer to the goal
 STEP_COST = 0.01  # reward lost every step
