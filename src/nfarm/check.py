@@ -9,12 +9,16 @@ from nfarm.scenarios import Scenarios
 from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
 
 
-def check_runs(scenarios: Scenarios, runs: Trajectories, task: Task = KELLY1996) -> list[str]:
+def check_runs(
+    scenarios: Scenarios, runs: Trajectories, task: Task = KELLY1996, *, progress: bool = False
+) -> list[str]:
     """Every way ``runs`` breaks the rules, one line each; empty when all is well."""
+    from tqdm import tqdm
+
     if len(runs) != len(scenarios):
         return [f"{len(runs)} runs for {len(scenarios)} scenarios"]
     problems = []
-    for k, thetas in enumerate(runs.thetas):
+    for k, thetas in enumerate(tqdm(runs.thetas, desc="check", unit="run", leave=False, disable=not progress)):
         sid = int(scenarios.ids[k])
         if int(runs.ids[k]) != sid:
             problems.append(f"run {k}: id {int(runs.ids[k])}, expected {sid}")

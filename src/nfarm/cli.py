@@ -297,7 +297,7 @@ def _check(args: argparse.Namespace) -> int:
     from nfarm.rollout import load_trajectories
     from nfarm.scenarios import load_scenarios
 
-    problems = check_runs(load_scenarios(args.scenarios), load_trajectories(args.trajectories))
+    problems = check_runs(load_scenarios(args.scenarios), load_trajectories(args.trajectories), progress=not args.quiet)
     for line in problems:
         print(line)
     print(f"{len(problems)} problem(s) found")

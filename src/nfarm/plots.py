@@ -117,9 +117,11 @@ def draw_run(
     poses = np.unique(np.linspace(0, len(thetas) - 1, n_poses).round().astype(int))
     for rank, k in enumerate(poses):
         shade = 0.25 + 0.75 * rank / max(len(poses) - 1, 1)
-        ax.plot(points[k, :, 0], points[k, :, 1], "-o", color=(0.2, 0.2, 0.2, shade), ms=3, lw=2)
+        label = "arm (lighter: earlier)" if rank == len(poses) - 1 else None
+        ax.plot(points[k, :, 0], points[k, :, 1], "-o", color=(0.2, 0.2, 0.2, shade), ms=3, lw=2, label=label)
     reach = task.reach
     ax.set(xlim=(-reach - 0.1, reach + 0.1), ylim=(-1.0, reach + 0.1), aspect="equal", title=title)
+    ax.set(xlabel="x [m]", ylabel="y [m]")
     ax.title.set_fontsize(9)
     ax.grid(alpha=0.2)
 
