@@ -89,6 +89,8 @@ def test_actions_are_clipped_and_episodes_end_at_400_steps():
         assert not terminated
         assert truncated == (step == 400)
     assert info["outcome"] == "timeout" and info["steps"] == 400
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(3))
 
 
 def test_bad_scenario_options_are_input_errors():

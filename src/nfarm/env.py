@@ -101,6 +101,8 @@ class ArmEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._scenario is None:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if self._outcome != RUNNING_NAME:
+            raise gym.error.ResetNeeded(f"the episode has ended ({self._outcome}); call reset()")
         theta, reward, code, truncated = transition(
             self.task, self._path[-1][None], _actions(action, 1), self._scenario, np.array([len(self._path) - 1])
         )
