@@ -134,8 +134,11 @@ def test_reproduce_tiny(workdir):
     assert set(summary["controllers"]) == {"fnn1", "fnn7", "mlp"}
     assert len(summary["controllers"]["fnn1"]["final_rms"]["per_seed"]) == 2
     assert summary["scenarios"]["n"] == 4
+    from nfarm import load_policy
+
     for name in ("fnn1", "fnn7", "mlp"):
-        assert (out / "models" / f"{name}.npz").exists()
+        card = load_policy(str(out / "models" / f"{name}.npz")).card
+        assert card["evaluation"]["scenarios"] == {"n": 4, "seed": 2026} and card["evaluation"]["n"] == 4
         judge_file(
             json.loads((out / "scenarios.json").read_text()),
             json.loads((out / "trajectories" / f"{name}.json").read_text()),

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from nfarm.card import with_evaluation
 from nfarm.controllers import Greedy, PotentialField
 from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
 from nfarm.evaluate import EvalResult, evaluate, expert_verdicts
@@ -89,6 +90,7 @@ def reproduce(
             print(f"[{time.perf_counter() - started:6.1f}s] {message}", flush=True)
 
     scenarios = sample_scenarios(settings.n_scenarios, rng=np.random.default_rng(settings.scenario_seed), task=task)
+    drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios}  # recorded with each model's evaluation
     save_scenarios(out / "scenarios.json", scenarios, task)
     log(f"planning {len(scenarios)} scenarios with the expert")
     t = time.perf_counter()
@@ -128,7 +130,7 @@ def reproduce(
         rms.setdefault(name, []).append(cell["final_rms"])
         train_seconds.setdefault(name, []).append(cell["train_seconds"])
         model: NeuroFuzzyController = cell["model"]
-        model = model.with_(card={**model.card, "evaluation": cell["result"].to_json()})
+        model = with_evaluation(model, cell["result"], drawn)
         first = seed == settings.seeds[0]
         model.save(out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz"))
         if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
@@ -155,7 +157,7 @@ def reproduce(
         timings["flagship"] = time.perf_counter() - t
         result, runs = evaluate(flagship, scenarios, solvable, task=task)
         baselines = {"flagship": result, **baselines}
-        flagship.with_(card={**flagship.card, "evaluation": result.to_json()}).save(out / "models" / "flagship.npz")
+        with_evaluation(flagship, result, drawn).save(out / "models" / "flagship.npz")
         save_trajectories(out / "trajectories" / "flagship.json", runs, task)
         flagship_card = {
             "train_seconds": report.seconds,
