@@ -146,8 +146,10 @@ def test_render_draws_the_run_so_far():
 
 def test_stable_baselines3_trains_on_it():
     sb3 = pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
     from stable_baselines3.common.env_util import make_vec_env
 
+    sb3_check_env(ArmEnv(), warn=False)
     env = make_vec_env(nfarm.ENV_ID, n_envs=2, seed=0)
     agent = sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=128, n_epochs=2, seed=0, device="cpu")
     agent.learn(total_timesteps=2048)

@@ -370,12 +370,16 @@ def _plot_mf(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    import importlib.util
+
     from tqdm import tqdm
 
     from nfarm.export import check_onnx, export_onnx
     from nfarm.network import NeuroFuzzyController
 
     model = NeuroFuzzyController.load(args.model)
+    if args.check and importlib.util.find_spec("onnxruntime") is None:
+        raise NfarmError("onnxruntime is missing: pip install 'nfarm[onnx]', or skip the check with --check 0")
     with tqdm(total=2 if args.check else 1, desc="export", unit="stage", leave=False, disable=args.quiet) as bar:
         export_onnx(model, args.onnx)
         bar.update()
