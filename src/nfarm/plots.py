@@ -117,9 +117,11 @@ def draw_run(
     poses = np.unique(np.linspace(0, len(thetas) - 1, n_poses).round().astype(int))
     for rank, k in enumerate(poses):
         shade = 0.25 + 0.75 * rank / max(len(poses) - 1, 1)
-        ax.plot(points[k, :, 0], points[k, :, 1], "-o", color=(0.2, 0.2, 0.2, shade), ms=3, lw=2)
+        label = "arm (lighter: earlier)" if rank == len(poses) - 1 else None
+        ax.plot(points[k, :, 0], points[k, :, 1], "-o", color=(0.2, 0.2, 0.2, shade), ms=3, lw=2, label=label)
     reach = task.reach
     ax.set(xlim=(-reach - 0.1, reach + 0.1), ylim=(-1.0, reach + 0.1), aspect="equal", title=title)
+    ax.set(xlabel="x [m]", ylabel="y [m]")
     ax.title.set_fontsize(9)
     ax.grid(alpha=0.2)
 
@@ -165,3 +167,91 @@ def plot_sample_study(table: list[dict[str, Any]], path: str | os.PathLike) -> N
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     _save(fig, path)
+
+
+class RunCanvas:
+    """One figure redrawn frame by frame: the arm now, the path of its end-effector so far,
+    the obstacle, the goal and a caption. ``frame`` returns an RGB image (height, width, 3)."""
+
+    def __init__(self, task: Task = KELLY1996, size: tuple[float, float] = (6.0, 3.6), dpi: int = 80):
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle
+
+        self.task = task
+        self.figure = Figure(figsize=size, dpi=dpi)
+        ax = self.figure.add_subplot()
+        self.obstacle = ax.add_patch(Circle((0, 0), task.obstacle_radius, color=COLOURS["collision"], alpha=0.6))
+        self.goal = ax.add_patch(Circle((0, 0), task.goal_tolerance, color=COLOURS["success"], alpha=0.9))
+        (self.start,) = ax.plot([], [], "-o", color="#bbbbbb", ms=3, lw=2)
+        (self.trail,) = ax.plot([], [], color="#1d3557", lw=1.2, ls="--")
+        (self.arm,) = ax.plot([], [], "-o", color="#333333", ms=4, lw=3)
+        self.caption = ax.set_title("", fontsize=10)
+        reach = task.reach
+        ax.set(xlim=(-reach - 0.1, reach + 0.1), ylim=(-1.0, reach + 0.1), aspect="equal", xlabel="x [m]")
+        ax.set_ylabel("y [m]")
+        ax.plot([-0.15, 0.15], [0, 0], color="#333333", lw=4)  # the base
+        ax.legend(
+            [self.obstacle, self.goal, self.start, self.arm, self.trail],
+            ["obstacle", "goal", "start", "arm", "end-effector path"],
+            fontsize=7,
+            loc="lower left",
+        )
+        ax.grid(alpha=0.2)
+        self.figure.tight_layout()
+
+    def frame(
+        self, thetas: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, caption: str = "", outcome: str | None = None
+    ) -> np.ndarray:
+        """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm;
+        an ``outcome`` colours the caption."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        points = self.task.fkine_all(np.asarray(thetas, dtype=float).reshape(-1, 3))
+        self.obstacle.set_center(tuple(obstacle))
+        self.goal.set_center(tuple(goal))
+        self.start.set_data(points[0, :, 0], points[0, :, 1])
+        self.trail.set_data(points[:, 3, 0], points[:, 3, 1])
+        self.arm.set_data(points[-1, :, 0], points[-1, :, 1])
+        self.caption.set_text(caption)
+        self.caption.set_color(COLOURS.get(outcome or "", "black"))
+        canvas = FigureCanvasAgg(self.figure)
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def animate_run(
+    thetas: np.ndarray,
+    obstacle: np.ndarray,
+    goal: np.ndarray,
+    outcome: str,
+    path: str | os.PathLike,
+    *,
+    title: str = "",
+    task: Task = KELLY1996,
+    max_frames: int = 100,
+    fps: int = 15,
+    progress: bool = False,
+) -> int:
+    """An animated GIF of one run, ending on its outcome; returns the number of frames."""
+    from PIL import Image
+    from tqdm import tqdm
+
+    steps = len(thetas) - 1
+    shown = np.unique(np.linspace(0, steps, min(max_frames, steps + 1)).round().astype(int))
+    canvas = RunCanvas(task)
+    frames = []
+    for k in tqdm(shown, desc="animate", unit="frame", leave=False, disable=not progress):
+        ended = k == steps
+        caption = f"{title}: {outcome.replace('_', ' ')} after {steps} steps" if ended else f"{title}: step {k}"
+        picture = canvas.frame(thetas[: k + 1], obstacle, goal, caption, outcome if ended else None)
+        frames.append(Image.fromarray(picture).quantize(colors=64))
+    durations = [round(1000 / fps)] * len(frames)
+    durations[-1] = 2000  # hold the outcome
+    atomic_write(
+        path,
+        lambda f: frames[0].save(
+            f, format="GIF", save_all=True, append_images=frames[1:], duration=durations, loop=0, disposal=1
+        ),
+        mode="wb",
+    )
+    return len(frames)

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from nfarm.card import with_evaluation
 from nfarm.controllers import Greedy, PotentialField
 from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
 from nfarm.errors import InputError
@@ -91,6 +92,7 @@ def reproduce(
             print(f"[{time.perf_counter() - started:6.1f}s] {message}", flush=True)
 
     scenarios = sample_scenarios(settings.n_scenarios, rng=np.random.default_rng(settings.scenario_seed), task=task)
+    drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios}  # recorded with each model's evaluation
     save_scenarios(out / "scenarios.json", scenarios, task)
     log(f"planning {len(scenarios)} scenarios with the expert")
     t = time.perf_counter()
@@ -146,7 +148,7 @@ def reproduce(
     for cell in _run_cells(jobs, settings.workers, progress):
         name, seed = cell["preset"], cell["seed"]
         model: NeuroFuzzyController = cell["model"]
-        model = model.with_(card={**model.card, "evaluation": cell["result"].to_json()})
+        model = with_evaluation(model, cell["result"], drawn)
         first = seed == settings.seeds[0]
         model.save(out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz"))
         if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
@@ -188,8 +190,7 @@ def reproduce(
             log("training the flagship (demonstrations + DAgger + heuristics)")
             flagship, report = train_flagship(dagger, task=task, progress=progress)
             result, runs = evaluate(flagship, scenarios, solvable, task=task)
-            card = {**flagship.card, "evaluation": result.to_json()}
-            flagship.with_(card=card).save(out / "models" / "flagship.npz")
+            with_evaluation(flagship, result, drawn).save(out / "models" / "flagship.npz")
             save_trajectories(out / "trajectories" / "flagship.json", runs, task)
             flagship_card = {
                 "train_seconds": report.seconds,
