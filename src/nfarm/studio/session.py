@@ -20,7 +20,7 @@ import numpy as np
 
 from nfarm.demos import Demonstrations, samples_from_runs
 from nfarm.errors import InputError, NfarmError
-from nfarm.rollout import Trajectories, _legal_step
+from nfarm.rollout import Trajectories, legal_step
 from nfarm.scenarios import Scenarios, parse_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
 
@@ -79,7 +79,7 @@ class TeleopSession:
             raise RunEnded(f"the run has ended ({OUTCOMES[self.outcome]}); reset or pick a scenario")
         task = self.task
         theta = self.thetas[-1]
-        new = _legal_step(theta, np.clip(np.asarray(dtheta, dtype=float), -task.max_step, task.max_step), task.max_step)
+        new = legal_step(theta, np.clip(np.asarray(dtheta, dtype=float), -task.max_step, task.max_step), task.max_step)
         self.thetas.append(new)
         code = int(task.judge(new, self.scenario.obstacle[0], self.scenario.goal[0]))
         if code == RUNNING and len(self.thetas) - 1 >= task.max_steps:
