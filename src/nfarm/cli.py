@@ -23,6 +23,7 @@ EXAMPLES = {
     "reproduce": "nfarm reproduce --out results",
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
     "study-samples": "nfarm study-samples --out results/samples",
+    "study": "nfarm study studies/smoke.toml --out results/smoke --backend local --workers 2",
 }
 
 
@@ -124,6 +125,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_positive, default=None, help="seeds (default 3, or 5 with --full)")
     p.add_argument("--n", type=_positive, default=None, help="evaluation scenarios (default 300, or 1000 with --full)")
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
+
+    p = command("study", "Run an experiment grid from a TOML spec, on local processes or on Ray; resumable.")
+    p.add_argument("spec", help="study spec (TOML), e.g. studies/smoke.toml")
+    p.add_argument("--out", default=None, help="folder to write (default results/<the spec's name>)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="where cells run (default local)")
+    p.add_argument("--address", default=None, help="Ray cluster to join (default: start a local Ray instance)")
+    p.add_argument("--workers", type=_positive, default=None, help="cells at once (default: all cores)")
 
     p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
@@ -323,6 +331,24 @@ def _study_samples(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from nfarm.grid import load_spec, run_study
+
+    spec = load_spec(args.spec)
+    out = args.out or f"results/{spec.name}"
+    result = run_study(
+        spec, out, backend=args.backend, workers=args.workers, address=args.address, progress=not args.quiet
+    )
+    for row in result.failed:
+        print(f"nfarm: cell {row['cell']} failed: {row['error']}", file=sys.stderr)
+    _say(
+        args,
+        f"{len(result.rows)} cells: {result.ran} run, {result.skipped} already done, {len(result.failed)} failed "
+        f"in {result.seconds:.1f} s; wrote {out}/results.csv and {out}/TABLE.md",
+    )
+    return 1 if result.failed else 0
+
+
 def _plot_mf(args: argparse.Namespace) -> int:
     from nfarm.fuzzy import preset
     from nfarm.plots import plot_memberships
@@ -351,6 +377,7 @@ COMMANDS = {
     "reproduce": _reproduce,
     "plot-mf": _plot_mf,
     "study-samples": _study_samples,
+    "study": _study,
 }
 
 

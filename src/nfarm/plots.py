@@ -136,32 +136,60 @@ def plot_runs(
     _save(fig, path)
 
 
-def plot_sample_study(table: list[dict[str, Any]], path: str | os.PathLike) -> None:
-    """Success rate and RMS error against the number of samples, one line per preset."""
-    plt = _pyplot()
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
-    for name in sorted({row["preset"] for row in table}):
-        rows = sorted((r for r in table if r["preset"] == name), key=lambda r: r["samples"])
-        n = [r["samples"] for r in rows]
-        left.errorbar(
-            n,
-            [100 * r["success"] for r in rows],
-            yerr=[100 * r["success_ci"] for r in rows],
-            marker="o",
-            capsize=3,
-            label=name,
-        )
-        right.errorbar(n, [r["rms"] for r in rows], yerr=[r["rms_ci"] for r in rows], marker="o", capsize=3, label=name)
-    from matplotlib.ticker import NullFormatter
+METRIC_LABELS = {
+    "success": "Success (%)",
+    "collision": "Collision (%)",
+    "joint_limit": "Joint limit (%)",
+    "timeout": "Timeout (%)",
+    "success_solvable": "Success on solvable (%)",
+    "final_rms": "Final RMS error",
+}
 
-    sizes = sorted({row["samples"] for row in table})
-    left.set(xscale="log", xlabel="Demonstration samples", ylabel="Success (%)", title="Success rate (95% CI)")
-    right.set(xscale="log", xlabel="Demonstration samples", ylabel="Final RMS error", title="Training error (95% CI)")
-    left.set_ylim(bottom=0)
-    right.set_ylim(bottom=0)
-    for ax in (left, right):
-        ax.set_xticks(sizes, [str(n) for n in sizes])
-        ax.xaxis.set_minor_formatter(NullFormatter())
+
+def plot_metric_lines(
+    table: Sequence[dict[str, Any]],
+    x: str,
+    metrics: Sequence[str],
+    series: Sequence[str],
+    path: str | os.PathLike,
+    log_x: bool = False,
+) -> None:
+    """One panel per metric against the axis ``x``, one line per combination of the ``series`` axes.
+
+    ``table`` rows hold the axes, each metric and its 95% half-width ``{metric}_ci``;
+    rates are drawn in percent.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics), 3.6), squeeze=False)
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for row in table:
+        groups.setdefault(tuple(row[a] for a in series), []).append(row)
+    numeric = all(isinstance(row[x], int | float) for row in table)
+    ticks = sorted({row[x] for row in table}) if numeric else list(dict.fromkeys(row[x] for row in table))
+    for ax, metric in zip(axes[0], metrics, strict=True):
+        scale = 1.0 if metric == "final_rms" else 100.0
+        for key, rows in groups.items():
+            rows = sorted(rows, key=lambda r: r[x]) if numeric else rows
+            where = [r[x] if numeric else ticks.index(r[x]) for r in rows]
+            label = " ".join(str(v) for v in key) or None
+            ax.errorbar(
+                where,
+                [scale * r[metric] for r in rows],
+                yerr=[scale * r[f"{metric}_ci"] for r in rows],
+                marker="o",
+                capsize=3,
+                label=label,
+            )
+        ax.set(xlabel=x, ylabel=METRIC_LABELS[metric], title=f"{METRIC_LABELS[metric]} (95% CI over seeds)")
+        ax.title.set_fontsize(10)
+        if log_x and numeric:
+            from matplotlib.ticker import NullFormatter
+
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks(ticks if numeric else range(len(ticks)), [str(t) for t in ticks])
+        ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if len(groups) > 1 or any(groups):
+            ax.legend(fontsize=8)
     _save(fig, path)

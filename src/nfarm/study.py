@@ -8,26 +8,16 @@ trains on its first n samples, so the sizes are nested.
 
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from nfarm.demos import Demonstrations, make_demos
-from nfarm.evaluate import evaluate, expert_verdicts
 from nfarm.files import atomic_write, write_json
-from nfarm.fuzzy import preset
-from nfarm.rollout import default_workers
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996, Task
-from nfarm.train import TrainSettings, fit, versions
+from nfarm.grid import Figure, StudySpec, run_study
+from nfarm.train import versions
 
 QUICK_SIZES = (250, 500, 1000, 2150, 5000)
 FULL_SIZES = (250, 500, 1000, 2150, 5000, 10000, 20000)
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
 @dataclass(frozen=True)
@@ -44,75 +34,54 @@ class SampleStudySettings:
     def full(cls) -> SampleStudySettings:
         return cls(sizes=FULL_SIZES, seeds=(0, 1, 2, 3, 4), n_scenarios=1000)
 
-
-def _ci(values: list[float]) -> tuple[float, float]:
-    """Mean and the half-width of its 95% t interval over seeds."""
-    mean = float(np.mean(values))
-    if len(values) < 2:
-        return mean, 0.0
-    t = T95.get(len(values) - 1, 1.96)
-    return mean, float(t * np.std(values, ddof=1) / math.sqrt(len(values)))
+    def to_spec(self) -> StudySpec:
+        """The study as a grid (``studies/samples.toml`` is the same grid): each seed's demonstrations are nested."""
+        return StudySpec(
+            name="samples",
+            presets=self.presets,
+            samples=tuple(sorted(self.sizes)),
+            seeds=self.seeds,
+            train={"epochs": self.epochs},
+            n_scenarios=self.n_scenarios,
+            scenario_seed=self.scenario_seed,
+            figures=(Figure("samples.png", x="samples", y=("success", "final_rms"), log_x=True),),
+            description="How many demonstration samples are enough? Each seed records one demonstration set "
+            "as large as the largest size; every size trains on its first n samples.",
+        )
 
 
 def sample_study(
     out: str | Path,
     settings: SampleStudySettings = SampleStudySettings(),
     *,
-    task: Task = KELLY1996,
     progress: bool = True,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
 ) -> dict[str, Any]:
-    """Run the study; writes ``out``/samples.json, SAMPLES.md and samples.png."""
-    from tqdm import tqdm
-
+    """Run the study's grid; writes the grid's outputs and ``out``/samples.json, SAMPLES.md, samples.png."""
     out = Path(out)
-    start = time.perf_counter()
-    scenarios = sample_scenarios(settings.n_scenarios, rng=np.random.default_rng(settings.scenario_seed), task=task)
-    solvable, _ = expert_verdicts(scenarios, task=task, progress=progress)
-    cells = []
-    bar = tqdm(
-        total=len(settings.seeds) * len(settings.sizes) * len(settings.presets),
-        desc="sample study",
-        unit="model",
-        disable=not progress,
-    )
-    for seed in settings.seeds:
-        demos = make_demos(max(settings.sizes), rng=np.random.default_rng(seed), task=task, workers=default_workers())
-        for n in settings.sizes:
-            subset = Demonstrations(demos.obs[:n], demos.actions[:n], demos.episode[:n], demos.settings)
-            for name in settings.presets:
-                model, report = fit(preset(name), subset, TrainSettings(epochs=settings.epochs, seed=seed), task=task)
-                result, _ = evaluate(model, scenarios, solvable, task=task)
-                cells.append(
-                    {
-                        "preset": name,
-                        "samples": n,
-                        "seed": seed,
-                        "rms": report.final_rms,
-                        **{k: v / result.n for k, v in result.counts.items()},
-                    }
-                )
-                bar.update()
-    bar.close()
-    table = []
-    for name in settings.presets:
-        for n in settings.sizes:
-            rows = [c for c in cells if c["preset"] == name and c["samples"] == n]
-            row: dict[str, Any] = {"preset": name, "samples": n, "seeds": len(rows)}
-            for key in ("success", "collision", "joint_limit", "timeout", "rms"):
-                row[key], row[f"{key}_ci"] = _ci([r[key] for r in rows])
-            table.append(row)
+    result = run_study(settings.to_spec(), out, backend=backend, workers=workers, address=address, progress=progress)
+    if result.failed:
+        first = result.failed[0]
+        from nfarm.errors import NfarmError
+
+        raise NfarmError(f"{len(result.failed)} cell(s) failed, first {first['cell']}: {first['error']}")
     summary = {
         "settings": {**asdict(settings)},
         "versions": versions(),
-        "table": table,
-        "cells": cells,
-        "answer": _answer(table, settings),
-        "seconds": time.perf_counter() - start,
+        "table": result.table,
+        "cells": [
+            {
+                k: r[k]
+                for k in ("preset", "samples", "seed", "final_rms", "success", "collision", "joint_limit", "timeout")
+            }
+            for r in result.rows
+        ],
+        "answer": _answer(result.table, settings),
+        "seconds": result.seconds,
     }
     write_json(out / "samples.json", summary, indent=2)
-    from nfarm.plots import plot_sample_study
-
-    plot_sample_study(table, out / "samples.png")
     atomic_write(out / "SAMPLES.md", lambda f: f.write(_markdown(summary)))
     return summary
 
@@ -148,7 +117,7 @@ def _markdown(summary: dict[str, Any]) -> str:
                 f"{100 * r[k]:.1f} ± {100 * r[k + '_ci']:.1f}"
                 for k in ("success", "collision", "joint_limit", "timeout")
             )
-            + f" | {r['rms']:.4f} ± {r['rms_ci']:.4f} |"
+            + f" | {r['final_rms']:.4f} ± {r['final_rms_ci']:.4f} |"
         )
     lines += ["", "## Answer", ""]
     for name, a in summary["answer"].items():
