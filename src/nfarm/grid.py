@@ -647,7 +647,7 @@ def _varying(spec: StudySpec, *excluded: str) -> tuple[str, ...]:
 
 
 def _label(row: dict[str, Any], axes: tuple[str, ...]) -> str:
-    return " ".join(f"n={row[a]}" if a == "samples" else str(row[a]) for a in axes)
+    return "\n".join(f"n={row[a]}" if a == "samples" else str(row[a]) for a in axes)
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]], columns: tuple[str, ...]) -> None:
