@@ -212,7 +212,9 @@ def test_ray_missing_says_which_extra_to_install(tmp_path, monkeypatch):
 def test_local_and_ray_write_the_same_results(tmp_path):
     """The same tiny grid on one local process and on a local Ray instance of two workers."""
     spec = tiny(tmp_path)
-    assert main(["study", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "local"), "--workers", "1", "--quiet"]) == 0
+    assert (
+        main(["study", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "local"), "--workers", "1", "--quiet"]) == 0
+    )
     ray_result = run_study(spec, tmp_path / "ray", backend="ray", workers=2, progress=False)
     assert ray_result.ran == 4 and ray_result.failed == []
     assert (tmp_path / "local" / "results.csv").read_bytes() == (tmp_path / "ray" / "results.csv").read_bytes()
