@@ -108,11 +108,15 @@ class Cell:
     seed: int
 
     def settings(self, spec: StudySpec) -> dict[str, Any]:
-        """Everything that fixes this cell's numbers."""
+        """Everything that fixes this cell's numbers.
+
+        DAgger records its own demonstrations from the cell's seed, as ``nfarm fit`` does.
+        """
+        dagger = self.recipe == "dagger"
         return {
             **asdict(self),
-            "demo_seed": self.seed if spec.demo_seed is None else spec.demo_seed,
-            "demo_samples": spec.max_samples,
+            "demo_seed": self.seed if dagger or spec.demo_seed is None else spec.demo_seed,
+            "demo_samples": self.samples if dagger else spec.max_samples,
             "train": spec.dagger if self.recipe == "dagger" else spec.train,
             "n_scenarios": spec.n_scenarios,
             "scenario_seed": spec.scenario_seed,
@@ -529,12 +533,15 @@ def _local_rows(
         return
     import torch  # noqa: F401  (imported once here, so the forked workers start with it)
 
-    with ProcessPoolExecutor(min(workers, len(todo)), mp_context=multiprocessing.get_context("fork")) as pool:
+    pool = ProcessPoolExecutor(min(workers, len(todo)), mp_context=multiprocessing.get_context("fork"))
+    try:
         pending = {pool.submit(guarded_cell, cell, spec, shared): cell for cell in todo}
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
                 yield pending.pop(future), future.result()
+    finally:  # on an interrupt, queued cells are dropped rather than run unrecorded
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _ray_rows(
