@@ -192,4 +192,5 @@ def plot_metric_lines(
         ax.grid(alpha=0.3)
         if len(groups) > 1 or any(groups):
             ax.legend(fontsize=8)
+    fig.tight_layout()
     _save(fig, path)
