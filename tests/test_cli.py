@@ -200,3 +200,22 @@ def test_same_seed_same_bytes(tmp_path):
         )
     for name in ("s.json", "d.npz", "m.npz", "r.json"):
         assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes(), name
+
+
+
+def test_a_closed_pipe_ends_a_command_quietly(tiny_model, tmp_path):
+    """`nfarm info M | head -0`: the reader is gone before the command prints; no traceback, exit 141."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "m.npz"
+    tiny_model.save(path)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nfarm.cli", "info", str(path), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # before the child has even imported nfarm
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141
+    assert b"Traceback" not in err and b"Exception ignored" not in err

@@ -6,6 +6,7 @@ Expected errors (bad files, arguments, models) print one line and exit with stat
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -195,7 +196,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     previous = _on_sigterm(_terminate)
     try:
-        return COMMANDS[args.command](args)
+        status = COMMANDS[args.command](args)
+        sys.stdout.flush()  # here, so that a closed pipe is caught below
+        return status
     except NfarmError as exc:
         print(f"nfarm: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
@@ -205,6 +208,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nfarm: interrupted; finished outputs are complete, no partial output was written", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (``nfarm info M | head``): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     finally:
         _on_sigterm(previous)
 

@@ -17,14 +17,13 @@ import hashlib
 import io
 import json
 import math
-import multiprocessing
 import platform
 import time
 import tomllib
 import traceback
 from collections.abc import Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +32,7 @@ import numpy as np
 from nfarm.errors import InputError, NfarmError
 from nfarm.files import atomic_write, read_json, write_json
 from nfarm.fuzzy import PRESETS, FuzzySpec, preset
+from nfarm.parallel import process_map_unordered
 from nfarm.task import OUTCOMES
 
 RECIPES = ("plain", "heuristics", "learned", "dagger")
@@ -533,15 +533,7 @@ def _local_rows(
         return
     import torch  # noqa: F401  (imported once here, so the forked workers start with it)
 
-    pool = ProcessPoolExecutor(min(workers, len(todo)), mp_context=multiprocessing.get_context("fork"))
-    try:
-        pending = {pool.submit(guarded_cell, cell, spec, shared): cell for cell in todo}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                yield pending.pop(future), future.result()
-    finally:  # on an interrupt, queued cells are dropped rather than run unrecorded
-        pool.shutdown(wait=False, cancel_futures=True)
+    yield from process_map_unordered(partial(guarded_cell, spec=spec, shared=shared), todo, workers=workers)
 
 
 def _ray_rows(

@@ -20,17 +20,33 @@ def process_map(fn: Callable[..., Any], *iterables: Iterable[Any], workers: int)
     Fork, not spawn: spawn would re-run a script that lacks a main guard.
     """
     jobs = [(fn, args) for args in zip(*iterables, strict=True)]
+    yield from _run(jobs, workers, ordered=True)
+
+
+def process_map_unordered(fn: Callable[[Any], Any], items: Iterable[Any], workers: int) -> Iterator[tuple[Any, Any]]:
+    """``(item, fn(item))`` pairs in the order the workers finish them."""
+    items = list(items)
+    jobs = [(_indexed, (fn, index, item)) for index, item in enumerate(items)]
+    for index, result in _run(jobs, workers, ordered=False):
+        yield items[index], result
+
+
+def _run(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: int, ordered: bool) -> Iterator[Any]:
     if not jobs:
         return
     pool = multiprocessing.get_context("fork").Pool(min(workers, len(jobs)), initializer=_worker_signals)
     try:
-        yield from pool.imap(_call, jobs)
+        yield from (pool.imap if ordered else pool.imap_unordered)(_call, jobs)
         pool.close()
     except BaseException:  # an error, Ctrl-C, SIGTERM or an abandoned iterator: stop every worker now
         pool.terminate()
         raise
     finally:
         pool.join()
+
+
+def _indexed(fn: Callable[[Any], Any], index: int, item: Any) -> tuple[int, Any]:
+    return index, fn(item)
 
 
 def _call(job: tuple[Callable[..., Any], tuple[Any, ...]]) -> Any:
