@@ -3,7 +3,8 @@
 A :class:`NeuroFuzzyController` is fuzzifier -> one sigmoid hidden layer ->
 sigmoid output memberships -> centroid defuzzifier -> clip to the step bound.
 Its weights live in PyTorch for training (:meth:`module`); ``act`` runs the same
-arithmetic in NumPy for speed. Models are saved as ``.npz`` arrays plus a JSON
+arithmetic, heuristics included, as compiled kernels (:mod:`nfarm.realtime`), and
+``numpy_act`` in plain NumPy (the readable reference). Models are saved as ``.npz`` arrays plus a JSON
 card and load without unpickling anything.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,7 @@ from nfarm.errors import InputError
 from nfarm.files import read_npz, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
 from nfarm.heuristics import check_heuristics, guard
+from nfarm.realtime import CompiledController, compile_controller
 from nfarm.task import KELLY1996, Task
 
 FORMAT = "nfarm-model-1"
@@ -76,12 +79,31 @@ class NeuroFuzzyController:
     # -- acting ---------------------------------------------------------------
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return guard(self.raw_act, check_obs(obs), self.heuristics, self.task)
+        return self.compiled.act(check_obs(obs))
 
     def raw_act(self, obs: np.ndarray) -> np.ndarray:
         """The network's command alone, before any heuristic."""
+        return self.compiled.act(check_obs(obs), guarded=False)
+
+    def numpy_act(self, obs: np.ndarray) -> np.ndarray:
+        """``act`` in plain NumPy: the reference the compiled path is tested against."""
+        return guard(self.numpy_raw_act, check_obs(obs), self.heuristics, self.task)
+
+    def numpy_raw_act(self, obs: np.ndarray) -> np.ndarray:
         hidden = _sigmoid(encode_inputs(self.spec, obs, self.task, self.input_centres) @ self.w1.T + self.b1)
         return decode_outputs(self.spec, _sigmoid(hidden @ self.w2.T + self.b2), self.task)
+
+    @cached_property
+    def compiled(self) -> CompiledController:
+        """The controller packed for the real-time kernels (built on first use)."""
+        return compile_controller(
+            self.spec.input_centres() if self.input_centres is None else self.input_centres,
+            self.spec.output_centres(),
+            (self.w1, self.b1, self.w2, self.b2),
+            defuzzifier=self.spec.defuzzifier,
+            heuristics=self.heuristics,
+            task=self.task,
+        )
 
     def with_(self, **changes: Any) -> NeuroFuzzyController:
         """A copy with some fields replaced (heuristics, card)."""

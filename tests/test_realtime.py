@@ -1,0 +1,120 @@
+"""The compiled real-time path against its sources of truth: the PyTorch module and the NumPy heuristics."""
+
+import numpy as np
+import pytest
+import torch
+
+from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
+from nfarm.heuristics import HEURISTICS
+from nfarm.network import NeuroFuzzyController, decode_outputs, n_inputs, n_outputs
+from nfarm.realtime import PARALLEL_ROWS
+from nfarm.task import KELLY1996 as T
+from nfarm.train import torch_triangular
+
+
+def random_controller(rng, spec, learned_centres=False, heuristics=()):
+    centres = None
+    if learned_centres:
+        gaps = rng.uniform(0.2, 1.0, (7, spec.n_sets - 1))
+        centres = np.concatenate([np.zeros((7, 1)), np.cumsum(gaps / gaps.sum(1, keepdims=True), axis=1)], axis=1)
+        centres[:, -1] = 1.0
+    return NeuroFuzzyController(
+        spec,
+        rng.normal(0, 1.5, (spec.hidden, n_inputs(spec))),
+        rng.normal(0, 0.5, spec.hidden),
+        rng.normal(0, 1.5, (n_outputs(spec), spec.hidden)),
+        rng.normal(0, 0.5, n_outputs(spec)),
+        heuristics=heuristics,
+        input_centres=centres,
+    )
+
+
+def bouncing_controller(rng, spec, heuristics):
+    """Joint 1 at full speed toward theta1 = 1.5 from either side (a two-point cycle around it),
+    joints 2 and 3 still, under small random weights."""
+    model = random_controller(rng, spec, heuristics=heuristics)
+    w1, b1, w2, b2 = model.w1 * 0.1, model.b1 * 0.1, model.w2 * 0.1, model.b2 * 0.1
+    n, sharp, middle = spec.n_sets, 400.0, 1.5 / np.pi
+    w1[0] = 0.0
+    w1[0, :n] = sharp * spec.input_centres()[0]  # memberships' centroid is the normalised theta1
+    b1[0] = -sharp * middle  # hidden node 0: theta1 above 1.5
+    w2[:, 0], b2[:] = 0.0, -30.0
+    w2[n - 1, 0], b2[n - 1] = -60.0, 30.0  # the largest step while below
+    w2[0, 0], b2[0] = 60.0, -30.0  # the most negative step while above
+    b2[n + n // 2], b2[2 * n + n // 2] = 30.0, 30.0  # joints 2 and 3: the middle set, no move
+    return model.with_(w1=w1, b1=b1, w2=w2, b2=b2)
+
+
+def near_obstacle_states(rng, n):
+    """Random arms, a third of them at a joint limit, with the obstacle just off a link and goals
+    anywhere: every heuristic has work."""
+    theta = rng.uniform(T.qlim[:, 0], T.qlim[:, 1], (n, 3))
+    rows, joints = np.arange(0, n, 3), rng.integers(0, 3, len(range(0, n, 3)))
+    side = rng.integers(0, 2, len(rows))
+    theta[rows, joints] = T.qlim[joints, side] + np.where(side == 0, 1, -1) * rng.uniform(0, 0.03, len(rows))
+    points = T.fkine_all(theta)
+    link = rng.integers(0, 3, n)
+    t = rng.uniform(0, 1, n)[:, None]
+    along = points[np.arange(n), link] * (1 - t) + points[np.arange(n), link + 1] * t
+    direction = rng.normal(size=(n, 2))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    obstacle = along + direction * rng.uniform(0.2, 0.35, (n, 1))
+    goal = rng.uniform(-2.4, 2.4, (n, 2))
+    return T.observe(theta, obstacle, goal)
+
+
+def torch_act(model, obs):
+    """The source of truth: the torch fuzzifier of train.py, the torch module, then the defuzzifier."""
+    u = torch.from_numpy(input_normalizer().transform(obs))
+    centres = model.input_centres if model.input_centres is not None else model.spec.input_centres()
+    x = u if not model.spec.fuzzy else torch_triangular(u, torch.from_numpy(centres)).reshape(len(obs), -1)
+    with torch.no_grad():
+        y = model.module()(x).numpy()
+    return decode_outputs(model.spec, y)
+
+
+@pytest.mark.parametrize(
+    "spec, learned",
+    [
+        (preset("fnn1"), False),
+        (preset("fnn7"), False),
+        (FuzzySpec("fnn7-local", 15, 100, concentrated=True, defuzzifier="local"), False),
+        (FuzzySpec("fnn4-local", 11, 85, defuzzifier="local"), True),
+        (preset("fnn5"), True),
+        (preset("mlp"), False),
+    ],
+)
+def test_network_matches_the_torch_model(rng, spec, learned):
+    model = random_controller(rng, spec, learned)
+    obs = np.concatenate([near_obstacle_states(rng, 300), rng.uniform(-6, 6, (20, 7))])  # some outside the ranges
+    expected = torch_act(model, obs)
+    np.testing.assert_allclose(model.raw_act(obs), expected, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(model.act(obs), expected, rtol=1e-6, atol=1e-12)  # no heuristics: the same
+
+
+@pytest.mark.parametrize("defuzzifier", ["centroid", "local"])
+@pytest.mark.parametrize(
+    "names", [HEURISTICS, ("limits",), ("collisions",), ("oscillation",), ("limits", "collisions")]
+)
+def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
+    spec = FuzzySpec("x", 7, 40, concentrated=True, defuzzifier=defuzzifier)
+    model = (
+        bouncing_controller(rng, spec, names) if "oscillation" in names else random_controller(rng, spec, False, names)
+    )
+    obs = near_obstacle_states(rng, 400)
+    obs[::2, 0] = 1.5 + rng.uniform(-0.05, 0.05, 200)  # within a step of the cycle
+    obs = T.observe(*T.world_from_obs(obs))
+    fast, reference = model.act(obs), model.numpy_act(obs)
+    np.testing.assert_allclose(fast, reference, rtol=1e-9, atol=1e-12)
+    acted = np.any(np.abs(reference - model.numpy_raw_act(obs)) > 1e-9, axis=1)
+    assert acted.sum() >= 8  # the layers changed commands
+
+
+def test_batches_rows_and_threads_agree(rng):
+    model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
+    obs = near_obstacle_states(rng, PARALLEL_ROWS + 17)
+    batch = model.act(obs)  # the parallel kernel
+    np.testing.assert_array_equal(model.act(obs[:100]), batch[:100])  # the serial kernel
+    np.testing.assert_array_equal(model.act(obs[5]), batch[5:6])
+    assert batch.dtype == np.float64 and batch.shape == (len(obs), 3)
+    assert np.all(np.abs(batch) <= T.max_step + 1e-15)
