@@ -61,3 +61,21 @@ def test_expert_says_when_the_goal_cannot_be_reached(expert):
     obs = T.observe(beyond.theta0, beyond.obstacle, beyond.goal)
     assert not expert.solvable(obs)[0]
     np.testing.assert_array_equal(expert.act(obs), np.zeros((1, 3)))
+
+
+def test_a_search_stopped_early_answers_like_the_whole_grid(rng):
+    sc = sample_scenarios(4, rng=np.random.default_rng(11))
+    early, whole = Expert(), Expert()
+    for k in range(len(sc)):
+        obstacle, goal = sc.obstacle[k], sc.goal[k]
+        start = T.observe(sc.theta0[k : k + 1], obstacle, goal)
+        first = early.best_moves(start)
+        assert early.field(obstacle, goal, sc.theta0[k : k + 1]).limit < np.inf  # it did stop early
+        anywhere = rng.uniform(T.qlim[:, 0], T.qlim[:, 1], size=(30, 3))
+        anywhere = T.observe(anywhere[~T.touches(anywhere, obstacle)], obstacle, goal)
+        later = early.best_moves(anywhere)  # states beyond the planned part make it plan the whole grid
+        whole.field(np.round(obstacle, 6), np.round(goal, 6))
+        for got, obs in ((first, start), (later, anywhere)):
+            want = whole.best_moves(obs)
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])

@@ -3,8 +3,10 @@
 For one scenario it marks the grid nodes where the arm is within its limits and
 clear of the obstacle, finds the nodes from which one legal step reaches the goal,
 and runs Dijkstra backwards from them over the 26-connected grid. The result is
-a cost-to-go over the whole grid, so the planner tells the best move from *any*
-state (what DAgger needs), not only along its own path. Moves are legal by
+a cost-to-go over the grid, so the planner tells the best move from *any* state
+(what DAgger needs), not only along its own path. Asked about given states, the
+search stops once every node their best moves can depend on is final (a cost
+bound, ``Field.limit``); a later question beyond that bound plans the whole grid. Moves are legal by
 construction: grid spacing <= the step bound, every visited node is checked.
 
 Edge costs are joint-space lengths, raised near the obstacle and the joint limits
@@ -65,6 +67,8 @@ class Field:
 
     cost: np.ndarray  # (n_nodes,) float64, inf where the goal cannot be reached
     factor: np.ndarray  # (n_nodes,) cost factor of entering each node, inf where blocked
+    limit: float = np.inf
+    """Every node whose cost-to-go is below this is final; inf once the whole grid is planned."""
 
 
 class Expert:
@@ -93,19 +97,25 @@ class Expert:
 
     # -- fields --------------------------------------------------------------
 
-    def field(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
-        """The cost-to-go for one world, computed once and cached."""
+    def field(self, obstacle: np.ndarray, goal: np.ndarray, near: np.ndarray | None = None) -> Field:
+        """The cost-to-go for one world, computed once and cached.
+
+        With ``near`` (m, 3) states, the search may stop once their best moves are settled
+        (see ``Field.limit``); without it, the whole grid is planned.
+        """
         key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
-        if key in self._cache:
+        cached = self._cache.get(key)
+        if cached is not None and (near is not None or cached.limit == np.inf):
             self._cache.move_to_end(key)
-            return self._cache[key]
-        result = self._plan(np.array(key[:2]), np.array(key[2:]))
+            return cached
+        result = self._plan(np.array(key[:2]), np.array(key[2:]), near)
         self._cache[key] = result
+        self._cache.move_to_end(key)
         if len(self._cache) > self.cache_size:
             self._cache.popitem(last=False)
         return result
 
-    def _plan(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
+    def _plan(self, obstacle: np.ndarray, goal: np.ndarray, states: np.ndarray | None = None) -> Field:
         task, grid = self.task, self.grid
         geometry = _geometry(task, grid)
         factor = _node_factor(
@@ -119,8 +129,17 @@ class Expert:
             done = near[candidates] <= GOAL_SLACK * task.goal_tolerance
             source[candidates[ok]] = np.linalg.norm(step[ok], axis=-1)
             source[candidates[done]] = 0.0
-        cost = _dijkstra(factor, source, grid.shape, grid.step)
-        return Field(cost, factor.astype(np.float32))
+        targets = np.zeros(0, np.int64) if states is None else self._corners(states)
+        cost, limit = _dijkstra(factor, source, grid.shape, grid.step, targets)
+        return Field(cost, factor.astype(np.float32), limit)
+
+    def _corners(self, theta: np.ndarray) -> np.ndarray:
+        """Flat indices of the grid nodes at the corners of the cells holding ``theta`` (m, 3)."""
+        grid = self.grid
+        base = np.floor((theta - grid.low) / grid.step).astype(int)
+        corners = base[:, None, :] + np.stack(np.meshgrid(*[[0, 1]] * 3, indexing="ij"), -1).reshape(1, 8, 3)
+        corners = np.clip(corners, 0, np.array(grid.shape) - 1).reshape(-1, 3)
+        return np.unique(np.ravel_multi_index(tuple(corners.T), grid.shape))
 
     def _finish(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A final step from each of (m, 3) states onto the goal; (step (m, 3), valid (m,)).
@@ -164,8 +183,11 @@ class Expert:
         _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
         for g, row in enumerate(first):
             rows = np.flatnonzero(group.reshape(-1) == g)
-            world = self.field(keys[row, :2], keys[row, 2:])
-            moves[rows], costs[rows] = self._moves_in(world, theta[rows], keys[row, :2], keys[row, 2:])
+            obstacle, goal = keys[row, :2], keys[row, 2:]
+            answer = self._moves_in(self.field(obstacle, goal, theta[rows]), theta[rows], obstacle, goal)
+            if answer is None:  # a state beyond the part of the field planned so far
+                answer = self._moves_in(self.field(obstacle, goal), theta[rows], obstacle, goal)
+            moves[rows], costs[rows] = answer
         return moves, costs
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -194,7 +216,8 @@ class Expert:
 
     def _moves_in(
         self, world: Field, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Best moves and costs; None where some state's best move needs more of the field."""
         grid, task = self.grid, self.task
         base = np.floor((theta - grid.low) / grid.step).astype(int)
         index = base[:, None, :] + self._offsets[None]  # (m, 125, 3)
@@ -211,6 +234,8 @@ class Expert:
         rows = np.arange(len(theta))
         moves = delta[rows, best]
         costs = score[rows, best]
+        if np.any(costs > world.limit):  # unsettled nodes hold costs >= limit: the minimum may be wrong
+            return None
         near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
         if np.any(near):
             step, ok = self._finish(theta[near], obstacle, goal)
@@ -317,11 +342,21 @@ def _node_factor(points, ox, oy, radius, limit_term):  # pragma: no cover
     return out
 
 
-def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int], step: np.ndarray) -> np.ndarray:
-    """Cost-to-go from every node to the cheapest source, moving to 26 neighbours.
+def _dijkstra(
+    factor: np.ndarray,
+    source: np.ndarray,
+    shape: tuple[int, int, int],
+    step: np.ndarray,
+    targets: np.ndarray,
+) -> tuple[np.ndarray, float]:
+    """Cost-to-go from every node to the cheapest source, moving to 26 neighbours; (cost, limit).
 
-    The grid is padded with a blocked border so that neighbours are flat offsets, and
-    blocked nodes hold the cost -1, which no relaxation can lower.
+    With ``targets`` (flat node indices, the corners of the cells of some states), the
+    search stops once they are final and so is every node up to the largest cost of
+    reaching a target from its cell (a state's best move costs no more than that):
+    ``limit`` is the cost below which every node is final. Without targets the whole grid is planned
+    (limit inf). The grid is padded with a blocked border so that neighbours are flat
+    offsets, and blocked nodes hold the cost -1, which no relaxation can lower.
     """
     offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
     offsets = offsets[np.any(offsets != 0, axis=1)]
@@ -333,25 +368,45 @@ def _dijkstra(factor: np.ndarray, source: np.ndarray, shape: tuple[int, int, int
     start[~np.isfinite(pad_factor)] = -1.0
     dist = start.copy()
     finite = factor[np.isfinite(factor)]
+    limit = np.inf
     if len(finite):
         width = lengths.min() * finite.min()  # no edge is shorter than a bucket
         n_buckets = int(lengths.max() * finite.max() / width) + 2
         capacity = 2 * len(dist)
-        while not _dial_kernel(pad_factor, dist, flat_offsets, lengths, 1.0 / width, n_buckets, capacity):
+        index = np.stack(np.unravel_index(targets, shape), axis=-1) + 1
+        flat_targets = index @ np.array([padded[1] * padded[2], padded[2], 1]) if len(targets) else targets
+        margin = float(np.linalg.norm(step))  # the longest move from a state to a corner of its cell
+        while True:
+            ok, limit = _dial_kernel(
+                pad_factor, dist, flat_offsets, lengths, width, n_buckets, capacity, flat_targets, margin
+            )
+            if ok:
+                break
             capacity *= 2  # rare: more entries queued at once than the pool holds
             dist[:] = start
     dist[dist < 0] = np.inf
-    return dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1)
+    return dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1), limit
 
 
 @numba.njit(cache=True)
-def _dial_kernel(factor, dist, offsets, lengths, inv_width, n_buckets, capacity):  # pragma: no cover
+def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity, targets, margin):  # pragma: no cover
     """Dijkstra in place with buckets as wide as the shortest edge (Dinitz): every
     node in the lowest bucket is final, so no heap is needed. Buckets form a ring of
     linked lists. Blocked nodes hold -1 in ``dist`` and are never relaxed; finished
-    nodes cannot be lowered either, so each neighbour costs one load. Returns False
-    if more than ``capacity`` entries were queued at once."""
+    nodes cannot be lowered either, so each neighbour costs one load. Stops early once
+    the reachable ``targets`` are final and the buckets passed the largest cost of a
+    move onto one of them (``margin`` times its factor) plus its cost. Returns
+    (False, inf) if more than ``capacity`` entries were queued at once, else
+    (True, the cost below which every node is final)."""
+    inv_width = 1.0 / width
     size = dist.shape[0]
+    wanted = np.zeros(size, np.bool_)
+    remaining = 0
+    for t in targets:
+        if dist[t] != -1.0 and not wanted[t]:
+            wanted[t] = True
+            remaining += 1
+    highest = 0.0 if targets.shape[0] else np.inf  # the cost every node must reach below
     head = np.full(n_buckets, -1, np.int64)
     node = np.empty(capacity, np.int64)
     after = np.empty(capacity, np.int64)
@@ -383,6 +438,9 @@ def _dial_kernel(factor, dist, offsets, lengths, inv_width, n_buckets, capacity)
             if done[u] or int(dist[u] * inv_width) != current:
                 continue
             done[u] = True
+            if wanted[u]:  # a state in this node's cell moves at most one diagonal to it
+                remaining -= 1
+                highest = max(highest, dist[u] + margin * factor[u])
             base = dist[u]
             step_cost = factor[u]
             for o in range(offsets.shape[0]):
@@ -395,7 +453,7 @@ def _dial_kernel(factor, dist, offsets, lengths, inv_width, n_buckets, capacity)
                         free = after[free]
                     else:
                         if used == capacity:
-                            return False
+                            return False, np.inf
                         entry = used
                         used += 1
                     b = int(candidate * inv_width) % n_buckets
@@ -403,5 +461,8 @@ def _dial_kernel(factor, dist, offsets, lengths, inv_width, n_buckets, capacity)
                     after[entry] = head[b]
                     head[b] = entry
                     pending += 1
+        # every bucket below the current one is final; one bucket is kept in reserve for rounding
+        if remaining == 0 and (current - 1) * width >= highest:
+            return True, (current - 1) * width
         current += 1
-    return True
+    return True, np.inf
