@@ -23,6 +23,7 @@ EXAMPLES = {
     "reproduce": "nfarm reproduce --out results",
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
     "study-samples": "nfarm study-samples --out results/samples",
+    "bench": "nfarm bench --out bench.json --quick",
 }
 
 
@@ -128,6 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
     p.add_argument("--out", required=True, help="PNG file to write")
+    p = command("bench", "Measure speed side by side: our controller, torch, NumPy, scikit-fuzzy, simpful, and more.")
+    p.add_argument("--out", help="JSON file to write the measurements to")
+    p.add_argument("--quick", action="store_true", help="fewer repeats, 200 training epochs, 5 expert scenarios")
+    p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     return parser
 
 
@@ -335,6 +341,19 @@ def _plot_mf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from nfarm.bench import BenchSettings, run_bench
+    from nfarm.files import write_json
+    from nfarm.network import NeuroFuzzyController
+
+    model = NeuroFuzzyController.load(args.model) if args.model else None
+    result = run_bench(BenchSettings.make(args.quick, args.seed), model=model, say=lambda m: _say(args, m))
+    if args.out:
+        write_json(args.out, result.to_json(), indent=1)
+    print(result.table())
+    return 0
+
+
 def _say(args: argparse.Namespace, message: str) -> None:
     if not args.quiet:
         print(message)
@@ -351,6 +370,7 @@ COMMANDS = {
     "reproduce": _reproduce,
     "plot-mf": _plot_mf,
     "study-samples": _study_samples,
+    "bench": _bench,
 }
 
 
