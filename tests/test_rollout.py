@@ -67,3 +67,21 @@ def test_baselines_obey_the_rules(rng):
         judge_file(sc.to_json(), runs.to_json())
         assert runs.counts()["joint_limit"] == 0  # they stop at the limits
         assert runs.counts()["success"] > 30
+
+
+def test_streamed_trajectory_file_is_the_same_file(tmp_path, rng):
+    import json
+
+    from nfarm.rollout import rollout_chunks
+
+    sc = sample_scenarios(9, rng=rng)
+    whole = rollout(PotentialField(), sc)
+    save_trajectories(tmp_path / "whole.json", whole)
+    counts = save_trajectories(
+        tmp_path / "streamed.json", rollout_chunks(PotentialField(), sc, chunk_size=4), policy="field"
+    )
+    assert (tmp_path / "streamed.json").read_bytes() == (tmp_path / "whole.json").read_bytes()
+    assert (tmp_path / "whole.json").read_text() == json.dumps(whole.to_json()) + "\n"
+    assert counts == whole.counts()
+    save_trajectories(tmp_path / "none.json", rollout_chunks(PotentialField(), sc[:0]), policy="field")
+    assert json.loads((tmp_path / "none.json").read_text()) == {"task": "kelly1996", "policy": "field", "runs": []}

@@ -230,16 +230,16 @@ def _fit(args: argparse.Namespace) -> int:
 
 def _rollout(args: argparse.Namespace) -> int:
     from nfarm.controllers import load_policy
-    from nfarm.rollout import default_workers, rollout, save_trajectories
+    from nfarm.rollout import default_workers, rollout_chunks, save_trajectories
     from nfarm.scenarios import load_scenarios
 
     policy = load_policy(args.policy)
     scenarios = load_scenarios(args.scenarios)
     workers = args.workers or (default_workers() if policy.name == "expert" else 1)
-    runs = rollout(policy, scenarios, workers=workers, progress=not args.quiet)
-    save_trajectories(args.out, runs)
-    counts = ", ".join(f"{k} {v}" for k, v in runs.counts().items())
-    _say(args, f"{policy.name} on {len(runs)} scenarios: {counts}; wrote {args.out}")
+    chunks = rollout_chunks(policy, scenarios, workers=workers, progress=not args.quiet)
+    counts = save_trajectories(args.out, chunks, policy=policy.name)  # streamed: memory bounded by a chunk
+    outcomes = ", ".join(f"{k} {v}" for k, v in counts.items())
+    _say(args, f"{policy.name} on {len(scenarios)} scenarios: {outcomes}; wrote {args.out}")
     return 0
 
 

@@ -8,9 +8,10 @@ many runs it drives at once.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -18,7 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from nfarm.errors import InputError, NfarmError
-from nfarm.files import read_json, write_json
+from nfarm.files import atomic_write, read_json
 from nfarm.scenarios import Scenarios
 from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
 
@@ -51,14 +52,13 @@ class Trajectories:
         return {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES)}
 
     def to_json(self, task: Task = KELLY1996) -> dict:
-        return {
-            "task": task.name,
-            "policy": self.policy,
-            "runs": [
-                {"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
-                for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True)
-            ],
-        }
+        return {"task": task.name, "policy": self.policy, "runs": self.run_records()}
+
+    def run_records(self) -> list[dict]:
+        return [
+            {"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
+            for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True)
+        ]
 
     @staticmethod
     def concatenate(parts: list[Trajectories], policy: str) -> Trajectories:
@@ -82,15 +82,31 @@ def rollout(
     progress: bool = False,
 ) -> Trajectories:
     """Run ``policy`` once from every scenario; ``workers > 1`` spreads chunks over processes."""
-    size = chunk_size or getattr(policy, "chunk_size", DEFAULT_CHUNK)
-    chunks = [scenarios[i : i + size] for i in range(0, len(scenarios), size)]
-    parts: list[Trajectories] = []
-    bar = _progress(len(scenarios), f"rollout {policy.name}", progress)
-    for part in _map_chunks(policy, chunks, task, workers):
-        parts.append(part)
-        bar.update(len(part))
-    bar.close()
+    parts = list(
+        rollout_chunks(policy, scenarios, task=task, chunk_size=chunk_size, workers=workers, progress=progress)
+    )
     return Trajectories.concatenate(parts, policy.name)
+
+
+def rollout_chunks(
+    policy: Policy,
+    scenarios: Scenarios,
+    *,
+    task: Task = KELLY1996,
+    chunk_size: int | None = None,
+    workers: int = 1,
+    progress: bool = False,
+) -> Iterator[Trajectories]:
+    """:func:`rollout` one chunk after another, in scenario order, so that a caller who
+    streams them out (:func:`save_trajectories`) holds one chunk at a time, whatever the
+    number of scenarios."""
+    size = chunk_size or getattr(policy, "chunk_size", DEFAULT_CHUNK)
+    chunks = (scenarios[i : i + size] for i in range(0, len(scenarios), size))
+    bar = _progress(len(scenarios), f"rollout {policy.name}", progress)
+    for part in _map_chunks(policy, chunks, -(-len(scenarios) // size), task, workers):
+        bar.update(len(part))
+        yield part
+    bar.close()
 
 
 def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) -> Trajectories:
@@ -134,23 +150,51 @@ def _legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarr
     return new
 
 
-def _map_chunks(policy: Policy, chunks: list[Scenarios], task: Task, workers: int) -> Iterator[Trajectories]:
-    if workers <= 1 or len(chunks) <= 1:
+def _map_chunks(
+    policy: Policy, chunks: Iterable[Scenarios], n_chunks: int, task: Task, workers: int
+) -> Iterator[Trajectories]:
+    if workers <= 1 or n_chunks <= 1:
         for chunk in chunks:
             yield rollout_chunk(policy, chunk, task)
         return
     context = multiprocessing.get_context("fork")  # spawn would re-run a script without a main guard
-    with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context) as pool:
-        yield from pool.map(rollout_chunk, [policy] * len(chunks), chunks, [task] * len(chunks))
+    with ProcessPoolExecutor(min(workers, n_chunks), mp_context=context) as pool:
+        yield from pool.map(rollout_chunk, [policy] * n_chunks, chunks, [task] * n_chunks)
 
 
 def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
-def save_trajectories(path: str | os.PathLike, runs: Trajectories, task: Task = KELLY1996) -> None:
-    """Write a trajectory file (TASK.md format) atomically."""
-    write_json(path, runs.to_json(task))
+def save_trajectories(
+    path: str | os.PathLike,
+    runs: Trajectories | Iterable[Trajectories],
+    task: Task = KELLY1996,
+    *,
+    policy: str | None = None,
+) -> dict[str, int]:
+    """Write a trajectory file (TASK.md format) atomically, from all runs or streamed chunk
+    by chunk (:func:`rollout_chunks`, then name the ``policy``); returns the outcome counts.
+    The bytes are those of ``json.dump(runs.to_json(task))``."""
+    if isinstance(runs, Trajectories):
+        policy, runs = runs.policy, [runs]
+    if policy is None:
+        raise ValueError("save_trajectories needs the policy's name to stream chunks")
+    counts = dict.fromkeys(OUTCOMES, 0)
+
+    def dump(f: Any) -> None:
+        f.write(json.dumps({"task": task.name, "policy": policy})[:-1] + ', "runs": [')
+        separator = ""
+        for part in runs:
+            for record in part.run_records():
+                f.write(separator + json.dumps(record, allow_nan=False))
+                separator = ", "
+            for name, count in part.counts().items():
+                counts[name] += count
+        f.write("]}\n")
+
+    atomic_write(path, dump)
+    return counts
 
 
 def load_trajectories(path: str | os.PathLike, task: Task = KELLY1996) -> Trajectories:
