@@ -49,6 +49,8 @@ class BenchSettings:
     """Timed repeats of each loop; the median is reported."""
     min_seconds: float = 0.2
     """Each repeat loops until it has run at least this long."""
+    batches: tuple[int, ...] = (1000, 100_000)
+    """Batch sizes timed beside batch 1."""
 
     @classmethod
     def make(cls, quick: bool, seed: int = 0) -> BenchSettings:
@@ -115,17 +117,17 @@ def run_bench(
     """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row)."""
     result = BenchResult(asdict(settings), _machine())
     rng = np.random.default_rng(settings.seed)
-    timer = _Timer(settings)
+    timer = Timer(settings)
     if model is None:
         model = _train_row(result, settings, rng, say)
     say(f"benching {model.name} ({model.spec.hidden} hidden nodes)")
-    obs = _observations(100_000, rng)
+    obs = _observations(max(settings.batches), rng)
     plain, guarded = model.with_(heuristics=()), model.with_(heuristics=HEURISTICS)
-    plain.act(obs[:1]), plain.act(obs[:1000]), guarded.act(obs[:1]), guarded.act(obs[:1000])  # load the kernels
+    plain.act(obs), guarded.act(obs[:1]), guarded.act(obs)  # load the kernels
     latency = timer(lambda: plain.act(obs[:1]))
     result.rows.append(Row("ours, batch 1", 1e6 * latency, "us/decision", "fuzzify, network, defuzzify, clip"))
     result.rows.append(Row("ours, batch 1, throughput", 1 / latency, "decisions/s"))
-    for n in (1000, 100_000):
+    for n in settings.batches:
         result.rows.append(Row(f"ours, batch {n}", n / timer(lambda n=n: plain.act(obs[:n])), "decisions/s"))
     result.rows.append(
         Row(
@@ -136,12 +138,12 @@ def run_bench(
         )
     )
     result.rows.append(
-        Row("ours + 3 heuristics, batch 1000", 1000 / timer(lambda: guarded.act(obs[:1000])), "decisions/s")
+        Row(f"ours + 3 heuristics, batch {len(obs)}", len(obs) / timer(lambda: guarded.act(obs)), "decisions/s")
     )
-    _torch_rows(result, model, obs, timer)
-    _numpy_rows(result, model, obs, timer)
+    _torch_rows(result, model, obs, settings.batches, timer)
+    _numpy_rows(result, model, obs, settings.batches, timer)
     say("peers: scikit-fuzzy and simpful")
-    _peer_rows(result, rng, timer)
+    peer_rows(result, rng, timer)
     say(f"rollout of {model.name} over {settings.rollout_scenarios} scenarios")
     _rollout_rows(result, model, settings)
     say(f"expert: planning {settings.expert_scenarios} scenarios")
@@ -162,7 +164,7 @@ def _machine() -> dict:
     }
 
 
-class _Timer:
+class Timer:
     """Median seconds per call of ``f`` over repeats of loops of at least ``min_seconds``."""
 
     def __init__(self, settings: BenchSettings):
@@ -203,7 +205,9 @@ def _train_row(
     return model
 
 
-def _torch_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, timer: _Timer) -> None:
+def _torch_rows(
+    result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, batches: tuple[int, ...], timer: Timer
+) -> None:
     import torch
 
     net = model.module()
@@ -212,11 +216,13 @@ def _torch_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarra
         result.rows.append(
             Row("torch eager forward, batch 1", 1e6 * timer(lambda: net(x[:1])), "us/decision", "network only")
         )
-        for n in (1000, 100_000):
+        for n in batches:
             result.rows.append(Row(f"torch eager forward, batch {n}", n / timer(lambda n=n: net(x[:n])), "decisions/s"))
 
 
-def _numpy_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, timer: _Timer) -> None:
+def _numpy_rows(
+    result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, batches: tuple[int, ...], timer: Timer
+) -> None:
     """A bare MLP of the network's size in NumPy float32: what a hand-rolled forward costs."""
     x = encode_inputs(model.spec, obs, centres=model.input_centres).astype(np.float32)
     w1, b1 = model.w1.T.astype(np.float32).copy(), model.b1.astype(np.float32)
@@ -228,7 +234,7 @@ def _numpy_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarra
 
     size = f"{w1.shape[0]}-{w1.shape[1]}-{w2.shape[1]} sigmoid"
     result.rows.append(Row("NumPy float32 MLP, batch 1", 1e6 * timer(lambda: forward(x[:1])), "us/decision", size))
-    for n in (1000, 100_000):
+    for n in batches:
         result.rows.append(Row(f"NumPy float32 MLP, batch {n}", n / timer(lambda n=n: forward(x[:n])), "decisions/s"))
 
 
@@ -247,7 +253,8 @@ def peer_rules() -> list[tuple[tuple[int, int, int], tuple[int, int, int], int, 
 TERMS = ("low", "mid", "high")
 
 
-def _peer_rows(result: BenchResult, rng: np.random.Generator, timer: _Timer) -> None:
+def peer_rows(result: BenchResult, rng: np.random.Generator, timer: Timer) -> None:
+    """The scikit-fuzzy and simpful rows, or a note where a package is missing."""
     rules = peer_rules()
     x = rng.uniform(0.0, 1.0, (1000, 7))
     try:

@@ -52,13 +52,12 @@ class Trajectories:
         return {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES)}
 
     def to_json(self, task: Task = KELLY1996) -> dict:
-        return {"task": task.name, "policy": self.policy, "runs": self.run_records()}
+        return {"task": task.name, "policy": self.policy, "runs": list(self.run_records())}
 
-    def run_records(self) -> list[dict]:
-        return [
-            {"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
-            for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True)
-        ]
+    def run_records(self) -> Iterator[dict]:
+        """Each run as its trajectory-file record, one at a time."""
+        for i, c, t in zip(self.ids, self.outcome, self.thetas, strict=True):
+            yield {"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
 
     @staticmethod
     def concatenate(parts: list[Trajectories], policy: str) -> Trajectories:
