@@ -22,6 +22,7 @@ from nfarm.task import KELLY1996, Task
 
 DEFAULT_EPOCHS = 2000
 DEFAULT_LR = 0.01
+TRAIN_THREADS = 1  # PyTorch threads while fitting
 
 
 @dataclass(frozen=True)
@@ -64,8 +65,29 @@ def fit(
     """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve.
 
     ``init`` starts from a trained model's weights (DAgger's warm start) instead of
-    a seeded random initialisation. An epoch is one pass over the data.
+    a seeded random initialisation. An epoch is one pass over the data. PyTorch runs
+    on one thread meanwhile: the matrices are small, and on a busy 2-core machine two
+    threads took 3 to 9 times as long; one thread also makes the weights independent
+    of the machine's core count (more threads sum in another order).
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(TRAIN_THREADS)
+    try:
+        return _fit(spec, demos, settings, task, init, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _fit(
+    spec: FuzzySpec,
+    demos: Demonstrations,
+    settings: TrainSettings,
+    task: Task,
+    init: NeuroFuzzyController | None,
+    progress: bool,
+) -> tuple[NeuroFuzzyController, TrainReport]:
     import torch
 
     start = time.perf_counter()
