@@ -22,7 +22,7 @@ from nfarm.heuristics import COLLISION_MARGIN, LIMIT_MARGIN, REVERSAL, SHORTER
 from nfarm.reactive import DAMPING, REPULSION_GAIN, REPULSION_RANGE
 from nfarm.task import KELLY1996, Task
 
-PARALLEL_ROWS = 512  # batches at least this large run on all cores
+PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
 GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient (as in heuristics.py)
 
 
