@@ -34,6 +34,7 @@ EXAMPLES = {
     "animate": "nfarm animate --policy fnn7.npz --seed 3 --out run.gif",
     "info": "nfarm info fnn7.npz",
     "study": "nfarm study studies/smoke.toml --out results/smoke --backend local --workers 2",
+    "bench": "nfarm bench --out bench.json --quick",
 }
 
 
@@ -188,6 +189,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("info", "Show a model's card: preset, training data, seed, versions and evaluation figures.")
     p.add_argument("model", help="model file (.npz)")
     p.add_argument("--json", action="store_true", help="print the card as JSON")
+
+    p = command("bench", "Measure speed side by side: our controller, torch, NumPy, scikit-fuzzy, simpful, and more.")
+    p.add_argument("--out", help="JSON file to write the measurements to")
+    p.add_argument("--quick", action="store_true", help="fewer repeats, 200 training epochs, 5 expert scenarios")
+    p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     return parser
 
 
@@ -314,16 +321,16 @@ def _fit(args: argparse.Namespace) -> int:
 
 def _rollout(args: argparse.Namespace) -> int:
     from nfarm.controllers import load_policy
-    from nfarm.rollout import default_workers, rollout, save_trajectories
+    from nfarm.rollout import default_workers, rollout_chunks, save_trajectories
     from nfarm.scenarios import load_scenarios
 
     policy = load_policy(args.policy)
     scenarios = load_scenarios(args.scenarios)
     workers = args.workers or (default_workers() if policy.name == "expert" else 1)
-    runs = rollout(policy, scenarios, workers=workers, progress=not args.quiet)
-    save_trajectories(args.out, runs)
-    counts = ", ".join(f"{k} {v}" for k, v in runs.counts().items())
-    _say(args, f"{policy.name} on {len(runs)} scenarios: {counts}; wrote {args.out}")
+    chunks = rollout_chunks(policy, scenarios, workers=workers, progress=not args.quiet)
+    counts = save_trajectories(args.out, chunks, policy=policy.name)  # streamed: memory bounded by a chunk
+    outcomes = ", ".join(f"{k} {v}" for k, v in counts.items())
+    _say(args, f"{policy.name} on {len(scenarios)} scenarios: {outcomes}; wrote {args.out}")
     return 0
 
 
@@ -529,6 +536,19 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from nfarm.bench import BenchSettings, run_bench
+    from nfarm.files import write_json
+    from nfarm.network import NeuroFuzzyController
+
+    model = NeuroFuzzyController.load(args.model) if args.model else None
+    result = run_bench(BenchSettings.make(args.quick, args.seed), model=model, say=lambda m: _say(args, m))
+    if args.out:
+        write_json(args.out, result.to_json(), indent=1)
+    print(result.table())
+    return 0
+
+
 def _say(args: argparse.Namespace, message: str) -> None:
     if not args.quiet:
         print(message)
@@ -550,6 +570,7 @@ COMMANDS = {
     "animate": _animate,
     "info": _info,
     "study": _study,
+    "bench": _bench,
 }
 
 

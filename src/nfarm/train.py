@@ -24,6 +24,7 @@ from nfarm.task import KELLY1996, Task
 
 DEFAULT_EPOCHS = 2000
 DEFAULT_LR = 0.01
+TRAIN_THREADS = 1  # PyTorch threads while fitting
 
 
 @dataclass(frozen=True)
@@ -68,8 +69,30 @@ def fit(
 
     ``init`` starts from a trained model's weights (DAgger's warm start) instead of
     a seeded random initialisation. An epoch is one pass over the data;
-    ``on_epoch(epochs done, RMS error)`` is called after each.
+    ``on_epoch(epochs done, RMS error)`` is called after each. PyTorch runs
+    on one thread meanwhile: the matrices are small, and on a busy 2-core machine two
+    threads took 3 to 9 times as long; one thread also makes the weights independent
+    of the machine's core count (more threads sum in another order).
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(TRAIN_THREADS)
+    try:
+        return _fit(spec, demos, settings, task, init, progress, on_epoch)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _fit(
+    spec: FuzzySpec,
+    demos: Demonstrations,
+    settings: TrainSettings,
+    task: Task,
+    init: NeuroFuzzyController | None,
+    progress: bool,
+    on_epoch: Callable[[int, float], None] | None,
+) -> tuple[NeuroFuzzyController, TrainReport]:
     import torch
 
     start = time.perf_counter()
