@@ -57,6 +57,16 @@ class DaggerSettings:
     seed: int = 0
     workers: int = field(default_factory=default_workers)
 
+    def training(self, epochs: int, seed: int, lr: float | None = None) -> TrainSettings:
+        """The minibatch settings of one training pass of the recipe."""
+        return TrainSettings(
+            epochs=epochs,
+            lr=self.lr if lr is None else lr,
+            seed=seed,
+            batch_size=self.batch_size,
+            learn_centres=self.learn_centres,
+        )
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
         if self.iterations < 0 or self.scenarios_per_iteration < 1 or self.initial_samples < 1:
@@ -97,13 +107,7 @@ def train_flagship(
             np.zeros(len(demos) + len(more_obs), np.int64),
             demos.settings,
         )
-    train = TrainSettings(
-        epochs=settings.first_epochs,
-        lr=settings.lr,
-        seed=settings.seed,
-        batch_size=settings.batch_size,
-        learn_centres=settings.learn_centres,
-    )
+    train = settings.training(settings.first_epochs, settings.seed)
     model, report = fit(settings.spec, demos, train, task=task, progress=progress)
     model = model.with_(heuristics=settings.heuristics)
     obs, actions = [demos.obs], [demos.actions]
@@ -118,13 +122,7 @@ def train_flagship(
         actions.append(new_actions)
         labels += len(new_obs)
         data = Demonstrations(np.concatenate(obs), np.concatenate(actions), np.zeros(sum(map(len, obs)), np.int64))
-        train = TrainSettings(
-            epochs=settings.epochs,
-            lr=settings.lr,
-            seed=settings.seed + round_index + 1,
-            batch_size=settings.batch_size,
-            learn_centres=settings.learn_centres,
-        )
+        train = settings.training(settings.epochs, settings.seed + round_index + 1)
         model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
         model = model.with_(heuristics=settings.heuristics)
         rounds.append(
@@ -144,13 +142,7 @@ def train_flagship(
                 flush=True,
             )
     if settings.polish_epochs and settings.iterations:
-        train = TrainSettings(
-            epochs=settings.polish_epochs,
-            lr=settings.lr / 3,
-            seed=settings.seed + settings.iterations + 1,
-            batch_size=settings.batch_size,
-            learn_centres=settings.learn_centres,
-        )
+        train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=settings.lr / 3)
         model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
         model = model.with_(heuristics=settings.heuristics)
     seconds = time.perf_counter() - start
