@@ -9,6 +9,7 @@ import pytest
 from contract import judge_file
 
 from nfarm.cli import main
+from nfarm.heuristics import HEURISTICS
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +88,8 @@ def test_fit_and_sample_study_tiny(workdir, capsys):
         1,
         "--scenarios",
         2,
+        "--candidates",
+        4,
         "--samples",
         60,
         "--expert-scenarios",
@@ -99,7 +102,7 @@ def test_fit_and_sample_study_tiny(workdir, capsys):
     from nfarm import load_policy
 
     policy = load_policy(str(w / "f.npz"))
-    assert policy.heuristics == ("limits", "collisions", "oscillation") and policy.card["expert_labels"] > 0
+    assert policy.heuristics == HEURISTICS and policy.card["expert_labels"] > 0
     argv = ["study-samples", "--out", w / "study", "--sizes", "20,40", "--seeds", 2, "--n", 3, "--epochs", 5, "--quiet"]
     assert run(*argv) == 0
     summary = json.loads((w / "study" / "samples.json").read_text())
@@ -200,7 +203,6 @@ def test_same_seed_same_bytes(tmp_path):
         )
     for name in ("s.json", "d.npz", "m.npz", "r.json"):
         assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes(), name
-
 
 
 def test_a_closed_pipe_ends_a_command_quietly(tiny_model, tmp_path):

@@ -3,6 +3,7 @@ from contract import judge_file
 
 from nfarm.dagger import DaggerSettings, label_visited, train_flagship
 from nfarm.fuzzy import FuzzySpec
+from nfarm.heuristics import HEURISTICS
 from nfarm.network import NeuroFuzzyController
 from nfarm.planner import Expert
 from nfarm.rollout import rollout
@@ -41,6 +42,7 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
         expert_scenarios=2,
         iterations=2,
         scenarios_per_iteration=3,
+        candidates_per_iteration=6,
         first_epochs=3,
         epochs=2,
         workers=1,
@@ -48,7 +50,7 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
     model, report = train_flagship(settings)
     assert len(report.rounds) == 2 and report.expert_labels > 0
     assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80
-    assert model.heuristics == ("limits", "collisions", "oscillation")
+    assert model.heuristics == HEURISTICS
     model.save(tmp_path / "f.npz")
     back = NeuroFuzzyController.load(tmp_path / "f.npz")
     assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels

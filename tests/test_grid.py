@@ -176,6 +176,7 @@ epochs = 5
 [dagger]
 iterations = 1
 scenarios_per_iteration = 2
+candidates_per_iteration = 4
 expert_scenarios = 1
 first_epochs = 2
 epochs = 1

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from contract import judge_file
 
-from nfarm.heuristics import check_heuristics, guard
+from nfarm.controllers import Greedy
+from nfarm.heuristics import HEURISTICS, check_heuristics, guard
 from nfarm.rollout import rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
 from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
@@ -56,7 +57,7 @@ def test_oscillation_is_left_by_a_reactive_step():
 
 def test_guarded_runs_obey_the_rules(rng):
     sc = sample_scenarios(40, rng=rng)
-    runs = rollout(Guarded(sweep, ("limits", "collisions", "oscillation")), sc)
+    runs = rollout(Guarded(sweep, HEURISTICS), sc)
     judge_file(sc.to_json(), runs.to_json())
     assert runs.counts()["collision"] == 0 and runs.counts()["joint_limit"] == 0
 
@@ -64,3 +65,22 @@ def test_guarded_runs_obey_the_rules(rng):
 def test_unknown_heuristic():
     with pytest.raises(ValueError, match="unknown heuristic"):
         check_heuristics(("limits", "magic"))
+
+
+def test_approach_steps_onto_a_near_goal_past_a_held_joint():
+    theta0 = np.array([np.pi - 0.02, 0.5, 0.3])
+    goal = T.fkine(np.array([np.pi - 0.02, 0.6, 0.4]))  # 0.2 m away, reached by joints 2 and 3
+    sc = one(theta0, [2.0, 0.3], goal)
+    assert rollout(Guarded(sweep, ("limits",)), sc).outcome[0] == TIMEOUT  # joint 1 pressed on its limit
+    runs = rollout(Guarded(sweep, ("limits", "approach")), sc)
+    assert runs.outcome[0] == SUCCESS and len(runs.thetas[0]) < 10
+
+
+def test_slide_takes_a_blocked_arm_around_the_obstacle():
+    greedy = Greedy()  # straight for the goal, blind to the obstacle
+    theta0 = [0.3251105395937401, 0.07221810821606445, -2.200175333681557]
+    sc = one(theta0, [0.15144334901211104, 1.2898945528804873], [0.06458246192681893, 1.8743642091838095])
+    assert rollout(Guarded(greedy.act, ("limits", "collisions")), sc).outcome[0] == TIMEOUT
+    runs = rollout(Guarded(greedy.act, ("limits", "collisions", "slide")), sc)
+    assert runs.outcome[0] == SUCCESS
+    assert np.all(T.clearance(runs.thetas[0], sc.obstacle[0]) >= T.obstacle_radius)

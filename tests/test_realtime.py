@@ -94,7 +94,8 @@ def test_network_matches_the_torch_model(rng, spec, learned):
 
 @pytest.mark.parametrize("defuzzifier", ["centroid", "local"])
 @pytest.mark.parametrize(
-    "names", [HEURISTICS, ("limits",), ("collisions",), ("oscillation",), ("limits", "collisions")]
+    "names",
+    [HEURISTICS, ("limits",), ("collisions",), ("oscillation",), ("limits", "collisions"), ("approach",), ("slide",)],
 )
 def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     spec = FuzzySpec("x", 7, 40, concentrated=True, defuzzifier=defuzzifier)
@@ -103,6 +104,7 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     )
     obs = near_obstacle_states(rng, 400)
     obs[::2, 0] = 1.5 + rng.uniform(-0.05, 0.05, 200)  # within a step of the cycle
+    obs[1::4, 5:7] = rng.uniform(-0.2, 0.2, (100, 2))  # the goal within the approach radius
     obs = T.observe(*T.world_from_obs(obs))
     fast, reference = model.act(obs), model.numpy_act(obs)
     np.testing.assert_allclose(fast, reference, rtol=1e-9, atol=1e-12)

@@ -100,7 +100,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 10; 0 = plain imitation)")
-    p.add_argument("--scenarios", type=_positive, default=None, help="learner runs per round (default 250)")
+    p.add_argument(
+        "--scenarios", type=_positive, default=None, help="learner runs the expert labels per round (default 250)"
+    )
+    p.add_argument(
+        "--candidates",
+        type=_positive,
+        default=None,
+        help="fresh scenarios the learner runs per round, failures labelled first (default 1000)",
+    )
     p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
     p.add_argument(
         "--expert-scenarios",
@@ -110,8 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--heuristics",
-        default="limits,collisions,oscillation",
-        help="comma-separated safety layers, or 'none' (default: all three)",
+        default=None,
+        help="comma-separated safety layers, or 'none' (default: limits, collisions, oscillation, approach, slide)",
     )
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
 
@@ -296,13 +304,19 @@ def _fit(args: argparse.Namespace) -> int:
     from nfarm.dagger import DaggerSettings, train_flagship
     from nfarm.rollout import default_workers
 
-    heuristics = () if args.heuristics == "none" else tuple(h.strip() for h in args.heuristics.split(",") if h.strip())
     defaults = DaggerSettings()
+    if args.heuristics is None:
+        heuristics = defaults.heuristics
+    elif args.heuristics == "none":
+        heuristics = ()
+    else:
+        heuristics = tuple(h.strip() for h in args.heuristics.split(",") if h.strip())
     try:
         settings = DaggerSettings(
             initial_samples=args.samples,
             iterations=defaults.iterations if args.iterations is None else args.iterations,
             scenarios_per_iteration=args.scenarios or defaults.scenarios_per_iteration,
+            candidates_per_iteration=args.candidates or max(defaults.candidates_per_iteration, args.scenarios or 0),
             expert_scenarios=defaults.expert_scenarios if args.expert_scenarios is None else args.expert_scenarios,
             heuristics=heuristics,
             seed=args.seed,

@@ -4,7 +4,9 @@ DAgger (Ross et al., 2011): train on the paper's demonstrations, run the learner
 on fresh random scenarios, ask the expert for the best move at every state the
 learner visited (its cost-to-go answers for any state), add those labels to the
 data and retrain; repeat. The learner then sees the states its own mistakes lead
-to, which plain imitation never shows it.
+to, which plain imitation never shows it. Learner runs are cheap and expert labels
+are not, so each round runs the learner on more scenarios than it labels and
+labels the runs that failed first.
 """
 
 from __future__ import annotations
@@ -41,6 +43,10 @@ class DaggerSettings:
     iterations: int = 10
     """DAgger rounds; 0 is plain imitation of the demonstrations."""
     scenarios_per_iteration: int = 250
+    """Learner runs whose states the expert labels in each round."""
+    candidates_per_iteration: int = 1000
+    """Fresh scenarios the learner runs in each round; its failures are labelled first, then
+    successes up to ``scenarios_per_iteration`` runs."""
     heuristics: tuple[str, ...] = HEURISTICS
     """Safety layers the learner runs with, while collecting states and when deployed."""
     expert_scenarios: int = 300
@@ -71,6 +77,8 @@ class DaggerSettings:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
         if self.iterations < 0 or self.scenarios_per_iteration < 1 or self.initial_samples < 1:
             raise ValueError("iterations >= 0, scenarios_per_iteration >= 1 and initial_samples >= 1 are needed")
+        if self.candidates_per_iteration < self.scenarios_per_iteration:
+            raise ValueError("candidates_per_iteration must be at least scenarios_per_iteration")
 
 
 @dataclass(frozen=True)
@@ -113,11 +121,13 @@ def train_flagship(
     obs, actions = [demos.obs], [demos.actions]
     rounds = []
     for round_index in range(settings.iterations):
-        scenarios = sample_scenarios(
-            settings.scenarios_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
+        candidates = sample_scenarios(
+            settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
         )
-        runs = rollout(model, scenarios, task=task)
-        new_obs, new_actions = label_visited(runs, scenarios, task=task, workers=settings.workers)
+        tried = rollout(model, candidates, task=task)
+        pick = failures_first(tried, settings.scenarios_per_iteration)
+        runs = Trajectories(tried.policy, tried.ids[pick], tried.outcome[pick], tuple(tried.thetas[i] for i in pick))
+        new_obs, new_actions = label_visited(runs, candidates[pick], task=task, workers=settings.workers)
         obs.append(new_obs)
         actions.append(new_actions)
         labels += len(new_obs)
@@ -128,7 +138,7 @@ def train_flagship(
         rounds.append(
             {
                 "round": round_index + 1,
-                "learner_success": float(np.mean(runs.outcome == SUCCESS)),
+                "learner_success": float(np.mean(tried.outcome == SUCCESS)),
                 "labels_added": int(len(new_obs)),
                 "samples": int(len(data)),
                 "final_rms": report.final_rms,
@@ -138,7 +148,8 @@ def train_flagship(
             r = rounds[-1]
             print(
                 f"DAgger round {r['round']}: learner success {100 * r['learner_success']:.1f}% on "
-                f"{len(scenarios)} scenarios, +{r['labels_added']} expert labels, {r['samples']} samples",
+                f"{len(candidates)} scenarios, +{r['labels_added']} expert labels from {len(pick)} of its runs, "
+                f"{r['samples']} samples",
                 flush=True,
             )
     if settings.polish_epochs and settings.iterations:
@@ -156,6 +167,13 @@ def train_flagship(
         "versions": versions(),
     }
     return model.with_(card=card), DaggerReport(rounds, labels, seconds)
+
+
+def failures_first(runs: Trajectories, n: int) -> np.ndarray:
+    """Indices of ``n`` runs, in run order: every failed run first (up to n), then successes."""
+    failed = np.flatnonzero(runs.outcome != SUCCESS)[:n]
+    succeeded = np.flatnonzero(runs.outcome == SUCCESS)[: n - len(failed)]
+    return np.sort(np.concatenate([failed, succeeded]))
 
 
 def label_visited(

@@ -26,9 +26,20 @@ import numpy as np
 from nfarm.errors import NfarmError
 from nfarm.files import atomic_write
 from nfarm.fuzzy import input_normalizer, output_normalizer
-from nfarm.heuristics import COLLISION_MARGIN, LIMIT_MARGIN, REVERSAL, SHORTER
+from nfarm.heuristics import (
+    APPROACH_GAIN,
+    APPROACH_ITERATIONS,
+    APPROACH_RADIUS,
+    COLLISION_MARGIN,
+    GRADIENT_STEP,
+    LIMIT_MARGIN,
+    REVERSAL,
+    SHORTER,
+    SLIDE_CLEARANCE,
+    SLIDE_ITERATIONS,
+)
 from nfarm.network import NeuroFuzzyController
-from nfarm.reactive import DAMPING, REPULSION_GAIN, REPULSION_RANGE
+from nfarm.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996, Task
 
@@ -158,9 +169,44 @@ def controller_module(model: NeuroFuzzyController) -> Any:
                 step = torch.where(reverses[:, None], escape, step)
             if "limits" in self.heuristics:
                 step = self.within_limits(theta, step)
+            if "approach" in self.heuristics:
+                step = self.approach(theta, step, obstacle, goal)
+            if "slide" in self.heuristics:
+                step = self.slide(theta, step, obstacle, goal)
             if "collisions" in self.heuristics:
                 step = self.avoid_contact(theta, step, obstacle)
             return step
+
+        def safe(self, theta: Any, obstacle: Any) -> Any:
+            return self.clearance(theta, obstacle) >= self.radius + COLLISION_MARGIN
+
+        def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any) -> Any:
+            distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
+            direct = self.step_onto_goal(theta, goal, APPROACH_ITERATIONS)
+            after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
+            closer = (distance < APPROACH_RADIUS) & (after < distance - APPROACH_GAIN)
+            take = closer & self.safe(theta + direct, obstacle)
+            return torch.where(take[:, None], direct, step)
+
+        def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any) -> Any:
+            goalward = self.step_onto_goal(theta, goal, SLIDE_ITERATIONS)
+            normal = self.clearance_gradient(theta, obstacle)
+            unit = normal / torch.clamp(torch.sum(normal * normal, -1, keepdim=True), min=1e-12)
+            into = torch.clamp(torch.sum(goalward * normal, -1, keepdim=True), max=0.0)
+            deficit = self.radius + COLLISION_MARGIN + SLIDE_CLEARANCE - self.clearance(theta, obstacle)
+            slide = goalward - into * unit + torch.clamp(deficit, min=0.0)[:, None] * unit
+            largest = torch.amax(torch.abs(slide), dim=-1, keepdim=True)
+            slide = slide * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
+            if "limits" in self.heuristics:
+                slide = self.within_limits(theta, slide)
+            take = ~self.safe(theta + step, obstacle) & self.safe(theta + slide, obstacle)
+            return torch.where(take[:, None], slide, step)
+
+        def clearance_gradient(self, theta: Any, obstacle: Any) -> Any:
+            moved = theta[:, None, :] + GRADIENT_STEP * torch.eye(3, dtype=theta.dtype)
+            probes = torch.cat([moved, theta[:, None, :]], dim=1)
+            clear = self.clearance(probes, obstacle[:, None, :])
+            return (clear[:, :3] - clear[:, 3:4]) / GRADIENT_STEP
 
         def within_limits(self, theta: Any, step: Any) -> Any:
             low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
@@ -169,43 +215,49 @@ def controller_module(model: NeuroFuzzyController) -> Any:
 
         def avoid_contact(self, theta: Any, step: Any, obstacle: Any) -> Any:
             # every candidate of the NumPy cascade is judged at once: the command, its shorter
-            # versions, and the clearance probes for the step away from the obstacle
-            h = 1e-4
+            # versions, and the step away from the obstacle
             fractions = (1.0, *SHORTER)
-            probes = torch.cat(
-                [theta[:, None, :] + h * torch.eye(3, dtype=theta.dtype), theta[:, None, :]]
-                + [theta[:, None, :] + step[:, None, :] * f for f in fractions],
-                dim=1,
-            )
+            probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in fractions], dim=1)
             clear = self.clearance(probes, obstacle[:, None, :])
-            grad = (clear[:, :3] - clear[:, 3:4]) / h
+            grad = self.clearance_gradient(theta, obstacle)
             largest = torch.amax(torch.abs(grad), dim=-1, keepdim=True)
             away = self.max_step * grad / torch.clamp(largest, min=1e-12)
             if "limits" in self.heuristics:
                 away = self.within_limits(theta, away)
-            safe = clear[:, 4:] >= self.radius + COLLISION_MARGIN
-            away_safe = self.clearance(theta + away, obstacle) >= self.radius + COLLISION_MARGIN
+            safe = clear >= self.radius + COLLISION_MARGIN
+            away_safe = self.safe(theta + away, obstacle)
             chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
             for k in reversed(range(len(fractions))):
                 chosen = torch.where(safe[:, k, None], step * fractions[k], chosen)
             return chosen
 
-        # -- the reactive step (nfarm.reactive) -----------------------------
+        # -- the reactive steps (nfarm.reactive) ----------------------------
+
+        def step_onto_goal(self, theta: Any, goal: Any, iterations: int) -> Any:
+            low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
+            step = torch.zeros_like(theta)
+            for _ in range(iterations):
+                points = self.fkine_all(theta + step)
+                pull = self.damped_step(points, goal, ONTO_GOAL_DAMPING)
+                step = torch.clamp(step + pull, -self.max_step, self.max_step)
+                step = torch.minimum(torch.maximum(theta + step, low), high) - theta
+            return step
 
         def reactive_step(self, theta: Any, obstacle: Any, goal: Any) -> Any:
             points = self.fkine_all(theta)
-            step = self.toward_goal(points, goal) + self.repulsion(points, theta, obstacle)
+            step = self.damped_step(points, goal, DAMPING) + self.repulsion(points, theta, obstacle)
             largest = torch.amax(torch.abs(step), dim=-1, keepdim=True)
             step = step * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
             return torch.minimum(torch.maximum(theta + step, self.qlim[:, 0]), self.qlim[:, 1]) - theta
 
-        def toward_goal(self, points: Any, goal: Any) -> Any:
+        def damped_step(self, points: Any, goal: Any, damping: float) -> Any:
+            """J^T (J J^T + damping^2 I)^-1 (goal - e), the damped-least-squares step toward the goal."""
             lever = points[:, 3:4, :] - points[:, :3, :]
             jx, jy = -lever[..., 1], lever[..., 0]  # the Jacobian's rows, (n, 3) each
             ex, ey = (goal - points[:, 3, :]).unbind(-1)
-            a = torch.sum(jx * jx, -1) + DAMPING**2
+            a = torch.sum(jx * jx, -1) + damping**2
             b = torch.sum(jx * jy, -1)
-            d = torch.sum(jy * jy, -1) + DAMPING**2
+            d = torch.sum(jy * jy, -1) + damping**2
             det = a * d - b * b
             vx, vy = (d * ex - b * ey) / det, (a * ey - b * ex) / det  # (J J^T + D^2 I)^-1 error
             return jx * vx[:, None] + jy * vy[:, None]
@@ -318,7 +370,8 @@ def check_onnx(model: NeuroFuzzyController, path: str | os.PathLike, n: int = 10
 
 def random_observations(n: int, *, rng: np.random.Generator, task: Task = KELLY1996) -> np.ndarray:
     """Observations (n, 7) of random scenarios at random configurations within the limits,
-    half of them with the obstacle moved next to the arm, where the heuristics act."""
+    half of them with the obstacle moved next to the arm and a quarter with the goal moved
+    near the end-effector, where the heuristics act."""
     scenarios = sample_scenarios(n, rng=rng, task=task)
     theta = rng.uniform(task.qlim[:, 0], task.qlim[:, 1], (n, 3))
     points = task.fkine_all(theta)
@@ -329,4 +382,6 @@ def random_observations(n: int, *, rng: np.random.Generator, task: Task = KELLY1
     offset = (task.obstacle_radius + rng.uniform(0.0, 0.1, n))[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
     near = rng.uniform(size=n) < 0.5
     obstacle = np.where(near[:, None], on_arm + offset, scenarios.obstacle)
-    return task.observe(theta, obstacle, scenarios.goal)
+    close = rng.uniform(size=n) < 0.25
+    goal = np.where(close[:, None], points[:, 3] + rng.uniform(-0.2, 0.2, (n, 2)), scenarios.goal)
+    return task.observe(theta, obstacle, goal)

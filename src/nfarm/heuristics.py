@@ -7,7 +7,14 @@
   moves the arm away from the obstacle, or by no move at all;
 - ``oscillation``: a two-step look-ahead spots a command the policy would undo
   at once (the two-point oscillation the paper reports) and takes a reactive
-  step instead (toward the goal, pushed off the obstacle), which leaves the cycle.
+  step instead (toward the goal, pushed off the obstacle), which leaves the cycle;
+- ``approach``: close to the goal, the arm steps straight onto it (damped least
+  squares within the step bound and the limits, so a joint held at its limit
+  hands its share to the others) whenever that is safe and gets it closer;
+- ``slide``: a command that would touch the obstacle is replaced by the step
+  toward the goal with its part into the obstacle removed (along the obstacle's
+  tangent, pushed back out to the margin), so the arm slides around the obstacle
+  instead of pressing on it; what ``slide`` cannot fix, ``collisions`` still does.
 
 Each works from the observation alone (the world is rebuilt from it), so the
 layer gives the same answer through a rollout, an environment or an exported model.
@@ -19,12 +26,17 @@ from collections.abc import Callable
 
 import numpy as np
 
-from nfarm.reactive import reactive_step
+from nfarm.reactive import LIMIT_MARGIN, reactive_step, step_onto_goal
 from nfarm.task import KELLY1996, Task
 
-HEURISTICS = ("limits", "collisions", "oscillation")
-LIMIT_MARGIN = 1e-6  # [rad] commands stop this far inside the limits
+HEURISTICS = ("limits", "collisions", "oscillation", "approach", "slide")
 COLLISION_MARGIN = 0.01  # [m] extra clearance a command must keep
+APPROACH_RADIUS = 0.25  # [m] end-effector this close to the goal: step onto it directly
+APPROACH_GAIN = 0.005  # [m] ... when the direct step gets at least this much closer
+APPROACH_ITERATIONS = 10  # iterations of the constrained step onto the goal
+SLIDE_ITERATIONS = 3  # ... of the goalward step that slide projects
+SLIDE_CLEARANCE = 0.003  # [m] slide pushes the arm out to this much beyond the margin
+GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient
 SHORTER = (0.5, 0.25)  # fractions of a command tried before giving up on it
 REVERSAL = -0.5  # cosine between consecutive commands below which they oscillate
 
@@ -48,6 +60,10 @@ def guard(
         step = _avoid_reversal(policy, step, theta, obstacle, goal, task)
     if "limits" in names:
         step = within_limits(theta, step, task)
+    if "approach" in names:
+        step = _approach(theta, step, obstacle, goal, task)
+    if "slide" in names:
+        step = _slide(theta, step, obstacle, goal, task, keep_limits="limits" in names)
     if "collisions" in names:
         step = _avoid_contact(theta, step, obstacle, task, keep_limits="limits" in names)
     return step
@@ -86,13 +102,54 @@ def _avoid_contact(
     return step
 
 
-def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
-    """A full step up the gradient of the clearance (finite differences)."""
-    h = 1e-4
+def _clearance_gradient(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
+    """d clearance / d theta by forward differences, (n, 3)."""
     base = task.clearance(theta, obstacle)
-    grad = np.stack([(task.clearance(theta + h * e, obstacle) - base) / h for e in np.eye(3)], axis=-1)
+    moved = theta[:, None, :] + GRADIENT_STEP * np.eye(3)
+    return (task.clearance(moved, obstacle[:, None, :]) - base[:, None]) / GRADIENT_STEP
+
+
+def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
+    """A full step up the gradient of the clearance."""
+    grad = _clearance_gradient(theta, obstacle, task)
     largest = np.max(np.abs(grad), axis=-1, keepdims=True)
     return task.max_step * grad / np.maximum(largest, 1e-12)
+
+
+def _approach(theta: np.ndarray, step: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, task: Task) -> np.ndarray:
+    distance = np.linalg.norm(task.fkine(theta) - goal, axis=-1)
+    near = distance < APPROACH_RADIUS
+    if not near.any():
+        return step
+    direct = step_onto_goal(theta[near], goal[near], APPROACH_ITERATIONS, task)
+    after = np.linalg.norm(task.fkine(theta[near] + direct) - goal[near], axis=-1)
+    take = (after < distance[near] - APPROACH_GAIN) & _safe(theta[near] + direct, obstacle[near], task)
+    step = step.copy()
+    step[np.flatnonzero(near)[take]] = direct[take]
+    return step
+
+
+def _slide(
+    theta: np.ndarray, step: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, task: Task, keep_limits: bool
+) -> np.ndarray:
+    bad = ~_safe(theta + step, obstacle, task)
+    if not bad.any():
+        return step
+    theta_b, obstacle_b = theta[bad], obstacle[bad]
+    goalward = step_onto_goal(theta_b, goal[bad], SLIDE_ITERATIONS, task)
+    normal = _clearance_gradient(theta_b, obstacle_b, task)
+    unit = normal / np.maximum(np.sum(normal * normal, axis=-1, keepdims=True), 1e-12)  # normal / |normal|^2
+    into = np.minimum(np.sum(goalward * normal, axis=-1, keepdims=True), 0.0)
+    deficit = task.obstacle_radius + COLLISION_MARGIN + SLIDE_CLEARANCE - task.clearance(theta_b, obstacle_b)
+    slide = goalward - into * unit + np.maximum(deficit, 0.0)[:, None] * unit
+    largest = np.max(np.abs(slide), axis=-1, keepdims=True)
+    slide = slide * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
+    if keep_limits:
+        slide = within_limits(theta_b, slide, task)
+    take = _safe(theta_b + slide, obstacle_b, task)
+    step = step.copy()
+    step[np.flatnonzero(bad)[take]] = slide[take]
+    return step
 
 
 def _avoid_reversal(

@@ -1,6 +1,7 @@
 """Reactive steps from the geometry alone: damped least squares toward the goal, and a
 repulsive potential field off the obstacle. The ``greedy`` and ``field`` baselines are
-these steps; the oscillation heuristic uses the field step as its way out."""
+these steps; the oscillation heuristic uses the field step as its way out, and the
+approach and slide heuristics the constrained step onto the goal."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from nfarm.task import KELLY1996, Task
 DAMPING = 0.05  # [m] damped least squares: J^T (J J^T + DAMPING^2 I)^-1
 REPULSION_RANGE = 0.25  # [m] links closer than this to the obstacle surface are pushed away
 REPULSION_GAIN = 0.1  # repulsive step per unit of (1/clearance - 1/range) [rad m]
+ONTO_GOAL_DAMPING = 0.01  # [m] damping of the constrained step onto the goal (near-exact)
+LIMIT_MARGIN = 1e-6  # [rad] constrained steps stop this far inside the joint limits
 
 
 def toward_goal(theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
@@ -52,3 +55,21 @@ def reactive_step(
     largest = np.max(np.abs(step), axis=-1, keepdims=True)
     step = step * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
     return np.clip(theta + step, task.qlim[:, 0], task.qlim[:, 1]) - theta
+
+
+def step_onto_goal(theta: np.ndarray, goal: np.ndarray, iterations: int, task: Task = KELLY1996) -> np.ndarray:
+    """The step that brings the end-effector nearest the goal within the step bound and the joint
+    limits: damped least squares, iterated, clipped to both after each iteration; (n, 3).
+
+    Where a joint is held at its limit the others take over its share of the motion.
+    """
+    low, high = task.qlim[:, 0] + LIMIT_MARGIN, task.qlim[:, 1] - LIMIT_MARGIN
+    step = np.zeros_like(theta)
+    for _ in range(iterations):
+        q = theta + step
+        jac = task.jacobian(q)
+        jjt = jac @ np.swapaxes(jac, -1, -2) + ONTO_GOAL_DAMPING**2 * np.eye(2)
+        pull = np.einsum("nji,nj->ni", jac, np.linalg.solve(jjt, (goal - task.fkine(q))[..., None])[..., 0])
+        step = np.clip(step + pull, -task.max_step, task.max_step)
+        step = np.clip(theta + step, low, high) - theta
+    return step

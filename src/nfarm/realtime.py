@@ -18,12 +18,22 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from nfarm.heuristics import COLLISION_MARGIN, LIMIT_MARGIN, REVERSAL, SHORTER
-from nfarm.reactive import DAMPING, REPULSION_GAIN, REPULSION_RANGE
+from nfarm.heuristics import (
+    APPROACH_GAIN,
+    APPROACH_ITERATIONS,
+    APPROACH_RADIUS,
+    COLLISION_MARGIN,
+    GRADIENT_STEP,
+    LIMIT_MARGIN,
+    REVERSAL,
+    SHORTER,
+    SLIDE_CLEARANCE,
+    SLIDE_ITERATIONS,
+)
+from nfarm.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
 from nfarm.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
-GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient (as in heuristics.py)
 
 
 @dataclass(frozen=True)
@@ -35,7 +45,8 @@ class CompiledController:
     """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), w2t (H n_out), b2 (n_out),
     out_centres (3 S), out_low (3), out_span (3), link lengths (3), qlim (6), radius, max step."""
     layout: np.ndarray
-    """n_sets S (0: the plain network), hidden H, local defuzzifier, oscillation, limits, collisions."""
+    """n_sets S (0: the plain network), hidden H, local defuzzifier, then one switch per heuristic
+    (oscillation, limits, collisions, approach, slide)."""
 
     def act(self, obs: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         """(n, 7) checked observations -> (n, 3) delta theta, float64."""
@@ -86,6 +97,8 @@ def compile_controller(
             "oscillation" in heuristics,
             "limits" in heuristics,
             "collisions" in heuristics,
+            "approach" in heuristics,
+            "slide" in heuristics,
         ],
         dtype=np.int64,
     )
@@ -263,16 +276,81 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _away_from_obstacle(theta, ox, oy, world):  # pragma: no cover
-    lengths, _, _, max_step = world
+def _clearance_gradient(theta, ox, oy, lengths):  # pragma: no cover
     base = _clearance(theta, ox, oy, lengths)
     grad = np.empty(3)
     for i in range(3):
         moved = theta.copy()
         moved[i] += GRADIENT_STEP
         grad[i] = (_clearance(moved, ox, oy, lengths) - base) / GRADIENT_STEP
+    return grad
+
+
+@numba.njit(cache=True)
+def _away_from_obstacle(theta, ox, oy, world):  # pragma: no cover
+    lengths, _, _, max_step = world
+    grad = _clearance_gradient(theta, ox, oy, lengths)
     largest = max(max(abs(grad[0]), abs(grad[1])), abs(grad[2]))
     return max_step * grad / max(largest, 1e-12)
+
+
+@numba.njit(cache=True)
+def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
+    """reactive.step_onto_goal for one configuration."""
+    lengths, qlim, _, max_step = world
+    step = np.zeros(3)
+    jx, jy = np.empty(3), np.empty(3)
+    for _ in range(iterations):
+        p = _points(theta + step, lengths)
+        ex, ey = p[3, 0], p[3, 1]
+        for i in range(3):
+            jx[i], jy[i] = -(ey - p[i, 1]), ex - p[i, 0]
+        a = jx[0] * jx[0] + jx[1] * jx[1] + jx[2] * jx[2] + ONTO_GOAL_DAMPING**2
+        b = jx[0] * jy[0] + jx[1] * jy[1] + jx[2] * jy[2]
+        d = jy[0] * jy[0] + jy[1] * jy[1] + jy[2] * jy[2] + ONTO_GOAL_DAMPING**2
+        rx, ry = gx - ex, gy - ey
+        det = a * d - b * b
+        wx, wy = (d * rx - b * ry) / det, (a * ry - b * rx) / det
+        for i in range(3):
+            moved = min(max(step[i] + jx[i] * wx + jy[i] * wy, -max_step), max_step)
+            low, high = qlim[i, 0] + LIMIT_MARGIN, qlim[i, 1] - LIMIT_MARGIN
+            step[i] = min(max(theta[i] + moved, low), high) - theta[i]
+    return step
+
+
+@numba.njit(cache=True)
+def _approach(theta, step, e, ox, oy, gx, gy, world):  # pragma: no cover
+    lengths = world[0]
+    distance = math.sqrt((e[0] - gx) ** 2 + (e[1] - gy) ** 2)
+    if distance >= APPROACH_RADIUS:
+        return step
+    direct = _step_onto_goal(theta, gx, gy, APPROACH_ITERATIONS, world)
+    e2 = _points(theta + direct, lengths)[3]
+    after = math.sqrt((e2[0] - gx) ** 2 + (e2[1] - gy) ** 2)
+    if after < distance - APPROACH_GAIN and _safe(theta, direct, ox, oy, world):
+        return direct
+    return step
+
+
+@numba.njit(cache=True)
+def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
+    lengths, qlim, radius, max_step = world
+    if _safe(theta, step, ox, oy, world):
+        return step
+    goalward = _step_onto_goal(theta, gx, gy, SLIDE_ITERATIONS, world)
+    normal = _clearance_gradient(theta, ox, oy, lengths)
+    scale = max(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2], 1e-12)
+    into = min(goalward[0] * normal[0] + goalward[1] * normal[1] + goalward[2] * normal[2], 0.0)
+    deficit = max(radius + COLLISION_MARGIN + SLIDE_CLEARANCE - _clearance(theta, ox, oy, lengths), 0.0)
+    slide = np.empty(3)
+    for i in range(3):
+        unit = normal[i] / scale
+        slide[i] = goalward[i] - into * unit + deficit * unit
+    largest = max(max(abs(slide[0]), abs(slide[1])), abs(slide[2]))
+    slide = slide * min(1.0, max_step / max(largest, 1e-12))
+    if limits:
+        slide = _within_limits(theta, slide, qlim)
+    return slide if _safe(theta, slide, ox, oy, world) else step
 
 
 # -- one guarded decision, and batches of them ----------------------------------
@@ -282,9 +360,9 @@ def _away_from_obstacle(theta, ox, oy, world):  # pragma: no cover
 def _decide(obs, net, local, world, flags, out):  # pragma: no cover
     """heuristics.guard(network, obs) for one observation (7,), written into out (3,)."""
     lengths, qlim, _, max_step = world
-    oscillation, limits, collisions = flags
+    oscillation, limits, collisions, approach, slide = flags
     _network(obs, net, local, max_step, out)
-    if not (oscillation or limits or collisions):
+    if not (oscillation or limits or collisions or approach or slide):
         return
     theta = obs[:3].copy()
     e = _points(theta, lengths)[3]
@@ -304,6 +382,10 @@ def _decide(obs, net, local, world, flags, out):  # pragma: no cover
             step = _reactive_step(theta, ox, oy, gx, gy, world)
     if limits:
         step = _within_limits(theta, step, qlim)
+    if approach:
+        step = _approach(theta, step, e, ox, oy, gx, gy, world)
+    if slide:
+        step = _slide(theta, step, ox, oy, gx, gy, world, limits)
     if collisions and not _safe(theta, step, ox, oy, world):
         for fraction in SHORTER:
             trial = step * fraction
@@ -318,9 +400,16 @@ def _decide(obs, net, local, world, flags, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _flags(layout, guarded):  # pragma: no cover
+    """Which heuristics run: (oscillation, limits, collisions, approach, slide)."""
+    on = layout[3:8] != 0
+    return (guarded and on[0], guarded and on[1], guarded and on[2], guarded and on[3], guarded and on[4])
+
+
+@numba.njit(cache=True)
 def _act_serial(obs, params, layout, guarded, out):  # pragma: no cover
     net, world = _unpack(params, layout)
-    flags = (guarded and layout[3] != 0, guarded and layout[4] != 0, guarded and layout[5] != 0)
+    flags = _flags(layout, guarded)
     for n in range(obs.shape[0]):
         _decide(obs[n], net, layout[2] != 0, world, flags, out[n])
 
@@ -328,6 +417,6 @@ def _act_serial(obs, params, layout, guarded, out):  # pragma: no cover
 @numba.njit(cache=True, parallel=True)
 def _act_parallel(obs, params, layout, guarded, out):  # pragma: no cover
     net, world = _unpack(params, layout)
-    flags = (guarded and layout[3] != 0, guarded and layout[4] != 0, guarded and layout[5] != 0)
+    flags = _flags(layout, guarded)
     for n in numba.prange(obs.shape[0]):
         _decide(obs[n], net, layout[2] != 0, world, flags, out[n])

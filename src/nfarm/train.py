@@ -98,15 +98,15 @@ def _fit(
     start = time.perf_counter()
     learn = settings.learn_centres and spec.fuzzy
     if learn:  # fuzzify inside the graph, so gradients reach the centres
-        x = torch.from_numpy(input_normalizer(task).transform(demos.obs))
+        x = torch.from_numpy(input_normalizer(task).transform(demos.obs)).float()
         start_centres = (
             init.input_centres if init is not None and init.input_centres is not None else spec.input_centres()
         )
-        gaps = torch.nn.Parameter(torch.from_numpy(np.log(np.diff(start_centres, axis=1))))
+        gaps = torch.nn.Parameter(torch.from_numpy(np.log(np.diff(start_centres, axis=1))).float())
     else:
         centres = init.input_centres if init is not None else None
-        x = torch.from_numpy(encode_inputs(spec, demos.obs, task, centres))
-    y = torch.from_numpy(encode_outputs(spec, demos.actions, task))
+        x = torch.from_numpy(encode_inputs(spec, demos.obs, task, centres)).float()
+    y = torch.from_numpy(encode_outputs(spec, demos.actions, task)).float()
     generator = torch.Generator().manual_seed(settings.seed)
     if init is not None:
         net = init.module()
@@ -114,6 +114,7 @@ def _fit(
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(settings.seed)
             net = rule_base(n_inputs(spec), spec.hidden, n_outputs(spec))
+    net = net.float()  # trained in float32 (twice as fast); the model keeps the weights in float64
     parameters = [*net.parameters(), gaps] if learn else list(net.parameters())
     optimiser = torch.optim.Adam(parameters, lr=settings.lr)
     batch = settings.batch_size or len(x)
