@@ -11,9 +11,12 @@ Variants (all on the 1000 scenarios `nfarm reproduce` uses, seed 2026):
   DAgger + heuristics       the flagship (`nfarm fit` defaults)
   ... with centroid         the flagship trained with the paper's centroid defuzzifier
   ... with learned centres  the flagship with input centres trained jointly (ANFIS)
+  ... without mining        DAgger labelling the first 250 of 250 learner runs instead of the
+                            failures first among 1000
 and the flagship with each heuristic removed at run time. It also measures how often the
 flagship's output memberships have two separate peaks, and what each defuzzifier makes of
-those decisions. Takes about an hour on 2 cores.
+those decisions. Takes about an hour and a half on 2 cores; ``--flagship M --runtime-only``
+evaluates a trained flagship and its heuristics alone (about a minute).
 """
 
 from __future__ import annotations
@@ -71,7 +74,12 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/ablation.json")
     parser.add_argument("--n", type=int, default=1000)
     parser.add_argument("--flagship", help="a trained flagship model to reuse instead of training one")
+    parser.add_argument(
+        "--runtime-only", action="store_true", help="with --flagship: only the flagship and its heuristics"
+    )
     args = parser.parse_args()
+    if args.runtime_only and not args.flagship:
+        parser.error("--runtime-only needs --flagship")
     scenarios = sample_scenarios(args.n, rng=np.random.default_rng(2026))
     solvable, _ = expert_verdicts(scenarios, progress=True)
     rows = []
@@ -89,23 +97,27 @@ def main() -> None:
         print(json.dumps(rows[-1]), flush=True)
         return runs
 
-    start = time.perf_counter()
-    demos = make_demos(2150, rng=np.random.default_rng(0), workers=2)
-    fnn7, _ = fit(preset("fnn7"), demos, TrainSettings())
-    seconds = time.perf_counter() - start
-    record("fnn7 (paper, imitation)", fnn7, seconds)
-    record("fnn7 + heuristics", fnn7.with_(heuristics=HEURISTICS), seconds)
-    for name, settings in (
-        ("flagship net, imitation only", DaggerSettings(iterations=0, heuristics=())),
-        ("flagship net, imitation + heuristics", DaggerSettings(iterations=0)),
-        ("DAgger, no heuristics", DaggerSettings(heuristics=())),
-        ("DAgger + heuristics (flagship)", None if args.flagship else DaggerSettings()),
-        (
-            "flagship with centroid defuzzifier",
-            DaggerSettings(spec=dataclasses.replace(FLAGSHIP, defuzzifier="centroid")),
-        ),
-        ("flagship with learned centres", DaggerSettings(learn_centres=True)),
-    ):
+    variants = [("DAgger + heuristics (flagship)", None if args.flagship else DaggerSettings())]
+    if not args.runtime_only:
+        start = time.perf_counter()
+        demos = make_demos(2150, rng=np.random.default_rng(0), workers=2)
+        fnn7, _ = fit(preset("fnn7"), demos, TrainSettings())
+        seconds = time.perf_counter() - start
+        record("fnn7 (paper, imitation)", fnn7, seconds)
+        record("fnn7 + heuristics", fnn7.with_(heuristics=HEURISTICS), seconds)
+        variants = [
+            ("flagship net, imitation only", DaggerSettings(iterations=0, heuristics=())),
+            ("flagship net, imitation + heuristics", DaggerSettings(iterations=0)),
+            ("DAgger, no heuristics", DaggerSettings(heuristics=())),
+            *variants,
+            ("flagship without mining", DaggerSettings(candidates_per_iteration=250)),
+            (
+                "flagship with centroid defuzzifier",
+                DaggerSettings(spec=dataclasses.replace(FLAGSHIP, defuzzifier="centroid")),
+            ),
+            ("flagship with learned centres", DaggerSettings(learn_centres=True)),
+        ]
+    for name, settings in variants:
         if settings is None:
             model = NeuroFuzzyController.load(args.flagship)
             seconds, labels = model.card.get("train_seconds"), model.card["expert_labels"]  # older files only

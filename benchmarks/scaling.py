@@ -1,5 +1,5 @@
 """How the cost grows: `nfarm rollout` time and peak memory against the number of scenarios, and
-decision latency against the preset's size (fnn1 .. fnn7, plain and with the three heuristics).
+decision latency against the preset's size (fnn1 .. fnn7, plain and with every heuristic).
 
     python benchmarks/scaling.py --model fnn7.npz --out benchmarks/results/scaling.json
 

@@ -131,14 +131,18 @@ def run_bench(
         result.rows.append(Row(f"ours, batch {n}", n / timer(lambda n=n: plain.act(obs[:n])), "decisions/s"))
     result.rows.append(
         Row(
-            "ours + 3 heuristics, batch 1",
+            f"ours + {len(HEURISTICS)} heuristics, batch 1",
             1e6 * timer(lambda: guarded.act(obs[:1])),
             "us/decision",
             ", ".join(HEURISTICS),
         )
     )
     result.rows.append(
-        Row(f"ours + 3 heuristics, batch {len(obs)}", len(obs) / timer(lambda: guarded.act(obs)), "decisions/s")
+        Row(
+            f"ours + {len(HEURISTICS)} heuristics, batch {len(obs)}",
+            len(obs) / timer(lambda: guarded.act(obs)),
+            "decisions/s",
+        )
     )
     _torch_rows(result, model, obs, settings.batches, timer)
     _numpy_rows(result, model, obs, settings.batches, timer)

@@ -63,9 +63,10 @@ def _training(card: dict[str, Any]) -> list[str]:
 
 def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     rounds = card.get("rounds") or []
-    line = (
-        f"  recipe: DAgger, {dagger.get('iterations')} rounds of {dagger.get('scenarios_per_iteration')} learner runs"
-    )
+    runs = dagger.get("scenarios_per_iteration")
+    line = f"  recipe: DAgger, {dagger.get('iterations')} rounds of {runs} learner runs"
+    if "candidates_per_iteration" in dagger:
+        line += f" (failures first among {dagger['candidates_per_iteration']})"
     line += f", {card.get('expert_labels', '?')} expert labels"
     if rounds:
         line += f"; learner success in the last round {100 * rounds[-1]['learner_success']:.1f}%"

@@ -74,7 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def command(name: str, help_text: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text, epilog=f"example: {EXAMPLES[name]}")
+        p = sub.add_parser(
+            name, help=help_text, description=help_text.replace("%%", "%"), epilog=f"example: {EXAMPLES[name]}"
+        )
         p.add_argument("--quiet", action="store_true", help="no progress output")
         return p
 
