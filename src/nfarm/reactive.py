@@ -16,11 +16,11 @@ ONTO_GOAL_DAMPING = 0.01  # [m] damping of the constrained step onto the goal (n
 LIMIT_MARGIN = 1e-6  # [rad] constrained steps stop this far inside the joint limits
 
 
-def toward_goal(theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
+def toward_goal(theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996, damping: float = DAMPING) -> np.ndarray:
     """The damped-least-squares joint step that moves the end-effector onto the goal; (n, 3)."""
     jac = task.jacobian(theta)
     error = goal - task.fkine(theta)
-    jjt = jac @ np.swapaxes(jac, -1, -2) + DAMPING**2 * np.eye(2)
+    jjt = jac @ np.swapaxes(jac, -1, -2) + damping**2 * np.eye(2)
     return np.einsum("nji,nj->ni", jac, np.linalg.solve(jjt, error[..., None])[..., 0])
 
 
@@ -66,10 +66,7 @@ def step_onto_goal(theta: np.ndarray, goal: np.ndarray, iterations: int, task: T
     low, high = task.qlim[:, 0] + LIMIT_MARGIN, task.qlim[:, 1] - LIMIT_MARGIN
     step = np.zeros_like(theta)
     for _ in range(iterations):
-        q = theta + step
-        jac = task.jacobian(q)
-        jjt = jac @ np.swapaxes(jac, -1, -2) + ONTO_GOAL_DAMPING**2 * np.eye(2)
-        pull = np.einsum("nji,nj->ni", jac, np.linalg.solve(jjt, (goal - task.fkine(q))[..., None])[..., 0])
+        pull = toward_goal(theta + step, goal, task, ONTO_GOAL_DAMPING)
         step = np.clip(step + pull, -task.max_step, task.max_step)
         step = np.clip(theta + step, low, high) - theta
     return step

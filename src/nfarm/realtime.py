@@ -236,23 +236,30 @@ def _within_limits(theta, step, qlim):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
-    """reactive.reactive_step(repel=True) for one configuration."""
-    lengths, qlim, radius, max_step = world
-    p = _points(theta, lengths)
+def _damped_step(p, gx, gy, damping):  # pragma: no cover
+    """J^T (J J^T + damping^2 I)^-1 (goal - e) for joint positions p (4, 2): reactive.toward_goal."""
     ex, ey = p[3, 0], p[3, 1]
     jx, jy = np.empty(3), np.empty(3)  # Jacobian rows: d ex / d theta, d ey / d theta
     for i in range(3):
         jx[i], jy[i] = -(ey - p[i, 1]), ex - p[i, 0]
-    a = jx[0] * jx[0] + jx[1] * jx[1] + jx[2] * jx[2] + DAMPING**2
+    a = jx[0] * jx[0] + jx[1] * jx[1] + jx[2] * jx[2] + damping**2
     b = jx[0] * jy[0] + jx[1] * jy[1] + jx[2] * jy[2]
-    d = jy[0] * jy[0] + jy[1] * jy[1] + jy[2] * jy[2] + DAMPING**2
+    d = jy[0] * jy[0] + jy[1] * jy[1] + jy[2] * jy[2] + damping**2
     rx, ry = gx - ex, gy - ey
     det = a * d - b * b
     wx, wy = (d * rx - b * ry) / det, (a * ry - b * rx) / det
     step = np.empty(3)
     for i in range(3):
         step[i] = jx[i] * wx + jy[i] * wy
+    return step
+
+
+@numba.njit(cache=True)
+def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
+    """reactive.reactive_step(repel=True) for one configuration."""
+    lengths, qlim, radius, max_step = world
+    p = _points(theta, lengths)
+    step = _damped_step(p, gx, gy, DAMPING)
     for link in range(3):
         abx, aby = p[link + 1, 0] - p[link, 0], p[link + 1, 1] - p[link, 1]
         t = ((ox - p[link, 0]) * abx + (oy - p[link, 1]) * aby) / (abx * abx + aby * aby)
@@ -299,20 +306,10 @@ def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
     """reactive.step_onto_goal for one configuration."""
     lengths, qlim, _, max_step = world
     step = np.zeros(3)
-    jx, jy = np.empty(3), np.empty(3)
     for _ in range(iterations):
-        p = _points(theta + step, lengths)
-        ex, ey = p[3, 0], p[3, 1]
+        pull = _damped_step(_points(theta + step, lengths), gx, gy, ONTO_GOAL_DAMPING)
         for i in range(3):
-            jx[i], jy[i] = -(ey - p[i, 1]), ex - p[i, 0]
-        a = jx[0] * jx[0] + jx[1] * jx[1] + jx[2] * jx[2] + ONTO_GOAL_DAMPING**2
-        b = jx[0] * jy[0] + jx[1] * jy[1] + jx[2] * jy[2]
-        d = jy[0] * jy[0] + jy[1] * jy[1] + jy[2] * jy[2] + ONTO_GOAL_DAMPING**2
-        rx, ry = gx - ex, gy - ey
-        det = a * d - b * b
-        wx, wy = (d * rx - b * ry) / det, (a * ry - b * rx) / det
-        for i in range(3):
-            moved = min(max(step[i] + jx[i] * wx + jy[i] * wy, -max_step), max_step)
+            moved = min(max(step[i] + pull[i], -max_step), max_step)
             low, high = qlim[i, 0] + LIMIT_MARGIN, qlim[i, 1] - LIMIT_MARGIN
             step[i] = min(max(theta[i] + moved, low), high) - theta[i]
     return step
