@@ -202,7 +202,6 @@ def test_same_seed_same_bytes(tmp_path):
         assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "2" / name).read_bytes(), name
 
 
-
 def test_a_closed_pipe_ends_a_command_quietly(tiny_model, tmp_path):
     """`nfarm info M | head -0`: the reader is gone before the command prints; no traceback, exit 141."""
     import subprocess

@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 from contract import judge_file
+from reference_planner import reference_moves, whole_field
 
+from nfarm import astar
 from nfarm.planner import Expert, Grid
 from nfarm.rollout import rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
@@ -63,19 +65,36 @@ def test_expert_says_when_the_goal_cannot_be_reached(expert):
     np.testing.assert_array_equal(expert.act(obs), np.zeros((1, 3)))
 
 
-def test_a_search_stopped_early_answers_like_the_whole_grid(rng):
-    sc = sample_scenarios(4, rng=np.random.default_rng(11))
-    early, whole = Expert(), Expert()
+def test_the_search_answers_like_a_dijkstra_over_the_whole_grid(rng):
+    """Same moves and costs, bit for bit, however the questions come: the start of a fresh
+    world, many worlds in one batch, one state at a time in reverse order (the search resumes)."""
+    sc = sample_scenarios(16, rng=np.random.default_rng(12))
+    runs = rollout(Expert(), sc)
+    obs, want = [], []
     for k in range(len(sc)):
         obstacle, goal = sc.obstacle[k], sc.goal[k]
-        start = T.observe(sc.theta0[k : k + 1], obstacle, goal)
-        first = early.best_moves(start)
-        assert early.field(obstacle, goal, sc.theta0[k : k + 1]).limit < np.inf  # it did stop early
-        anywhere = rng.uniform(T.qlim[:, 0], T.qlim[:, 1], size=(30, 3))
-        anywhere = T.observe(anywhere[~T.touches(anywhere, obstacle)], obstacle, goal)
-        later = early.best_moves(anywhere)  # states beyond the planned part make it plan the whole grid
-        whole.field(np.round(obstacle, 6), np.round(goal, 6))
-        for got, obs in ((first, start), (later, anywhere)):
-            want = whole.best_moves(obs)
-            np.testing.assert_array_equal(got[0], want[0])
-            np.testing.assert_array_equal(got[1], want[1])
+        anywhere = rng.uniform(T.qlim[:, 0], T.qlim[:, 1], size=(12, 3))
+        along = runs.thetas[k][:: max(1, len(runs.thetas[k]) // 4)]
+        theta = np.concatenate([sc.theta0[k : k + 1], anywhere[~T.touches(anywhere, obstacle)], along])
+        obs.append(T.observe(theta, obstacle, goal))
+        want.append(reference_moves(Expert(), theta, obstacle, goal))
+        fresh = Expert().best_moves(obs[-1][:1])
+        np.testing.assert_array_equal(fresh[0], want[-1][0][:1])
+        np.testing.assert_array_equal(fresh[1], want[-1][1][:1])
+    batched = Expert().best_moves(np.concatenate(obs))
+    one_expert = Expert()
+    one_by_one = [one_expert.best_moves(o[None]) for o in np.concatenate(obs)[::-1]][::-1]
+    for got in (batched, tuple(np.concatenate(a) for a in zip(*one_by_one, strict=True))):
+        np.testing.assert_array_equal(got[0], np.concatenate([w[0] for w in want]))
+        np.testing.assert_array_equal(got[1], np.concatenate([w[1] for w in want]))
+
+
+def test_a_question_searches_a_small_part_of_the_grid():
+    sc = sample_scenarios(4, rng=np.random.default_rng(11))
+    expert = Expert()
+    for k in range(len(sc)):
+        cost = expert.best_moves(T.observe(sc.theta0[k : k + 1], sc.obstacle[k], sc.goal[k]))[1][0]
+        field = expert.field(sc.obstacle[k], sc.goal[k])
+        closed = np.sum((field.status & astar.STATE) == astar.CLOSED)
+        dijkstra = np.sum(whole_field(expert, np.round(sc.obstacle[k], 6), np.round(sc.goal[k], 6))[0] < cost)
+        assert 0 < closed < dijkstra / 2  # A* closes 3 to 600 times fewer nodes here

@@ -2,11 +2,10 @@
 
 For one scenario it marks the grid nodes where the arm is within its limits and
 clear of the obstacle, finds the nodes from which one legal step reaches the goal,
-and runs Dijkstra backwards from them over the 26-connected grid. The result is
-a cost-to-go over the grid, so the planner tells the best move from *any* state
-(what DAgger needs), not only along its own path. Asked about given states, the
-search stops once every node their best moves can depend on is final (a cost
-bound, ``Field.limit``); a later question beyond that bound plans the whole grid. Moves are legal by
+and searches backwards from them over the 26-connected grid: exact A* toward the
+states asked about (``nfarm.astar``), resumed for each later state, so the planner
+tells the best move from *any* state (what DAgger needs), not only along its own
+path, and gives the same answer as a Dijkstra over the whole grid. Moves are legal by
 construction: grid spacing <= the step bound, every visited node is checked.
 
 Edge costs are joint-space lengths, raised near the obstacle and the joint limits
@@ -25,17 +24,17 @@ from functools import cached_property
 import numba
 import numpy as np
 
+from nfarm import astar
+from nfarm.astar import CLEARANCE_SLACK
 from nfarm.task import KELLY1996, Task, check_obs
 
 EDGE_MARGIN = 1e-6  # [rad] grid nodes stay this far inside the joint limits
-CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than the radius
 GOAL_SLACK = 0.9  # planned final configurations lie within this fraction of the tolerance
-OBSTACLE_MARGIN = 0.15  # [m] soft margin around the obstacle surface
-OBSTACLE_WEIGHT = 3.0  # cost factor added at the obstacle surface
 LIMIT_MARGIN = 0.15  # [rad] soft margin inside the joint limits
 LIMIT_WEIGHT = 1.0  # cost factor added at a joint limit
 FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step
 ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m]
+SOURCE_BATCH = 0.5  # [rad] goal nodes get their final step evaluated in shells this deep
 
 
 @dataclass(frozen=True)
@@ -59,16 +58,6 @@ class Grid:
         """Every node's configuration, of shape (*shape, 3)."""
         axes = [self.low[d] + self.step[d] * np.arange(self.shape[d]) for d in range(3)]
         return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-
-
-@dataclass(frozen=True)
-class Field:
-    """The cost-to-go of one world over a grid."""
-
-    cost: np.ndarray  # (n_nodes,) float64, inf where the goal cannot be reached
-    factor: np.ndarray  # (n_nodes,) cost factor of entering each node, inf where blocked
-    limit: float = np.inf
-    """Every node whose cost-to-go is below this is final; inf once the whole grid is planned."""
 
 
 class Expert:
@@ -97,49 +86,16 @@ class Expert:
 
     # -- fields --------------------------------------------------------------
 
-    def field(self, obstacle: np.ndarray, goal: np.ndarray, near: np.ndarray | None = None) -> Field:
-        """The cost-to-go for one world, computed once and cached.
-
-        With ``near`` (m, 3) states, the search may stop once their best moves are settled
-        (see ``Field.limit``); without it, the whole grid is planned.
-        """
+    def field(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
+        """The cost-to-go for one world, cached; it is searched as far as the questions need."""
         key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
         cached = self._cache.get(key)
-        if cached is not None and (near is not None or cached.limit == np.inf):
-            self._cache.move_to_end(key)
-            return cached
-        result = self._plan(np.array(key[:2]), np.array(key[2:]), near)
-        self._cache[key] = result
+        if cached is None:
+            cached = self._cache[key] = Field(self, np.array(key[:2]), np.array(key[2:]))
+            if len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
         self._cache.move_to_end(key)
-        if len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
-        return result
-
-    def _plan(self, obstacle: np.ndarray, goal: np.ndarray, states: np.ndarray | None = None) -> Field:
-        task, grid = self.task, self.grid
-        geometry = _geometry(task, grid)
-        factor = _node_factor(
-            geometry.points, float(obstacle[0]), float(obstacle[1]), task.obstacle_radius, geometry.limit_term
-        )
-        near = np.linalg.norm(geometry.end_effector - goal, axis=-1)
-        source = np.full(len(factor), np.inf)
-        candidates = np.flatnonzero((near <= geometry.reach + task.goal_tolerance) & np.isfinite(factor))
-        if len(candidates):
-            step, ok = self._finish(geometry.nodes[candidates], obstacle, goal)
-            done = near[candidates] <= GOAL_SLACK * task.goal_tolerance
-            source[candidates[ok]] = np.linalg.norm(step[ok], axis=-1)
-            source[candidates[done]] = 0.0
-        targets = np.zeros(0, np.int64) if states is None else self._corners(states)
-        cost, limit = _dijkstra(factor, source, grid.shape, grid.step, targets)
-        return Field(cost, factor.astype(np.float32), limit)
-
-    def _corners(self, theta: np.ndarray) -> np.ndarray:
-        """Flat indices of the grid nodes at the corners of the cells holding ``theta`` (m, 3)."""
-        grid = self.grid
-        base = np.floor((theta - grid.low) / grid.step).astype(int)
-        corners = base[:, None, :] + np.stack(np.meshgrid(*[[0, 1]] * 3, indexing="ij"), -1).reshape(1, 8, 3)
-        corners = np.clip(corners, 0, np.array(grid.shape) - 1).reshape(-1, 3)
-        return np.unique(np.ravel_multi_index(tuple(corners.T), grid.shape))
+        return cached
 
     def _finish(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A final step from each of (m, 3) states onto the goal; (step (m, 3), valid (m,)).
@@ -184,10 +140,7 @@ class Expert:
         for g, row in enumerate(first):
             rows = np.flatnonzero(group.reshape(-1) == g)
             obstacle, goal = keys[row, :2], keys[row, 2:]
-            answer = self._moves_in(self.field(obstacle, goal, theta[rows]), theta[rows], obstacle, goal)
-            if answer is None:  # a state beyond the part of the field planned so far
-                answer = self._moves_in(self.field(obstacle, goal), theta[rows], obstacle, goal)
-            moves[rows], costs[rows] = answer
+            moves[rows], costs[rows] = self._moves_in(self.field(obstacle, goal), theta[rows], obstacle, goal)
         return moves, costs
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -216,26 +169,27 @@ class Expert:
 
     def _moves_in(
         self, world: Field, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Best moves and costs; None where some state's best move needs more of the field."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Best moves and costs from (m, 3) states of one world."""
         grid, task = self.grid, self.task
         base = np.floor((theta - grid.low) / grid.step).astype(int)
         index = base[:, None, :] + self._offsets[None]  # (m, 125, 3)
         inside = np.all((index >= 0) & (index < np.array(grid.shape)), axis=-1)
         index = np.clip(index, 0, np.array(grid.shape) - 1)
-        flat = np.ravel_multi_index(tuple(np.moveaxis(index, -1, 0)), grid.shape)
+        flat = np.ravel_multi_index(tuple(np.moveaxis(index + 1, -1, 0)), world.status_shape)
         target = grid.low + index * grid.step
         delta = target - theta[:, None, :]
         reach = np.max(np.abs(delta), axis=-1)
         legal = inside & (reach <= task.max_step) & (reach > 1e-12)
-        score = np.linalg.norm(delta, axis=-1) * world.factor[flat] + world.cost[flat]
-        score = np.where(legal, score, np.inf)
+        length = np.linalg.norm(delta, axis=-1)
+        world.settle(theta, flat, base - 1, length, legal)  # base - 1: the padded index of offset -2
+        known = legal & ((world.status[flat] & astar.STATE) == astar.CLOSED)  # unclosed ones cannot be best
+        score = np.full(flat.shape, np.inf)
+        score[known] = length[known] * world.factor[flat[known]].astype(np.float32) + world.dist[flat[known]]
         best = np.argmin(score, axis=1)
         rows = np.arange(len(theta))
         moves = delta[rows, best]
         costs = score[rows, best]
-        if np.any(costs > world.limit):  # unsettled nodes hold costs >= limit: the minimum may be wrong
-            return None
         near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
         if np.any(near):
             step, ok = self._finish(theta[near], obstacle, goal)
@@ -257,6 +211,105 @@ def _one_step_reach(task: Task) -> float:
     return float(task.max_step * sum(lengths[i:].sum() for i in range(3)))
 
 
+class Field:
+    """The cost-to-go of one world over a grid, searched as far as the states asked about need.
+
+    ``settle`` resumes the search (``nfarm.astar.search``) until the best moves of the given
+    states are proven; ``dist`` then holds the exact cost-to-go of every closed node.
+    """
+
+    def __init__(self, expert: Expert, obstacle: np.ndarray, goal: np.ndarray):
+        task, grid = expert.task, expert.grid
+        self.expert, self.obstacle, self.goal = expert, obstacle, goal
+        self.geometry = geometry = _geometry(task, grid)
+        self.status_shape = geometry.status.shape
+        self.status = geometry.status.copy().reshape(-1)  # the border is blocked
+        self.dist = np.empty(self.status.size)  # valid where touched (pages are mapped on first use)
+        self.factor = np.empty(self.status.size)
+        nodes, near, factors = astar.goal_nodes(
+            geometry.end_effector,
+            geometry.reach,
+            task.goal_tolerance,
+            float(goal[0]),
+            float(goal[1]),
+            geometry.points,
+            geometry.limit_term,
+            float(obstacle[0]),
+            float(obstacle[1]),
+            task.obstacle_radius,
+        )
+        padded = np.ravel_multi_index(tuple(np.add(np.unravel_index(nodes, grid.shape), 1)), self.status_shape)
+        done = near <= GOAL_SLACK * task.goal_tolerance  # already there: cost 0
+        self.dist[padded] = np.where(done, 0.0, np.inf)
+        self.factor[padded] = factors
+        self.status[padded] = np.where(done, astar.OPEN, astar.OPEN | astar.PENDING)
+        self.size = len(padded)  # the heap, keyed toward the first state asked about
+        self.keys = np.zeros(max(self.size, 1024))
+        self.nodes = np.zeros(len(self.keys), np.int64)
+        self.nodes[: self.size] = np.where(done, padded, -padded - 1)  # a pending node's entry: -(node + 1)
+        self.ref = np.full(3, np.nan)  # the state the heap is keyed toward
+        self._pending, self._pending_nodes = padded[~done], nodes[~done]
+
+    def settle(
+        self, theta: np.ndarray, cand: np.ndarray, cand_base: np.ndarray, length: np.ndarray, legal: np.ndarray
+    ) -> None:
+        """Search until the best moves from the (m, 3) states ``theta`` are proven.
+
+        cand (m, 125): padded flat indices of their neighbour nodes, the 5 x 5 x 5 block
+        from ``cand_base`` (m, 3); length: the move lengths to them; legal: which moves are legal.
+        """
+        g, grid = self.geometry, self.expert.grid
+        first = 0
+        while True:
+            code, first, self.keys, self.nodes, self.size = astar.search(
+                self.dist,
+                self.factor,
+                self.status,
+                self.keys,
+                self.nodes,
+                self.size,
+                self.ref,
+                theta,
+                first,
+                cand,
+                cand_base,
+                length,
+                legal,
+                g.points,
+                g.limit_term,
+                float(self.obstacle[0]),
+                float(self.obstacle[1]),
+                self.expert.task.obstacle_radius,
+                grid.low,
+                grid.step,
+                np.array(grid.shape),
+                np.array(self.status_shape),
+                g.offsets,
+                g.flat_offsets,
+                g.lengths,
+            )
+            if code == astar.DONE:
+                return
+            self._evaluate_sources()
+
+    def _evaluate_sources(self) -> None:
+        """The final step of the pending goal nodes nearest the heap's top: their cost to the goal."""
+        g = self.geometry
+        bound = (1 - astar.HEURISTIC_SLACK) * np.linalg.norm(g.nodes[self._pending_nodes] - self.ref, axis=-1)
+        take = (bound <= self.keys[0] + SOURCE_BATCH) | (self._pending == -self.nodes[0] - 1)
+        padded, bound = self._pending[take], bound[take]
+        step, ok = self.expert._finish(g.nodes[self._pending_nodes[take]], self.obstacle, self.goal)
+        self.status[padded] &= ~np.uint8(astar.PENDING)
+        cost = np.linalg.norm(step[ok], axis=-1)
+        padded, bound = padded[ok], bound[ok]
+        lower = cost < self.dist[padded]
+        self.dist[padded[lower]] = cost[lower]
+        self.keys, self.nodes, self.size = astar.push_all(
+            self.keys, self.nodes, self.size, cost[lower] + bound[lower], padded[lower]
+        )
+        self._pending, self._pending_nodes = self._pending[~take], self._pending_nodes[~take]
+
+
 @dataclass(frozen=True)
 class _Geometry:
     """What every world's plan needs of a grid, computed once per grid."""
@@ -266,13 +319,17 @@ class _Geometry:
     end_effector: np.ndarray  # (N, 2) [m]
     reach: np.ndarray  # (N,) how far one step can move the end-effector [m]
     limit_term: np.ndarray  # (N,) cost factor 1 + joint-limit margin term
+    status: np.ndarray  # (*shape + 2) uint8 node states of a fresh search: the padding border blocked
+    offsets: np.ndarray  # (26, 3) the neighbour moves, in grid steps
+    flat_offsets: np.ndarray  # (26,) the same in the padded grid's flat indices
+    lengths: np.ndarray  # (26,) their joint-space lengths [rad]
 
 
 _GEOMETRY: dict[tuple, _Geometry] = {}
 
 
 def _geometry(task: Task, grid: Grid) -> _Geometry:
-    key = (task.link_lengths, tuple(grid.low), tuple(grid.step), grid.shape)
+    key = (task.link_lengths, task.max_step, tuple(grid.low), tuple(grid.step), grid.shape)
     if key not in _GEOMETRY:
         _GEOMETRY.clear()
         nodes = grid.nodes.reshape(-1, 3)
@@ -281,7 +338,14 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
         reach = task.max_step * np.linalg.norm(end_effector[:, None] - points[:, :3], axis=-1).sum(-1)
         to_limit = np.min(np.minimum(nodes - task.qlim[:, 0], task.qlim[:, 1] - nodes), axis=-1)
         limit_term = 1.0 + LIMIT_WEIGHT * np.clip(1 - to_limit / LIMIT_MARGIN, 0, 1)
-        _GEOMETRY[key] = _Geometry(nodes, points, end_effector, reach, limit_term)
+        status = np.pad(np.zeros(grid.shape, np.uint8), 1, constant_values=astar.BLOCKED)
+        offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        offsets = offsets[np.any(offsets != 0, axis=1)]
+        flat_offsets = offsets @ np.array([status.shape[1] * status.shape[2], status.shape[2], 1])
+        lengths = np.linalg.norm(offsets * grid.step, axis=1)
+        _GEOMETRY[key] = _Geometry(
+            nodes, points, end_effector, reach, limit_term, status, offsets, flat_offsets, lengths
+        )
     return _GEOMETRY[key]
 
 
@@ -316,153 +380,3 @@ def _dls_kernel(theta, gx, gy, lengths, bound, low, high, iterations):  # pragma
             s2 = min(max(theta[n, 2] + s2, low[2]), high[2]) - theta[n, 2]
         out[n, 0], out[n, 1], out[n, 2] = s0, s1, s2
     return out
-
-
-@numba.njit(cache=True)
-def _node_factor(points, ox, oy, radius, limit_term):  # pragma: no cover
-    """Cost factor of entering each node: the limit term plus the obstacle margin term,
-    inf where a link is closer to the obstacle than the radius plus the slack."""
-    out = np.empty(points.shape[0])
-    for n in range(points.shape[0]):
-        best = np.inf
-        for s in range(3):
-            ax, ay = points[n, s, 0], points[n, s, 1]
-            bx, by = points[n, s + 1, 0], points[n, s + 1, 1]
-            dx, dy = bx - ax, by - ay
-            length2 = dx * dx + dy * dy
-            t = ((ox - ax) * dx + (oy - ay) * dy) / length2 if length2 > 0 else 0.0
-            t = min(max(t, 0.0), 1.0)
-            ex, ey = ax + t * dx - ox, ay + t * dy - oy
-            best = min(best, math.sqrt(ex * ex + ey * ey))
-        surface = best - radius
-        if surface < CLEARANCE_SLACK:
-            out[n] = np.inf
-        else:
-            out[n] = limit_term[n] + OBSTACLE_WEIGHT * min(max(1.0 - surface / OBSTACLE_MARGIN, 0.0), 1.0)
-    return out
-
-
-def _dijkstra(
-    factor: np.ndarray,
-    source: np.ndarray,
-    shape: tuple[int, int, int],
-    step: np.ndarray,
-    targets: np.ndarray,
-) -> tuple[np.ndarray, float]:
-    """Cost-to-go from every node to the cheapest source, moving to 26 neighbours; (cost, limit).
-
-    With ``targets`` (flat node indices, the corners of the cells of some states), the
-    search stops once they are final and so is every node up to the largest cost of
-    reaching a target from its cell (a state's best move costs no more than that):
-    ``limit`` is the cost below which every node is final. Without targets the whole grid is planned
-    (limit inf). The grid is padded with a blocked border so that neighbours are flat
-    offsets, and blocked nodes hold the cost -1, which no relaxation can lower.
-    """
-    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    offsets = offsets[np.any(offsets != 0, axis=1)]
-    lengths = np.linalg.norm(offsets * step, axis=1)
-    padded = tuple(n + 2 for n in shape)
-    flat_offsets = offsets @ np.array([padded[1] * padded[2], padded[2], 1])
-    pad_factor = np.pad(factor.reshape(shape), 1, constant_values=np.inf).reshape(-1)
-    start = np.pad(source.reshape(shape), 1, constant_values=np.inf).reshape(-1)
-    start[~np.isfinite(pad_factor)] = -1.0
-    dist = start.copy()
-    finite = factor[np.isfinite(factor)]
-    limit = np.inf
-    if len(finite):
-        width = lengths.min() * finite.min()  # no edge is shorter than a bucket
-        n_buckets = int(lengths.max() * finite.max() / width) + 2
-        capacity = 2 * len(dist)
-        index = np.stack(np.unravel_index(targets, shape), axis=-1) + 1
-        flat_targets = index @ np.array([padded[1] * padded[2], padded[2], 1]) if len(targets) else targets
-        margin = float(np.linalg.norm(step))  # the longest move from a state to a corner of its cell
-        while True:
-            ok, limit = _dial_kernel(
-                pad_factor, dist, flat_offsets, lengths, width, n_buckets, capacity, flat_targets, margin
-            )
-            if ok:
-                break
-            capacity *= 2  # rare: more entries queued at once than the pool holds
-            dist[:] = start
-    dist[dist < 0] = np.inf
-    return dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1), limit
-
-
-@numba.njit(cache=True)
-def _dial_kernel(factor, dist, offsets, lengths, width, n_buckets, capacity, targets, margin):  # pragma: no cover
-    """Dijkstra in place with buckets as wide as the shortest edge (Dinitz): every
-    node in the lowest bucket is final, so no heap is needed. Buckets form a ring of
-    linked lists. Blocked nodes hold -1 in ``dist`` and are never relaxed; finished
-    nodes cannot be lowered either, so each neighbour costs one load. Stops early once
-    the reachable ``targets`` are final and the buckets passed the largest cost of a
-    move onto one of them (``margin`` times its factor) plus its cost. Returns
-    (False, inf) if more than ``capacity`` entries were queued at once, else
-    (True, the cost below which every node is final)."""
-    inv_width = 1.0 / width
-    size = dist.shape[0]
-    wanted = np.zeros(size, np.bool_)
-    remaining = 0
-    for t in targets:
-        if dist[t] != -1.0 and not wanted[t]:
-            wanted[t] = True
-            remaining += 1
-    highest = 0.0 if targets.shape[0] else np.inf  # the cost every node must reach below
-    head = np.full(n_buckets, -1, np.int64)
-    node = np.empty(capacity, np.int64)
-    after = np.empty(capacity, np.int64)
-    free = -1  # recycled entries
-    used = 0
-    done = np.zeros(size, np.bool_)
-    pending = 0
-    current = size * n_buckets
-    for v in range(size):
-        if 0.0 <= dist[v] < np.inf:
-            b = int(dist[v] * inv_width)
-            current = min(current, b)
-            node[used] = v
-            after[used] = head[b % n_buckets]
-            head[b % n_buckets] = used
-            used += 1
-            pending += 1
-    while pending > 0:
-        slot = current % n_buckets
-        e = head[slot]
-        head[slot] = -1
-        while e != -1:
-            u = node[e]
-            following = after[e]
-            after[e] = free
-            free = e
-            pending -= 1
-            e = following
-            if done[u] or int(dist[u] * inv_width) != current:
-                continue
-            done[u] = True
-            if wanted[u]:  # a state in this node's cell moves at most one diagonal to it
-                remaining -= 1
-                highest = max(highest, dist[u] + margin * factor[u])
-            base = dist[u]
-            step_cost = factor[u]
-            for o in range(offsets.shape[0]):
-                v = u + offsets[o]
-                candidate = base + lengths[o] * step_cost  # the arm moves v -> u, entering u
-                if candidate < dist[v]:
-                    dist[v] = candidate
-                    if free != -1:
-                        entry = free
-                        free = after[free]
-                    else:
-                        if used == capacity:
-                            return False, np.inf
-                        entry = used
-                        used += 1
-                    b = int(candidate * inv_width) % n_buckets
-                    node[entry] = v
-                    after[entry] = head[b]
-                    head[b] = entry
-                    pending += 1
-        # every bucket below the current one is final; one bucket is kept in reserve for rounding
-        if remaining == 0 and (current - 1) * width >= highest:
-            return True, (current - 1) * width
-        current += 1
-    return True, np.inf
