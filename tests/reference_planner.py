@@ -1,12 +1,13 @@
-"""The expert's answers from a Dijkstra over the whole grid: the planner's algorithm before its A* search.
+"""The expert's answers from a textbook Dijkstra over the whole grid, a reference for tests.
 
-A reference for tests: ``best_moves`` must give the same moves and costs, bit for bit.
-Dial's buckets (as wide as the shortest edge) over the padded grid, blocked nodes at -1,
-every node planned; the node costs, goal nodes, final steps and move scores are the
-planner's own (unchanged) pieces.
+``best_moves`` must give the same moves and costs, bit for bit. The node costs, goal
+nodes, final steps and move scores are computed as the planner did before its A* search
+(commit 7f55691); the search is a plain binary-heap Dijkstra that plans every node.
 """
 
 from __future__ import annotations
+
+import heapq
 
 import numba
 import numpy as np
@@ -57,17 +58,8 @@ def whole_field(expert: Expert, obstacle: np.ndarray, goal: np.ndarray) -> tuple
         step, ok = expert._finish(g.nodes[candidates], obstacle, goal)
         source[candidates[ok]] = np.linalg.norm(step[ok], axis=-1)
         source[candidates[near[candidates] <= GOAL_SLACK * task.goal_tolerance]] = 0.0
-    padded = tuple(n + 2 for n in grid.shape)
-    pad_factor = np.pad(factor.reshape(grid.shape), 1, constant_values=np.inf).reshape(-1)
-    dist = np.pad(source.reshape(grid.shape), 1, constant_values=np.inf).reshape(-1)
-    dist[~np.isfinite(pad_factor)] = -1.0
-    finite = factor[np.isfinite(factor)]
-    width = g.lengths.min() * finite.min()
-    n_buckets = int(g.lengths.max() * finite.max() / width) + 2
-    flat_offsets = g.offsets @ np.array([padded[1] * padded[2], padded[2], 1])
-    assert _dial(pad_factor, dist, flat_offsets, g.lengths, width, n_buckets), "the bucket pool overflowed"
-    dist[dist < 0] = np.inf
-    return dist.reshape(padded)[1:-1, 1:-1, 1:-1].reshape(-1), factor
+    dist = _dijkstra(factor, source, g.offsets, g.lengths, np.array(grid.shape))
+    return np.where(np.isfinite(factor), dist, np.inf), factor
 
 
 @numba.njit(cache=True)
@@ -79,53 +71,25 @@ def _all_factors(points, ox, oy, radius, limit_term):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _dial(factor, dist, offsets, lengths, width, n_buckets):  # pragma: no cover
-    """Dijkstra in place over every node, with a ring of buckets held as linked lists;
-    False if more entries were queued at once than the pool holds."""
-    inv_width = 1.0 / width
-    size = dist.shape[0]
-    capacity = 3 * size
-    head = np.full(n_buckets, -1, np.int64)
-    node = np.empty(capacity, np.int64)
-    after = np.empty(capacity, np.int64)
-    done = np.zeros(size, np.bool_)
-    used, pending, current = 0, 0, size * n_buckets
-    for v in range(size):
-        if 0.0 <= dist[v] < np.inf:
-            b = int(dist[v] * inv_width)
-            current = min(current, b)
-            node[used], after[used] = v, head[b % n_buckets]
-            head[b % n_buckets] = used
-            used += 1
-            pending += 1
-    free = -1
-    while pending > 0:
-        slot = current % n_buckets
-        e = head[slot]
-        head[slot] = -1
-        while e != -1:
-            u, following = node[e], after[e]
-            after[e], free = free, e
-            pending -= 1
-            e = following
-            if done[u] or int(dist[u] * inv_width) != current:
+def _dijkstra(factor, source, offsets, lengths, shape):  # pragma: no cover
+    """Textbook Dijkstra (a binary heap of (cost, node)) from the sources over the free nodes."""
+    dist = source.copy()
+    done = np.zeros(dist.shape[0], np.bool_)
+    heap = [(dist[v], v) for v in range(dist.shape[0]) if dist[v] < np.inf]
+    heapq.heapify(heap)
+    while heap:
+        d, u = heapq.heappop(heap)
+        if done[u]:
+            continue
+        done[u] = True
+        i, j, k = u // (shape[1] * shape[2]), (u // shape[2]) % shape[1], u % shape[2]
+        for o in range(offsets.shape[0]):
+            a, b, c = i + offsets[o, 0], j + offsets[o, 1], k + offsets[o, 2]
+            if not (0 <= a < shape[0] and 0 <= b < shape[1] and 0 <= c < shape[2]):
                 continue
-            done[u] = True
-            for o in range(offsets.shape[0]):
-                v = u + offsets[o]
-                candidate = dist[u] + lengths[o] * factor[u]
-                if candidate < dist[v]:
-                    dist[v] = candidate
-                    if free != -1:
-                        entry, free = free, after[free]
-                    else:
-                        if used == capacity:
-                            return False
-                        entry = used
-                        used += 1
-                    b = int(candidate * inv_width) % n_buckets
-                    node[entry], after[entry] = v, head[b]
-                    head[b] = entry
-                    pending += 1
-        current += 1
-    return True
+            v = (a * shape[1] + b) * shape[2] + c
+            candidate = d + lengths[o] * factor[u]  # the arm moves v -> u, entering u
+            if factor[v] < np.inf and not done[v] and candidate < dist[v]:
+                dist[v] = candidate
+                heapq.heappush(heap, (candidate, v))
+    return dist

@@ -69,12 +69,17 @@ def test_the_search_answers_like_a_dijkstra_over_the_whole_grid(rng):
     """Same moves and costs, bit for bit, however the questions come: the start of a fresh
     world, many worlds in one batch, one state at a time in reverse order (the search resumes)."""
     sc = sample_scenarios(16, rng=np.random.default_rng(12))
+    # the README's scenario 527, where the earlier bucket (Dial) search left nodes unexpanded
+    extra = sample_scenarios(528, rng=np.random.default_rng(2026))[527]
+    sc = Scenarios(
+        *(np.concatenate([getattr(sc, f), getattr(extra, f)]) for f in ("ids", "theta0", "obstacle", "goal"))
+    )
     runs = rollout(Expert(), sc)
     obs, want = [], []
     for k in range(len(sc)):
         obstacle, goal = sc.obstacle[k], sc.goal[k]
         anywhere = rng.uniform(T.qlim[:, 0], T.qlim[:, 1], size=(12, 3))
-        along = runs.thetas[k][:: max(1, len(runs.thetas[k]) // 4)]
+        along = np.concatenate([runs.thetas[k][1:3], runs.thetas[k][:: max(1, len(runs.thetas[k]) // 4)]])
         theta = np.concatenate([sc.theta0[k : k + 1], anywhere[~T.touches(anywhere, obstacle)], along])
         obs.append(T.observe(theta, obstacle, goal))
         want.append(reference_moves(Expert(), theta, obstacle, goal))

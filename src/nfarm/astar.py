@@ -32,6 +32,8 @@ MARK = 8  # scratch bit while the heap is rebuilt
 DONE, NEED_SOURCES = 0, 1  # what the search returns
 HEURISTIC_SLACK = 1e-9  # the heuristic is (1 - this) x distance: consistent despite rounding
 PROOF_MARGIN = 1e-9  # a best move is proven when it is this much below every unclosed bound
+SEARCH_AHEAD = 1e-6  # the search goes this far past a proof, so that the states that follow
+# along the best path are proven without re-keying the heap (see ``search``)
 CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than the radius
 OBSTACLE_MARGIN = 0.15  # [m] soft margin around the obstacle surface
 OBSTACLE_WEIGHT = 3.0  # cost factor added at the obstacle surface
@@ -236,7 +238,7 @@ def search(
         if not (s[0] == ref[0] and s[1] == ref[1] and s[2] == ref[2]):
             size = _rekey(dist, status, keys, nodes, size, s, low, step, padded)
             ref[:] = s
-        while size > 0 and keys[0] <= best + PROOF_MARGIN:
+        while size > 0 and keys[0] <= best + SEARCH_AHEAD:
             code = nodes[0]
             if code < 0:
                 if status[-code - 1] & PENDING:

@@ -25,7 +25,7 @@ from nfarm.scenarios import Scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 
 Z95 = 1.959963984540054
-CACHE_VERSION = "expert-2"  # bump when the planner changes
+CACHE_VERSION = "expert-3"  # bump when the planner changes
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
