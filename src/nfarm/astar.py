@@ -223,8 +223,11 @@ def search(
     ``cand`` (m, 125) holds each state's neighbour nodes (padded flat indices, the 5 x 5 x 5
     block from padded index ``cand_base`` (m, 3)), ``cand_length`` the move lengths to them,
     ``cand_legal`` which are legal moves. ``ref`` (3,) is the state the heap is keyed
-    toward; it is updated in place. Returns (DONE or NEED_SOURCES, the target reached,
-    keys, nodes, size); NEED_SOURCES when a pending goal node tops the heap.
+    toward; it is updated in place. A state is proven without re-keying when its best is
+    below the keys toward ``ref`` less the distance from ``ref`` (the triangle inequality);
+    the search runs SEARCH_AHEAD past each proof, so that along the best path from ``ref``
+    every later state is proven that way. Returns (DONE or NEED_SOURCES, the target
+    reached, keys, nodes, size); NEED_SOURCES when a pending goal node tops the heap.
     """
     plane = padded[1] * padded[2]
     for t in range(first, targets.shape[0]):
