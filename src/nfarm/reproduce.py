@@ -196,6 +196,7 @@ def reproduce(
                 "train_seconds": report.seconds,
                 "expert_labels": report.expert_labels,
                 "rounds": report.rounds,
+                "heuristics": list(flagship.heuristics),
                 "decisions_per_second": result.steps / max(result.seconds, 1e-9),
             }
             checkpoints.put("flagship", key, {"result": asdict(result), "card": flagship_card})
@@ -536,8 +537,9 @@ def report_markdown(summary: dict[str, Any]) -> str:
         f, r = summary["flagship"], b["flagship"]["rates"]
         lines.append(
             f"- **Beyond the paper: the flagship** (15 concentrated sets, 400 hidden nodes, local-centroid "
-            f"defuzzifier, DAgger with {f['expert_labels']} expert labels, the limit, collision and oscillation "
-            f"heuristics): {100 * r['success']['rate']:.1f}% success, {100 * r['collision']['rate']:.1f}% "
+            f"defuzzifier, DAgger with {f['expert_labels']} expert labels, the heuristics "
+            f"{', '.join(f.get('heuristics', []))}): {100 * r['success']['rate']:.1f}% success, "
+            f"{100 * r['collision']['rate']:.1f}% "
             f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
             f"trained in {f['train_seconds']:.0f} s."
         )
