@@ -204,7 +204,7 @@ def _train_row(
     demos = make_demos(2150, rng=rng)
     say(f"training fnn7 for {settings.train_epochs} epochs")
     model, report = fit(preset("fnn7"), demos, TrainSettings(epochs=settings.train_epochs, seed=settings.seed))
-    note = "full-batch Adam, float64" + ("" if settings.train_epochs == 2000 else " (quick: not the 2000 epochs)")
+    note = "full-batch Adam, float32" + ("" if settings.train_epochs == 2000 else " (quick: not the 2000 epochs)")
     result.rows.append(Row(f"training fnn7, 2150 samples, {settings.train_epochs} epochs", report.seconds, "s", note))
     return model
 
