@@ -144,8 +144,9 @@ def test_render_draws_the_run_so_far():
     assert np.mean(first != later) > 0.001  # the arm moved and left a trail
 
 
-def test_stable_baselines3_trains_on_it():
+def test_stable_baselines3_trains_on_it(tmp_path, monkeypatch):
     sb3 = pytest.importorskip("stable_baselines3")
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # its logger would make a folder in /tmp
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
     from stable_baselines3.common.env_util import make_vec_env
 

@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=_positive, default=2150, help="demonstration samples (default 2150)")
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
     p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
-    p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 10 min more)")
+    p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 11 min more)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
 
     p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
