@@ -13,7 +13,7 @@ import numba
 import numpy as np
 
 from nfarm.astar import factor_at
-from nfarm.planner import GOAL_SLACK, Expert, _geometry, _one_step_reach
+from nfarm.planner import GOAL_SLACK, Expert, _geometry
 
 
 def reference_moves(expert: Expert, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray):
@@ -34,16 +34,7 @@ def reference_moves(expert: Expert, theta: np.ndarray, obstacle: np.ndarray, goa
     score = np.where(legal, score, np.inf)
     best = np.argmin(score, axis=1)
     rows = np.arange(len(theta))
-    moves, costs = delta[rows, best], score[rows, best]
-    near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
-    if np.any(near):
-        step, ok = expert._finish(theta[near], obstacle, goal)
-        finish_cost = np.where(ok, np.linalg.norm(step, axis=-1), np.inf)
-        take = finish_cost <= costs[near]
-        idx = np.flatnonzero(near)[take]
-        moves[idx], costs[idx] = step[take], finish_cost[take]
-    moves[~np.isfinite(costs)] = 0.0
-    return moves, costs
+    return expert.finish_near_goal(theta, obstacle, goal, delta[rows, best], score[rows, best])
 
 
 def whole_field(expert: Expert, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

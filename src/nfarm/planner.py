@@ -188,8 +188,14 @@ class Expert:
         score[known] = length[known] * world.factor[flat[known]].astype(np.float32) + world.dist[flat[known]]
         best = np.argmin(score, axis=1)
         rows = np.arange(len(theta))
-        moves = delta[rows, best]
-        costs = score[rows, best]
+        return self.finish_near_goal(theta, obstacle, goal, delta[rows, best], score[rows, best])
+
+    def finish_near_goal(
+        self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, moves: np.ndarray, costs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Grid moves and costs with the final step onto the goal taken where it is cheaper;
+        zero moves where the goal cannot be reached."""
+        task = self.task
         near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
         if np.any(near):
             step, ok = self._finish(theta[near], obstacle, goal)
