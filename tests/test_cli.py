@@ -221,3 +221,24 @@ def test_a_closed_pipe_ends_a_command_quietly(tiny_model, tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 141
     assert b"Traceback" not in err and b"Exception ignored" not in err
+
+
+def test_reproduce_report_shows_the_flagships_heuristics_ablation(workdir, tiny_model, rng):
+    from nfarm.evaluate import heuristics_ablation
+    from nfarm.reproduce import report_markdown
+    from nfarm.scenarios import sample_scenarios
+
+    out = workdir / "results"
+    argv = ["reproduce", "--out", out, "--n", 3, "--seeds", 1, "--presets", "fnn1", "--epochs", 3, "--samples", 40]
+    assert run(*argv, "--workers", 1, "--quiet") == 0
+    summary = json.loads((out / "summary.json").read_text())
+    scenarios = sample_scenarios(6, rng=rng)
+    ablation = heuristics_ablation(tiny_model, scenarios, np.ones(6, bool))
+    assert list(ablation) == ["all", *(f"without {h}" for h in HEURISTICS), "none"]
+    assert all(abs(sum(f.values()) - 1) < 1e-12 for f in ablation.values())
+    summary["baselines"]["flagship"] = summary["baselines"]["greedy"]
+    summary["flagship"] = {"expert_labels": 1, "train_seconds": 1.0, "heuristics": list(HEURISTICS)}
+    summary["flagship"]["runtime_ablation"] = ablation
+    report = report_markdown(summary)
+    assert "## The flagship's heuristics, each removed at run time" in report
+    assert f"| without approach | {100 * ablation['without approach']['success']:.1f} |" in report

@@ -113,6 +113,19 @@ def evaluate(
     return EvalResult(policy.name, runs.counts(), runs.counts(solvable), seconds, steps), runs
 
 
+def heuristics_ablation(
+    model: Any, scenarios: Scenarios, solvable: np.ndarray, *, task: Task = KELLY1996
+) -> dict[str, dict[str, float]]:
+    """Outcome fractions of a model with all its heuristics, with each one removed, and with none."""
+    names = tuple(model.heuristics)
+    variants = {"all": names, **{f"without {h}": tuple(x for x in names if x != h) for h in names}, "none": ()}
+    fractions = {}
+    for label, kept in variants.items():
+        result, _ = evaluate(model.with_(heuristics=kept), scenarios, solvable, task=task)
+        fractions[label] = {outcome: count / result.n for outcome, count in result.counts.items()}
+    return fractions
+
+
 def expert_verdicts(
     scenarios: Scenarios,
     *,

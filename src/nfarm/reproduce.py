@@ -19,7 +19,7 @@ from nfarm.card import with_evaluation
 from nfarm.controllers import Greedy, PotentialField
 from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
 from nfarm.errors import InputError
-from nfarm.evaluate import EvalResult, evaluate, expert_verdicts
+from nfarm.evaluate import EvalResult, evaluate, expert_verdicts, heuristics_ablation
 from nfarm.files import atomic_write, read_json, write_json
 from nfarm.fuzzy import PRESETS, preset
 from nfarm.network import NeuroFuzzyController
@@ -198,6 +198,7 @@ def reproduce(
                 "rounds": report.rounds,
                 "heuristics": list(flagship.heuristics),
                 "decisions_per_second": result.steps / max(result.seconds, 1e-9),
+                "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=task),
             }
             checkpoints.put("flagship", key, {"result": asdict(result), "card": flagship_card})
         timings["flagship"] = time.perf_counter() - t
@@ -543,6 +544,18 @@ def report_markdown(summary: dict[str, Any]) -> str:
             f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
             f"trained in {f['train_seconds']:.0f} s."
         )
+    ablation = summary.get("flagship", {}).get("runtime_ablation")
+    if ablation:
+        lines += [
+            "",
+            "## The flagship's heuristics, each removed at run time",
+            "",
+            "| heuristics | success | collision | joint_limit | timeout |",
+            "|---|---|---|---|---|",
+        ]
+        for label, fractions in ablation.items():
+            cells = " | ".join(f"{100 * fractions[k]:.1f}" for k in ("success", "collision", "joint_limit", "timeout"))
+            lines.append(f"| {label} | {cells} |")
     t = summary["timings_seconds"]
     lines += [
         "",
