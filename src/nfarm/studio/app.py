@@ -167,22 +167,23 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             session.reset()
             return state(session)
 
+    def use_scenario(session_id: str | None, scenario: Any, source: str, **extra: Any) -> dict[str, Any]:
+        """Put a scenario into the session (its runs start afresh) and return the new state."""
+        with sessions.lock:
+            session = sessions.get(session_id)
+            session.set_scenario(scenario, source)
+            return state(session, **extra)
+
     @app.post("/api/scenario/random")
     def random_scenario(body: RandomScenario, session_id: SessionId = None) -> dict[str, Any]:
         scenario = sample_scenarios(1, rng=np.random.default_rng(body.seed), task=task)
-        with sessions.lock:
-            session = sessions.get(session_id)
-            session.set_scenario(scenario, f"random, seed {body.seed}")
-            return state(session)
+        return use_scenario(session_id, scenario, f"random, seed {body.seed}")
 
     @app.post("/api/scenario/json")
     def json_scenario(body: ScenarioText, session_id: SessionId = None) -> dict[str, Any]:
         """A scenario typed in, or read from a scenario file by the page."""
         scenario = parse_scenario_text(body.text, body.index, task)
-        with sessions.lock:
-            session = sessions.get(session_id)
-            session.set_scenario(scenario, f"{body.label}, scenario {body.index}")
-            return state(session)
+        return use_scenario(session_id, scenario, f"{body.label}, scenario {body.index}")
 
     @app.post("/api/scenario/paper")
     def paper_scenario(body: PaperScenario, session_id: SessionId = None) -> dict[str, Any]:
@@ -190,10 +191,8 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         scenarios = protocol(body.seed)
         index = body.index % len(scenarios)
         source = f"paper protocol, seed {body.seed}: {index + 1} of {len(scenarios)}"
-        with sessions.lock:
-            session = sessions.get(session_id)
-            session.set_scenario(scenarios[index], source)
-            return state(session, paper={"seed": body.seed, "index": index, "total": len(scenarios)})
+        paper = {"seed": body.seed, "index": index, "total": len(scenarios)}
+        return use_scenario(session_id, scenarios[index], source, paper=paper)
 
     @app.post("/api/save")
     def save(body: Save, session_id: SessionId = None) -> dict[str, Any]:
