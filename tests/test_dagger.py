@@ -77,3 +77,46 @@ def test_learned_centres_lower_the_error_and_survive_saving(tmp_path):
     back = NeuroFuzzyController.load(tmp_path / "m.npz")
     np.testing.assert_array_equal(back.input_centres, learned.input_centres)
     np.testing.assert_array_equal(back.act(obs), learned.act(obs))
+
+
+def test_a_rounds_draw_keeps_every_new_label_and_caps_the_rest():
+    from nfarm.dagger import _draw
+    from nfarm.demos import Demonstrations
+
+    n = 50
+    obs = np.zeros((n, 7))
+    obs[:, 0] = np.arange(n)
+    data = Demonstrations(obs, np.zeros((n, 3)), np.zeros(n, np.int64))
+    drawn = _draw(data, 10, 25, np.random.default_rng(0))
+    index = drawn.obs[:, 0].astype(int)
+    assert len(drawn) == 25 and len(set(index)) == 25
+    assert set(range(40, 50)) <= set(index)  # the newest labels are all in
+    assert _draw(data, 10, 0, np.random.default_rng(0)) is data  # 0: everything
+    assert _draw(data, 10, 60, np.random.default_rng(0)) is data
+
+
+def test_background_pool_works_while_the_caller_goes_on():
+    from nfarm.parallel import background_pool, submit
+
+    with background_pool(2) as pool:
+        pending = submit(pool, pow, [2, 3, 4], [2, 2, 2])
+        here = sum(range(10))  # the caller's own work meanwhile
+        assert pending.get() == [4, 9, 16] and here == 45
+
+
+def test_dagger_gives_the_same_model_whatever_the_worker_count():
+    settings = dict(
+        spec=TINY,
+        initial_samples=60,
+        expert_scenarios=1,
+        iterations=2,
+        scenarios_per_iteration=2,
+        candidates_per_iteration=4,
+        first_epochs=2,
+        epochs=2,
+        round_samples=100,
+    )
+    one, _ = train_flagship(DaggerSettings(**settings, workers=1))
+    two, _ = train_flagship(DaggerSettings(**settings, workers=2))
+    for name in ("w1", "b1", "w2", "b2"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))

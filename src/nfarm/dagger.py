@@ -7,11 +7,18 @@ data and retrain; repeat. The learner then sees the states its own mistakes lead
 to, which plain imitation never shows it. Learner runs are cheap and expert labels
 are not, so each round runs the learner on more scenarios than it labels and
 labels the runs that failed first.
+
+The two costs of a round, the expert's labels and the retraining, run at once: the
+expert labels this round's runs in worker processes while the network retrains on
+the labels of the round before (so each learner is one round behind the newest
+labels), and each retraining draws at most ``round_samples`` of the aggregated
+samples, the newest always among them, so a round's cost does not grow with the data.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -21,7 +28,7 @@ from nfarm.demos import Demonstrations, make_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, check_heuristics
 from nfarm.network import NeuroFuzzyController
-from nfarm.parallel import process_map
+from nfarm.parallel import background_pool, process_map, submit
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
@@ -40,9 +47,9 @@ class DaggerSettings:
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = 2150
     """Paper-protocol demonstrations the first model is trained on."""
-    iterations: int = 16
+    iterations: int = 30
     """DAgger rounds; 0 is plain imitation of the demonstrations."""
-    scenarios_per_iteration: int = 250
+    scenarios_per_iteration: int = 150
     """Learner runs whose states the expert labels in each round."""
     candidates_per_iteration: int = 1000
     """Fresh scenarios the learner runs in each round; its failures are labelled first, then
@@ -53,8 +60,10 @@ class DaggerSettings:
     """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100
     epochs: int = 10
-    """Passes over the aggregated data in each round (warm-started)."""
-    polish_epochs: int = 20
+    """Passes over each round's training draw (warm-started)."""
+    round_samples: int = 100_000
+    """Most samples a round trains on: its new labels and a random draw of the older ones (0: all)."""
+    polish_epochs: int = 10
     """Final passes over all the data at a third of the learning rate."""
     batch_size: int = 256
     lr: float = 3e-3
@@ -75,8 +84,11 @@ class DaggerSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
-        if self.iterations < 0 or self.scenarios_per_iteration < 1 or self.initial_samples < 1:
-            raise ValueError("iterations >= 0, scenarios_per_iteration >= 1 and initial_samples >= 1 are needed")
+        counts = (self.iterations, self.scenarios_per_iteration - 1, self.initial_samples - 1, self.round_samples)
+        if min(counts) < 0:
+            raise ValueError(
+                "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1 and round_samples >= 0 are needed"
+            )
         if self.candidates_per_iteration < self.scenarios_per_iteration:
             raise ValueError("candidates_per_iteration must be at least scenarios_per_iteration")
 
@@ -119,25 +131,25 @@ def train_flagship(
     model, report = fit(settings.spec, demos, train, task=task, progress=progress)
     model = model.with_(heuristics=settings.heuristics)
     obs, actions = [demos.obs], [demos.actions]
-    rounds = []
-    for round_index in range(settings.iterations):
-        candidates = sample_scenarios(
-            settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
-        )
-        tried = rollout(model, candidates, task=task)
-        pick = failures_first(tried, settings.scenarios_per_iteration)
-        runs = Trajectories(tried.policy, tried.ids[pick], tried.outcome[pick], tuple(tried.thetas[i] for i in pick))
-        new_obs, new_actions = label_visited(runs, candidates[pick], task=task, workers=settings.workers)
+    draw = np.random.default_rng(seeds[-2])
+    rounds: list[dict[str, Any]] = []
+    data = Demonstrations(demos.obs, demos.actions, np.zeros(len(demos), np.int64))
+
+    def retrain(labelled: list[tuple[np.ndarray, np.ndarray]], tried: Trajectories, picked: int) -> None:
+        """Add one round's labels and retrain the model on a draw of the data."""
+        nonlocal model, data, labels
+        new_obs, new_actions = _reachable(labelled)
         obs.append(new_obs)
         actions.append(new_actions)
         labels += len(new_obs)
         data = Demonstrations(np.concatenate(obs), np.concatenate(actions), np.zeros(sum(map(len, obs)), np.int64))
-        train = settings.training(settings.epochs, settings.seed + round_index + 1)
-        model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
+        train = settings.training(settings.epochs, settings.seed + len(rounds) + 1)
+        sample = _draw(data, len(new_obs), settings.round_samples, draw)
+        model, report = fit(settings.spec, sample, train, task=task, init=model)
         model = model.with_(heuristics=settings.heuristics)
         rounds.append(
             {
-                "round": round_index + 1,
+                "round": len(rounds) + 1,
                 "learner_success": float(np.mean(tried.outcome == SUCCESS)),
                 "labels_added": int(len(new_obs)),
                 "samples": int(len(data)),
@@ -148,10 +160,26 @@ def train_flagship(
             r = rounds[-1]
             print(
                 f"DAgger round {r['round']}: learner success {100 * r['learner_success']:.1f}% on "
-                f"{len(candidates)} scenarios, +{r['labels_added']} expert labels from {len(pick)} of its runs, "
+                f"{len(tried)} scenarios, +{r['labels_added']} expert labels from {picked} of its runs, "
                 f"{r['samples']} samples",
                 flush=True,
             )
+
+    with background_pool(settings.workers) as pool:
+        pending = None  # the previous round's runs, being labelled
+        for round_index in range(settings.iterations):
+            candidates = sample_scenarios(
+                settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
+            )
+            tried = rollout(model, candidates, task=task)
+            pick = failures_first(tried, settings.scenarios_per_iteration)
+            chunks = visited_states([tried.thetas[i] for i in pick], candidates[pick], task=task)
+            started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
+            if pending is not None:  # retrain on the previous round's labels while this round's are made
+                retrain(pending[0].get(), *pending[1:])
+            pending = started
+        if pending is not None:
+            retrain(pending[0].get(), *pending[1:])
     if settings.polish_epochs and settings.iterations:
         train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=settings.lr / 3)
         model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
@@ -184,21 +212,43 @@ def label_visited(
     States from which the goal cannot be reached are left out. Returns obs (m, 7)
     and actions (m, 3).
     """
-    states = [
-        task.observe(t[:-1][:STATES_PER_RUN], scenarios.obstacle[k], scenarios.goal[k])
-        for k, t in enumerate(runs.thetas)
-    ]
-    size = Expert.chunk_size
-    chunks = [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
+    chunks = visited_states(runs.thetas, scenarios, task=task)
     if workers > 1 and len(chunks) > 1:
         answers = list(process_map(_label_chunk, chunks, [task] * len(chunks), workers=workers))
     else:
         answers = [_label_chunk(chunk, task) for chunk in chunks]
-    obs = np.concatenate(chunks) if chunks else np.zeros((0, 7))
-    moves = np.concatenate([a[0] for a in answers]) if answers else np.zeros((0, 3))
-    reachable = np.concatenate([np.isfinite(a[1]) for a in answers]) if answers else np.zeros(0, bool)
+    return _reachable(answers)
+
+
+def visited_states(thetas: Sequence[np.ndarray], scenarios: Scenarios, *, task: Task = KELLY1996) -> list[np.ndarray]:
+    """The observations of the states each run (its path ``thetas[k]`` in ``scenarios[k]``) visited
+    before it ended, at most ``STATES_PER_RUN`` a run, in chunks of ``Expert.chunk_size`` runs."""
+    states = [
+        task.observe(t[:-1][:STATES_PER_RUN], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(thetas)
+    ]
+    size = Expert.chunk_size
+    return [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
+
+
+def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    moves, cost = Expert(task).smoothed_moves(obs, LABEL_HORIZON)
+    return obs, moves, cost
+
+
+def _reachable(answers: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Labelled chunks joined, without the states from which the goal cannot be reached."""
+    if not answers:
+        return np.zeros((0, 7)), np.zeros((0, 3))
+    obs, moves, cost = (np.concatenate(part) for part in zip(*answers, strict=True))
+    reachable = np.isfinite(cost)
     return obs[reachable], moves[reachable]
 
 
-def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray]:
-    return Expert(task).smoothed_moves(obs, LABEL_HORIZON)
+def _draw(data: Demonstrations, newest: int, size: int, rng: np.random.Generator) -> Demonstrations:
+    """The last ``newest`` samples and a random draw of the others, ``size`` in all (0: all)."""
+    if not size or len(data) <= size:
+        return data
+    older = len(data) - newest
+    drawn = np.sort(rng.choice(older, max(size - newest, 0), replace=False))
+    keep = np.concatenate([drawn, np.arange(older, len(data))])
+    return Demonstrations(data.obs[keep], data.actions[keep], data.episode[keep])

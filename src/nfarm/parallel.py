@@ -11,6 +11,8 @@ from __future__ import annotations
 import multiprocessing
 import signal
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from multiprocessing.pool import AsyncResult, Pool
 from typing import Any
 
 
@@ -43,6 +45,25 @@ def _run(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: int, o
         raise
     finally:
         pool.join()
+
+
+@contextmanager
+def background_pool(workers: int) -> Iterator[Pool]:
+    """A forked pool that works while the caller goes on (``submit``); terminated on any error."""
+    pool = multiprocessing.get_context("fork").Pool(max(workers, 1), initializer=_worker_signals)
+    try:
+        yield pool
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def submit(pool: Pool, fn: Callable[..., Any], *iterables: Iterable[Any]) -> AsyncResult:
+    """Start ``map(fn, *iterables)`` on ``pool``; ``.get()`` gives the results in order."""
+    return pool.map_async(_call, [(fn, args) for args in zip(*iterables, strict=True)])
 
 
 def _indexed(fn: Callable[[Any], Any], index: int, item: Any) -> tuple[int, Any]:

@@ -25,6 +25,7 @@ from nfarm.task import KELLY1996, Task
 DEFAULT_EPOCHS = 2000
 DEFAULT_LR = 0.01
 TRAIN_THREADS = 1  # PyTorch threads while fitting
+PART = 65_536  # rows encoded, or scored, at a time
 
 
 @dataclass(frozen=True)
@@ -105,8 +106,8 @@ def _fit(
         gaps = torch.nn.Parameter(torch.from_numpy(np.log(np.diff(start_centres, axis=1))).float())
     else:
         centres = init.input_centres if init is not None else None
-        x = torch.from_numpy(encode_inputs(spec, demos.obs, task, centres)).float()
-    y = torch.from_numpy(encode_outputs(spec, demos.actions, task)).float()
+        x = torch.from_numpy(_in_parts(lambda part: encode_inputs(spec, part, task, centres), demos.obs))
+    y = torch.from_numpy(_in_parts(lambda part: encode_outputs(spec, part, task), demos.actions))
     generator = torch.Generator().manual_seed(settings.seed)
     if init is not None:
         net = init.module()
@@ -143,8 +144,10 @@ def _fit(
         history[epoch] = total / len(x)
         if on_epoch is not None:
             on_epoch(epoch + 1, float(np.sqrt(history[epoch])))
-    with torch.no_grad():
-        history[-1] = torch.mean((forward(slice(None)) - y) ** 2).item()  # the error of the weights kept
+    with torch.no_grad():  # the error of the weights kept
+        parts = range(0, len(x), PART)
+        history[-1] = sum(torch.sum((forward(slice(i, i + PART)) - y[i : i + PART]) ** 2).item() for i in parts)
+        history[-1] /= y.numel()
     history = np.sqrt(history)
     seconds = time.perf_counter() - start
     card = {
@@ -166,6 +169,12 @@ def _fit(
     elif init is not None and init.input_centres is not None:
         model = model.with_(input_centres=init.input_centres)
     return model, TrainReport(history, seconds)
+
+
+def _in_parts(encode: Callable[[np.ndarray], np.ndarray], values: np.ndarray) -> np.ndarray:
+    """``encode(values)`` as float32, computed ``PART`` rows at a time (a bounded peak memory)."""
+    starts = range(0, max(len(values), 1), PART)
+    return np.concatenate([encode(values[i : i + PART]).astype(np.float32) for i in starts])
 
 
 def centres_from(log_gaps: Any) -> Any:
