@@ -61,6 +61,11 @@ def _training(card: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _draw_size(dagger: dict[str, Any]) -> str:
+    size = dagger.get("round_samples")
+    return f" over at most {size} samples" if size else ""
+
+
 def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     rounds = card.get("rounds") or []
     runs = dagger.get("scenarios_per_iteration")
@@ -75,8 +80,8 @@ def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
         f"  data: {dagger.get('initial_samples')} demonstrations and the expert's runs from "
         f"{dagger.get('expert_scenarios')} scenarios, then the labels; {card.get('samples', '?')} samples in the end",
         f"  settings: seed {dagger.get('seed')}, epochs {dagger.get('first_epochs')} first, "
-        f"{dagger.get('epochs')} a round, {dagger.get('polish_epochs')} polish; lr {dagger.get('lr')}, "
-        f"batch_size {dagger.get('batch_size')}",
+        f"{dagger.get('epochs')} a round{_draw_size(dagger)}, {dagger.get('polish_epochs')} polish; "
+        f"lr {dagger.get('lr')}, batch_size {dagger.get('batch_size')}",
     ]
     if "train_seconds" in card:
         lines.append(f"  training time: {card['train_seconds']:.0f} s")

@@ -101,15 +101,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 16; 0 = plain imitation)")
+    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 30; 0 = plain imitation)")
     p.add_argument(
-        "--scenarios", type=_positive, default=None, help="learner runs the expert labels per round (default 250)"
+        "--scenarios", type=_positive, default=None, help="learner runs the expert labels per round (default 150)"
     )
     p.add_argument(
         "--candidates",
         type=_positive,
         default=None,
         help="fresh scenarios the learner runs per round, failures labelled first (default 1000)",
+    )
+    p.add_argument(
+        "--round-samples",
+        type=_count,
+        default=None,
+        help="most samples a round retrains on, its new labels included (default 100000; 0 = all)",
     )
     p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
     p.add_argument(
@@ -320,6 +326,7 @@ def _fit(args: argparse.Namespace) -> int:
             scenarios_per_iteration=args.scenarios or defaults.scenarios_per_iteration,
             candidates_per_iteration=args.candidates or max(defaults.candidates_per_iteration, args.scenarios or 0),
             expert_scenarios=defaults.expert_scenarios if args.expert_scenarios is None else args.expert_scenarios,
+            round_samples=defaults.round_samples if args.round_samples is None else args.round_samples,
             heuristics=heuristics,
             seed=args.seed,
             workers=args.workers or default_workers(),

@@ -49,8 +49,13 @@ def _run(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: int, o
 
 @contextmanager
 def background_pool(workers: int) -> Iterator[Pool]:
-    """A forked pool that works while the caller goes on (``submit``); terminated on any error."""
-    pool = multiprocessing.get_context("fork").Pool(max(workers, 1), initializer=_worker_signals)
+    """A forked pool that works while the caller goes on (``submit``); terminated on any error.
+
+    Each task runs in a fresh worker, so what one task leaves in memory does not pile up
+    over a long run.
+    """
+    context = multiprocessing.get_context("fork")
+    pool = context.Pool(max(workers, 1), initializer=_worker_signals, maxtasksperchild=1)
     try:
         yield pool
         pool.close()
