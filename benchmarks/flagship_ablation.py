@@ -115,7 +115,10 @@ def main() -> None:
                 "flagship with centroid defuzzifier",
                 DaggerSettings(spec=dataclasses.replace(FLAGSHIP, defuzzifier="centroid")),
             ),
-            ("flagship with learned centres", DaggerSettings(learn_centres=True)),
+            (
+                "flagship with learned centres",
+                DaggerSettings(spec=dataclasses.replace(FLAGSHIP, members=1), learn_centres=True),
+            ),
         ]
     for name, settings in variants:
         if settings is None:

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 from contract import judge_file
 
@@ -37,7 +39,8 @@ def test_labels_read_off_the_experts_path_equal_its_smoothed_moves(rng):
 
 def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):
     settings = DaggerSettings(
-        spec=TINY,
+        spec=dataclasses.replace(TINY, members=2),
+        member_epochs=4,
         initial_samples=80,
         expert_scenarios=2,
         iterations=2,
@@ -50,7 +53,8 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
     model, report = train_flagship(settings)
     assert len(report.rounds) == 2 and report.expert_labels > 0
     assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80
-    assert model.heuristics == HEURISTICS
+    assert model.heuristics == HEURISTICS and model.spec.members == 2
+    assert not np.array_equal(model.member(0).w1, model.member(1).w1)  # the DAgger rule base and a fresh one
     model.save(tmp_path / "f.npz")
     back = NeuroFuzzyController.load(tmp_path / "f.npz")
     assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels

@@ -48,3 +48,14 @@ def test_onnx_matches_act_without_heuristics(plain_models, name, tmp_path):
     out = run_onnx(path, obs)
     assert out.shape == (1000, 3) and out.dtype == np.float64
     np.testing.assert_allclose(out, model.act(obs), rtol=0, atol=1e-5)
+
+
+def test_onnx_matches_act_for_a_committee(plain_models, tmp_path):
+    from nfarm.network import committee
+
+    rng = np.random.default_rng(5)
+    other = plain_models["fnn2"].with_(w2=plain_models["fnn2"].w2 + rng.normal(0, 0.5, plain_models["fnn2"].w2.shape))
+    model = committee([plain_models["fnn2"], other]).with_(heuristics=HEURISTICS)
+    path = export_onnx(model, tmp_path / "committee.onnx")
+    obs = random_observations(1000, rng=np.random.default_rng(2))
+    np.testing.assert_allclose(run_onnx(path, obs), model.act(obs), rtol=0, atol=1e-5)

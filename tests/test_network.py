@@ -113,6 +113,31 @@ def test_model_with_wrong_shapes(tmp_path, demos):
         NeuroFuzzyController.load(tmp_path / "m.npz")
 
 
+def test_a_committee_trains_apart_saves_and_loads(tmp_path, demos):
+    import dataclasses
+
+    spec = dataclasses.replace(preset("fnn3"), members=2)
+    model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
+    first, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30, seed=3))
+    second, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30, seed=4))
+    np.testing.assert_array_equal(model.member(0).w1, first.w1)  # member i has seed + i
+    np.testing.assert_array_equal(model.member(1).w2, second.w2)
+    mean = (first.memberships(demos.obs) + second.memberships(demos.obs)) / 2
+    np.testing.assert_allclose(model.memberships(demos.obs), mean, rtol=1e-12)
+    assert report.rms_history.shape == (30,) and report.final_rms < report.rms_history[0]
+    model.save(tmp_path / "c.npz")
+    back = NeuroFuzzyController.load(tmp_path / "c.npz")
+    assert back.spec == spec
+    np.testing.assert_array_equal(back.act(demos.obs), model.act(demos.obs))
+    with pytest.raises(ValueError, match="one by one"):
+        fit(spec, demos, TrainSettings(epochs=1), init=model)
+    crossed = model.w2.copy()
+    crossed[0, -1] = 0.5  # member 1's hidden node feeding member 0's output
+    model.with_(w2=crossed).save(tmp_path / "x.npz")
+    with pytest.raises(InputError, match="committee member"):
+        NeuroFuzzyController.load(tmp_path / "x.npz")
+
+
 def test_dataset_round_trip_and_bad_files(tmp_path, demos):
     demos.save(tmp_path / "d.npz")
     back = Demonstrations.load(tmp_path / "d.npz")

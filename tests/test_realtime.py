@@ -6,7 +6,7 @@ import torch
 
 from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController, decode_outputs, n_inputs, n_outputs
+from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
 from nfarm.realtime import PARALLEL_ROWS
 from nfarm.task import KELLY1996 as T
 from nfarm.train import torch_triangular
@@ -70,7 +70,7 @@ def torch_act(model, obs):
     x = u if not model.spec.fuzzy else torch_triangular(u, torch.from_numpy(centres)).reshape(len(obs), -1)
     with torch.no_grad():
         y = model.module()(x).numpy()
-    return decode_outputs(model.spec, y)
+    return decode_outputs(model.spec, y.reshape(len(y), model.spec.members, -1).mean(axis=1))
 
 
 @pytest.mark.parametrize(
@@ -110,6 +110,19 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     np.testing.assert_allclose(fast, reference, rtol=1e-9, atol=1e-12)
     acted = np.any(np.abs(reference - model.numpy_raw_act(obs)) > 1e-9, axis=1)
     assert acted.sum() >= 8  # the layers changed commands
+
+
+@pytest.mark.parametrize("spec", [FuzzySpec("c", 7, 30, concentrated=True, defuzzifier="local"), preset("mlp")])
+def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
+    model = committee([random_controller(rng, spec) for _ in range(3)]).with_(heuristics=HEURISTICS)
+    assert model.spec.members == 3 and model.w2.shape == (3 * n_outputs(spec), 3 * spec.hidden)
+    obs = near_obstacle_states(rng, 300)
+    np.testing.assert_allclose(model.raw_act(obs), torch_act(model, obs), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(model.act(obs), model.numpy_act(obs), rtol=1e-9, atol=1e-12)
+    one = model.member(1)
+    assert one.spec.members == 1 and one.spec.hidden == spec.hidden
+    alone = committee([one, one]).with_(heuristics=HEURISTICS)  # a committee of one rule base twice is that rule base
+    np.testing.assert_allclose(alone.raw_act(obs), one.raw_act(obs), rtol=1e-12, atol=1e-14)
 
 
 def test_batches_rows_and_threads_agree(rng):

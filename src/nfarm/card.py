@@ -25,6 +25,8 @@ def card_text(model: NeuroFuzzyController, source: str = "") -> str:
         network += f"{spec.defuzzifier} defuzzifier"
     else:
         network = f"plain network, crisp inputs and outputs, {spec.hidden} hidden nodes"
+    if spec.members > 1:
+        network = f"a committee of {spec.members} rule bases, memberships averaged; each: {network}"
     lines = [
         f"model {source or spec.name}",
         f"  preset: {card.get('preset', spec.name)}: {network}",

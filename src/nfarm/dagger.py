@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,7 @@ import numpy as np
 from nfarm.demos import Demonstrations, make_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, check_heuristics
-from nfarm.network import NeuroFuzzyController
+from nfarm.network import NeuroFuzzyController, committee
 from nfarm.parallel import background_pool, process_map, submit
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
@@ -35,7 +35,7 @@ from nfarm.scenarios import Scenarios, sample_scenarios
 from nfarm.task import KELLY1996, SUCCESS, Task
 from nfarm.train import TrainSettings, fit, versions
 
-FLAGSHIP = FuzzySpec("flagship", n_sets=15, hidden=400, concentrated=True, defuzzifier="local")
+FLAGSHIP = FuzzySpec("flagship", n_sets=15, hidden=400, concentrated=True, defuzzifier="local", members=2)
 LABEL_HORIZON = 5  # expert labels are its mean move over this many steps
 STATES_PER_RUN = 150  # a stalled run adds no more than this many (near-identical) states
 
@@ -65,6 +65,9 @@ class DaggerSettings:
     """Most samples a round trains on: its new labels and a random draw of the older ones (0: all)."""
     polish_epochs: int = 10
     """Final passes over all the data at a third of the learning rate."""
+    member_epochs: int = 20
+    """Epochs of each further committee member (``spec.members``), trained from scratch on all
+    the data, the last quarter at a third of the learning rate."""
     batch_size: int = 256
     lr: float = 3e-3
     learn_centres: bool = False
@@ -89,6 +92,8 @@ class DaggerSettings:
             raise ValueError(
                 "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1 and round_samples >= 0 are needed"
             )
+        if self.learn_centres and self.spec.members > 1:
+            raise ValueError("learned input centres need a single rule base (spec members=1)")
         if self.candidates_per_iteration < self.scenarios_per_iteration:
             raise ValueError("candidates_per_iteration must be at least scenarios_per_iteration")
 
@@ -128,7 +133,8 @@ def train_flagship(
             demos.settings,
         )
     train = settings.training(settings.first_epochs, settings.seed)
-    model, report = fit(settings.spec, demos, train, task=task, progress=progress)
+    single = replace(settings.spec, members=1)  # DAgger trains one rule base; the committee comes last
+    model, report = fit(single, demos, train, task=task, progress=progress)
     model = model.with_(heuristics=settings.heuristics)
     obs, actions = [demos.obs], [demos.actions]
     draw = np.random.default_rng(seeds[-2])
@@ -145,7 +151,7 @@ def train_flagship(
         data = Demonstrations(np.concatenate(obs), np.concatenate(actions), np.zeros(sum(map(len, obs)), np.int64))
         train = settings.training(settings.epochs, settings.seed + len(rounds) + 1)
         sample = _draw(data, len(new_obs), settings.round_samples, draw)
-        model, report = fit(settings.spec, sample, train, task=task, init=model)
+        model, report = fit(single, sample, train, task=task, init=model)
         model = model.with_(heuristics=settings.heuristics)
         rounds.append(
             {
@@ -182,8 +188,11 @@ def train_flagship(
             retrain(pending[0].get(), *pending[1:])
     if settings.polish_epochs and settings.iterations:
         train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=settings.lr / 3)
-        model, report = fit(settings.spec, data, train, task=task, init=model, progress=progress)
-        model = model.with_(heuristics=settings.heuristics)
+        model, report = fit(single, data, train, task=task, init=model, progress=progress)
+    if settings.spec.members > 1:
+        fresh = [_member(single, data, settings, i, task, progress) for i in range(1, settings.spec.members)]
+        model = committee([model, *fresh])
+    model = model.with_(heuristics=settings.heuristics)
     seconds = time.perf_counter() - start
     card = {
         **model.card,
@@ -195,6 +204,19 @@ def train_flagship(
         "versions": versions(),
     }
     return model.with_(card=card), DaggerReport(rounds, labels, seconds)
+
+
+def _member(
+    spec: FuzzySpec, data: Demonstrations, settings: DaggerSettings, index: int, task: Task, progress: bool
+) -> NeuroFuzzyController:
+    """A further committee member: a fresh rule base trained on all the aggregated data."""
+    seed = settings.seed + settings.iterations + 1 + index
+    later = settings.member_epochs // 4
+    model, _ = fit(spec, data, settings.training(settings.member_epochs - later, seed), task=task, progress=progress)
+    if later:
+        train = settings.training(later, seed, lr=settings.lr / 3)
+        model, _ = fit(spec, data, train, task=task, init=model, progress=progress)
+    return model
 
 
 def failures_first(runs: Trajectories, n: int) -> np.ndarray:

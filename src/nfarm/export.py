@@ -117,6 +117,7 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             super().__init__()
             spec, task = model.spec, model.task
             self.fuzzy, self.defuzzifier, self.heuristics = spec.fuzzy, spec.defuzzifier, model.heuristics
+            self.members = spec.members
             self.max_step, self.radius = task.max_step, task.obstacle_radius
             inputs, outputs = input_normalizer(task), output_normalizer(task)
             constants = {
@@ -148,6 +149,7 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
             hidden = _sigmoid(x @ self.w1.T + self.b1)
             y = _sigmoid(hidden @ self.w2.T + self.b2)
+            y = y.reshape(y.shape[0], self.members, -1).mean(dim=1)  # a committee's memberships averaged
             if self.fuzzy:
                 mu = y.reshape(y.shape[0], 3, -1)
                 defuzzify = _local_centroid if self.defuzzifier == "local" else _centroid

@@ -37,8 +37,13 @@ class FuzzySpec:
     defuzzifier: str = "centroid"
     """``centroid`` (the paper's) or ``local``: the centroid of the strongest output set
     and its two neighbours, which does not average two distant strategies."""
+    members: int = 1
+    """Rule bases of ``hidden`` nodes each, trained apart, whose output memberships are
+    averaged before defuzzification (a committee); 1 is the paper's single network."""
 
     def __post_init__(self) -> None:
+        if self.members < 1:
+            raise InputError(f"{self.name}: members must be at least 1")
         if self.defuzzifier not in ("centroid", "local"):
             raise InputError(f"{self.name}: defuzzifier must be 'centroid' or 'local'")
         if self.n_sets == 1 or self.n_sets < 0:

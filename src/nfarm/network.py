@@ -90,8 +90,26 @@ class NeuroFuzzyController:
         return guard(self.numpy_raw_act, check_obs(obs), self.heuristics, self.task)
 
     def numpy_raw_act(self, obs: np.ndarray) -> np.ndarray:
+        return decode_outputs(self.spec, self.memberships(obs), self.task)
+
+    def memberships(self, obs: np.ndarray) -> np.ndarray:
+        """The rule base's output memberships (n, n_outputs), a committee's averaged (NumPy)."""
         hidden = _sigmoid(encode_inputs(self.spec, obs, self.task, self.input_centres) @ self.w1.T + self.b1)
-        return decode_outputs(self.spec, _sigmoid(hidden @ self.w2.T + self.b2), self.task)
+        y = _sigmoid(hidden @ self.w2.T + self.b2)
+        return y.reshape(len(y), self.spec.members, -1).mean(axis=1)
+
+    def member(self, index: int) -> NeuroFuzzyController:
+        """One rule base of a committee, as a single-network controller."""
+        width, outputs = self.spec.hidden, self.n_outputs
+        rows, cols = slice(index * width, (index + 1) * width), slice(index * outputs, (index + 1) * outputs)
+        return dataclasses.replace(
+            self,
+            spec=dataclasses.replace(self.spec, members=1),
+            w1=self.w1[rows],
+            b1=self.b1[rows],
+            w2=self.w2[cols, rows],
+            b2=self.b2[cols],
+        )
 
     @cached_property
     def compiled(self) -> CompiledController:
@@ -110,10 +128,12 @@ class NeuroFuzzyController:
         return dataclasses.replace(self, **changes)
 
     def module(self) -> Any:
-        """The rule base as a ``torch.nn.Sequential`` holding these weights."""
+        """The rule base as a ``torch.nn.Sequential`` holding these weights (a committee's side by
+        side: its outputs are every member's memberships, not yet averaged)."""
         import torch
 
-        net = rule_base(self.n_inputs, self.spec.hidden, self.n_outputs)
+        members = self.spec.members
+        net = rule_base(self.n_inputs, self.spec.hidden * members, self.n_outputs * members)
         with torch.no_grad():
             net[0].weight.copy_(torch.from_numpy(self.w1))
             net[0].bias.copy_(torch.from_numpy(self.b1))
@@ -142,6 +162,7 @@ class NeuroFuzzyController:
                 "hidden": self.spec.hidden,
                 "concentrated": self.spec.concentrated,
                 "defuzzifier": self.spec.defuzzifier,
+                "members": self.spec.members,
             },
             "task": self.task.name,
             "card": self.card,
@@ -180,19 +201,41 @@ class NeuroFuzzyController:
             )
         except (ValueError, TypeError) as exc:
             raise InputError(f"{path}: {_first_line(exc)}") from None
-        expected = {
-            "w1": (spec.hidden, model.n_inputs),
-            "b1": (spec.hidden,),
-            "w2": (model.n_outputs, spec.hidden),
-            "b2": (model.n_outputs,),
-        }
+        hidden, outputs = spec.hidden * spec.members, model.n_outputs * spec.members
+        expected = {"w1": (hidden, model.n_inputs), "b1": (hidden,), "w2": (outputs, hidden), "b2": (outputs,)}
         for k, shape in expected.items():
             value = getattr(model, k)
             if value.shape != shape:
                 raise InputError(f"{path}: weight {k} has shape {value.shape}, expected {shape}")
             if not np.all(np.isfinite(value)):
                 raise InputError(f"{path}: weight {k} holds NaN or infinity")
+        if np.any(model.w2 * (1 - _blocks(spec.members, model.n_outputs, spec.hidden))):
+            raise InputError(f"{path}: weight w2 links one committee member's hidden nodes to another's outputs")
         return model
+
+
+def committee(members: list[NeuroFuzzyController]) -> NeuroFuzzyController:
+    """Rule bases of one spec, trained apart, as one controller that averages their output
+    memberships: the hidden layers side by side, the output layers block-diagonal."""
+    first = members[0]
+    if any(m.spec != first.spec or m.spec.members != 1 or m.input_centres is not None for m in members):
+        raise ValueError("a committee is made of single rule bases of one spec, with the spec's input sets")
+    w2 = np.zeros((len(members) * first.n_outputs, len(members) * first.spec.hidden))
+    for i, m in enumerate(members):
+        w2[i * first.n_outputs : (i + 1) * first.n_outputs, i * first.spec.hidden : (i + 1) * first.spec.hidden] = m.w2
+    return dataclasses.replace(
+        first,
+        spec=dataclasses.replace(first.spec, members=len(members)),
+        w1=np.concatenate([m.w1 for m in members]),
+        b1=np.concatenate([m.b1 for m in members]),
+        w2=w2,
+        b2=np.concatenate([m.b2 for m in members]),
+    )
+
+
+def _blocks(members: int, outputs: int, hidden: int) -> np.ndarray:
+    """1 where a committee's output layer may be non-zero (its diagonal blocks), else 0."""
+    return np.kron(np.eye(members), np.ones((outputs, hidden)))
 
 
 def n_inputs(spec: FuzzySpec) -> int:
@@ -236,25 +279,30 @@ def rule_base(n_inputs: int, hidden: int, n_outputs: int) -> Any:
     return nn.Sequential(nn.Linear(n_inputs, hidden), nn.Sigmoid(), nn.Linear(hidden, n_outputs), nn.Sigmoid()).double()
 
 
-SPEC_FIELDS = {"name": str, "n_sets": int, "hidden": int, "concentrated": bool, "defuzzifier": str}
-MAX_SETS, MAX_HIDDEN = 1000, 100_000
+SPEC_FIELDS = {"name": str, "n_sets": int, "hidden": int, "concentrated": bool, "defuzzifier": str, "members": int}
+OPTIONAL_SPEC = {"defuzzifier": "centroid", "members": 1}  # fields older model files lack
+MAX_SETS, MAX_HIDDEN, MAX_MEMBERS = 1000, 100_000, 64
 
 
 def _spec_from_meta(s: Any, path: str | os.PathLike) -> FuzzySpec:
     """The FuzzySpec a model file records, every field type-checked (bool is not an int here)."""
     if not isinstance(s, dict):
         raise InputError(f"{path}: model metadata 'spec' must be an object")
-    missing = [k for k in SPEC_FIELDS if k not in s and k != "defuzzifier"]
+    missing = [k for k in SPEC_FIELDS if k not in s and k not in OPTIONAL_SPEC]
     unknown = sorted(set(s) - set(SPEC_FIELDS))
     if missing or unknown:
         raise InputError(f"{path}: model metadata 'spec': missing {missing}, unknown {short(unknown)}")
-    values = {"defuzzifier": "centroid", **s}
+    values = {**OPTIONAL_SPEC, **s}
     for key, kind in SPEC_FIELDS.items():
         value = values[key]
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             raise InputError(f"{path}: model metadata 'spec'.{key} must be {kind.__name__}, got {short(value)}")
-    if not 0 <= values["n_sets"] <= MAX_SETS or not 1 <= values["hidden"] <= MAX_HIDDEN:
-        raise InputError(f"{path}: model metadata 'spec': n_sets or hidden out of range")
+    if not (
+        0 <= values["n_sets"] <= MAX_SETS
+        and 1 <= values["hidden"] <= MAX_HIDDEN
+        and 1 <= values["members"] <= MAX_MEMBERS
+    ):
+        raise InputError(f"{path}: model metadata 'spec': n_sets, hidden or members out of range")
     try:
         return FuzzySpec(**values)
     except InputError as exc:

@@ -45,8 +45,8 @@ class CompiledController:
     """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), w2t (H n_out), b2 (n_out),
     out_centres (3 S), out_low (3), out_span (3), link lengths (3), qlim (6), radius, max step."""
     layout: np.ndarray
-    """n_sets S (0: the plain network), hidden H, local defuzzifier, then one switch per heuristic
-    (oscillation, limits, collisions, approach, slide)."""
+    """n_sets S (0: the plain network), hidden H (all members'), local defuzzifier, one switch per
+    heuristic (oscillation, limits, collisions, approach, slide), then the committee's members."""
 
     def act(self, obs: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         """(n, 7) checked observations -> (n, 3) delta theta, float64."""
@@ -67,7 +67,7 @@ def compile_controller(
     task: Task = KELLY1996,
 ) -> CompiledController:
     """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
-    (w1 (H, n_in), b1, w2 (n_out, H), b2) for the kernels."""
+    (w1 (H, n_in), b1, w2 (n_out, H), b2; a committee's block-diagonal) for the kernels."""
     from nfarm.fuzzy import input_normalizer, output_normalizer
 
     w1, b1, w2, b2 = (np.asarray(w, dtype=np.float64) for w in weights)
@@ -99,6 +99,7 @@ def compile_controller(
             "collisions" in heuristics,
             "approach" in heuristics,
             "slide" in heuristics,
+            len(b2) // (3 * max(n_sets, 1)),
         ],
         dtype=np.int64,
     )
@@ -108,8 +109,8 @@ def compile_controller(
 @numba.njit(cache=True)
 def _unpack(params, layout):  # pragma: no cover
     """Views into ``params``: (net, world), as the kernels below take them."""
-    n_sets, hidden = layout[0], layout[1]
-    n_in, n_out = 7 * max(n_sets, 1), 3 * max(n_sets, 1)
+    n_sets, hidden, members = layout[0], layout[1], layout[8]
+    n_in, n_out = 7 * max(n_sets, 1), 3 * max(n_sets, 1) * members
     at = np.cumsum(
         np.array([0, 7, 7, 7 * n_sets, n_in * hidden, hidden, hidden * n_out, n_out, 3 * n_sets, 3, 3, 3, 6])
     )
@@ -163,13 +164,18 @@ def _network(obs, net, local, max_step, out):  # pragma: no cover
             hidden[h] += row_a[h] * fall + row_b[h] * rise
     for h in range(hidden.shape[0]):
         hidden[h] = _sigmoid(hidden[h])
-    mu = b2.copy()
-    for h in range(hidden.shape[0]):
-        row, value = w2t[h], hidden[h]
-        for k in range(mu.shape[0]):
-            mu[k] += row[k] * value
-    for k in range(mu.shape[0]):
-        mu[k] = _sigmoid(mu[k])
+    per_member = 3 * max(n_sets, 1)  # output memberships of one rule base
+    members = b2.shape[0] // per_member
+    width = hidden.shape[0] // members
+    mu = np.zeros(per_member)
+    for m in range(members):  # a committee's rule bases, their memberships averaged
+        part = b2[m * per_member : (m + 1) * per_member].copy()
+        for h in range(m * width, (m + 1) * width):
+            row, value = w2t[h, m * per_member : (m + 1) * per_member], hidden[h]
+            for k in range(per_member):
+                part[k] += row[k] * value
+        for k in range(per_member):
+            mu[k] += _sigmoid(part[k]) / members
     for joint in range(3):
         if n_sets == 0:
             u = mu[joint]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 from collections.abc import Callable
@@ -14,6 +15,7 @@ from nfarm.demos import Demonstrations
 from nfarm.fuzzy import FuzzySpec, input_normalizer
 from nfarm.network import (
     NeuroFuzzyController,
+    committee,
     encode_inputs,
     encode_outputs,
     n_inputs,
@@ -69,7 +71,9 @@ def fit(
     """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve.
 
     ``init`` starts from a trained model's weights (DAgger's warm start) instead of
-    a seeded random initialisation. An epoch is one pass over the data;
+    a seeded random initialisation. A committee spec (``members > 1``) trains that many
+    rule bases apart, with seeds ``seed``, ``seed + 1``, ..., and averages their
+    memberships; its curve is their mean. An epoch is one pass over the data;
     ``on_epoch(epochs done, RMS error)`` is called after each. PyTorch runs
     on one thread meanwhile: the matrices are small, and on a busy 2-core machine two
     threads took 3 to 9 times as long; one thread also makes the weights independent
@@ -77,6 +81,19 @@ def fit(
     """
     import torch
 
+    if spec.members > 1 and init is None:  # a committee: its rule bases trained apart (seeds seed, seed + 1, ...)
+        if settings.learn_centres:
+            raise ValueError("learned input centres need a single rule base (members=1)")
+        single = dataclasses.replace(spec, members=1)
+        trained = [
+            fit(single, demos, dataclasses.replace(settings, seed=settings.seed + i), task=task, progress=progress)
+            for i in range(spec.members)
+        ]
+        model = committee([m for m, _ in trained])
+        history = np.mean([r.rms_history for _, r in trained], axis=0)
+        return model.with_(card={**model.card, "members": spec.members}), TrainReport(
+            history, sum(r.seconds for _, r in trained)
+        )
     threads = torch.get_num_threads()
     torch.set_num_threads(TRAIN_THREADS)
     try:
@@ -110,6 +127,8 @@ def _fit(
     y = torch.from_numpy(_in_parts(lambda part: encode_outputs(spec, part, task), demos.actions))
     generator = torch.Generator().manual_seed(settings.seed)
     if init is not None:
+        if init.spec.members > 1:
+            raise ValueError("a committee's rule bases are trained one by one (model.member(i))")
         net = init.module()
     else:
         with torch.random.fork_rng(devices=[]):
