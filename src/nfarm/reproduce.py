@@ -197,6 +197,7 @@ def reproduce(
                 "expert_labels": report.expert_labels,
                 "rounds": report.rounds,
                 "heuristics": list(flagship.heuristics),
+                "spec": asdict(flagship.spec),
                 "decisions_per_second": result.steps / max(result.seconds, 1e-9),
                 "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=task),
             }
@@ -537,8 +538,8 @@ def report_markdown(summary: dict[str, Any]) -> str:
     if "flagship" in summary:
         f, r = summary["flagship"], b["flagship"]["rates"]
         lines.append(
-            f"- **Beyond the paper: the flagship** (15 concentrated sets, 400 hidden nodes, local-centroid "
-            f"defuzzifier, DAgger with {f['expert_labels']} expert labels, the heuristics "
+            f"- **Beyond the paper: the flagship** ({_network_words(f.get('spec', {}))}, "
+            f"DAgger with {f['expert_labels']} expert labels, the heuristics "
             f"{', '.join(f.get('heuristics', []))}): {100 * r['success']['rate']:.1f}% success, "
             f"{100 * r['collision']['rate']:.1f}% "
             f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
@@ -575,3 +576,12 @@ def report_markdown(summary: dict[str, Any]) -> str:
 
 def _pm(rate: dict[str, float]) -> str:
     return f"{100 * rate['mean']:.1f} ± {100 * rate['std']:.1f}"
+
+
+def _network_words(spec: dict[str, Any]) -> str:
+    """The flagship's network in words, from its spec (as recorded in the summary)."""
+    words = f"{spec.get('n_sets', 15)} concentrated sets, local-centroid defuzzifier, "
+    members, hidden = spec.get("members", 1), spec.get("hidden", 400)
+    if members > 1:
+        return words + f"a committee of {members} rule bases of {hidden} hidden nodes"
+    return words + f"{hidden} hidden nodes"
