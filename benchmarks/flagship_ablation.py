@@ -35,7 +35,7 @@ from nfarm.evaluate import evaluate, expert_verdicts
 from nfarm.files import write_json
 from nfarm.fuzzy import centroid, local_centroid, preset
 from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController, _sigmoid, encode_inputs
+from nfarm.network import NeuroFuzzyController
 from nfarm.planner import Expert
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996 as T
@@ -49,8 +49,7 @@ def bimodality(model, runs, scenarios, limit=20000):
         [T.observe(t[:-1], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(runs.thetas)]
     )
     obs = obs[np.random.default_rng(0).permutation(len(obs))[:limit]]
-    hidden = _sigmoid(encode_inputs(model.spec, obs, T, model.input_centres) @ model.w1.T + model.b1)
-    y = _sigmoid(hidden @ model.w2.T + model.b2).reshape(len(obs), 3, -1)
+    y = model.memberships(obs).reshape(len(obs), 3, -1)
     peak = y.argmax(-1)
     far = np.abs(np.arange(y.shape[-1]) - peak[..., None]) >= 3
     second = np.where(far, y, 0).max(-1)

@@ -171,6 +171,7 @@ def train_flagship(
                 flush=True,
             )
 
+    Expert(task).best_moves(demos.obs[:1])  # load the planner's kernels once: every forked labeller inherits them
     with background_pool(settings.workers) as pool:
         pending = None  # the previous round's runs, being labelled
         for round_index in range(settings.iterations):
