@@ -37,10 +37,10 @@ def test_labels_read_off_the_experts_path_equal_its_smoothed_moves(rng):
     np.testing.assert_array_equal(single.actions, np.concatenate([np.diff(t, axis=0) for t in runs.thetas]))
 
 
-def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):
-    settings = DaggerSettings(
-        spec=dataclasses.replace(TINY, members=2),
-        member_epochs=4,
+def tiny_dagger(**changes):
+    """DAgger on a budget of seconds: two rounds of a few runs."""
+    settings = dict(
+        spec=TINY,
         initial_samples=80,
         expert_scenarios=2,
         iterations=2,
@@ -50,6 +50,11 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
         epochs=2,
         workers=1,
     )
+    return DaggerSettings(**{**settings, **changes})
+
+
+def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):
+    settings = tiny_dagger(spec=dataclasses.replace(TINY, members=2), member_epochs=4)
     model, report = train_flagship(settings)
     assert len(report.rounds) == 2 and report.expert_labels > 0
     assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80
@@ -109,18 +114,7 @@ def test_background_pool_works_while_the_caller_goes_on():
 
 
 def test_dagger_gives_the_same_model_whatever_the_worker_count():
-    settings = dict(
-        spec=TINY,
-        initial_samples=60,
-        expert_scenarios=1,
-        iterations=2,
-        scenarios_per_iteration=2,
-        candidates_per_iteration=4,
-        first_epochs=2,
-        epochs=2,
-        round_samples=100,
-    )
-    one, _ = train_flagship(DaggerSettings(**settings, workers=1))
-    two, _ = train_flagship(DaggerSettings(**settings, workers=2))
+    one, _ = train_flagship(tiny_dagger(round_samples=100, workers=1))
+    two, _ = train_flagship(tiny_dagger(round_samples=100, workers=2))
     for name in ("w1", "b1", "w2", "b2"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name))

@@ -47,7 +47,7 @@ class DaggerSettings:
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = 2150
     """Paper-protocol demonstrations the first model is trained on."""
-    iterations: int = 21
+    iterations: int = 26
     """DAgger rounds; 0 is plain imitation of the demonstrations."""
     scenarios_per_iteration: int = 150
     """Learner runs whose states the expert labels in each round."""
