@@ -63,6 +63,14 @@ def _training(card: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _committee(dagger: dict[str, Any]) -> str:
+    members = (dagger.get("spec") or {}).get("members", 1)
+    if members < 2:
+        return ""
+    epochs = dagger.get("member_epochs")
+    return f"; then {members - 1} more rule base(s) from scratch on all the data, {epochs} epochs each"
+
+
 def _draw_size(dagger: dict[str, Any]) -> str:
     size = dagger.get("round_samples")
     return f" over at most {size} samples" if size else ""
@@ -83,7 +91,7 @@ def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
         f"{dagger.get('expert_scenarios')} scenarios, then the labels; {card.get('samples', '?')} samples in the end",
         f"  settings: seed {dagger.get('seed')}, epochs {dagger.get('first_epochs')} first, "
         f"{dagger.get('epochs')} a round{_draw_size(dagger)}, {dagger.get('polish_epochs')} polish; "
-        f"lr {dagger.get('lr')}, batch_size {dagger.get('batch_size')}",
+        f"lr {dagger.get('lr')}, batch_size {dagger.get('batch_size')}{_committee(dagger)}",
     ]
     if "train_seconds" in card:
         lines.append(f"  training time: {card['train_seconds']:.0f} s")
