@@ -141,7 +141,7 @@ def train_flagship(
     rounds: list[dict[str, Any]] = []
     data = Demonstrations(demos.obs, demos.actions, np.zeros(len(demos), np.int64))
 
-    def retrain(labelled: list[tuple[np.ndarray, np.ndarray]], tried: Trajectories, picked: int) -> None:
+    def retrain(labelled: list[tuple[np.ndarray, ...]], tried: Trajectories, picked: int) -> None:
         """Add one round's labels and retrain the model on a draw of the data."""
         nonlocal model, data, labels
         new_obs, new_actions = _reachable(labelled)
