@@ -1,6 +1,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 from contract import judge_file
 
 from nfarm.dagger import DaggerSettings, label_visited, train_flagship
@@ -118,3 +119,8 @@ def test_dagger_gives_the_same_model_whatever_the_worker_count():
     two, _ = train_flagship(tiny_dagger(round_samples=100, workers=2))
     for name in ("w1", "b1", "w2", "b2"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+
+
+def test_learned_centres_need_a_single_rule_base():
+    with pytest.raises(ValueError, match="single rule base"):
+        train_flagship(tiny_dagger(spec=dataclasses.replace(TINY, members=2), learn_centres=True))

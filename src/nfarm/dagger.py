@@ -92,8 +92,6 @@ class DaggerSettings:
             raise ValueError(
                 "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1 and round_samples >= 0 are needed"
             )
-        if self.learn_centres and self.spec.members > 1:
-            raise ValueError("learned input centres need a single rule base (spec members=1)")
         if self.candidates_per_iteration < self.scenarios_per_iteration:
             raise ValueError("candidates_per_iteration must be at least scenarios_per_iteration")
 
@@ -110,6 +108,8 @@ def train_flagship(
     settings: DaggerSettings = DaggerSettings(), *, task: Task = KELLY1996, progress: bool = False
 ) -> tuple[NeuroFuzzyController, DaggerReport]:
     """Demonstrations, then DAgger rounds; returns the deployed controller and a report."""
+    if settings.learn_centres and settings.spec.members > 1:  # checked here: a study may set the spec later
+        raise ValueError("learned input centres need a single rule base (a spec with members=1)")
     start = time.perf_counter()
     seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 3)
     demos = make_demos(
