@@ -171,21 +171,21 @@ def train_flagship(
                 flush=True,
             )
 
-    Expert(task).best_moves(demos.obs[:1])  # load the planner's kernels once: every forked labeller inherits them
-    with background_pool(settings.workers) as pool:
-        pending = None  # the previous round's runs, being labelled
-        for round_index in range(settings.iterations):
-            candidates = sample_scenarios(
-                settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
-            )
-            tried = rollout(model, candidates, task=task)
-            pick = failures_first(tried, settings.scenarios_per_iteration)
-            chunks = visited_states([tried.thetas[i] for i in pick], candidates[pick], task=task)
-            started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
-            if pending is not None:  # retrain on the previous round's labels while this round's are made
-                retrain(pending[0].get(), *pending[1:])
-            pending = started
-        if pending is not None:
+    if settings.iterations:
+        Expert(task).best_moves(demos.obs[:1])  # load the planner's kernels once: every forked labeller inherits them
+        with background_pool(settings.workers) as pool:
+            pending = None  # the previous round's runs, being labelled
+            for round_index in range(settings.iterations):
+                candidates = sample_scenarios(
+                    settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
+                )
+                tried = rollout(model, candidates, task=task)
+                pick = failures_first(tried, settings.scenarios_per_iteration)
+                chunks = visited_states([tried.thetas[i] for i in pick], candidates[pick], task=task)
+                started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
+                if pending is not None:  # retrain on the previous round's labels while this round's are made
+                    retrain(pending[0].get(), *pending[1:])
+                pending = started
             retrain(pending[0].get(), *pending[1:])
     if settings.polish_epochs and settings.iterations:
         train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=settings.lr / 3)

@@ -220,15 +220,14 @@ def committee(members: list[NeuroFuzzyController]) -> NeuroFuzzyController:
     first = members[0]
     if any(m.spec != first.spec or m.spec.members != 1 or m.input_centres is not None for m in members):
         raise ValueError("a committee is made of single rule bases of one spec, with the spec's input sets")
-    w2 = np.zeros((len(members) * first.n_outputs, len(members) * first.spec.hidden))
-    for i, m in enumerate(members):
-        w2[i * first.n_outputs : (i + 1) * first.n_outputs, i * first.spec.hidden : (i + 1) * first.spec.hidden] = m.w2
+    from scipy.linalg import block_diag  # imported here: loading a single model needs no SciPy
+
     return dataclasses.replace(
         first,
         spec=dataclasses.replace(first.spec, members=len(members)),
         w1=np.concatenate([m.w1 for m in members]),
         b1=np.concatenate([m.b1 for m in members]),
-        w2=w2,
+        w2=block_diag(*(m.w2 for m in members)),
         b2=np.concatenate([m.b2 for m in members]),
     )
 
