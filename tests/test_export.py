@@ -59,3 +59,17 @@ def test_onnx_matches_act_for_a_committee(plain_models, tmp_path):
     path = export_onnx(model, tmp_path / "committee.onnx")
     obs = random_observations(1000, rng=np.random.default_rng(2))
     np.testing.assert_allclose(run_onnx(path, obs), model.act(obs), rtol=0, atol=1e-5)
+
+
+def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
+    import dataclasses
+
+    rng = np.random.default_rng(6)
+    obs = rng.uniform(-2, 2, (200, 7))
+    demos = Demonstrations(obs, rng.uniform(-0.05, 0.05, (200, 3)), np.arange(200) // 20)
+    spec = dataclasses.replace(preset("fnn2"), layers=3, members=2)
+    model = fit(spec, demos, TrainSettings(epochs=5))[0].with_(heuristics=HEURISTICS)
+    assert model.wh.shape == (2, 2 * spec.hidden, 2 * spec.hidden)
+    path = export_onnx(model, tmp_path / "deep.onnx")
+    obs = random_observations(1000, rng=np.random.default_rng(2))
+    np.testing.assert_allclose(run_onnx(path, obs), model.act(obs), rtol=0, atol=1e-5)

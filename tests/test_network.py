@@ -154,3 +154,26 @@ def test_dataset_round_trip_and_bad_files(tmp_path, demos):
     )
     with pytest.raises(InputError, match="NaN"):
         Demonstrations.load(tmp_path / "nan.npz")
+
+
+def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
+    import dataclasses
+
+    spec = dataclasses.replace(preset("fnn3"), layers=2, members=2)
+    model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
+    assert model.wh.shape == (1, 2 * spec.hidden, 2 * spec.hidden) and model.bh.shape == (1, 2 * spec.hidden)
+    assert report.final_rms < report.rms_history[0]
+    np.testing.assert_allclose(model.act(demos.obs), model.numpy_act(demos.obs), rtol=1e-9, atol=1e-12)
+    model.save(tmp_path / "d.npz")
+    back = NeuroFuzzyController.load(tmp_path / "d.npz")
+    assert back.spec == spec
+    np.testing.assert_array_equal(back.wh, model.wh)
+    np.testing.assert_array_equal(back.act(demos.obs), model.act(demos.obs))
+    crossed = model.wh.copy()
+    crossed[0, 0, -1] = 0.5  # member 1's first layer feeding member 0's second
+    model.with_(wh=crossed).save(tmp_path / "x.npz")
+    with pytest.raises(InputError, match="wh links"):
+        NeuroFuzzyController.load(tmp_path / "x.npz")
+    model.with_(wh=model.wh[:, :, :5]).save(tmp_path / "s.npz")
+    with pytest.raises(InputError, match="weight wh has shape"):
+        NeuroFuzzyController.load(tmp_path / "s.npz")

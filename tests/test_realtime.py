@@ -18,6 +18,7 @@ def random_controller(rng, spec, learned_centres=False, heuristics=()):
         gaps = rng.uniform(0.2, 1.0, (7, spec.n_sets - 1))
         centres = np.concatenate([np.zeros((7, 1)), np.cumsum(gaps / gaps.sum(1, keepdims=True), axis=1)], axis=1)
         centres[:, -1] = 1.0
+    deep = spec.layers - 1
     return NeuroFuzzyController(
         spec,
         rng.normal(0, 1.5, (spec.hidden, n_inputs(spec))),
@@ -26,6 +27,8 @@ def random_controller(rng, spec, learned_centres=False, heuristics=()):
         rng.normal(0, 0.5, n_outputs(spec)),
         heuristics=heuristics,
         input_centres=centres,
+        wh=rng.normal(0, 3 / np.sqrt(spec.hidden), (deep, spec.hidden, spec.hidden)),
+        bh=rng.normal(0, 0.5, (deep, spec.hidden)),
     )
 
 
@@ -82,6 +85,8 @@ def torch_act(model, obs):
         (FuzzySpec("fnn4-local", 11, 85, defuzzifier="local"), True),
         (preset("fnn5"), True),
         (preset("mlp"), False),
+        (FuzzySpec("deep", 7, 30, concentrated=True, defuzzifier="local", layers=3), True),
+        (FuzzySpec("deep-mlp", 0, 20, layers=2), False),
     ],
 )
 def test_network_matches_the_torch_model(rng, spec, learned):
@@ -112,10 +117,18 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     assert acted.sum() >= 8  # the layers changed commands
 
 
-@pytest.mark.parametrize("spec", [FuzzySpec("c", 7, 30, concentrated=True, defuzzifier="local"), preset("mlp")])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        FuzzySpec("c", 7, 30, concentrated=True, defuzzifier="local"),
+        FuzzySpec("deep", 7, 30, concentrated=True, defuzzifier="local", layers=2),
+        preset("mlp"),
+    ],
+)
 def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
     model = committee([random_controller(rng, spec) for _ in range(3)]).with_(heuristics=HEURISTICS)
     assert model.spec.members == 3 and model.w2.shape == (3 * n_outputs(spec), 3 * spec.hidden)
+    assert model.wh.shape == (spec.layers - 1, 3 * spec.hidden, 3 * spec.hidden)
     obs = near_obstacle_states(rng, 300)
     np.testing.assert_allclose(model.raw_act(obs), torch_act(model, obs), rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(model.act(obs), model.numpy_act(obs), rtol=1e-9, atol=1e-12)

@@ -120,7 +120,7 @@ def run_bench(
     timer = Timer(settings)
     if model is None:
         model = _train_row(result, settings, rng, say)
-    say(f"benching {model.name} ({model.spec.hidden} hidden nodes)")
+    say(f"benching {model.name} ({model.spec.hidden_text})")
     obs = _observations(max(settings.batches), rng)
     plain, guarded = model.with_(heuristics=()), model.with_(heuristics=HEURISTICS)
     plain.act(obs), guarded.act(obs[:1]), guarded.act(obs)  # load the kernels
@@ -231,12 +231,16 @@ def _numpy_rows(
     x = encode_inputs(model.spec, obs, centres=model.input_centres).astype(np.float32)
     w1, b1 = model.w1.T.astype(np.float32).copy(), model.b1.astype(np.float32)
     w2, b2 = model.w2.T.astype(np.float32).copy(), model.b2.astype(np.float32)
+    middle = [(w.T.astype(np.float32).copy(), b.astype(np.float32)) for w, b in zip(model.wh, model.bh, strict=True)]
 
     def forward(rows: np.ndarray) -> np.ndarray:
         hidden = 1.0 / (1.0 + np.exp(-(rows @ w1 + b1)))
+        for w, b in middle:
+            hidden = 1.0 / (1.0 + np.exp(-(hidden @ w + b)))
         return 1.0 / (1.0 + np.exp(-(hidden @ w2 + b2)))
 
-    size = f"{w1.shape[0]}-{w1.shape[1]}-{w2.shape[1]} sigmoid"
+    size = "-".join(str(n) for n in (w1.shape[0], w1.shape[1], *(w.shape[1] for w, _ in middle), w2.shape[1]))
+    size += " sigmoid"
     result.rows.append(Row("NumPy float32 MLP, batch 1", 1e6 * timer(lambda: forward(x[:1])), "us/decision", size))
     for n in batches:
         result.rows.append(Row(f"NumPy float32 MLP, batch {n}", n / timer(lambda n=n: forward(x[:n])), "decisions/s"))

@@ -21,10 +21,10 @@ def card_text(model: NeuroFuzzyController, source: str = "") -> str:
     card, spec = model.card, model.spec
     if spec.fuzzy:
         kind = "concentrated" if spec.concentrated else "uniform"
-        network = f"{spec.n_sets} fuzzy sets per variable ({kind}), {spec.hidden} hidden nodes, "
+        network = f"{spec.n_sets} fuzzy sets per variable ({kind}), {spec.hidden_text}, "
         network += f"{spec.defuzzifier} defuzzifier"
     else:
-        network = f"plain network, crisp inputs and outputs, {spec.hidden} hidden nodes"
+        network = f"plain network, crisp inputs and outputs, {spec.hidden_text}"
     if spec.members > 1:
         network = f"a committee of {spec.members} rule bases, memberships averaged; each: {network}"
     lines = [

@@ -125,6 +125,8 @@ def controller_module(model: NeuroFuzzyController) -> Any:
                 "b1": model.b1,
                 "w2": model.w2,
                 "b2": model.b2,
+                "wh": model.wh,
+                "bh": model.bh,
                 "in_low": inputs.low,
                 "in_span": inputs.high - inputs.low,
                 "out_low": outputs.low,
@@ -148,6 +150,8 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             u = torch.clamp((obs - self.in_low) / self.in_span, 0.0, 1.0)
             x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
             hidden = _sigmoid(x @ self.w1.T + self.b1)
+            for layer in range(self.wh.shape[0]):
+                hidden = _sigmoid(hidden @ self.wh[layer].T + self.bh[layer])
             y = _sigmoid(hidden @ self.w2.T + self.b2)
             y = y.reshape(y.shape[0], self.members, -1).mean(dim=1)  # a committee's memberships averaged
             if self.fuzzy:

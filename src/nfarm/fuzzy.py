@@ -40,6 +40,8 @@ class FuzzySpec:
     members: int = 1
     """Rule bases of ``hidden`` nodes each, trained apart, whose output memberships are
     averaged before defuzzification (a committee); 1 is the paper's single network."""
+    layers: int = 1
+    """Sigmoid hidden layers of ``hidden`` nodes each in a rule base; 1 is the paper's."""
 
     def __post_init__(self) -> None:
         if self.members < 1:
@@ -48,12 +50,16 @@ class FuzzySpec:
             raise InputError(f"{self.name}: defuzzifier must be 'centroid' or 'local'")
         if self.n_sets == 1 or self.n_sets < 0:
             raise InputError(f"{self.name}: n_sets must be 0 (plain network) or at least 2")
-        if self.hidden < 1:
-            raise InputError(f"{self.name}: hidden must be at least 1")
+        if self.hidden < 1 or self.layers < 1:
+            raise InputError(f"{self.name}: hidden and layers must be at least 1")
 
     @property
     def fuzzy(self) -> bool:
         return self.n_sets > 0
+
+    @property
+    def hidden_text(self) -> str:
+        return hidden_words(self.hidden, self.layers)
 
     def input_centres(self) -> np.ndarray:
         """Set centres of the seven inputs, of shape (7, n_sets)."""
@@ -65,6 +71,11 @@ class FuzzySpec:
         """Set centres of the three outputs, of shape (3, n_sets)."""
         centres = concentrated_centres(self.n_sets) if self.concentrated else uniform_centres(self.n_sets)
         return np.stack([centres] * 3)
+
+
+def hidden_words(hidden: int, layers: int) -> str:
+    """A rule base's hidden layers in words: '100 hidden nodes', '2 hidden layers of 256 nodes'."""
+    return f"{hidden} hidden nodes" if layers == 1 else f"{layers} hidden layers of {hidden} nodes"
 
 
 def uniform_centres(n: int) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The neural rule base and the whole neuro-fuzzy controller built around it.
 
-A :class:`NeuroFuzzyController` is fuzzifier -> one sigmoid hidden layer ->
+A :class:`NeuroFuzzyController` is fuzzifier -> sigmoid hidden layer(s) ->
 sigmoid output memberships -> centroid defuzzifier -> clip to the step bound.
 Its weights live in PyTorch for training (:meth:`module`); ``act`` runs the same
 arithmetic, heuristics included, as compiled kernels (:mod:`nfarm.realtime`), and
@@ -28,6 +28,7 @@ from nfarm.task import KELLY1996, Task, check_obs
 
 FORMAT = "nfarm-model-1"
 WEIGHTS = ("w1", "b1", "w2", "b2")
+DEEP_WEIGHTS = ("wh", "bh")  # the hidden layers after the first; files of one-layer rule bases may lack them
 
 
 @dataclass(frozen=True)
@@ -50,9 +51,17 @@ class NeuroFuzzyController:
     heuristics: tuple[str, ...] = ()
     input_centres: np.ndarray | None = None
     """Learned set centres of the inputs, of shape (7, n_sets); None keeps the preset's."""
+    wh: np.ndarray | None = None
+    """Weights of the hidden layers after the first, (layers - 1, hidden, hidden); None: none."""
+    bh: np.ndarray | None = None
+    """Their biases, (layers - 1, hidden)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
+        width = len(self.b1)
+        for name, empty in (("wh", (0, width, width)), ("bh", (0, width))):
+            value = getattr(self, name)
+            object.__setattr__(self, name, np.zeros(empty) if value is None else np.asarray(value, dtype=float))
         if self.input_centres is not None:
             centres = np.asarray(self.input_centres, dtype=float)
             if (
@@ -95,6 +104,8 @@ class NeuroFuzzyController:
     def memberships(self, obs: np.ndarray) -> np.ndarray:
         """The rule base's output memberships (n, n_outputs), a committee's averaged (NumPy)."""
         hidden = _sigmoid(encode_inputs(self.spec, obs, self.task, self.input_centres) @ self.w1.T + self.b1)
+        for w, b in zip(self.wh, self.bh, strict=True):
+            hidden = _sigmoid(hidden @ w.T + b)
         y = _sigmoid(hidden @ self.w2.T + self.b2)
         return y.reshape(len(y), self.spec.members, -1).mean(axis=1)
 
@@ -109,6 +120,8 @@ class NeuroFuzzyController:
             b1=self.b1[rows],
             w2=self.w2[cols, rows],
             b2=self.b2[cols],
+            wh=self.wh[:, rows, rows],
+            bh=self.bh[:, rows],
         )
 
     @cached_property
@@ -117,7 +130,7 @@ class NeuroFuzzyController:
         return compile_controller(
             self.spec.input_centres() if self.input_centres is None else self.input_centres,
             self.spec.output_centres(),
-            (self.w1, self.b1, self.w2, self.b2),
+            (self.w1, self.b1, self.w2, self.b2, self.wh, self.bh),
             defuzzifier=self.spec.defuzzifier,
             heuristics=self.heuristics,
             task=self.task,
@@ -133,22 +146,26 @@ class NeuroFuzzyController:
         import torch
 
         members = self.spec.members
-        net = rule_base(self.n_inputs, self.spec.hidden * members, self.n_outputs * members)
+        net = rule_base(self.n_inputs, self.spec.hidden * members, self.n_outputs * members, self.spec.layers)
+        weights = [(self.w1, self.b1), *zip(self.wh, self.bh, strict=True), (self.w2, self.b2)]
         with torch.no_grad():
-            net[0].weight.copy_(torch.from_numpy(self.w1))
-            net[0].bias.copy_(torch.from_numpy(self.b1))
-            net[2].weight.copy_(torch.from_numpy(self.w2))
-            net[2].bias.copy_(torch.from_numpy(self.b2))
+            for linear, (w, b) in zip(_linears(net), weights, strict=True):
+                linear.weight.copy_(torch.from_numpy(w))
+                linear.bias.copy_(torch.from_numpy(b))
         return net
 
     @classmethod
     def from_module(
         cls, spec: FuzzySpec, net: Any, task: Task = KELLY1996, card: dict | None = None
     ) -> NeuroFuzzyController:
-        weights = [
-            p.detach().cpu().double().numpy().copy() for p in (net[0].weight, net[0].bias, net[2].weight, net[2].bias)
+        first, *middle, last = [
+            (lin.weight.detach().cpu().double().numpy().copy(), lin.bias.detach().cpu().double().numpy().copy())
+            for lin in _linears(net)
         ]
-        return cls(spec, *weights, task=task, card=card or {})
+        width = len(first[1])
+        wh = np.array([w for w, _ in middle]).reshape(-1, width, width)
+        bh = np.array([b for _, b in middle]).reshape(-1, width)
+        return cls(spec, *first, *last, task=task, card=card or {}, wh=wh, bh=bh)
 
     # -- files ----------------------------------------------------------------
 
@@ -163,12 +180,13 @@ class NeuroFuzzyController:
                 "concentrated": self.spec.concentrated,
                 "defuzzifier": self.spec.defuzzifier,
                 "members": self.spec.members,
+                "layers": self.spec.layers,
             },
             "task": self.task.name,
             "card": self.card,
             "heuristics": list(self.heuristics),
         }
-        arrays = {k: getattr(self, k) for k in WEIGHTS}
+        arrays = {k: getattr(self, k) for k in (*WEIGHTS, *DEEP_WEIGHTS)}
         if self.input_centres is not None:
             arrays["input_centres"] = self.input_centres
         return write_npz(path, arrays, meta)
@@ -176,7 +194,7 @@ class NeuroFuzzyController:
     @classmethod
     def load(cls, path: str | os.PathLike, task: Task = KELLY1996) -> NeuroFuzzyController:
         """Read a model file; never unpickles; every defect is an InputError."""
-        arrays, meta = read_npz(path, "model", frozenset((*WEIGHTS, "input_centres")))
+        arrays, meta = read_npz(path, "model", frozenset((*WEIGHTS, *DEEP_WEIGHTS, "input_centres")))
         missing = [k for k in WEIGHTS if k not in arrays]
         if missing:
             raise InputError(f"{path}: model file lacks {missing}")
@@ -198,11 +216,19 @@ class NeuroFuzzyController:
                 card=card,
                 heuristics=tuple(heuristics),
                 input_centres=arrays.get("input_centres"),
+                **{k: np.asarray(arrays[k], dtype=float) for k in DEEP_WEIGHTS if k in arrays},
             )
         except (ValueError, TypeError) as exc:
             raise InputError(f"{path}: {_first_line(exc)}") from None
-        hidden, outputs = spec.hidden * spec.members, model.n_outputs * spec.members
-        expected = {"w1": (hidden, model.n_inputs), "b1": (hidden,), "w2": (outputs, hidden), "b2": (outputs,)}
+        hidden, outputs, deep = spec.hidden * spec.members, model.n_outputs * spec.members, spec.layers - 1
+        expected = {
+            "w1": (hidden, model.n_inputs),
+            "b1": (hidden,),
+            "wh": (deep, hidden, hidden),
+            "bh": (deep, hidden),
+            "w2": (outputs, hidden),
+            "b2": (outputs,),
+        }
         for k, shape in expected.items():
             value = getattr(model, k)
             if value.shape != shape:
@@ -211,6 +237,8 @@ class NeuroFuzzyController:
                 raise InputError(f"{path}: weight {k} holds NaN or infinity")
         if np.any(model.w2 * (1 - _blocks(spec.members, model.n_outputs, spec.hidden))):
             raise InputError(f"{path}: weight w2 links one committee member's hidden nodes to another's outputs")
+        if np.any(model.wh * (1 - _blocks(spec.members, spec.hidden, spec.hidden))):
+            raise InputError(f"{path}: weight wh links one committee member's hidden nodes to another's")
         return model
 
 
@@ -222,6 +250,7 @@ def committee(members: list[NeuroFuzzyController]) -> NeuroFuzzyController:
         raise ValueError("a committee is made of single rule bases of one spec, with the spec's input sets")
     from scipy.linalg import block_diag  # imported here: loading a single model needs no SciPy
 
+    width = len(members) * len(first.b1)
     return dataclasses.replace(
         first,
         spec=dataclasses.replace(first.spec, members=len(members)),
@@ -229,6 +258,10 @@ def committee(members: list[NeuroFuzzyController]) -> NeuroFuzzyController:
         b1=np.concatenate([m.b1 for m in members]),
         w2=block_diag(*(m.w2 for m in members)),
         b2=np.concatenate([m.b2 for m in members]),
+        wh=np.array([block_diag(*layer) for layer in zip(*(m.wh for m in members), strict=True)]).reshape(
+            first.spec.layers - 1, width, width
+        ),
+        bh=np.concatenate([m.bh for m in members], axis=1),
     )
 
 
@@ -271,16 +304,33 @@ def decode_outputs(spec: FuzzySpec, y: np.ndarray, task: Task = KELLY1996) -> np
     return np.clip(step, -task.max_step, task.max_step)
 
 
-def rule_base(n_inputs: int, hidden: int, n_outputs: int) -> Any:
-    """Input memberships -> sigmoid hidden layer -> sigmoid output memberships."""
+def rule_base(n_inputs: int, hidden: int, n_outputs: int, layers: int = 1) -> Any:
+    """Input memberships -> ``layers`` sigmoid hidden layers -> sigmoid output memberships."""
     from torch import nn
 
-    return nn.Sequential(nn.Linear(n_inputs, hidden), nn.Sigmoid(), nn.Linear(hidden, n_outputs), nn.Sigmoid()).double()
+    sizes = [n_inputs] + [hidden] * layers + [n_outputs]
+    parts = [part for a, b in zip(sizes[:-1], sizes[1:], strict=True) for part in (nn.Linear(a, b), nn.Sigmoid())]
+    return nn.Sequential(*parts).double()
 
 
-SPEC_FIELDS = {"name": str, "n_sets": int, "hidden": int, "concentrated": bool, "defuzzifier": str, "members": int}
-OPTIONAL_SPEC = {"defuzzifier": "centroid", "members": 1}  # fields older model files lack
-MAX_SETS, MAX_HIDDEN, MAX_MEMBERS = 1000, 100_000, 64
+def _linears(net: Any) -> list[Any]:
+    """A rule base's linear layers, first to last."""
+    from torch import nn
+
+    return [m for m in net if isinstance(m, nn.Linear)]
+
+
+SPEC_FIELDS = {
+    "name": str,
+    "n_sets": int,
+    "hidden": int,
+    "concentrated": bool,
+    "defuzzifier": str,
+    "members": int,
+    "layers": int,
+}
+OPTIONAL_SPEC = {"defuzzifier": "centroid", "members": 1, "layers": 1}  # fields older model files lack
+MAX_SETS, MAX_HIDDEN, MAX_MEMBERS, MAX_LAYERS = 1000, 100_000, 64, 16
 
 
 def _spec_from_meta(s: Any, path: str | os.PathLike) -> FuzzySpec:
@@ -300,8 +350,9 @@ def _spec_from_meta(s: Any, path: str | os.PathLike) -> FuzzySpec:
         0 <= values["n_sets"] <= MAX_SETS
         and 1 <= values["hidden"] <= MAX_HIDDEN
         and 1 <= values["members"] <= MAX_MEMBERS
+        and 1 <= values["layers"] <= MAX_LAYERS
     ):
-        raise InputError(f"{path}: model metadata 'spec': n_sets, hidden or members out of range")
+        raise InputError(f"{path}: model metadata 'spec': n_sets, hidden, members or layers out of range")
     try:
         return FuzzySpec(**values)
     except InputError as exc:

@@ -43,7 +43,7 @@ def plot_memberships(spec: FuzzySpec, path: str | os.PathLike) -> None:
     ax.set(
         xlabel="Normalized distance to object (0.5 = zero)",
         ylabel="Degree of membership",
-        title=f"{spec.name}: {spec.n_sets} fuzzy sets per input ({kind}), {spec.hidden} hidden nodes",
+        title=f"{spec.name}: {spec.n_sets} fuzzy sets per input ({kind}), {spec.hidden_text}",
         xlim=(0, 1),
         ylim=(0, 1.05),
     )

@@ -1,6 +1,6 @@
 """The real-time path: the whole controller, heuristics included, as compiled kernels.
 
-One numba kernel per decision does normalise -> fuzzify -> hidden layer -> output
+One numba kernel per decision does normalise -> fuzzify -> hidden layer(s) -> output
 memberships -> defuzzify (centroid or local) -> clip, then the safety layers of
 :mod:`nfarm.heuristics`, with the same arithmetic as the NumPy reference
 (``NeuroFuzzyController.numpy_act`` with :func:`nfarm.heuristics.guard`) and the
@@ -42,11 +42,13 @@ class CompiledController:
     float64 vector, the sizes and switches in an int64 vector, so a call passes three arrays."""
 
     params: np.ndarray
-    """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), w2t (H n_out), b2 (n_out),
-    out_centres (3 S), out_low (3), out_span (3), link lengths (3), qlim (6), radius, max step."""
+    """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), wh (L-1 H H), bh (L-1 H),
+    w2t (H n_out), b2 (n_out), out_centres (3 S), out_low (3), out_span (3), link lengths (3),
+    qlim (6), radius, max step."""
     layout: np.ndarray
     """n_sets S (0: the plain network), hidden H (all members'), local defuzzifier, one switch per
-    heuristic (oscillation, limits, collisions, approach, slide), then the committee's members."""
+    heuristic (oscillation, limits, collisions, approach, slide), the committee's members, then
+    the hidden layers L."""
 
     def act(self, obs: np.ndarray, *, guarded: bool = True) -> np.ndarray:
         """(n, 7) checked observations -> (n, 3) delta theta, float64."""
@@ -60,17 +62,18 @@ class CompiledController:
 def compile_controller(
     in_centres: np.ndarray,
     out_centres: np.ndarray,
-    weights: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    weights: tuple[np.ndarray, ...],
     *,
     defuzzifier: str,
     heuristics: tuple[str, ...],
     task: Task = KELLY1996,
 ) -> CompiledController:
     """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
-    (w1 (H, n_in), b1, w2 (n_out, H), b2; a committee's block-diagonal) for the kernels."""
+    (w1 (H, n_in), b1, w2 (n_out, H), b2, wh (L-1, H, H), bh (L-1, H); a committee's
+    block-diagonal) for the kernels."""
     from nfarm.fuzzy import input_normalizer, output_normalizer
 
-    w1, b1, w2, b2 = (np.asarray(w, dtype=np.float64) for w in weights)
+    w1, b1, w2, b2, wh, bh = (np.asarray(w, dtype=np.float64) for w in weights)
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
         inputs.low,
@@ -78,6 +81,8 @@ def compile_controller(
         in_centres,
         w1.T,
         b1,
+        wh,
+        bh,
         w2.T,
         b2,
         out_centres,
@@ -100,6 +105,7 @@ def compile_controller(
             "approach" in heuristics,
             "slide" in heuristics,
             len(b2) // (3 * max(n_sets, 1)),
+            len(wh) + 1,
         ],
         dtype=np.int64,
     )
@@ -109,24 +115,25 @@ def compile_controller(
 @numba.njit(cache=True)
 def _unpack(params, layout):  # pragma: no cover
     """Views into ``params``: (net, world), as the kernels below take them."""
-    n_sets, hidden, members = layout[0], layout[1], layout[8]
+    n_sets, hidden, members, deep = layout[0], layout[1], layout[8], layout[9] - 1
     n_in, n_out = 7 * max(n_sets, 1), 3 * max(n_sets, 1) * members
-    at = np.cumsum(
-        np.array([0, 7, 7, 7 * n_sets, n_in * hidden, hidden, hidden * n_out, n_out, 3 * n_sets, 3, 3, 3, 6])
-    )
+    sizes = [0, 7, 7, 7 * n_sets, n_in * hidden, hidden, deep * hidden * hidden, deep * hidden]
+    at = np.cumsum(np.array(sizes + [hidden * n_out, n_out, 3 * n_sets, 3, 3, 3, 6]))
     net = (
         params[at[0] : at[1]],
         params[at[1] : at[2]],
         params[at[2] : at[3]].reshape(7, n_sets),
         params[at[3] : at[4]].reshape(n_in, hidden),
         params[at[4] : at[5]],
-        params[at[5] : at[6]].reshape(hidden, n_out),
-        params[at[6] : at[7]],
-        params[at[7] : at[8]].reshape(3, n_sets),
+        params[at[5] : at[6]].reshape(deep, hidden, hidden),
+        params[at[6] : at[7]].reshape(deep, hidden),
+        params[at[7] : at[8]].reshape(hidden, n_out),
         params[at[8] : at[9]],
-        params[at[9] : at[10]],
+        params[at[9] : at[10]].reshape(3, n_sets),
+        params[at[10] : at[11]],
+        params[at[11] : at[12]],
     )
-    world = (params[at[10] : at[11]], params[at[11] : at[12]].reshape(3, 2), params[at[12]], params[at[12] + 1])
+    world = (params[at[12] : at[13]], params[at[13] : at[14]].reshape(3, 2), params[at[14]], params[at[14] + 1])
     return net, world
 
 
@@ -141,7 +148,7 @@ def _sigmoid(x):  # pragma: no cover
 @numba.njit(cache=True)
 def _network(obs, net, local, max_step, out):  # pragma: no cover
     """One observation (7,) -> the network's clipped command, written into out (3,)."""
-    in_low, in_span, in_centres, w1t, b1, w2t, b2, out_centres, out_low, out_span = net
+    in_low, in_span, in_centres, w1t, b1, wh, bh, w2t, b2, out_centres, out_low, out_span = net
     n_sets = in_centres.shape[1]
     hidden = b1.copy()
     for d in range(7):
@@ -167,6 +174,16 @@ def _network(obs, net, local, max_step, out):  # pragma: no cover
     per_member = 3 * max(n_sets, 1)  # output memberships of one rule base
     members = b2.shape[0] // per_member
     width = hidden.shape[0] // members
+    for layer in range(wh.shape[0]):  # the later hidden layers, each member's block alone
+        below = hidden
+        hidden = bh[layer].copy()
+        for h in range(hidden.shape[0]):
+            block = (h // width) * width
+            row = wh[layer, h, block : block + width]
+            total = hidden[h]
+            for k in range(width):
+                total += row[k] * below[block + k]
+            hidden[h] = _sigmoid(total)
     mu = np.zeros(per_member)
     for m in range(members):  # a committee's rule bases, their memberships averaged
         part = b2[m * per_member : (m + 1) * per_member].copy()

@@ -21,7 +21,7 @@ from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
 from nfarm.errors import InputError
 from nfarm.evaluate import EvalResult, evaluate, expert_verdicts, heuristics_ablation
 from nfarm.files import atomic_write, read_json, write_json
-from nfarm.fuzzy import PRESETS, preset
+from nfarm.fuzzy import PRESETS, hidden_words, preset
 from nfarm.network import NeuroFuzzyController
 from nfarm.parallel import process_map
 from nfarm.rollout import default_workers, load_trajectories, save_trajectories
@@ -581,7 +581,7 @@ def _pm(rate: dict[str, float]) -> str:
 def _network_words(spec: dict[str, Any]) -> str:
     """The flagship's network in words, from its spec (as recorded in the summary)."""
     words = f"{spec.get('n_sets', 15)} concentrated sets, local-centroid defuzzifier, "
-    members, hidden = spec.get("members", 1), spec.get("hidden", 400)
+    members, nodes = spec.get("members", 1), hidden_words(spec.get("hidden", 400), spec.get("layers", 1))
     if members > 1:
-        return words + f"a committee of {members} rule bases of {hidden} hidden nodes"
-    return words + f"{hidden} hidden nodes"
+        return words + f"a committee of {members} rule bases of {nodes}"
+    return words + nodes

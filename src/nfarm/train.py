@@ -133,7 +133,7 @@ def _fit(
     else:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(settings.seed)
-            net = rule_base(n_inputs(spec), spec.hidden, n_outputs(spec))
+            net = rule_base(n_inputs(spec), spec.hidden, n_outputs(spec), spec.layers)
     net = net.float()  # trained in float32 (twice as fast); the model keeps the weights in float64
     parameters = [*net.parameters(), gaps] if learn else list(net.parameters())
     optimiser = torch.optim.Adam(parameters, lr=settings.lr)
