@@ -115,9 +115,12 @@ def test_background_pool_works_while_the_caller_goes_on():
 
 
 def test_dagger_gives_the_same_model_whatever_the_worker_count():
-    one, _ = train_flagship(tiny_dagger(round_samples=100, workers=1))
-    two, _ = train_flagship(tiny_dagger(round_samples=100, workers=2))
-    for name in ("w1", "b1", "w2", "b2"):
+    """Labels, and a committee's further member, are made in forked workers when there are two."""
+    spec = dataclasses.replace(TINY, members=2, layers=2)
+    one, _ = train_flagship(tiny_dagger(spec=spec, round_samples=100, member_epochs=4, workers=1))
+    two, _ = train_flagship(tiny_dagger(spec=spec, round_samples=100, member_epochs=4, workers=2))
+    assert one.spec.members == 2 and one.wh.shape == (1, 40, 40)
+    for name in ("w1", "b1", "wh", "bh", "w2", "b2"):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
 
 

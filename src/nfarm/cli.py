@@ -6,6 +6,7 @@ Expected errors (bad files, arguments, models) print one line and exit with stat
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -129,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="comma-separated safety layers, or 'none' (default: limits, collisions, oscillation, approach, slide)",
     )
+    p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base")
+    p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base")
+    p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (1: a single one)")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
@@ -319,8 +323,10 @@ def _fit(args: argparse.Namespace) -> int:
         heuristics = ()
     else:
         heuristics = tuple(h.strip() for h in args.heuristics.split(",") if h.strip())
+    shape = {k: getattr(args, k) for k in ("hidden", "layers", "members") if getattr(args, k) is not None}
     try:
         settings = DaggerSettings(
+            spec=dataclasses.replace(defaults.spec, **shape),
             initial_samples=args.samples,
             iterations=defaults.iterations if args.iterations is None else args.iterations,
             scenarios_per_iteration=args.scenarios or defaults.scenarios_per_iteration,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -187,12 +188,23 @@ def train_flagship(
                     retrain(pending[0].get(), *pending[1:])
                 pending = started
             retrain(pending[0].get(), *pending[1:])
-    if settings.polish_epochs and settings.iterations:
-        train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=settings.lr / 3)
-        model, report = fit(single, data, train, task=task, init=model, progress=progress)
-    if settings.spec.members > 1:
-        fresh = [_member(single, data, settings, i, task, progress) for i in range(1, settings.spec.members)]
-        model = committee([model, *fresh])
+    extra = list(range(1, settings.spec.members))
+    beside = settings.workers > 1 and extra  # the further members train in forked workers meanwhile
+    with background_pool(min(settings.workers - 1, len(extra))) if beside else nullcontext() as pool:
+        if pool is not None:
+            n = len(extra)
+            members = submit(pool, _member, [single] * n, [data] * n, [settings] * n, extra, [task] * n)
+        if settings.polish_epochs and settings.iterations:
+            lr = settings.lr / 3
+            train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=lr)
+            model, report = fit(single, data, train, task=task, init=model, progress=progress)
+        if extra:
+            fresh = (
+                members.get()
+                if pool is not None
+                else [_member(single, data, settings, i, task, progress) for i in extra]
+            )
+            model = committee([model, *fresh])
     model = model.with_(heuristics=settings.heuristics)
     seconds = time.perf_counter() - start
     card = {
@@ -208,7 +220,7 @@ def train_flagship(
 
 
 def _member(
-    spec: FuzzySpec, data: Demonstrations, settings: DaggerSettings, index: int, task: Task, progress: bool
+    spec: FuzzySpec, data: Demonstrations, settings: DaggerSettings, index: int, task: Task, progress: bool = False
 ) -> NeuroFuzzyController:
     """A further committee member: a fresh rule base trained on all the aggregated data."""
     seed = settings.seed + settings.iterations + 1 + index
