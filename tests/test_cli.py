@@ -247,10 +247,10 @@ def test_reproduce_report_shows_the_flagships_heuristics_ablation(workdir, tiny_
     assert list(ablation) == ["all", *(f"without {h}" for h in HEURISTICS), "none"]
     assert all(abs(sum(f.values()) - 1) < 1e-12 for f in ablation.values())
     summary["baselines"]["flagship"] = summary["baselines"]["greedy"]
-    spec = {"n_sets": 15, "hidden": 400, "members": 2}
+    spec = {"n_sets": 15, "hidden": 256, "members": 2, "layers": 2}
     summary["flagship"] = {"expert_labels": 1, "train_seconds": 1.0, "heuristics": list(HEURISTICS), "spec": spec}
     summary["flagship"]["runtime_ablation"] = ablation
     report = report_markdown(summary)
-    assert "a committee of 2 rule bases of 400 hidden nodes" in report
+    assert "a committee of 2 rule bases of 2 hidden layers of 256 nodes" in report
     assert "## The flagship's heuristics, each removed at run time" in report
     assert f"| without approach | {100 * ablation['without approach']['success']:.1f} |" in report

@@ -143,6 +143,7 @@ def test_batches_rows_and_threads_agree(rng):
     obs = near_obstacle_states(rng, PARALLEL_ROWS + 17)
     batch = model.act(obs)  # the parallel kernel
     np.testing.assert_array_equal(model.act(obs[:100]), batch[:100])  # the serial kernel
+    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), batch[:100])
     np.testing.assert_array_equal(model.act(obs[5]), batch[5:6])
     assert batch.dtype == np.float64 and batch.shape == (len(obs), 3)
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)

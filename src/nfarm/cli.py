@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--round-samples",
         type=_count,
         default=None,
-        help="most samples a round retrains on, its new labels included (default 100000; 0 = all)",
+        help="most samples a round retrains on, its new labels included (default 80000; 0 = all)",
     )
     p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
     p.add_argument(
@@ -130,9 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="comma-separated safety layers, or 'none' (default: limits, collisions, oscillation, approach, slide)",
     )
-    p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base")
-    p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base")
-    p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (1: a single one)")
+    p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base (default 256)")
+    p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base (default 2)")
+    p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (default 2; 1: a single one)")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")

@@ -33,10 +33,10 @@ from nfarm.parallel import background_pool, process_map, submit
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import KELLY1996, SUCCESS, Task
+from nfarm.task import KELLY1996, SUCCESS, Task, check_obs
 from nfarm.train import TrainSettings, fit, versions
 
-FLAGSHIP = FuzzySpec("flagship", n_sets=15, hidden=400, concentrated=True, defuzzifier="local", members=2)
+FLAGSHIP = FuzzySpec("flagship", n_sets=15, hidden=256, concentrated=True, defuzzifier="local", members=2, layers=2)
 LABEL_HORIZON = 5  # expert labels are its mean move over this many steps
 STATES_PER_RUN = 150  # a stalled run adds no more than this many (near-identical) states
 
@@ -60,13 +60,13 @@ class DaggerSettings:
     expert_scenarios: int = 300
     """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100
-    epochs: int = 10
+    epochs: int = 6
     """Passes over each round's training draw (warm-started)."""
-    round_samples: int = 100_000
+    round_samples: int = 80_000
     """Most samples a round trains on: its new labels and a random draw of the older ones (0: all)."""
     polish_epochs: int = 10
     """Final passes over all the data at a third of the learning rate."""
-    member_epochs: int = 20
+    member_epochs: int = 16
     """Epochs of each further committee member (``spec.members``), trained from scratch on all
     the data, the last quarter at a third of the learning rate."""
     batch_size: int = 256
@@ -180,7 +180,7 @@ def train_flagship(
                 candidates = sample_scenarios(
                     settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
                 )
-                tried = rollout(model, candidates, task=task)
+                tried = rollout(_OnAllCores(model), candidates, task=task)
                 pick = failures_first(tried, settings.scenarios_per_iteration)
                 chunks = visited_states([tried.thetas[i] for i in pick], candidates[pick], task=task)
                 started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
@@ -217,6 +217,21 @@ def train_flagship(
         "versions": versions(),
     }
     return model.with_(card=card), DaggerReport(rounds, labels, seconds)
+
+
+@dataclass(frozen=True)
+class _OnAllCores:
+    """The learner with its batches spread over the cores, for DAgger's own runs of it (the
+    workers this process forks label and train; they do not act)."""
+
+    model: NeuroFuzzyController
+
+    @property
+    def name(self) -> str:
+        return self.model.name
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.model.compiled.act(check_obs(obs), all_cores=True)
 
 
 def _member(

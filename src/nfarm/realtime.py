@@ -42,7 +42,7 @@ class CompiledController:
     float64 vector, the sizes and switches in an int64 vector, so a call passes three arrays."""
 
     params: np.ndarray
-    """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), wh (L-1 H H), bh (L-1 H),
+    """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), wht (L-1 H H), bh (L-1 H),
     w2t (H n_out), b2 (n_out), out_centres (3 S), out_low (3), out_span (3), link lengths (3),
     qlim (6), radius, max step."""
     layout: np.ndarray
@@ -50,11 +50,12 @@ class CompiledController:
     heuristic (oscillation, limits, collisions, approach, slide), the committee's members, then
     the hidden layers L."""
 
-    def act(self, obs: np.ndarray, *, guarded: bool = True) -> np.ndarray:
-        """(n, 7) checked observations -> (n, 3) delta theta, float64."""
+    def act(self, obs: np.ndarray, *, guarded: bool = True, all_cores: bool = False) -> np.ndarray:
+        """(n, 7) checked observations -> (n, 3) delta theta, float64; ``all_cores`` spreads even a
+        small batch over the cores (numba's threads: not for a process that forks workers that act)."""
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
-        kernel = _act_parallel if len(obs) >= PARALLEL_ROWS else _act_serial
+        kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
         kernel(obs, self.params, self.layout, guarded, out)
         return out
 
@@ -81,7 +82,7 @@ def compile_controller(
         in_centres,
         w1.T,
         b1,
-        wh,
+        np.swapaxes(wh, 1, 2),  # each later layer (inputs, outputs), as w1.T
         bh,
         w2.T,
         b2,
@@ -148,7 +149,7 @@ def _sigmoid(x):  # pragma: no cover
 @numba.njit(cache=True)
 def _network(obs, net, local, max_step, out):  # pragma: no cover
     """One observation (7,) -> the network's clipped command, written into out (3,)."""
-    in_low, in_span, in_centres, w1t, b1, wh, bh, w2t, b2, out_centres, out_low, out_span = net
+    in_low, in_span, in_centres, w1t, b1, wht, bh, w2t, b2, out_centres, out_low, out_span = net
     n_sets = in_centres.shape[1]
     hidden = b1.copy()
     for d in range(7):
@@ -174,16 +175,17 @@ def _network(obs, net, local, max_step, out):  # pragma: no cover
     per_member = 3 * max(n_sets, 1)  # output memberships of one rule base
     members = b2.shape[0] // per_member
     width = hidden.shape[0] // members
-    for layer in range(wh.shape[0]):  # the later hidden layers, each member's block alone
+    for layer in range(wht.shape[0]):  # the later hidden layers, each member's block alone
         below = hidden
         hidden = bh[layer].copy()
+        for m in range(members):
+            first = m * width
+            for k in range(first, first + width):
+                row, value = wht[layer, k, first : first + width], below[k]
+                for h in range(width):
+                    hidden[first + h] += row[h] * value
         for h in range(hidden.shape[0]):
-            block = (h // width) * width
-            row = wh[layer, h, block : block + width]
-            total = hidden[h]
-            for k in range(width):
-                total += row[k] * below[block + k]
-            hidden[h] = _sigmoid(total)
+            hidden[h] = _sigmoid(hidden[h])
     mu = np.zeros(per_member)
     for m in range(members):  # a committee's rule bases, their memberships averaged
         part = b2[m * per_member : (m + 1) * per_member].copy()
