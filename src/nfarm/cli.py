@@ -132,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base (default 256)")
     p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base (default 2)")
-    p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (default 2; 1: a single one)")
+    p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (default 2)")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
