@@ -177,3 +177,17 @@ def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
     model.with_(wh=model.wh[:, :, :5]).save(tmp_path / "s.npz")
     with pytest.raises(InputError, match="weight wh has shape"):
         NeuroFuzzyController.load(tmp_path / "s.npz")
+
+
+def test_a_model_file_from_before_deep_rule_bases_loads(tmp_path, demos):
+    """Files written before ``layers`` existed have no wh, bh or spec.layers: a one-layer rule base."""
+    from nfarm.files import read_npz, write_npz
+
+    model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
+    model.save(tmp_path / "new.npz")
+    arrays, meta = read_npz(tmp_path / "new.npz", "model")
+    del arrays["wh"], arrays["bh"], meta["spec"]["layers"]
+    write_npz(tmp_path / "old.npz", arrays, meta)
+    old = NeuroFuzzyController.load(tmp_path / "old.npz")
+    assert old.spec == model.spec and old.wh.shape == (0, model.spec.hidden, model.spec.hidden)
+    np.testing.assert_array_equal(old.act(demos.obs), model.act(demos.obs))
