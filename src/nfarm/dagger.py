@@ -189,7 +189,7 @@ def train_flagship(
                 pending = started
             retrain(pending[0].get(), *pending[1:])
     extra = list(range(1, settings.spec.members))
-    beside = settings.workers > 1 and extra  # the further members train in forked workers meanwhile
+    beside = settings.workers > 1 and bool(extra)  # the further members train in forked workers meanwhile
     with background_pool(min(settings.workers - 1, len(extra))) if beside else nullcontext() as pool:
         if pool is not None:
             n = len(extra)
