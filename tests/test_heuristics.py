@@ -84,3 +84,18 @@ def test_slide_takes_a_blocked_arm_around_the_obstacle():
     runs = rollout(Guarded(greedy.act, ("limits", "collisions", "slide")), sc)
     assert runs.outcome[0] == SUCCESS
     assert np.all(T.clearance(runs.thetas[0], sc.obstacle[0]) >= T.obstacle_radius)
+
+
+def test_the_layers_let_the_expert_through_its_narrowest_passages():
+    """Seed-99 scenarios whose expert path passes 0.002-0.009 m from the obstacle: the five
+    layers must not block the expert there (a 1 cm margin made all three time out)."""
+    from nfarm.planner import Expert
+
+    scenarios = sample_scenarios(300, rng=np.random.default_rng(99))[[133, 149, 203]]
+    expert = Expert(T)
+    plain = rollout(expert, scenarios)
+    paths = zip(plain.thetas, scenarios.obstacle, strict=True)
+    closest = [np.min(T.clearance(t, np.repeat(o[None], len(t), 0))) for t, o in paths]
+    assert np.all(np.array(closest) - T.obstacle_radius < 0.01)
+    guarded = rollout(Guarded(expert.act, HEURISTICS), scenarios)
+    assert np.all(plain.outcome == SUCCESS) and np.all(guarded.outcome == SUCCESS)

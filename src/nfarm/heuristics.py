@@ -30,7 +30,7 @@ from nfarm.reactive import LIMIT_MARGIN, reactive_step, step_onto_goal
 from nfarm.task import KELLY1996, Task
 
 HEURISTICS = ("limits", "collisions", "oscillation", "approach", "slide")
-COLLISION_MARGIN = 0.01  # [m] extra clearance a command must keep
+COLLISION_MARGIN = 0.001  # [m] extra clearance a command must keep (the expert passes as close as 0.002)
 APPROACH_RADIUS = 0.25  # [m] end-effector this close to the goal: step onto it directly
 APPROACH_GAIN = 0.005  # [m] ... when the direct step gets at least this much closer
 APPROACH_ITERATIONS = 10  # iterations of the constrained step onto the goal
