@@ -106,3 +106,16 @@ def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
     assert main([str(a) for a in argv]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["controllers"]["fnn2"]["final_rms"]["per_seed"]) == 3
+
+
+def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
+    """A rerun after a change to a layer's constant trains the flagship again, not reuses it."""
+    from nfarm import heuristics
+    from nfarm.dagger import DaggerSettings
+    from nfarm.reproduce import flagship_key
+    from nfarm.task import KELLY1996
+
+    before = flagship_key("inputs", DaggerSettings(), KELLY1996)
+    assert flagship_key("inputs", DaggerSettings(workers=7), KELLY1996) == before
+    monkeypatch.setattr(heuristics, "COLLISION_MARGIN", heuristics.COLLISION_MARGIN * 2)
+    assert flagship_key("inputs", DaggerSettings(), KELLY1996) != before

@@ -41,6 +41,12 @@ SHORTER = (0.5, 0.25)  # fractions of a command tried before giving up on it
 REVERSAL = -0.5  # cosine between consecutive commands below which they oscillate
 
 
+def constants() -> dict[str, int | float | tuple]:
+    """The layers' tuning constants by name: what makes two runs of the same layers the same."""
+    tuning = sorted(globals().items())
+    return {name: value for name, value in tuning if name.isupper() and isinstance(value, int | float | tuple)}
+
+
 def check_heuristics(names: tuple[str, ...]) -> tuple[str, ...]:
     unknown = set(names) - set(HEURISTICS)
     if unknown:

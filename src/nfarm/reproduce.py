@@ -179,7 +179,7 @@ def reproduce(
         from nfarm.dagger import DaggerSettings, train_flagship
 
         dagger = DaggerSettings(workers=settings.workers)
-        key = fingerprint(inputs=inputs, dagger={**asdict(dagger), "workers": None}, task=task.name)
+        key = flagship_key(inputs, dagger, task)
         record = checkpoints.get("flagship", key)
         t = time.perf_counter()
         finished = [out / "models" / "flagship.npz", out / "trajectories" / "flagship.json"]
@@ -242,6 +242,14 @@ class Checkpoints:
 
     def put(self, name: str, key: str, data: dict[str, Any]) -> None:
         write_json(self.folder / f"{name}.json", {"key": key, "data": data}, indent=1)
+
+
+def flagship_key(inputs: str, dagger: Any, task: Task) -> str:
+    """The flagship's checkpoint fingerprint: its data, its recipe and its safety layers' constants."""
+    from nfarm import heuristics
+
+    settings = {**asdict(dagger), "workers": None}
+    return fingerprint(inputs=inputs, dagger=settings, layers=heuristics.constants(), task=task.name)
 
 
 def fingerprint(**parts: Any) -> str:
