@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from nfarm import heuristics
 from nfarm.card import with_evaluation
 from nfarm.controllers import Greedy, PotentialField
 from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
@@ -246,8 +247,6 @@ class Checkpoints:
 
 def flagship_key(inputs: str, dagger: Any, task: Task) -> str:
     """The flagship's checkpoint fingerprint: its data, its recipe and its safety layers' constants."""
-    from nfarm import heuristics
-
     settings = {**asdict(dagger), "workers": None}
     return fingerprint(inputs=inputs, dagger=settings, layers=heuristics.constants(), task=task.name)
 
