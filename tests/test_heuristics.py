@@ -95,7 +95,7 @@ def test_the_layers_let_the_expert_through_its_narrowest_passages():
     expert = Expert(T)
     plain = rollout(expert, scenarios)
     paths = zip(plain.thetas, scenarios.obstacle, strict=True)
-    closest = [np.min(T.clearance(t, np.repeat(o[None], len(t), 0))) for t, o in paths]
+    closest = [np.min(T.clearance(t, o)) for t, o in paths]
     assert np.all(np.array(closest) - T.obstacle_radius < 0.01)
     guarded = rollout(Guarded(expert.act, HEURISTICS), scenarios)
     assert np.all(plain.outcome == SUCCESS) and np.all(guarded.outcome == SUCCESS)
