@@ -1,4 +1,4 @@
-"""The paper's suggested heuristics, as a stateless safety layer over any command.
+"""The paper's suggested heuristics: stateless safety layers over any command, and an escape.
 
 - ``limits``: the command stops short of the joint limits, so a run never ends
   at a joint limit;
@@ -14,10 +14,19 @@
 - ``slide``: a command that would touch the obstacle is replaced by the step
   toward the goal with its part into the obstacle removed (along the obstacle's
   tangent, pushed back out to the margin), so the arm slides around the obstacle
-  instead of pressing on it; what ``slide`` cannot fix, ``collisions`` still does.
+  instead of pressing on it; what ``slide`` cannot fix, ``collisions`` still does;
+- ``escape``: the one heuristic with memory, for the cycles the others leave (the
+  learned policy going round a loop until the run times out): a run that has not
+  come ``PROGRESS`` closer to the goal in ``STUCK_STEPS`` decisions hands control
+  to the controller's next driver (the committee, each of its rule bases alone,
+  then the reactive step), and so on round; every driver's command passes
+  through the stateless layers.
 
-Each works from the observation alone (the world is rebuilt from it), so the
-layer gives the same answer through a rollout, an environment or an exported model.
+The stateless layers work from the observation alone (the world is rebuilt from
+it), so they give the same answer through a rollout, an environment or an
+exported model. ``escape`` keeps one row of memory per run (:func:`start_runs`,
+:func:`drive`); ``nfarm``'s rollouts carry it, and a single decision (``act``)
+is the first driver's.
 """
 
 from __future__ import annotations
@@ -29,7 +38,9 @@ import numpy as np
 from nfarm.reactive import LIMIT_MARGIN, reactive_step, step_onto_goal
 from nfarm.task import KELLY1996, Task
 
-HEURISTICS = ("limits", "collisions", "oscillation", "approach", "slide")
+LAYERS = ("limits", "collisions", "oscillation", "approach", "slide")
+"""The stateless layers, applied to every decision."""
+HEURISTICS = (*LAYERS, "escape")
 COLLISION_MARGIN = 0.001  # [m] extra clearance a command must keep (the expert passes as close as 0.002)
 APPROACH_RADIUS = 0.25  # [m] end-effector this close to the goal: step onto it directly
 APPROACH_GAIN = 0.005  # [m] ... when the direct step gets at least this much closer
@@ -39,6 +50,8 @@ SLIDE_CLEARANCE = 0.003  # [m] slide pushes the arm out to this much beyond the 
 GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient
 SHORTER = (0.5, 0.25)  # fractions of a command tried before giving up on it
 REVERSAL = -0.5  # cosine between consecutive commands below which they oscillate
+STUCK_STEPS = 40  # decisions without progress after which escape hands control to the next driver
+PROGRESS = 0.02  # [m] ... progress: coming this much closer to the goal than ever before in the run
 
 
 def constants() -> dict[str, int | float | tuple]:
@@ -73,6 +86,55 @@ def guard(
     if "collisions" in names:
         step = _avoid_contact(theta, step, obstacle, task, keep_limits="limits" in names)
     return step
+
+
+def layers(names: tuple[str, ...]) -> tuple[str, ...]:
+    """The stateless ones among ``names``."""
+    return tuple(h for h in names if h in LAYERS)
+
+
+def reactive_driver(names: tuple[str, ...], task: Task = KELLY1996) -> Callable[[np.ndarray], np.ndarray]:
+    """The reactive step (toward the goal, pushed off the obstacle) through the named layers."""
+
+    def reactive(obs: np.ndarray) -> np.ndarray:
+        theta, obstacle, goal = task.world_from_obs(obs)
+        return reactive_step(theta, obstacle, goal, repel=True, task=task)
+
+    return lambda obs: guard(reactive, obs, layers(names), task)
+
+
+MEMORY = ("best", "since", "driver")
+"""escape's memory, one row per run: the closest it has come to the goal [m], decisions since it
+last came ``PROGRESS`` closer, and which driver acts."""
+
+
+def start_runs(n: int) -> np.ndarray:
+    """escape's memory for ``n`` runs that have not started: (n, 3)."""
+    memory = np.zeros((n, len(MEMORY)))
+    memory[:, 0] = np.inf
+    return memory
+
+
+def drive(
+    drivers: list[Callable[[np.ndarray], np.ndarray]], obs: np.ndarray, memory: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One decision of every run by its current driver, and the memory after it; obs (n, 7)."""
+    if memory.shape != (len(obs), len(MEMORY)) or np.isnan(memory).any():
+        raise ValueError(f"memory must be a ({len(obs)}, {len(MEMORY)}) array without NaN, not {memory.shape}")
+    distance = np.linalg.norm(obs[:, 5:7], axis=-1)
+    best, since, driver = memory.T
+    closer = distance < best - PROGRESS
+    best = np.where(closer, distance, best)
+    since = np.where(closer, 0.0, since + 1)
+    stuck = since >= STUCK_STEPS
+    driver = np.where(stuck, (driver + 1) % len(drivers), driver)
+    since = np.where(stuck, 0.0, since)
+    step = np.empty((len(obs), 3))
+    for k, act in enumerate(drivers):
+        rows = driver == k
+        if rows.any():
+            step[rows] = act(obs[rows])
+    return step, np.column_stack([best, since, driver])
 
 
 def within_limits(theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996) -> np.ndarray:

@@ -22,7 +22,7 @@ import numpy as np
 from nfarm.errors import InputError
 from nfarm.files import read_npz, short, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
-from nfarm.heuristics import check_heuristics, guard
+from nfarm.heuristics import check_heuristics, drive, guard, reactive_driver, start_runs
 from nfarm.realtime import CompiledController, compile_controller
 from nfarm.task import KELLY1996, Task, check_obs
 
@@ -88,7 +88,27 @@ class NeuroFuzzyController:
     # -- acting ---------------------------------------------------------------
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """One decision (the first driver's, as a fresh run's: see :meth:`act_with_memory`)."""
         return self.compiled.act(check_obs(obs))
+
+    def start_runs(self, n: int) -> np.ndarray:
+        """The memory of ``n`` runs about to start, for :meth:`act_with_memory`."""
+        return start_runs(n)
+
+    def act_with_memory(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One decision of each run with the ``escape`` heuristic, which remembers the run so far:
+        ``action, memory = act_with_memory(obs, memory)``, starting from ``start_runs(n)``."""
+        obs = check_obs(obs)
+        if "escape" not in self.heuristics:
+            return self.act(obs), memory
+        return drive(self.drivers, obs, np.asarray(memory, dtype=float))
+
+    @cached_property
+    def drivers(self) -> list[Any]:
+        """Who acts, in the order ``escape`` hands control on: this controller, each rule base of a
+        committee alone, then the reactive step, every one through the stateless layers."""
+        members = [self.member(i) for i in range(self.spec.members)] if self.spec.members > 1 else []
+        return [self.act, *(m.act for m in members), reactive_driver(self.heuristics, self.task)]
 
     def raw_act(self, obs: np.ndarray) -> np.ndarray:
         """The network's command alone, before any heuristic."""

@@ -3,7 +3,9 @@
 Every run of a chunk advances together, one ``policy.act`` call per step for all
 runs still going; finished runs drop out. Any object with ``name`` and
 ``act(obs (n, 7)) -> (n, 3)`` is a policy; an optional ``chunk_size`` caps how
-many runs it drives at once.
+many runs it drives at once. A policy with memory also has ``start_runs(n)`` and
+``act_with_memory(obs, memory) -> (action, memory)``, one memory row per run, which
+the rollout carries from step to step in place of ``act``.
 """
 
 from __future__ import annotations
@@ -116,11 +118,16 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
     outcome = np.full(n, TIMEOUT, dtype=np.int8)
     active = np.arange(n)
     theta = scenarios.theta0.copy()
+    memory = policy.start_runs(n) if hasattr(policy, "start_runs") else None
     for t in range(task.max_steps):
         if len(active) == 0:
             break
         obs = task.observe(theta, scenarios.obstacle[active], scenarios.goal[active])
-        action = np.asarray(policy.act(obs), dtype=float)
+        if memory is None:
+            action = np.asarray(policy.act(obs), dtype=float)
+        else:
+            action, memory = policy.act_with_memory(obs, memory)
+            action = np.asarray(action, dtype=float)
         if action.shape != (len(active), 3) or not np.all(np.isfinite(action)):
             raise NfarmError(
                 f"policy {policy.name!r} returned an invalid action "
@@ -133,6 +140,8 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
         ended = code != RUNNING
         outcome[active[ended]] = code[ended]
         active, theta = active[~ended], theta[~ended]
+        if memory is not None:
+            memory = memory[~ended]
     thetas = tuple(path[i, : steps[i] + 1].copy() for i in range(n))
     return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas)
 
