@@ -14,7 +14,7 @@ import argparse
 import numpy as np
 
 from nfarm.files import write_json
-from nfarm.heuristics import COLLISION_MARGIN, HEURISTICS, guard
+from nfarm.heuristics import COLLISION_MARGIN, LAYERS, guard
 from nfarm.planner import Expert
 from nfarm.rollout import default_workers, rollout
 from nfarm.scenarios import sample_scenarios
@@ -42,7 +42,7 @@ def main() -> None:
     args = parser.parse_args()
     scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
     rows = []
-    for names in [(), *((name,) for name in HEURISTICS), HEURISTICS]:
+    for names in [(), *((name,) for name in LAYERS), LAYERS]:
         runs = rollout(ExpertUnder(names), scenarios, workers=args.workers)
         failed = np.flatnonzero(runs.outcome != SUCCESS)
         rows.append({"layers": list(names), **runs.counts(), "failed_ids": failed.tolist()})

@@ -18,8 +18,13 @@ def drive(env, policy, seed=None, options=None):
     """One episode of ``policy`` through ``env``: (thetas visited, rewards, last info, steps)."""
     obs, info = env.reset(seed=seed, options=options)
     thetas, rewards = [info["theta"]], []
+    memory = policy.start_runs(1) if hasattr(policy, "start_runs") else None  # as the README shows
     while True:
-        obs, reward, terminated, truncated, info = env.step(policy.act(obs[None])[0])
+        if memory is None:
+            action = policy.act(obs[None])
+        else:
+            action, memory = policy.act_with_memory(obs[None], memory)
+        obs, reward, terminated, truncated, info = env.step(action[0])
         thetas.append(info["theta"])
         rewards.append(reward)
         if terminated or truncated:

@@ -10,7 +10,7 @@ import pytest
 from nfarm.demos import Demonstrations
 from nfarm.export import export_onnx, random_observations
 from nfarm.fuzzy import preset
-from nfarm.heuristics import HEURISTICS
+from nfarm.heuristics import HEURISTICS, LAYERS
 from nfarm.train import TrainSettings, fit
 
 
@@ -37,7 +37,8 @@ def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
     np.testing.assert_allclose(run_onnx(path, obs), expected, rtol=0, atol=1e-5)
     np.testing.assert_allclose(run_onnx(path, obs[:1]), expected[:1], rtol=0, atol=1e-5)  # any batch size
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
-    assert meta["heuristics"] == ",".join(HEURISTICS) and json.loads(meta["card"]) == tiny_model.card
+    # the graph holds the stateless layers; escape, which remembers each run, cannot be in it
+    assert meta["heuristics"] == ",".join(LAYERS) and json.loads(meta["card"]) == tiny_model.card
 
 
 @pytest.mark.parametrize("name", ["fnn2", "mlp"])

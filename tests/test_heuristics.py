@@ -1,9 +1,11 @@
+import dataclasses
+
 import numpy as np
 import pytest
 from contract import judge_file
 
 from nfarm.controllers import Greedy
-from nfarm.heuristics import HEURISTICS, check_heuristics, guard
+from nfarm.heuristics import HEURISTICS, LAYERS, PROGRESS, STUCK_STEPS, check_heuristics, drive, guard, start_runs
 from nfarm.rollout import rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
 from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
@@ -25,6 +27,10 @@ def sweep(obs):
 
 def one(theta0, obstacle, goal):
     return Scenarios(np.arange(1), np.array([theta0]), np.array([obstacle]), np.array([goal]))
+
+
+def sc_obs(sc):
+    return T.observe(sc.theta0, sc.obstacle, sc.goal)
 
 
 def test_limits_keep_runs_inside_the_joint_limits():
@@ -99,3 +105,47 @@ def test_the_layers_let_the_expert_through_its_narrowest_passages():
     assert np.all(np.array(closest) - T.obstacle_radius < 0.01)
     guarded = rollout(Guarded(expert.act, HEURISTICS), scenarios)
     assert np.all(plain.outcome == SUCCESS) and np.all(guarded.outcome == SUCCESS)
+
+
+def test_escape_hands_a_run_that_stops_getting_closer_to_the_next_driver_in_turn():
+    drivers = [lambda obs, k=k: np.full((len(obs), 3), float(k)) for k in range(3)]
+    obs = np.zeros((2, 7))
+    obs[:, 5] = 3.0  # both 3 m from the goal
+    memory = start_runs(2)
+    acted = []
+    for t in range(3 * STUCK_STEPS + 1):
+        obs[1, 5] = 3.0 - PROGRESS * 1.01 * t  # run 1 comes closer at every decision
+        step, memory = drive(drivers, obs, memory)
+        acted.append(step[:, 0].copy())
+    acted = np.array(acted)
+    # run 0 never gets closer after its first decision: each STUCK_STEPS decisions the next driver takes over
+    expected = [0] * STUCK_STEPS + [1] * STUCK_STEPS + [2] * STUCK_STEPS + [0]
+    np.testing.assert_array_equal(acted[:, 0], expected)
+    np.testing.assert_array_equal(acted[:, 1], 0)  # run 1 keeps the first driver
+    assert memory[0, 0] == 3.0 and memory[1, 0] == pytest.approx(3.0 - PROGRESS * 1.01 * 3 * STUCK_STEPS)
+    with pytest.raises(ValueError, match="memory must be"):
+        drive(drivers, obs, start_runs(3))
+
+
+def test_escape_frees_a_controller_that_stands_still(tiny_model):
+    flat = {"w2": np.zeros_like(tiny_model.w2), "b2": np.zeros_like(tiny_model.b2)}  # every output set at 0.5
+    still = tiny_model.with_(spec=dataclasses.replace(tiny_model.spec, defuzzifier="centroid"), **flat)
+    sc = one([1.0, 0.5, 0.5], [-2.0, 0.5], [0.5, 1.2])  # free space, the goal 0.9 m away
+    assert np.all(still.with_(heuristics=LAYERS).act(sc_obs(sc)) == 0)
+    stuck = rollout(still.with_(heuristics=LAYERS), sc)
+    assert stuck.outcome[0] == TIMEOUT and np.all(stuck.thetas[0] == sc.theta0[0])
+    freed = rollout(still, sc)  # the reactive step takes over after STUCK_STEPS decisions standing still
+    assert freed.outcome[0] == SUCCESS
+    assert np.all(freed.thetas[0][: STUCK_STEPS + 1] == sc.theta0[0]) and np.any(
+        freed.thetas[0][STUCK_STEPS + 1] != sc.theta0[0]
+    )
+
+
+def test_a_batch_of_runs_with_escape_is_each_run_alone(tiny_model):
+    sc = sample_scenarios(12, rng=np.random.default_rng(8))
+    together = rollout(tiny_model, sc)
+    assert len(set(map(len, together.thetas))) > 1  # runs end at different steps and leave the batch
+    for k in range(len(sc)):
+        alone = rollout(tiny_model, sc[k])
+        assert alone.outcome[0] == together.outcome[k]
+        np.testing.assert_allclose(alone.thetas[0], together.thetas[k], rtol=0, atol=1e-9)

@@ -136,6 +136,9 @@ def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
     assert one.spec.members == 1 and one.spec.hidden == spec.hidden
     alone = committee([one, one]).with_(heuristics=HEURISTICS)  # a committee of one rule base twice is that rule base
     np.testing.assert_allclose(alone.raw_act(obs), one.raw_act(obs), rtol=1e-12, atol=1e-14)
+    # escape's drivers: the committee, each rule base alone with the same layers, then the reactive step
+    assert len(model.drivers) == 5 and len(one.with_(heuristics=HEURISTICS).drivers) == 2
+    np.testing.assert_array_equal(model.drivers[2](obs), model.member(1).act(obs))
 
 
 def test_batches_rows_and_threads_agree(rng):

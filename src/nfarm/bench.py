@@ -124,6 +124,8 @@ def run_bench(
     obs = _observations(max(settings.batches), rng)
     plain, guarded = model.with_(heuristics=()), model.with_(heuristics=HEURISTICS)
     plain.act(obs), guarded.act(obs[:1]), guarded.act(obs)  # load the kernels
+    fresh, last, everyone = guarded.start_runs(1), guarded.start_runs(1), guarded.start_runs(len(obs))
+    last[:, 2] = len(guarded.drivers) - 1  # a run escape has handed to its last driver, the reactive step
     latency = timer(lambda: plain.act(obs[:1]))
     result.rows.append(Row("ours, batch 1", 1e6 * latency, "us/decision", "fuzzify, network, defuzzify, clip"))
     result.rows.append(Row("ours, batch 1, throughput", 1 / latency, "decisions/s"))
@@ -132,15 +134,23 @@ def run_bench(
     result.rows.append(
         Row(
             f"ours + {len(HEURISTICS)} heuristics, batch 1",
-            1e6 * timer(lambda: guarded.act(obs[:1])),
+            1e6 * timer(lambda: guarded.act_with_memory(obs[:1], fresh)),
             "us/decision",
             ", ".join(HEURISTICS),
         )
     )
     result.rows.append(
         Row(
+            "escape's reactive step, batch 1",
+            1e6 * timer(lambda: guarded.act_with_memory(obs[:1], last)),
+            "us/decision",
+            "the last driver of a stuck run (NumPy), through the stateless layers",
+        )
+    )
+    result.rows.append(
+        Row(
             f"ours + {len(HEURISTICS)} heuristics, batch {len(obs)}",
-            len(obs) / timer(lambda: guarded.act(obs)),
+            len(obs) / timer(lambda: guarded.act_with_memory(obs, everyone)),
             "decisions/s",
         )
     )

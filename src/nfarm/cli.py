@@ -501,6 +501,7 @@ def _export(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from nfarm.export import check_onnx, export_onnx
+    from nfarm.heuristics import layers
     from nfarm.network import NeuroFuzzyController
 
     model = NeuroFuzzyController.load(args.model)
@@ -511,8 +512,10 @@ def _export(args: argparse.Namespace) -> int:
         bar.update()
         worst = check_onnx(model, args.onnx, args.check, seed=args.seed) if args.check else None
         bar.update(bool(args.check))
-    heuristics = ", ".join(model.heuristics) or "no heuristics"
+    heuristics = ", ".join(layers(model.heuristics)) or "no heuristics"
     _say(args, f"wrote {args.onnx}: {model.name} with {heuristics}, input 'obs' (n, 7), output 'dtheta' (n, 3)")
+    if "escape" in model.heuristics:
+        _say(args, "left out: escape, which remembers each run (nfarm rollout and act_with_memory apply it)")
     if worst is not None:
         _say(args, f"ONNX Runtime matches act() on {args.check} random observations: max difference {worst:.1e} rad")
     return 0

@@ -56,7 +56,8 @@ class DaggerSettings:
     """Fresh scenarios the learner runs in each round; its failures are labelled first, then
     successes up to ``scenarios_per_iteration`` runs."""
     heuristics: tuple[str, ...] = HEURISTICS
-    """Safety layers the learner runs with, while collecting states and when deployed."""
+    """Heuristics of the deployed controller; the learner collects its states with the stateless
+    ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
     expert_scenarios: int = 300
     """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100

@@ -37,6 +37,7 @@ from nfarm.heuristics import (
     SHORTER,
     SLIDE_CLEARANCE,
     SLIDE_ITERATIONS,
+    layers,
 )
 from nfarm.network import NeuroFuzzyController
 from nfarm.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
@@ -48,7 +49,9 @@ INPUT, OUTPUT = "obs", "dtheta"
 
 
 def export_onnx(model: NeuroFuzzyController, path: str | os.PathLike) -> Path:
-    """Write ``model`` (with its heuristics) as an ONNX graph, atomically; returns the path."""
+    """Write ``model`` (with its stateless heuristics: ``escape`` needs memory across steps, which a
+    graph of one decision does not have) as an ONNX graph, atomically; returns the path."""
+    model = model.with_(heuristics=layers(model.heuristics))
     try:
         import onnx
         import torch
