@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
+from nfarm.controllers import PotentialField
 from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
-from nfarm.heuristics import HEURISTICS
+from nfarm.heuristics import HEURISTICS, reactive_driver
 from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
 from nfarm.realtime import PARALLEL_ROWS
 from nfarm.task import KELLY1996 as T
@@ -115,6 +116,11 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     np.testing.assert_allclose(fast, reference, rtol=1e-9, atol=1e-12)
     acted = np.any(np.abs(reference - model.numpy_raw_act(obs)) > 1e-9, axis=1)
     assert acted.sum() >= 8  # the layers changed commands
+    # escape's last driver: the reactive step in the network's place, through the same layers
+    reactive = reactive_driver(names)(obs)
+    np.testing.assert_allclose(model.reactive_act(obs), reactive, rtol=1e-9, atol=1e-12)
+    if names == HEURISTICS:  # and the layers changed some of its steps
+        assert np.any(np.abs(reactive - PotentialField().act(obs)) > 1e-9, axis=1).sum() >= 8
 
 
 @pytest.mark.parametrize(

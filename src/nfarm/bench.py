@@ -144,7 +144,7 @@ def run_bench(
             "escape's reactive step, batch 1",
             1e6 * timer(lambda: guarded.act_with_memory(obs[:1], last)),
             "us/decision",
-            "the last driver of a stuck run (NumPy), through the stateless layers",
+            "the last driver of a stuck run, through the stateless layers",
         )
     )
     result.rows.append(

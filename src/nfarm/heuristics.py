@@ -121,20 +121,25 @@ def drive(
     """One decision of every run by its current driver, and the memory after it; obs (n, 7)."""
     if memory.shape != (len(obs), len(MEMORY)) or np.isnan(memory).any():
         raise ValueError(f"memory must be a ({len(obs)}, {len(MEMORY)}) array without NaN, not {memory.shape}")
-    distance = np.linalg.norm(obs[:, 5:7], axis=-1)
-    best, since, driver = memory.T
+    memory = memory.copy()
+    best, since, driver = memory.T  # views into the copy
+    distance = np.hypot(obs[:, 5], obs[:, 6])
     closer = distance < best - PROGRESS
-    best = np.where(closer, distance, best)
-    since = np.where(closer, 0.0, since + 1)
+    best[closer] = distance[closer]
+    since += 1
+    since[closer] = 0
     stuck = since >= STUCK_STEPS
-    driver = np.where(stuck, (driver + 1) % len(drivers), driver)
-    since = np.where(stuck, 0.0, since)
+    if stuck.any():
+        driver[stuck] = (driver[stuck] + 1) % len(drivers)
+        since[stuck] = 0
+    if len(obs) and driver.min() == driver.max():  # one driver for the whole batch, as always at batch 1
+        return drivers[int(driver[0])](obs), memory
     step = np.empty((len(obs), 3))
     for k, act in enumerate(drivers):
         rows = driver == k
         if rows.any():
             step[rows] = act(obs[rows])
-    return step, np.column_stack([best, since, driver])
+    return step, memory
 
 
 def within_limits(theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996) -> np.ndarray:

@@ -22,7 +22,7 @@ import numpy as np
 from nfarm.errors import InputError
 from nfarm.files import read_npz, short, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
-from nfarm.heuristics import check_heuristics, drive, guard, reactive_driver, start_runs
+from nfarm.heuristics import check_heuristics, drive, guard, start_runs
 from nfarm.realtime import CompiledController, compile_controller
 from nfarm.task import KELLY1996, Task, check_obs
 
@@ -108,7 +108,12 @@ class NeuroFuzzyController:
         """Who acts, in the order ``escape`` hands control on: this controller, each rule base of a
         committee alone, then the reactive step, every one through the stateless layers."""
         members = [self.member(i) for i in range(self.spec.members)] if self.spec.members > 1 else []
-        return [self.act, *(m.act for m in members), reactive_driver(self.heuristics, self.task)]
+        return [self.act, *(m.act for m in members), self.reactive_act]
+
+    def reactive_act(self, obs: np.ndarray) -> np.ndarray:
+        """The reactive step (toward the goal, pushed off the obstacle) through this controller's
+        stateless layers, compiled: ``heuristics.reactive_driver``, escape's last driver."""
+        return self.compiled.act(check_obs(obs), reactive=True)
 
     def raw_act(self, obs: np.ndarray) -> np.ndarray:
         """The network's command alone, before any heuristic."""

@@ -50,13 +50,16 @@ class CompiledController:
     heuristic (oscillation, limits, collisions, approach, slide), the committee's members, then
     the hidden layers L."""
 
-    def act(self, obs: np.ndarray, *, guarded: bool = True, all_cores: bool = False) -> np.ndarray:
+    def act(
+        self, obs: np.ndarray, *, guarded: bool = True, all_cores: bool = False, reactive: bool = False
+    ) -> np.ndarray:
         """(n, 7) checked observations -> (n, 3) delta theta, float64; ``all_cores`` spreads even a
-        small batch over the cores (numba's threads: not for a process that forks workers that act)."""
+        small batch over the cores (numba's threads: not for a process that forks workers that act);
+        ``reactive`` puts the reactive step in the network's place (escape's last driver)."""
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
         kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
-        kernel(obs, self.params, self.layout, guarded, out)
+        kernel(obs, self.params, self.layout, guarded, reactive, out)
         return out
 
 
@@ -379,16 +382,21 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _decide(obs, net, local, world, flags, out):  # pragma: no cover
-    """heuristics.guard(network, obs) for one observation (7,), written into out (3,)."""
+def _decide(obs, net, local, world, flags, reactive, out):  # pragma: no cover
+    """heuristics.guard(network, obs) for one observation (7,), written into out (3,); with
+    ``reactive``, heuristics.reactive_driver (the reactive step in the network's place)."""
     lengths, qlim, _, max_step = world
     oscillation, limits, collisions, approach, slide = flags
-    _network(obs, net, local, max_step, out)
-    if not (oscillation or limits or collisions or approach or slide):
-        return
+    if not reactive:
+        _network(obs, net, local, max_step, out)
+        if not (oscillation or limits or collisions or approach or slide):
+            return
     theta = obs[:3].copy()
     e = _points(theta, lengths)[3]
     ox, oy, gx, gy = obs[3] + e[0], obs[4] + e[1], obs[5] + e[0], obs[6] + e[1]
+    if reactive:
+        out[:] = _reactive_step(theta, ox, oy, gx, gy, world)
+        oscillation = False  # its way out of a reversal is this very step
     step = out.copy()
     if oscillation:
         moved = theta + step
@@ -429,16 +437,16 @@ def _flags(layout, guarded):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _act_serial(obs, params, layout, guarded, out):  # pragma: no cover
+def _act_serial(obs, params, layout, guarded, reactive, out):  # pragma: no cover
     net, world = _unpack(params, layout)
     flags = _flags(layout, guarded)
     for n in range(obs.shape[0]):
-        _decide(obs[n], net, layout[2] != 0, world, flags, out[n])
+        _decide(obs[n], net, layout[2] != 0, world, flags, reactive, out[n])
 
 
 @numba.njit(cache=True, parallel=True)
-def _act_parallel(obs, params, layout, guarded, out):  # pragma: no cover
+def _act_parallel(obs, params, layout, guarded, reactive, out):  # pragma: no cover
     net, world = _unpack(params, layout)
     flags = _flags(layout, guarded)
     for n in numba.prange(obs.shape[0]):
-        _decide(obs[n], net, layout[2] != 0, world, flags, out[n])
+        _decide(obs[n], net, layout[2] != 0, world, flags, reactive, out[n])
