@@ -58,7 +58,9 @@ class ArmEnv(gym.Env):
     ## Action: ``Box(-0.05, 0.05, (3,), float64)``
     delta theta per joint [rad], clipped to the box; theta(t+1) = theta(t) + delta theta,
     applied as ``nfarm rollout`` does (an ulp short where rounding would exceed the bound).
-    Any nfarm policy drives it: ``policy.act(obs[None])[0]``.
+    Any nfarm policy drives it: ``policy.act(obs[None])[0]``, or with a model's ``escape``
+    heuristic, ``action, memory = policy.act_with_memory(obs[None], memory)`` from
+    ``memory = policy.start_runs(1)``.
 
     ## Start: ``reset(seed=..., options={"scenario": {...}})``
     a scenario in TASK.md's JSON form (``{"id", "theta0", "obstacle", "goal"}``, obstacle and
