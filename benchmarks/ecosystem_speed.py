@@ -17,7 +17,7 @@ import numpy as np
 import onnxruntime as ort
 
 import nfarm
-from nfarm.export import export_onnx, random_observations
+from nfarm.export import check_onnx, export_onnx, random_observations
 
 
 def per_call(f, reps: int) -> float:
@@ -43,12 +43,13 @@ def main() -> None:
     options.intra_op_num_threads = 1
     session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
     obs = random_observations(10_000, rng=np.random.default_rng(args.seed))
-    worst = np.max(np.abs(session.run(None, {"obs": obs})[0] - model.act(obs)))
+    worst = check_onnx(model, onnx_path, len(obs), seed=args.seed)
     print(f"max |ONNX Runtime - act| over {len(obs)} random observations: {worst:.1e} rad")
     for n, reps in ((1, 300), (1000, 5)):
-        x = obs[:n]
-        runtime = per_call(lambda x=x: session.run(None, {"obs": x}), reps)
-        numpy = per_call(lambda x=x: model.act(x), reps)
+        x, memory = obs[:n], model.start_runs(n)  # escape's memory, for a model with it
+        feeds = {"obs": x, "memory": memory} if "escape" in model.heuristics else {"obs": x}
+        runtime = per_call(lambda feeds=feeds: session.run(None, feeds), reps)
+        numpy = per_call(lambda x=x, memory=memory: model.act_with_memory(x, memory), reps)
         print(
             f"batch {n}: ONNX Runtime (1 thread) {1e6 * runtime:.0f} us a call ({n / runtime:.0f} decisions/s), "
             f"act {1e6 * numpy:.0f} us ({n / numpy:.0f}/s)"

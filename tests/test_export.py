@@ -8,15 +8,36 @@ import onnxruntime
 import pytest
 
 from nfarm.demos import Demonstrations
-from nfarm.export import export_onnx, random_observations
+from nfarm.export import export_onnx, random_memories, random_observations
 from nfarm.fuzzy import preset
 from nfarm.heuristics import HEURISTICS, LAYERS
+from nfarm.rollout import rollout
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996 as T
+from nfarm.task import RUNNING, TIMEOUT
 from nfarm.train import TrainSettings, fit
 
 
-def run_onnx(path, obs):
+def run_onnx(path, obs, memory=None):
+    """dtheta, or with escape's memory (dtheta, next_memory)."""
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    return session.run(None, {"obs": obs})[0]
+    if memory is None:
+        return session.run(None, {"obs": obs})[0]
+    return tuple(session.run(["dtheta", "next_memory"], {"obs": obs, "memory": memory}))
+
+
+def assert_matches_act_with_memory(path, model, obs, rng):
+    """ONNX Runtime equals act_with_memory, memories included, for every driver; a fresh run's
+    first decision is act's."""
+    memory = random_memories(len(obs), len(model.drivers), rng=rng)
+    dtheta, after = run_onnx(path, obs, memory)
+    expected, expected_after = model.act_with_memory(obs, memory)
+    assert set(expected_after[:, 2]) == set(range(len(model.drivers)))  # every driver acted
+    np.testing.assert_allclose(dtheta, expected, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(after[:, 1:], expected_after[:, 1:])
+    np.testing.assert_allclose(after[:, 0], expected_after[:, 0], rtol=1e-12)
+    fresh, _ = run_onnx(path, obs, model.start_runs(len(obs)))
+    np.testing.assert_allclose(fresh, model.act(obs), rtol=0, atol=1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +50,7 @@ def plain_models():
 
 
 def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
-    path = export_onnx(tiny_model, tmp_path / "tiny.onnx")
+    path = export_onnx(tiny_model.with_(heuristics=LAYERS), tmp_path / "tiny.onnx")
     obs = random_observations(3000, rng=np.random.default_rng(0))
     expected = tiny_model.act(obs)
     # the heuristics do change many of these commands, so the test covers them
@@ -37,8 +58,37 @@ def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
     np.testing.assert_allclose(run_onnx(path, obs), expected, rtol=0, atol=1e-5)
     np.testing.assert_allclose(run_onnx(path, obs[:1]), expected[:1], rtol=0, atol=1e-5)  # any batch size
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
-    # the graph holds the stateless layers; escape, which remembers each run, cannot be in it
     assert meta["heuristics"] == ",".join(LAYERS) and json.loads(meta["card"]) == tiny_model.card
+    assert "memory" not in meta
+
+
+def test_onnx_with_escape_carries_the_memory_and_runs_as_nfarm_does(tiny_model, tmp_path):
+    path = export_onnx(tiny_model, tmp_path / "tiny.onnx")
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["heuristics"] == ",".join(HEURISTICS) and "best, since, driver" in meta["memory"]
+    assert_matches_act_with_memory(
+        path, tiny_model, random_observations(2000, rng=np.random.default_rng(0)), np.random.default_rng(1)
+    )
+    # a closed loop through ONNX Runtime: the runs nfarm rollout makes
+    sc = sample_scenarios(8, rng=np.random.default_rng(4))
+    runs = rollout(tiny_model, sc)
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    theta, memory, outcome = sc.theta0.copy(), tiny_model.start_runs(len(sc)), np.full(len(sc), RUNNING)
+    paths = [[t.copy()] for t in theta]
+    for _ in range(T.max_steps):
+        going = np.flatnonzero(outcome == RUNNING)
+        if not len(going):
+            break
+        obs = T.observe(theta[going], sc.obstacle[going], sc.goal[going])
+        dtheta, memory[going] = session.run(["dtheta", "next_memory"], {"obs": obs, "memory": memory[going]})
+        theta[going] += dtheta
+        outcome[going] = T.judge(theta[going], sc.obstacle[going], sc.goal[going])
+        for k in going:
+            paths[k].append(theta[k].copy())
+    np.testing.assert_array_equal(np.where(outcome == RUNNING, TIMEOUT, outcome), runs.outcome)
+    assert memory[:, 2].max() > 0  # escape handed some run over
+    for k in range(len(sc)):
+        np.testing.assert_allclose(np.array(paths[k]), runs.thetas[k], rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ["fnn2", "mlp"])
@@ -58,8 +108,7 @@ def test_onnx_matches_act_for_a_committee(plain_models, tmp_path):
     other = plain_models["fnn2"].with_(w2=plain_models["fnn2"].w2 + rng.normal(0, 0.5, plain_models["fnn2"].w2.shape))
     model = committee([plain_models["fnn2"], other]).with_(heuristics=HEURISTICS)
     path = export_onnx(model, tmp_path / "committee.onnx")
-    obs = random_observations(1000, rng=np.random.default_rng(2))
-    np.testing.assert_allclose(run_onnx(path, obs), model.act(obs), rtol=0, atol=1e-5)
+    assert_matches_act_with_memory(path, model, random_observations(1000, rng=np.random.default_rng(2)), rng)
 
 
 def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
@@ -72,5 +121,4 @@ def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
     model = fit(spec, demos, TrainSettings(epochs=5))[0].with_(heuristics=HEURISTICS)
     assert model.wh.shape == (2, 2 * spec.hidden, 2 * spec.hidden)
     path = export_onnx(model, tmp_path / "deep.onnx")
-    obs = random_observations(1000, rng=np.random.default_rng(2))
-    np.testing.assert_allclose(run_onnx(path, obs), model.act(obs), rtol=0, atol=1e-5)
+    assert_matches_act_with_memory(path, model, random_observations(1000, rng=np.random.default_rng(2)), rng)

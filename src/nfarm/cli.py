@@ -501,7 +501,6 @@ def _export(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from nfarm.export import check_onnx, export_onnx
-    from nfarm.heuristics import layers
     from nfarm.network import NeuroFuzzyController
 
     model = NeuroFuzzyController.load(args.model)
@@ -512,10 +511,12 @@ def _export(args: argparse.Namespace) -> int:
         bar.update()
         worst = check_onnx(model, args.onnx, args.check, seed=args.seed) if args.check else None
         bar.update(bool(args.check))
-    heuristics = ", ".join(layers(model.heuristics)) or "no heuristics"
-    _say(args, f"wrote {args.onnx}: {model.name} with {heuristics}, input 'obs' (n, 7), output 'dtheta' (n, 3)")
+    heuristics = ", ".join(model.heuristics) or "no heuristics"
     if "escape" in model.heuristics:
-        _say(args, "left out: escape, which remembers each run (nfarm rollout and act_with_memory apply it)")
+        io = "inputs 'obs' (n, 7) and 'memory' (n, 3), outputs 'dtheta' (n, 3) and 'next_memory' (n, 3)"
+    else:
+        io = "input 'obs' (n, 7), output 'dtheta' (n, 3)"
+    _say(args, f"wrote {args.onnx}: {model.name} with {heuristics}, {io}")
     if worst is not None:
         _say(args, f"ONNX Runtime matches act() on {args.check} random observations: max difference {worst:.1e} rad")
     return 0

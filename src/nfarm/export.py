@@ -33,11 +33,13 @@ from nfarm.heuristics import (
     COLLISION_MARGIN,
     GRADIENT_STEP,
     LIMIT_MARGIN,
+    MEMORY,
+    PROGRESS,
     REVERSAL,
     SHORTER,
     SLIDE_CLEARANCE,
     SLIDE_ITERATIONS,
-    layers,
+    STUCK_STEPS,
 )
 from nfarm.network import NeuroFuzzyController
 from nfarm.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
@@ -46,29 +48,33 @@ from nfarm.task import KELLY1996, Task
 
 OPSET = 18
 INPUT, OUTPUT = "obs", "dtheta"
+MEMORY_IN, MEMORY_OUT = "memory", "next_memory"  # escape's memory, in and out, when the model has it
 
 
 def export_onnx(model: NeuroFuzzyController, path: str | os.PathLike) -> Path:
-    """Write ``model`` (with its stateless heuristics: ``escape`` needs memory across steps, which a
-    graph of one decision does not have) as an ONNX graph, atomically; returns the path."""
-    model = model.with_(heuristics=layers(model.heuristics))
+    """Write ``model`` (with its heuristics) as an ONNX graph, atomically; returns the path. With
+    ``escape`` the graph also takes and returns each run's memory: (obs, memory) -> (dtheta,
+    next_memory), as ``act_with_memory``."""
     try:
         import onnx
         import torch
     except ImportError as exc:
         raise NfarmError(f"{exc.name} is missing: ONNX export needs pip install 'nfarm[onnx]'") from None
     graph = controller_module(model)
-    example = torch.zeros((4, 7), dtype=torch.float64)
     batch = torch.export.Dim("n", min=1)
+    example, inputs, outputs = (torch.zeros((4, 7), dtype=torch.float64),), [INPUT], [OUTPUT]
+    if "escape" in model.heuristics:
+        example += (torch.zeros((4, len(MEMORY)), dtype=torch.float64),)
+        inputs, outputs = [INPUT, MEMORY_IN], [OUTPUT, MEMORY_OUT]
     try:
         with _quiet_exporter():
             program = torch.onnx.export(
                 graph,
-                (example,),
+                example,
                 dynamo=True,
-                input_names=[INPUT],
-                output_names=[OUTPUT],
-                dynamic_shapes=({0: batch},),
+                input_names=inputs,
+                output_names=outputs,
+                dynamic_shapes=tuple({0: batch} for _ in example),
                 opset_version=OPSET,
                 optimize=True,
                 verbose=False,
@@ -76,7 +82,7 @@ def export_onnx(model: NeuroFuzzyController, path: str | os.PathLike) -> Path:
     except ImportError as exc:
         raise NfarmError(f"{exc.name} is missing: ONNX export needs pip install 'nfarm[onnx]'") from None
     proto = program.model_proto
-    proto.doc_string = f"nfarm controller {model.name}: obs (n, 7) -> dtheta (n, 3) [rad]"
+    proto.doc_string = f"nfarm controller {model.name}: {', '.join(inputs)} -> {', '.join(outputs)}"
     onnx.helper.set_model_props(proto, onnx_metadata(model))
     onnx.checker.check_model(proto)
     return atomic_write(path, lambda f: f.write(proto.SerializeToString()), mode="wb")
@@ -108,11 +114,20 @@ def onnx_metadata(model: NeuroFuzzyController) -> dict[str, str]:
         "inputs": "theta1, theta2, theta3, xo - xe, yo - ye, xg - xe, yg - ye",
         "outputs": "dtheta1, dtheta2, dtheta3 [rad], each within +-max_step",
         "card": json.dumps(model.card, sort_keys=True),
+        **(
+            {
+                "memory": f"one row per run: {', '.join(MEMORY)}; a run starts at (inf, 0, 0) and passes "
+                f"{MEMORY_OUT} back as {MEMORY_IN} at its next step"
+            }
+            if "escape" in model.heuristics
+            else {}
+        ),
     }
 
 
 def controller_module(model: NeuroFuzzyController) -> Any:
-    """``model.act`` as a ``torch.nn.Module`` on float64 tensors (n, 7) -> (n, 3)."""
+    """``model.act`` as a ``torch.nn.Module`` on float64 tensors (n, 7) -> (n, 3); with ``escape``,
+    ``model.act_with_memory``: (obs (n, 7), memory (n, 3)) -> (dtheta (n, 3), memory (n, 3))."""
     import torch
 
     class Controller(torch.nn.Module):
@@ -120,7 +135,7 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             super().__init__()
             spec, task = model.spec, model.task
             self.fuzzy, self.defuzzifier, self.heuristics = spec.fuzzy, spec.defuzzifier, model.heuristics
-            self.members = spec.members
+            self.members, self.drivers = spec.members, len(model.drivers)
             self.max_step, self.radius = task.max_step, task.obstacle_radius
             inputs, outputs = input_normalizer(task), output_normalizer(task)
             constants = {
@@ -144,19 +159,36 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             for name, value in constants.items():
                 self.register_buffer(name, torch.as_tensor(np.array(value, dtype=np.float64)))
 
-        def forward(self, obs: Any) -> Any:
-            return self.guard(obs) if self.heuristics else self.raw(obs)
+        def forward(self, obs: Any, memory: Any = None) -> Any:
+            if memory is None:
+                return self.guard(obs) if self.heuristics else self.raw(obs)
+            # -- escape (nfarm.heuristics.drive) --
+            best, since, driver = memory.unbind(-1)
+            distance = torch.sqrt(obs[:, 5] ** 2 + obs[:, 6] ** 2)
+            closer = distance < best - PROGRESS
+            best = torch.where(closer, distance, best)
+            since = torch.where(closer, torch.zeros_like(since), since + 1)
+            stuck = since >= STUCK_STEPS
+            driver = torch.where(stuck, torch.remainder(driver + 1, self.drivers), driver)
+            since = torch.where(stuck, torch.zeros_like(since), since)
+            return self.guard(obs, driver), torch.stack([best, since, driver], dim=-1)
 
         # -- the network (nfarm.network / nfarm.fuzzy) ----------------------
 
-        def raw(self, obs: Any) -> Any:
+        def raw(self, obs: Any, driver: Any = None) -> Any:
+            """The committee's command, or with ``driver`` each row's driver's (0: the committee,
+            k: rule base k - 1 alone; the reactive driver's rows get the last rule base's)."""
             u = torch.clamp((obs - self.in_low) / self.in_span, 0.0, 1.0)
             x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
             hidden = _sigmoid(x @ self.w1.T + self.b1)
             for layer in range(self.wh.shape[0]):
                 hidden = _sigmoid(hidden @ self.wh[layer].T + self.bh[layer])
             y = _sigmoid(hidden @ self.w2.T + self.b2)
-            y = y.reshape(y.shape[0], self.members, -1).mean(dim=1)  # a committee's memberships averaged
+            y = y.reshape(y.shape[0], self.members, -1)
+            y = torch.cat([y.mean(dim=1, keepdim=True), y], dim=1)  # the committee's average, then each rule base
+            which = torch.zeros_like(obs[:, 0]) if driver is None else torch.clamp(driver, max=self.members)
+            index = which.long()[:, None, None].expand(-1, 1, y.shape[2])
+            y = torch.gather(y, 1, index)[:, 0]
             if self.fuzzy:
                 mu = y.reshape(y.shape[0], 3, -1)
                 defuzzify = _local_centroid if self.defuzzifier == "local" else _centroid
@@ -166,14 +198,19 @@ def controller_module(model: NeuroFuzzyController) -> Any:
 
         # -- the heuristics (nfarm.heuristics) ------------------------------
 
-        def guard(self, obs: Any) -> Any:
-            step = self.raw(obs)
+        def guard(self, obs: Any, driver: Any = None) -> Any:
+            step = self.raw(obs, driver)
             theta, obstacle, goal = self.world_from_obs(obs)
+            reactive = None if driver is None else driver == self.drivers - 1  # escape's last driver
+            if reactive is not None:
+                step = torch.where(reactive[:, None], self.reactive_step(theta, obstacle, goal), step)
             if "oscillation" in self.heuristics:
-                after = self.raw(self.observe(theta + step, obstacle, goal))
+                after = self.raw(self.observe(theta + step, obstacle, goal), driver)
                 dot = torch.sum(step * after, dim=-1)
                 norms = torch.linalg.vector_norm(step, dim=-1) * torch.linalg.vector_norm(after, dim=-1)
                 reverses = dot < REVERSAL * torch.clamp(norms, min=1e-12)
+                if reactive is not None:  # the reactive step's way out of a reversal is itself
+                    reverses = reverses & ~reactive
                 escape = self.reactive_step(theta, obstacle, goal)
                 step = torch.where(reverses[:, None], escape, step)
             if "limits" in self.heuristics:
@@ -366,15 +403,30 @@ def _local_centroid(mu: Any, centres: Any) -> Any:
 
 
 def check_onnx(model: NeuroFuzzyController, path: str | os.PathLike, n: int = 1000, *, seed: int = 0) -> float:
-    """Largest |ONNX Runtime - model.act| over ``n`` random observations [rad]."""
+    """Largest |ONNX Runtime - model.act| over ``n`` random observations [rad]; with ``escape``,
+    against ``act_with_memory`` with random memories (every driver), the memories included."""
     try:
         import onnxruntime
     except ImportError:
         raise NfarmError("onnxruntime is missing: checking the export needs pip install 'nfarm[onnx]'") from None
-    obs = random_observations(n, rng=np.random.default_rng(seed), task=model.task)
+    rng = np.random.default_rng(seed)
+    obs = random_observations(n, rng=rng, task=model.task)
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    (dtheta,) = session.run([OUTPUT], {INPUT: obs})
-    return float(np.max(np.abs(dtheta - model.act(obs)))) if n else 0.0
+    if "escape" not in model.heuristics:
+        (dtheta,) = session.run([OUTPUT], {INPUT: obs})
+        return float(np.max(np.abs(dtheta - model.act(obs)))) if n else 0.0
+    memory = random_memories(n, len(model.drivers), rng=rng)
+    dtheta, after = session.run([OUTPUT, MEMORY_OUT], {INPUT: obs, MEMORY_IN: memory})
+    expected, expected_after = model.act_with_memory(obs, memory)
+    return float(max(np.max(np.abs(dtheta - expected)), np.max(np.abs(after - expected_after)))) if n else 0.0
+
+
+def random_memories(n: int, drivers: int, *, rng: np.random.Generator) -> np.ndarray:
+    """escape's memories (n, 3): closest distances so far (a tenth of them not yet set), decisions
+    since, drivers, some of them about to hand over."""
+    best = np.where(rng.random(n) < 0.1, np.inf, rng.uniform(0.0, 3.0, n))
+    since = rng.integers(0, STUCK_STEPS + 1, n).astype(float)
+    return np.column_stack([best, since, rng.integers(0, drivers, n).astype(float)])
 
 
 def random_observations(n: int, *, rng: np.random.Generator, task: Task = KELLY1996) -> np.ndarray:
