@@ -110,7 +110,7 @@ def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
 
 def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
     """A rerun after a change to a layer's constant trains the flagship again, not reuses it."""
-    from nfarm import heuristics
+    from nfarm import heuristics, reactive
     from nfarm.dagger import DaggerSettings
     from nfarm.reproduce import flagship_key
     from nfarm.task import KELLY1996
@@ -118,4 +118,7 @@ def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
     before = flagship_key("inputs", DaggerSettings(), KELLY1996)
     assert flagship_key("inputs", DaggerSettings(workers=7), KELLY1996) == before
     monkeypatch.setattr(heuristics, "COLLISION_MARGIN", heuristics.COLLISION_MARGIN * 2)
-    assert flagship_key("inputs", DaggerSettings(), KELLY1996) != before
+    changed = flagship_key("inputs", DaggerSettings(), KELLY1996)
+    assert changed != before
+    monkeypatch.setattr(reactive, "REPULSION_GAIN", reactive.REPULSION_GAIN * 2)  # the layers' reactive step
+    assert flagship_key("inputs", DaggerSettings(), KELLY1996) != changed

@@ -35,6 +35,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from nfarm import reactive
 from nfarm.reactive import LIMIT_MARGIN, reactive_step, step_onto_goal
 from nfarm.task import KELLY1996, Task
 
@@ -55,8 +56,9 @@ PROGRESS = 0.02  # [m] ... progress: coming this much closer to the goal than ev
 
 
 def constants() -> dict[str, int | float | tuple]:
-    """The layers' tuning constants by name: what makes two runs of the same layers the same."""
-    tuning = sorted(globals().items())
+    """The heuristics' tuning constants by name, the reactive step's among them: what makes two
+    runs of the same heuristics the same."""
+    tuning = sorted({**vars(reactive), **globals()}.items())
     return {name: value for name, value in tuning if name.isupper() and isinstance(value, int | float | tuple)}
 
 
