@@ -156,3 +156,19 @@ def test_batches_rows_and_threads_agree(rng):
     np.testing.assert_array_equal(model.act(obs[5]), batch[5:6])
     assert batch.dtype == np.float64 and batch.shape == (len(obs), 3)
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)
+
+
+def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypatch):
+    """Constants travel in the parameter vector: a changed one reaches the cached kernels."""
+    from nfarm import heuristics, reactive
+
+    model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
+    obs = near_obstacle_states(rng, 300)
+    before = model.act(obs)
+    monkeypatch.setattr(heuristics, "COLLISION_MARGIN", 0.05)
+    monkeypatch.setattr(reactive, "REPULSION_GAIN", 0.3)
+    changed = model.with_(heuristics=HEURISTICS)  # packed anew, with the constants of now
+    after = changed.act(obs)
+    np.testing.assert_allclose(after, changed.numpy_act(obs), rtol=1e-9, atol=1e-12)
+    assert np.any(np.abs(after - before) > 1e-6, axis=1).sum() >= 10
+    np.testing.assert_allclose(changed.reactive_act(obs), reactive_driver(HEURISTICS)(obs), rtol=1e-9, atol=1e-12)

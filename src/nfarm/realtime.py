@@ -7,7 +7,9 @@ memberships -> defuzzify (centroid or local) -> clip, then the safety layers of
 PyTorch module. A fuzzified input has at most two non-zero memberships per
 variable, so the hidden layer sums 14 weight columns instead of 105.
 Batches from ``PARALLEL_ROWS`` rows up are spread over the cores (``prange``).
-Kernels are cached on disk (``cache=True``): only the very first run compiles.
+Kernels are cached on disk (``cache=True``): only the very first run compiles. The
+heuristics' constants travel in the parameter vector, not as globals, so that a cached kernel
+never keeps a constant that has since changed (numba's cache freezes the globals it read).
 """
 
 from __future__ import annotations
@@ -18,22 +20,43 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from nfarm.heuristics import (
-    APPROACH_GAIN,
-    APPROACH_ITERATIONS,
-    APPROACH_RADIUS,
-    COLLISION_MARGIN,
-    GRADIENT_STEP,
-    LIMIT_MARGIN,
-    REVERSAL,
-    SHORTER,
-    SLIDE_CLEARANCE,
-    SLIDE_ITERATIONS,
-)
-from nfarm.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
+from nfarm.heuristics import constants
 from nfarm.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
+TUNING = (
+    "COLLISION_MARGIN",
+    "LIMIT_MARGIN",
+    "DAMPING",
+    "REPULSION_GAIN",
+    "REPULSION_RANGE",
+    "GRADIENT_STEP",
+    "ONTO_GOAL_DAMPING",
+    "APPROACH_RADIUS",
+    "APPROACH_ITERATIONS",
+    "APPROACH_GAIN",
+    "SLIDE_ITERATIONS",
+    "SLIDE_CLEARANCE",
+    "REVERSAL",
+)
+"""The constants of nfarm.heuristics and nfarm.reactive the kernels use, in the parameter vector's
+order (then heuristics.SHORTER, to the end); the kernels index them by these positions."""
+(
+    COLLISION_MARGIN,
+    LIMIT_MARGIN,
+    DAMPING,
+    REPULSION_GAIN,
+    REPULSION_RANGE,
+    GRADIENT_STEP,
+    ONTO_GOAL_DAMPING,
+    APPROACH_RADIUS,
+    APPROACH_ITERATIONS,
+    APPROACH_GAIN,
+    SLIDE_ITERATIONS,
+    SLIDE_CLEARANCE,
+    REVERSAL,
+) = range(len(TUNING))
+SHORTER = len(TUNING)
 
 
 @dataclass(frozen=True)
@@ -44,7 +67,7 @@ class CompiledController:
     params: np.ndarray
     """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), wht (L-1 H H), bh (L-1 H),
     w2t (H n_out), b2 (n_out), out_centres (3 S), out_low (3), out_span (3), link lengths (3),
-    qlim (6), radius, max step."""
+    qlim (6), radius, max step, the heuristics' constants (``TUNING``, then ``SHORTER``)."""
     layout: np.ndarray
     """n_sets S (0: the plain network), hidden H (all members'), local defuzzifier, one switch per
     heuristic (oscillation, limits, collisions, approach, slide), the committee's members, then
@@ -78,6 +101,7 @@ def compile_controller(
     from nfarm.fuzzy import input_normalizer, output_normalizer
 
     w1, b1, w2, b2, wh, bh = (np.asarray(w, dtype=np.float64) for w in weights)
+    tuning = constants()  # as they are now: the kernels read them from params, never from a cache
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
         inputs.low,
@@ -95,6 +119,8 @@ def compile_controller(
         task.link_lengths,
         task.qlim,
         [task.obstacle_radius, task.max_step],
+        [tuning[name] for name in TUNING],
+        tuning["SHORTER"],
     )
     params = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
     n_sets = np.asarray(in_centres).reshape(7, -1).shape[1]
@@ -137,7 +163,13 @@ def _unpack(params, layout):  # pragma: no cover
         params[at[10] : at[11]],
         params[at[11] : at[12]],
     )
-    world = (params[at[12] : at[13]], params[at[13] : at[14]].reshape(3, 2), params[at[14]], params[at[14] + 1])
+    world = (
+        params[at[12] : at[13]],
+        params[at[13] : at[14]].reshape(3, 2),
+        params[at[14]],
+        params[at[14] + 1],
+        params[at[14] + 2 :],  # the heuristics' constants
+    )
     return net, world
 
 
@@ -250,15 +282,15 @@ def _clearance(theta, ox, oy, lengths):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _safe(theta, step, ox, oy, world):  # pragma: no cover
-    lengths, _, radius, _ = world
-    return _clearance(theta + step, ox, oy, lengths) >= radius + COLLISION_MARGIN
+    lengths, _, radius, _, tuning = world
+    return _clearance(theta + step, ox, oy, lengths) >= radius + tuning[COLLISION_MARGIN]
 
 
 @numba.njit(cache=True)
-def _within_limits(theta, step, qlim):  # pragma: no cover
+def _within_limits(theta, step, qlim, margin):  # pragma: no cover
     out = np.empty(3)
     for i in range(3):
-        low, high = qlim[i, 0] + LIMIT_MARGIN, qlim[i, 1] - LIMIT_MARGIN
+        low, high = qlim[i, 0] + margin, qlim[i, 1] - margin
         out[i] = min(max(theta[i] + step[i], min(low, theta[i])), max(high, theta[i])) - theta[i]
     return out
 
@@ -285,9 +317,9 @@ def _damped_step(p, gx, gy, damping):  # pragma: no cover
 @numba.njit(cache=True)
 def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
     """reactive.reactive_step(repel=True) for one configuration."""
-    lengths, qlim, radius, max_step = world
+    lengths, qlim, radius, max_step, tuning = world
     p = _points(theta, lengths)
-    step = _damped_step(p, gx, gy, DAMPING)
+    step = _damped_step(p, gx, gy, tuning[DAMPING])
     for link in range(3):
         abx, aby = p[link + 1, 0] - p[link, 0], p[link + 1, 1] - p[link, 1]
         t = ((ox - p[link, 0]) * abx + (oy - p[link, 1]) * aby) / (abx * abx + aby * aby)
@@ -296,7 +328,8 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
         awx, awy = nx - ox, ny - oy
         distance = math.sqrt(awx * awx + awy * awy)
         surface = max(distance - radius, 1e-3)
-        gain = REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE) if surface < REPULSION_RANGE else 0.0
+        reach = tuning[REPULSION_RANGE]
+        gain = tuning[REPULSION_GAIN] * (1 / surface - 1 / reach) if surface < reach else 0.0
         scale = max(distance, 1e-9)
         dirx, diry = awx / scale, awy / scale
         for joint in range(link + 1):
@@ -311,20 +344,21 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _clearance_gradient(theta, ox, oy, lengths):  # pragma: no cover
+def _clearance_gradient(theta, ox, oy, world):  # pragma: no cover
+    lengths, delta = world[0], world[4][GRADIENT_STEP]
     base = _clearance(theta, ox, oy, lengths)
     grad = np.empty(3)
     for i in range(3):
         moved = theta.copy()
-        moved[i] += GRADIENT_STEP
-        grad[i] = (_clearance(moved, ox, oy, lengths) - base) / GRADIENT_STEP
+        moved[i] += delta
+        grad[i] = (_clearance(moved, ox, oy, lengths) - base) / delta
     return grad
 
 
 @numba.njit(cache=True)
 def _away_from_obstacle(theta, ox, oy, world):  # pragma: no cover
-    lengths, _, _, max_step = world
-    grad = _clearance_gradient(theta, ox, oy, lengths)
+    max_step = world[3]
+    grad = _clearance_gradient(theta, ox, oy, world)
     largest = max(max(abs(grad[0]), abs(grad[1])), abs(grad[2]))
     return max_step * grad / max(largest, 1e-12)
 
@@ -332,41 +366,42 @@ def _away_from_obstacle(theta, ox, oy, world):  # pragma: no cover
 @numba.njit(cache=True)
 def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
     """reactive.step_onto_goal for one configuration."""
-    lengths, qlim, _, max_step = world
+    lengths, qlim, _, max_step, tuning = world
     step = np.zeros(3)
     for _ in range(iterations):
-        pull = _damped_step(_points(theta + step, lengths), gx, gy, ONTO_GOAL_DAMPING)
+        pull = _damped_step(_points(theta + step, lengths), gx, gy, tuning[ONTO_GOAL_DAMPING])
         for i in range(3):
             moved = min(max(step[i] + pull[i], -max_step), max_step)
-            low, high = qlim[i, 0] + LIMIT_MARGIN, qlim[i, 1] - LIMIT_MARGIN
+            low, high = qlim[i, 0] + tuning[LIMIT_MARGIN], qlim[i, 1] - tuning[LIMIT_MARGIN]
             step[i] = min(max(theta[i] + moved, low), high) - theta[i]
     return step
 
 
 @numba.njit(cache=True)
 def _approach(theta, step, e, ox, oy, gx, gy, world):  # pragma: no cover
-    lengths = world[0]
+    lengths, tuning = world[0], world[4]
     distance = math.sqrt((e[0] - gx) ** 2 + (e[1] - gy) ** 2)
-    if distance >= APPROACH_RADIUS:
+    if distance >= tuning[APPROACH_RADIUS]:
         return step
-    direct = _step_onto_goal(theta, gx, gy, APPROACH_ITERATIONS, world)
+    direct = _step_onto_goal(theta, gx, gy, int(tuning[APPROACH_ITERATIONS]), world)
     e2 = _points(theta + direct, lengths)[3]
     after = math.sqrt((e2[0] - gx) ** 2 + (e2[1] - gy) ** 2)
-    if after < distance - APPROACH_GAIN and _safe(theta, direct, ox, oy, world):
+    if after < distance - tuning[APPROACH_GAIN] and _safe(theta, direct, ox, oy, world):
         return direct
     return step
 
 
 @numba.njit(cache=True)
 def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
-    lengths, qlim, radius, max_step = world
+    lengths, qlim, radius, max_step, tuning = world
     if _safe(theta, step, ox, oy, world):
         return step
-    goalward = _step_onto_goal(theta, gx, gy, SLIDE_ITERATIONS, world)
-    normal = _clearance_gradient(theta, ox, oy, lengths)
+    goalward = _step_onto_goal(theta, gx, gy, int(tuning[SLIDE_ITERATIONS]), world)
+    normal = _clearance_gradient(theta, ox, oy, world)
     scale = max(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2], 1e-12)
     into = min(goalward[0] * normal[0] + goalward[1] * normal[1] + goalward[2] * normal[2], 0.0)
-    deficit = max(radius + COLLISION_MARGIN + SLIDE_CLEARANCE - _clearance(theta, ox, oy, lengths), 0.0)
+    margin = tuning[COLLISION_MARGIN] + tuning[SLIDE_CLEARANCE]
+    deficit = max(radius + margin - _clearance(theta, ox, oy, lengths), 0.0)
     slide = np.empty(3)
     for i in range(3):
         unit = normal[i] / scale
@@ -374,7 +409,7 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
     largest = max(max(abs(slide[0]), abs(slide[1])), abs(slide[2]))
     slide = slide * min(1.0, max_step / max(largest, 1e-12))
     if limits:
-        slide = _within_limits(theta, slide, qlim)
+        slide = _within_limits(theta, slide, qlim, tuning[LIMIT_MARGIN])
     return slide if _safe(theta, slide, ox, oy, world) else step
 
 
@@ -385,7 +420,7 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
 def _decide(obs, net, local, world, flags, reactive, out):  # pragma: no cover
     """heuristics.guard(network, obs) for one observation (7,), written into out (3,); with
     ``reactive``, heuristics.reactive_driver (the reactive step in the network's place)."""
-    lengths, qlim, _, max_step = world
+    lengths, qlim, _, max_step, tuning = world
     oscillation, limits, collisions, approach, slide = flags
     if not reactive:
         _network(obs, net, local, max_step, out)
@@ -408,23 +443,23 @@ def _decide(obs, net, local, world, flags, reactive, out):  # pragma: no cover
         norms = math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2) * math.sqrt(
             after[0] ** 2 + after[1] ** 2 + after[2] ** 2
         )
-        if dot < REVERSAL * max(norms, 1e-12):
+        if dot < tuning[REVERSAL] * max(norms, 1e-12):
             step = _reactive_step(theta, ox, oy, gx, gy, world)
     if limits:
-        step = _within_limits(theta, step, qlim)
+        step = _within_limits(theta, step, qlim, tuning[LIMIT_MARGIN])
     if approach:
         step = _approach(theta, step, e, ox, oy, gx, gy, world)
     if slide:
         step = _slide(theta, step, ox, oy, gx, gy, world, limits)
     if collisions and not _safe(theta, step, ox, oy, world):
-        for fraction in SHORTER:
+        for fraction in tuning[SHORTER:]:
             trial = step * fraction
             if _safe(theta, trial, ox, oy, world):
                 out[:] = trial
                 return
         away = _away_from_obstacle(theta, ox, oy, world)
         if limits:
-            away = _within_limits(theta, away, qlim)
+            away = _within_limits(theta, away, qlim, tuning[LIMIT_MARGIN])
         step = away if _safe(theta, away, ox, oy, world) else np.zeros(3)
     out[:] = step
 
