@@ -36,7 +36,7 @@ from nfarm.parallel import process_map_unordered
 from nfarm.task import OUTCOMES
 
 RECIPES = ("plain", "heuristics", "learned", "dagger")
-"""plain: the paper's training; heuristics: the same model run with the safety layers;
+"""plain: the paper's training; heuristics: the same model run with all the heuristics;
 learned: input centres trained with the network (ANFIS); dagger: the flagship's recipe."""
 AXES = ("preset", "recipe", "samples", "seed")
 METRICS = ("success", "collision", "joint_limit", "timeout", "success_solvable", "final_rms")
