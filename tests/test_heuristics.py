@@ -125,6 +125,8 @@ def test_escape_hands_a_run_that_stops_getting_closer_to_the_next_driver_in_turn
     assert memory[0, 0] == 3.0 and memory[1, 0] == pytest.approx(3.0 - PROGRESS * 1.01 * 3 * STUCK_STEPS)
     with pytest.raises(ValueError, match="memory must be"):
         drive(drivers, obs, start_runs(3))
+    with pytest.raises(ValueError, match="driver numbers 0..2"):
+        drive(drivers, obs, np.array([[1.0, 0.0, 3.0], [1.0, 0.0, 0.5]]))
 
 
 def test_escape_frees_a_controller_that_stands_still(tiny_model):

@@ -123,6 +123,9 @@ def drive(
     """One decision of every run by its current driver, and the memory after it; obs (n, 7)."""
     if memory.shape != (len(obs), len(MEMORY)) or np.isnan(memory).any():
         raise ValueError(f"memory must be a ({len(obs)}, {len(MEMORY)}) array without NaN, not {memory.shape}")
+    which = memory[:, 2]
+    if not np.all((which >= 0) & (which < len(drivers)) & (which == np.round(which))):
+        raise ValueError(f"memory's driver column must hold driver numbers 0..{len(drivers) - 1}")
     memory = memory.copy()
     best, since, driver = memory.T  # views into the copy
     distance = np.hypot(obs[:, 5], obs[:, 6])
