@@ -128,7 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--heuristics",
         default=None,
-        help="comma-separated safety layers, or 'none' (default: limits, collisions, oscillation, approach, slide)",
+        help="comma-separated heuristics, or 'none' (default: all six: limits, collisions, oscillation, approach,"
+        " slide, escape)",
     )
     p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base (default 256)")
     p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base (default 2)")
