@@ -1,5 +1,7 @@
 """ONNX export of a whole controller: normalisation, fuzzification, rule base,
-defuzzification, clipping and the model's heuristics, as one graph (n, 7) -> (n, 3).
+defuzzification, clipping and the model's heuristics, as one graph (n, 7) -> (n, 3);
+with ``escape``, (obs (n, 7), memory (n, 3)) -> (dtheta (n, 3), next_memory (n, 3)), every
+driver computed for every row and each row's taken.
 
 The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of
 ``nfarm.fuzzy``, ``nfarm.heuristics``, ``nfarm.reactive`` and ``nfarm.task``)
