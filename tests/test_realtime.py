@@ -6,7 +6,7 @@ import torch
 
 from nfarm.controllers import PotentialField
 from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
-from nfarm.heuristics import HEURISTICS, reactive_driver
+from nfarm.heuristics import HEURISTICS, guard
 from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
 from nfarm.realtime import PARALLEL_ROWS
 from nfarm.task import KELLY1996 as T
@@ -117,7 +117,7 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     acted = np.any(np.abs(reference - model.numpy_raw_act(obs)) > 1e-9, axis=1)
     assert acted.sum() >= 8  # the layers changed commands
     # escape's last driver: the reactive step in the network's place, through the same layers
-    reactive = reactive_driver(names)(obs)
+    reactive = guard(PotentialField().act, obs, names)
     np.testing.assert_allclose(model.reactive_act(obs), reactive, rtol=1e-9, atol=1e-12)
     if names == HEURISTICS:  # and the layers changed some of its steps
         assert np.any(np.abs(reactive - PotentialField().act(obs)) > 1e-9, axis=1).sum() >= 8
@@ -171,4 +171,6 @@ def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypa
     after = changed.act(obs)
     np.testing.assert_allclose(after, changed.numpy_act(obs), rtol=1e-9, atol=1e-12)
     assert np.any(np.abs(after - before) > 1e-6, axis=1).sum() >= 10
-    np.testing.assert_allclose(changed.reactive_act(obs), reactive_driver(HEURISTICS)(obs), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        changed.reactive_act(obs), guard(PotentialField().act, obs, HEURISTICS), rtol=1e-9, atol=1e-12
+    )

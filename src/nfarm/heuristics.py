@@ -90,21 +90,6 @@ def guard(
     return step
 
 
-def layers(names: tuple[str, ...]) -> tuple[str, ...]:
-    """The stateless ones among ``names``."""
-    return tuple(h for h in names if h in LAYERS)
-
-
-def reactive_driver(names: tuple[str, ...], task: Task = KELLY1996) -> Callable[[np.ndarray], np.ndarray]:
-    """The reactive step (toward the goal, pushed off the obstacle) through the named layers."""
-
-    def reactive(obs: np.ndarray) -> np.ndarray:
-        theta, obstacle, goal = task.world_from_obs(obs)
-        return reactive_step(theta, obstacle, goal, repel=True, task=task)
-
-    return lambda obs: guard(reactive, obs, layers(names), task)
-
-
 MEMORY = ("best", "since", "driver")
 """escape's memory, one row per run: the closest it has come to the goal [m], decisions since it
 last came ``PROGRESS`` closer, and which driver acts."""

@@ -112,7 +112,7 @@ class NeuroFuzzyController:
 
     def reactive_act(self, obs: np.ndarray) -> np.ndarray:
         """The reactive step (toward the goal, pushed off the obstacle) through this controller's
-        stateless layers, compiled: ``heuristics.reactive_driver``, escape's last driver."""
+        stateless layers, compiled (``guard(PotentialField().act, obs, heuristics)``): escape's last driver."""
         return self.compiled.act(check_obs(obs), reactive=True)
 
     def raw_act(self, obs: np.ndarray) -> np.ndarray:

@@ -419,7 +419,7 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
 @numba.njit(cache=True)
 def _decide(obs, net, local, world, flags, reactive, out):  # pragma: no cover
     """heuristics.guard(network, obs) for one observation (7,), written into out (3,); with
-    ``reactive``, heuristics.reactive_driver (the reactive step in the network's place)."""
+    ``reactive``, the reactive step in the network's place: heuristics.guard(PotentialField().act, obs)."""
     lengths, qlim, _, max_step, tuning = world
     oscillation, limits, collisions, approach, slide = flags
     if not reactive:
