@@ -187,10 +187,12 @@ def controller_module(model: NeuroFuzzyController) -> Any:
                 hidden = _sigmoid(hidden @ self.wh[layer].T + self.bh[layer])
             y = _sigmoid(hidden @ self.w2.T + self.b2)
             y = y.reshape(y.shape[0], self.members, -1)
-            y = torch.cat([y.mean(dim=1, keepdim=True), y], dim=1)  # the committee's average, then each rule base
-            which = torch.zeros_like(obs[:, 0]) if driver is None else torch.clamp(driver, max=self.members)
-            index = which.long()[:, None, None].expand(-1, 1, y.shape[2])
-            y = torch.gather(y, 1, index)[:, 0]
+            if driver is None:
+                y = y.mean(dim=1)  # a committee's memberships averaged
+            else:
+                y = torch.cat([y.mean(dim=1, keepdim=True), y], dim=1)  # the average, then each rule base
+                index = torch.clamp(driver, max=self.members).long()[:, None, None].expand(-1, 1, y.shape[2])
+                y = torch.gather(y, 1, index)[:, 0]
             if self.fuzzy:
                 mu = y.reshape(y.shape[0], 3, -1)
                 defuzzify = _local_centroid if self.defuzzifier == "local" else _centroid
