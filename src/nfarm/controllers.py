@@ -1,8 +1,9 @@
 """Every policy behind one interface: ``name`` and ``act(obs (n, 7)) -> (n, 3)``.
 
-The expert (the planner), trained neuro-fuzzy models loaded from files, and two
-reactive baselines: ``greedy`` (a damped-least-squares step toward the goal that
-ignores the obstacle) and ``field`` (the same plus a repulsive potential field).
+The expert (the planner), trained neuro-fuzzy models loaded from files, linguistic rule bases
+(FLL files, :mod:`nfarm.rules`), and two reactive baselines: ``greedy`` (a damped-least-squares
+step toward the goal that ignores the obstacle) and ``field`` (the same plus a repulsive potential
+field). :func:`with_heuristics` runs any of them with exactly the named safety layers.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from nfarm.errors import InputError
+from nfarm.heuristics import LAYERS, check_heuristics, drive, guard, start_runs
 from nfarm.network import NeuroFuzzyController, check_obs
 from nfarm.planner import Expert
 from nfarm.reactive import reactive_step
@@ -48,10 +50,51 @@ BASELINES = {"expert": Expert, "greedy": Greedy, "field": PotentialField}
 
 
 def load_policy(name_or_path: str, task: Task = KELLY1996):
-    """``expert``, ``greedy``, ``field``, or the path of a saved model."""
+    """``expert``, ``greedy``, ``field``, the path of a saved model, or of a rule base (``.fll``)."""
     if name_or_path in BASELINES:
         return BASELINES[name_or_path](task)
     path = Path(name_or_path)
     if not path.exists():
         raise InputError(f"{name_or_path}: no such model file (or policy name: {', '.join(BASELINES)})")
+    if path.suffix.lower() == ".fll":
+        from nfarm.rules.fll import load_fll
+
+        return load_fll(path, task)
     return NeuroFuzzyController.load(path, task)
+
+
+class Guarded:
+    """A policy run through exactly the named heuristics (:mod:`nfarm.heuristics`): the stateless
+    layers around every command and, with ``escape``, the policy then the reactive step as drivers."""
+
+    def __init__(self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996):
+        self.policy, self.task = policy, task
+        self.heuristics = check_heuristics(tuple(heuristics))
+        self.layers = tuple(h for h in self.heuristics if h in LAYERS)
+        self.name = policy.name
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return guard(self.policy.act, check_obs(obs), self.layers, self.task)
+
+    def reactive_act(self, obs: np.ndarray) -> np.ndarray:
+        """escape's last driver: the reactive step through the same layers."""
+        return guard(PotentialField(self.task).act, check_obs(obs), self.layers, self.task)
+
+    def start_runs(self, n: int) -> np.ndarray:
+        return start_runs(n)
+
+    def act_with_memory(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = check_obs(obs)
+        if "escape" not in self.heuristics:
+            return self.act(obs), memory
+        return drive([self.act, self.reactive_act], obs, np.asarray(memory, dtype=float))
+
+
+def with_heuristics(policy, heuristics: tuple[str, ...]):
+    """``policy`` with exactly these heuristics: a model's own compiled ones replaced, any other
+    policy (a rule base, a baseline, the expert) wrapped in :class:`Guarded`; none: the bare policy."""
+    if isinstance(policy, Guarded):
+        policy = policy.policy
+    if isinstance(policy, NeuroFuzzyController):
+        return policy.with_(heuristics=tuple(heuristics))
+    return Guarded(policy, heuristics, policy.task if hasattr(policy, "task") else KELLY1996) if heuristics else policy

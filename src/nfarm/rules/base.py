@@ -1,0 +1,279 @@
+"""A linguistic rule base: zero-order Takagi-Sugeno rules over named terms of the task's variables.
+
+Data flow: the seven crisp inputs (TASK.md's units: radians and metres) -> each clipped to its
+variable's range -> the memberships of its terms (triangles or trapezoids) -> each rule's firing,
+the product (or minimum) of the memberships its antecedents name -> per output, the firing-weighted
+mean of the constants its consequents name (no rule firing: the output's default) -> clipped to the
+output's range. This is fuzzylite's Takagi-Sugeno engine (``WeightedAverage``, aggregation none,
+``lock-range`` on), so a file loaded there gives the same numbers.
+
+A :class:`RuleBase` is a policy: ``act(obs (n, 7)) -> (n, 3)``, the rules alone, batched in a
+compiled kernel (NumPy in :meth:`RuleBase.numpy_act`, the readable reference).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba
+import numpy as np
+
+from nfarm.errors import InputError
+from nfarm.task import KELLY1996, Task, check_obs
+
+INPUTS = ("theta1", "theta2", "theta3", "obstacle_dx", "obstacle_dy", "goal_dx", "goal_dy")
+"""The controller's inputs (TASK.md, Table 1), in observation order: [rad] x 3, then [m] x 4."""
+OUTPUTS = ("dtheta1", "dtheta2", "dtheta3")
+"""Its outputs, delta theta per joint [rad]."""
+CONJUNCTIONS = ("AlgebraicProduct", "Minimum")
+PARALLEL_ROWS = 16384  # batches at least this large run on all cores
+
+
+@dataclass(frozen=True)
+class InputVariable:
+    """An input and its terms: trapezoids (a, b, c, d) over [low, high]; a triangle has b == c."""
+
+    name: str
+    low: float
+    high: float
+    terms: tuple[str, ...]
+    shapes: np.ndarray
+    """Term corners (a, b, c, d), of shape (n_terms, 4), each within [low, high]."""
+
+    def memberships(self, x: np.ndarray) -> np.ndarray:
+        """Memberships of x (n,) clipped to the range, in every term: (n, n_terms)."""
+        x = np.clip(np.asarray(x, dtype=float), self.low, self.high)[:, None]
+        a, b, c, d = self.shapes.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rise = np.where(b > a, (x - a) / np.where(b > a, b - a, 1.0), 1.0)
+            fall = np.where(d > c, (d - x) / np.where(d > c, d - c, 1.0), 1.0)
+        inside = (x >= a) & (x <= d)
+        return np.where(inside, np.clip(np.minimum(rise, fall), 0.0, 1.0), 0.0)
+
+    def is_triangle(self, k: int) -> bool:
+        return bool(self.shapes[k, 1] == self.shapes[k, 2])
+
+
+@dataclass(frozen=True)
+class OutputVariable:
+    """An output and its terms, each a constant within [low, high]."""
+
+    name: str
+    low: float
+    high: float
+    terms: tuple[str, ...]
+    values: np.ndarray
+    """The terms' constants, of shape (n_terms,)."""
+    default: float = 0.0
+    """The output where no rule that names it fires."""
+
+
+@dataclass(frozen=True)
+class RuleBase:
+    """Rules ``IF x_i IS T AND ... THEN y_j IS C AND ...`` over the task's seven inputs and three outputs.
+
+    ``antecedents[r, i]`` is the term of input ``i`` that rule ``r`` names, or -1 where the rule
+    does not look at that input; ``consequents[r, j]`` likewise for output ``j``.
+    """
+
+    name: str
+    inputs: tuple[InputVariable, ...]
+    """The seven inputs, in the order of ``INPUTS``."""
+    outputs: tuple[OutputVariable, ...]
+    """The three outputs, in the order of ``OUTPUTS``."""
+    antecedents: np.ndarray
+    """Term index per rule and input, of shape (n_rules, 7); -1: not in the rule."""
+    consequents: np.ndarray
+    """Term index per rule and output, of shape (n_rules, 3); -1: not in the rule."""
+    conjunction: str = "AlgebraicProduct"
+    description: str = ""
+    notes: tuple[str, ...] = ()
+    """Comment lines of the file (provenance: what made it)."""
+    task: Task = field(default=KELLY1996, compare=False)
+
+    def __post_init__(self) -> None:
+        if tuple(v.name for v in self.inputs) != INPUTS or tuple(v.name for v in self.outputs) != OUTPUTS:
+            raise InputError(f"a rule base has the inputs {', '.join(INPUTS)} and the outputs {', '.join(OUTPUTS)}")
+        if self.conjunction not in CONJUNCTIONS:
+            raise InputError(f"conjunction must be one of {', '.join(CONJUNCTIONS)}, not {self.conjunction!r}")
+        ante = np.asarray(self.antecedents, dtype=np.int64).reshape(-1, len(INPUTS))
+        cons = np.asarray(self.consequents, dtype=np.int64).reshape(-1, len(OUTPUTS))
+        if len(ante) != len(cons) or len(ante) == 0:
+            raise InputError("a rule base needs at least one rule, each with antecedents and consequents")
+        for k, variables, table in ((0, self.inputs, ante), (1, self.outputs, cons)):
+            for j, v in enumerate(variables):
+                if np.any((table[:, j] < -1) | (table[:, j] >= len(v.terms))):
+                    raise InputError(f"a rule names a term of {v.name} that does not exist")
+            if np.any(np.all(table < 0, axis=1)):
+                raise InputError(f"a rule has no {'consequent' if k else 'antecedent'}")
+        object.__setattr__(self, "antecedents", ante)
+        object.__setattr__(self, "consequents", cons)
+
+    def __len__(self) -> int:
+        return len(self.antecedents)
+
+    # -- acting ---------------------------------------------------------------
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """(n, 7) observations -> (n, 3) delta theta, the rules alone, compiled."""
+        obs = np.ascontiguousarray(check_obs(obs), dtype=np.float64)
+        out = np.empty((len(obs), 3))
+        kernel = _act_parallel if len(obs) >= PARALLEL_ROWS else _act_serial
+        kernel(obs, *self._packed, out)
+        return np.clip(out, -self.task.max_step, self.task.max_step)
+
+    def numpy_act(self, obs: np.ndarray) -> np.ndarray:
+        """``act`` in plain NumPy: the reference the kernel is tested against."""
+        firing = self.firing(check_obs(obs))
+        return np.clip(self.defuzzify(firing), -self.task.max_step, self.task.max_step)
+
+    def firing(self, obs: np.ndarray) -> np.ndarray:
+        """Each rule's firing strength, of shape (n, n_rules)."""
+        obs = np.asarray(obs, dtype=float)
+        firing = np.ones((len(obs), len(self)))
+        for i, variable in enumerate(self.inputs):
+            used = self.antecedents[:, i] >= 0
+            if not used.any():
+                continue
+            mu = variable.memberships(obs[:, i])[:, self.antecedents[used, i]]
+            firing[:, used] = (
+                firing[:, used] * mu if self.conjunction == "AlgebraicProduct" else np.minimum(firing[:, used], mu)
+            )
+        return firing
+
+    def defuzzify(self, firing: np.ndarray) -> np.ndarray:
+        """Outputs (n, 3) from the rules' firing (n, n_rules): weighted means of the named constants."""
+        out = np.empty((len(firing), len(self.outputs)))
+        for j, variable in enumerate(self.outputs):
+            named = self.consequents[:, j] >= 0
+            weight = firing[:, named]
+            total = weight.sum(axis=1)
+            mean = weight @ variable.values[self.consequents[named, j]] / np.where(total > 0, total, 1.0)
+            out[:, j] = np.clip(np.where(total > 0, mean, variable.default), variable.low, variable.high)
+        return out
+
+    @property
+    def _packed(self) -> tuple[np.ndarray, ...]:
+        """The arrays the kernel takes (built once per rule base)."""
+        cached = self.__dict__.get("_packed_arrays")
+        if cached is None:
+            cached = _pack(self)
+            object.__setattr__(self, "_packed_arrays", cached)
+        return cached
+
+    # -- reading --------------------------------------------------------------
+
+    def rule_text(self, r: int) -> str:
+        """Rule ``r`` as a sentence: 'IF goal_dx IS PS AND obstacle_dy IS NM THEN dtheta1 IS PS ...'."""
+        ifs = [f"{v.name} IS {v.terms[t]}" for v, t in zip(self.inputs, self.antecedents[r], strict=True) if t >= 0]
+        thens = [f"{v.name} IS {v.terms[t]}" for v, t in zip(self.outputs, self.consequents[r], strict=True) if t >= 0]
+        return f"IF {' AND '.join(ifs)} THEN {' AND '.join(thens)}"
+
+    def mean_antecedents(self) -> float:
+        return float(np.mean(np.sum(self.antecedents >= 0, axis=1)))
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "rules": len(self),
+            "mean_antecedents": self.mean_antecedents(),
+            "terms": {v.name: list(v.terms) for v in (*self.inputs, *self.outputs)},
+        }
+
+
+def _pack(rules: RuleBase) -> tuple[np.ndarray, ...]:
+    """Every input's range and term corners in flat arrays; antecedents as flat term indices."""
+    offsets = np.cumsum([0] + [len(v.terms) for v in rules.inputs])
+    shapes = np.concatenate([v.shapes for v in rules.inputs]).astype(np.float64)
+    term_input = np.concatenate([np.full(len(v.terms), i) for i, v in enumerate(rules.inputs)]).astype(np.int64)
+    ranges = np.array([[v.low, v.high] for v in rules.inputs], dtype=np.float64)
+    flat = np.where(rules.antecedents >= 0, rules.antecedents + offsets[:-1], -1).astype(np.int64)
+    out_offsets = np.cumsum([0] + [len(v.terms) for v in rules.outputs])
+    values = np.concatenate([v.values for v in rules.outputs]).astype(np.float64)
+    cons = np.where(rules.consequents >= 0, rules.consequents + out_offsets[:-1], -1).astype(np.int64)
+    out_info = np.array([[v.low, v.high, v.default] for v in rules.outputs], dtype=np.float64)
+    product = np.int64(rules.conjunction == "AlgebraicProduct")
+    return ranges, shapes, term_input, flat, values, cons, out_info, np.array([product])
+
+
+@numba.njit(cache=True)
+def _decide(x, ranges, shapes, term_input, ante, values, cons, out_info, product, mu, out):  # pragma: no cover
+    """One observation (7,) -> the three outputs, written into out (3,); mu is scratch (n_terms,)."""
+    for t in range(shapes.shape[0]):
+        i = term_input[t]
+        v = min(max(x[i], ranges[i, 0]), ranges[i, 1])
+        a, b, c, d = shapes[t, 0], shapes[t, 1], shapes[t, 2], shapes[t, 3]
+        if v < a or v > d:
+            mu[t] = 0.0
+            continue
+        rise = (v - a) / (b - a) if b > a else 1.0
+        fall = (d - v) / (d - c) if d > c else 1.0
+        mu[t] = min(max(min(rise, fall), 0.0), 1.0)
+    num = np.zeros(3)
+    den = np.zeros(3)
+    for r in range(ante.shape[0]):
+        w = 1.0
+        for i in range(ante.shape[1]):
+            t = ante[r, i]
+            if t >= 0:
+                w = w * mu[t] if product else min(w, mu[t])
+                if w == 0.0:
+                    break
+        if w == 0.0:
+            continue
+        for j in range(3):
+            k = cons[r, j]
+            if k >= 0:
+                num[j] += w * values[k]
+                den[j] += w
+    for j in range(3):
+        y = num[j] / den[j] if den[j] > 0.0 else out_info[j, 2]
+        out[j] = min(max(y, out_info[j, 0]), out_info[j, 1])
+
+
+@numba.njit(cache=True)
+def _act_serial(obs, ranges, shapes, term_input, ante, values, cons, out_info, flags, out):  # pragma: no cover
+    mu = np.empty(shapes.shape[0])
+    for n in range(obs.shape[0]):
+        _decide(obs[n], ranges, shapes, term_input, ante, values, cons, out_info, flags[0], mu, out[n])
+
+
+@numba.njit(cache=True, parallel=True)
+def _act_parallel(obs, ranges, shapes, term_input, ante, values, cons, out_info, flags, out):  # pragma: no cover
+    for n in numba.prange(obs.shape[0]):
+        mu = np.empty(shapes.shape[0])
+        _decide(obs[n], ranges, shapes, term_input, ante, values, cons, out_info, flags[0], mu, out[n])
+
+
+LABELS = {
+    3: ("N", "ZE", "P"),
+    5: ("NL", "NS", "ZE", "PS", "PL"),
+    7: ("NL", "NM", "NS", "ZE", "PS", "PM", "PL"),
+    9: ("NL", "NM", "NS", "NVS", "ZE", "PVS", "PS", "PM", "PL"),
+}
+"""The paper's linguistic labels (negative large ... zero ... positive large) by number of terms,
+over each variable's range from low to high (for the joint angles: from one limit to the other)."""
+DIGITS = 6  # term corners and constants are rounded to this many decimals, so a file says them exactly
+
+
+def labels(n: int) -> tuple[str, ...]:
+    """Names of ``n`` terms ordered from low to high."""
+    if n in LABELS:
+        return LABELS[n]
+    return tuple(f"T{k}" for k in range(n))
+
+
+def partition(name: str, low: float, high: float, centres: np.ndarray) -> InputVariable:
+    """A Ruspini partition of [low, high]: triangles whose feet sit on the neighbouring centres, the
+    first and last ones shoulders; ``centres`` (n,) increase from 0 to 1 over the range."""
+    at = np.round(low + np.asarray(centres, dtype=float) * (high - low), DIGITS)
+    at[0], at[-1] = low, high
+    shapes = np.stack([np.r_[at[0], at[:-1]], at, at, np.r_[at[1:], at[-1]]], axis=1)
+    return InputVariable(name, float(low), float(high), labels(len(at)), shapes)
+
+
+def constants(name: str, low: float, high: float, centres: np.ndarray, default: float = 0.0) -> OutputVariable:
+    """An output whose terms are constants at ``centres`` (n,), from 0 to 1 over [low, high]."""
+    values = np.round(low + np.asarray(centres, dtype=float) * (high - low), DIGITS)
+    return OutputVariable(name, float(low), float(high), labels(len(values)), values, default)

@@ -1,0 +1,335 @@
+"""Distillation: any policy turned into a small linguistic rule base that still drives the arm.
+
+The rules are a fuzzy regression tree. Every input has a fixed partition of named terms (the
+paper's NL .. PL); the tree starts from one rule that looks at nothing and, best first, splits the
+rule whose split lowers the squared error most into one rule per term of one more input, until
+the next split would pass the rule budget or a rule would look at more than ``max_antecedents``
+inputs. With product conjunction the children of a rule fire, together, exactly as much as it
+did, so the rules cover every state and the output is a smooth blend of theirs. Each rule's
+consequents are then refitted together by least squares and snapped to the outputs' terms.
+
+The data are collected DAgger-style: the teacher's own runs first, then, round after round, the
+states the rule base itself visits (with the safety layers and without), each labelled by the
+teacher (:func:`teacher_labels`).
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from nfarm import __version__
+from nfarm.fuzzy import concentrated_centres, input_normalizer, uniform_centres
+from nfarm.heuristics import HEURISTICS
+from nfarm.rules.base import INPUTS, OUTPUTS, RuleBase, constants, partition
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996, Task
+
+RIDGE = 1e-6  # least-squares regularisation, relative to a rule's firing mass
+MIN_SUPPORT = 1.0  # a child rule must fire, summed over the data, at least this much to be kept
+
+
+@dataclass(frozen=True)
+class DistillSettings:
+    """How a policy is distilled; the defaults are ``nfarm rules distill``'s."""
+
+    max_rules: int = 256
+    """The rule budget."""
+    max_antecedents: int = 4
+    """Most inputs one rule looks at."""
+    angle_terms: int = 5
+    """Terms of each joint angle, uniform over its limits."""
+    position_terms: int = 7
+    """Terms of each relative position, packed near zero (fnn7's concentrated partition)."""
+    output_terms: int = 9
+    """Constant terms of each delta theta, uniform over the step bound."""
+    rounds: int = 6
+    """DAgger rounds after the teacher's own runs."""
+    scenarios: int = 400
+    """Fresh scenarios per round whose visited states the teacher labels."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.max_rules < 1 or not 1 <= self.max_antecedents <= len(INPUTS):
+            raise ValueError(f"max_rules must be at least 1 and max_antecedents in 1..{len(INPUTS)}")
+        if min(self.angle_terms, self.position_terms, self.output_terms) < 2:
+            raise ValueError("every variable needs at least 2 terms")
+        if self.rounds < 0 or self.scenarios < 1:
+            raise ValueError("rounds must be >= 0 and scenarios >= 1")
+
+
+def variables(settings: DistillSettings, task: Task = KELLY1996) -> tuple[tuple, tuple]:
+    """The inputs' and outputs' terms: angles uniform over their limits, positions concentrated
+    over [-2R, 2R] (R the reach), delta theta uniform over the step bound."""
+    norm = input_normalizer(task)
+    inputs = tuple(
+        partition(
+            name,
+            float(norm.low[i]),
+            float(norm.high[i]),
+            uniform_centres(settings.angle_terms) if i < 3 else concentrated_centres(settings.position_terms),
+        )
+        for i, name in enumerate(INPUTS)
+    )
+    outputs = tuple(
+        constants(name, -task.max_step, task.max_step, uniform_centres(settings.output_terms)) for name in OUTPUTS
+    )
+    return inputs, outputs
+
+
+# -- the tree -----------------------------------------------------------------
+
+
+@dataclass
+class _Leaf:
+    antecedents: tuple[int, ...]
+    rows: np.ndarray
+    firing: np.ndarray
+    value: np.ndarray
+
+
+def grow(
+    obs: np.ndarray,
+    targets: np.ndarray,
+    inputs: tuple,
+    outputs: tuple,
+    *,
+    max_rules: int,
+    max_antecedents: int,
+    name: str = "rules",
+    task: Task = KELLY1996,
+) -> RuleBase:
+    """A rule base fitted to ``targets`` (n, 3) at ``obs`` (n, 7) within the budgets."""
+    mu = [v.memberships(obs[:, i]) for i, v in enumerate(inputs)]
+    root = _Leaf((-1,) * len(INPUTS), np.arange(len(obs)), np.ones(len(obs)), targets.mean(axis=0))
+    prediction = np.broadcast_to(root.value, targets.shape).copy()
+    leaves = {0: root}
+    heap: list[tuple[float, int, int, int]] = []
+    counter = 1
+
+    def push(key: int) -> None:
+        best = _best_split(leaves[key], mu, targets, prediction, max_antecedents)
+        if best is not None:
+            heapq.heappush(heap, (-best[0], key, best[1], len(inputs[best[1]].terms)))
+
+    push(0)
+    while heap:
+        _, key, var, n_children = heapq.heappop(heap)
+        if len(leaves) - 1 + n_children > max_rules:
+            continue  # a split of an input with fewer terms may still fit
+        leaf = leaves.pop(key)
+        children = _split(leaf, var, mu, targets, prediction)
+        for child in children:
+            leaves[counter] = child
+            push(counter)
+            counter += 1
+    rules = list(leaves.values())
+    values = _refit(rules, targets, len(obs))
+    consequents = _snap(rules, values, targets, outputs, len(obs))
+    return RuleBase(
+        name,
+        inputs,
+        outputs,
+        np.array([r.antecedents for r in rules], dtype=np.int64),
+        consequents,
+        task=task,
+    )
+
+
+def _fit_children(leaf: _Leaf, memberships: np.ndarray, targets: np.ndarray, prediction: np.ndarray):
+    """The children's firing (m, k) over the leaf's rows and their least-squares values (k, 3)."""
+    a = leaf.firing[:, None] * memberships[leaf.rows]
+    t = targets[leaf.rows] - prediction[leaf.rows] + leaf.firing[:, None] * leaf.value
+    gram = a.T @ a
+    gram[np.diag_indices_from(gram)] += RIDGE * max(leaf.firing.sum(), 1.0)
+    values = np.linalg.solve(gram, a.T @ t)
+    return a, t, values
+
+
+def _best_split(
+    leaf: _Leaf, mu: list[np.ndarray], targets: np.ndarray, prediction: np.ndarray, max_antecedents: int
+) -> tuple[float, int] | None:
+    """(error reduction, input) of the leaf's best split, or None."""
+    used = [i for i, t in enumerate(leaf.antecedents) if t >= 0]
+    if len(used) >= max_antecedents or len(leaf.rows) < 2:
+        return None
+    before_fit = None
+    best: tuple[float, int] | None = None
+    for var in range(len(mu)):
+        if var in used:
+            continue
+        a, t, values = _fit_children(leaf, mu[var], targets, prediction)
+        if before_fit is None:
+            before_fit = float(np.sum((t - leaf.firing[:, None] * leaf.value) ** 2))
+        gain = before_fit - float(np.sum((t - a @ values) ** 2))
+        if best is None or gain > best[0]:
+            best = (gain, var)
+    return best if best is not None and best[0] > 0 else None
+
+
+def _split(leaf: _Leaf, var: int, mu: list[np.ndarray], targets: np.ndarray, prediction: np.ndarray) -> list[_Leaf]:
+    a, _, values = _fit_children(leaf, mu[var], targets, prediction)
+    prediction[leaf.rows] += a @ values - leaf.firing[:, None] * leaf.value
+    children = []
+    for k in range(a.shape[1]):
+        fires = a[:, k] > 0
+        if a[fires, k].sum() < MIN_SUPPORT:
+            continue
+        antecedents = list(leaf.antecedents)
+        antecedents[var] = k
+        children.append(_Leaf(tuple(antecedents), leaf.rows[fires], a[fires, k], values[k]))
+    return children
+
+
+def _normalised(rules: list[_Leaf], n: int) -> Any:
+    """The rules' firing over the data, each row divided by its sum (the weighted average), sparse (n, L)."""
+    from scipy import sparse
+
+    rows = np.concatenate([r.rows for r in rules])
+    cols = np.concatenate([np.full(len(r.rows), k) for k, r in enumerate(rules)])
+    firing = sparse.csr_matrix((np.concatenate([r.firing for r in rules]), (rows, cols)), shape=(n, len(rules)))
+    total = np.asarray(firing.sum(axis=1)).ravel()
+    return sparse.diags(1.0 / np.where(total > 0, total, 1.0)) @ firing
+
+
+def _refit(rules: list[_Leaf], targets: np.ndarray, n: int) -> np.ndarray:
+    """Every rule's values (L, 3) fitted together to the weighted-average output."""
+    weights = _normalised(rules, n)
+    gram = (weights.T @ weights).toarray()
+    gram[np.diag_indices_from(gram)] += RIDGE * np.maximum(np.asarray(weights.sum(axis=0)).ravel(), 1.0)
+    return np.linalg.solve(gram, weights.T @ targets)
+
+
+def _snap(rules: list[_Leaf], values: np.ndarray, targets: np.ndarray, outputs: tuple, n: int) -> np.ndarray:
+    """Each rule's consequent terms (L, 3): the nearest constants, then improved one rule at a time."""
+    weights = _normalised(rules, n).tocsc()
+    consequents = np.empty(values.shape, dtype=np.int64)
+    for j, out in enumerate(outputs):
+        terms = out.values
+        pick = np.argmin(np.abs(values[:, j, None] - terms), axis=1)
+        residual = targets[:, j] - weights @ terms[pick]
+        for _ in range(3):  # coordinate descent on the squared error
+            changed = False
+            for k in range(len(rules)):
+                lo, hi = weights.indptr[k], weights.indptr[k + 1]
+                idx, w = weights.indices[lo:hi], weights.data[lo:hi]
+                a, b = float(w @ residual[idx]), float(w @ w)
+                delta = terms - terms[pick[k]]
+                best = int(np.argmin(delta * delta * b - 2 * delta * a))
+                if best != pick[k]:
+                    residual[idx] -= w * (terms[best] - terms[pick[k]])
+                    pick[k] = best
+                    changed = True
+            if not changed:
+                break
+        consequents[:, j] = pick
+    return consequents
+
+
+# -- the teacher and the rounds -------------------------------------------------
+
+
+def teacher_labels(teacher: Any, obs: np.ndarray, task: Task = KELLY1996) -> tuple[np.ndarray, np.ndarray]:
+    """The teacher's commands at ``obs``: a neuro-fuzzy model's network alone (its safety layers run
+    beside the rules, not inside them), the expert's smoothed best move (states it cannot solve left
+    out), any other policy's ``act``. Returns the kept observations and their labels."""
+    from nfarm.network import NeuroFuzzyController
+    from nfarm.planner import Expert
+
+    if isinstance(teacher, NeuroFuzzyController):
+        return obs, teacher.raw_act(obs)
+    if isinstance(teacher, Expert):
+        from nfarm.dagger import LABEL_HORIZON
+
+        moves, cost = teacher.smoothed_moves(obs, LABEL_HORIZON)
+        keep = np.isfinite(cost)
+        return obs[keep], moves[keep]
+    return obs, np.asarray(teacher.act(obs), dtype=float)
+
+
+@dataclass(frozen=True)
+class DistillReport:
+    rounds: list[dict[str, Any]]
+    """Per round: samples, rules, the rule base's success on that round's runs."""
+    samples: int
+    seconds: float
+
+
+def distill(
+    teacher: Any, settings: DistillSettings = DistillSettings(), *, task: Task = KELLY1996, progress: bool = False
+) -> tuple[RuleBase, DistillReport]:
+    """Distil ``teacher`` (any policy) into a rule base; seeded, so the same settings give the same rules."""
+    from nfarm.controllers import with_heuristics
+    from nfarm.dagger import visited_states
+    from nfarm.rollout import rollout
+
+    start = time.perf_counter()
+    inputs, outputs = variables(settings, task)
+    streams = np.random.SeedSequence(settings.seed).spawn(settings.rounds + 1)
+    name = f"{teacher.name}_rules"
+    obs_parts: list[np.ndarray] = []
+    label_parts: list[np.ndarray] = []
+    rounds: list[dict[str, Any]] = []
+    rules = None
+    for r in range(settings.rounds + 1):
+        scenarios = sample_scenarios(settings.scenarios, rng=np.random.default_rng(streams[r]), task=task)
+        if rules is None:  # the teacher's own runs, with its safety layers and without
+            drivers = [with_heuristics(teacher, ()), teacher]
+        else:
+            drivers = [rules, with_heuristics(rules, HEURISTICS)]
+        half = len(scenarios) // 2
+        successes = []
+        for policy, part in zip(drivers, (scenarios[:half], scenarios[half:]), strict=True):
+            if len(part) == 0:
+                continue
+            runs = rollout(policy, part, task=task)
+            successes.append(runs.outcome == 0)
+            for chunk in visited_states(runs.thetas, part, task=task):
+                kept, labels = teacher_labels(teacher, chunk, task)
+                obs_parts.append(kept)
+                label_parts.append(labels)
+        obs, labels = np.concatenate(obs_parts), np.concatenate(label_parts)
+        rules = grow(
+            obs,
+            labels,
+            inputs,
+            outputs,
+            max_rules=settings.max_rules,
+            max_antecedents=settings.max_antecedents,
+            name=name,
+            task=task,
+        )
+        rounds.append(
+            {
+                "round": r,
+                "runs_success": float(np.mean(np.concatenate(successes))),
+                "samples": int(len(obs)),
+                "rules": len(rules),
+            }
+        )
+        if progress:
+            print(
+                f"distill round {r}: {'teacher' if r == 0 else 'rules'} success "
+                f"{100 * rounds[-1]['runs_success']:.1f}% on {len(scenarios)} runs, {len(obs)} samples, "
+                f"{len(rules)} rules",
+                flush=True,
+            )
+    notes = (
+        f"nfarm {__version__}: {len(rules)} rules distilled from {teacher.name}",
+        f"settings {', '.join(f'{k}={v}' for k, v in asdict(settings).items())}",
+    )
+    rules = RuleBase(
+        rules.name,
+        rules.inputs,
+        rules.outputs,
+        rules.antecedents,
+        rules.consequents,
+        description=f"{teacher.name} distilled into {len(rules)} Takagi-Sugeno rules by nfarm",
+        notes=notes,
+        task=task,
+    )
+    return rules, DistillReport(rounds, int(len(obs)), time.perf_counter() - start)
