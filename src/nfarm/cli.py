@@ -67,6 +67,21 @@ def _count(text: str) -> int:
     return value
 
 
+def _heuristics(text: str) -> tuple[str, ...]:
+    from nfarm.heuristics import parse_heuristics
+
+    try:
+        return parse_heuristics(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+HEURISTICS_HELP = (
+    "run the policy with exactly these safety layers: 'none', 'all' (the flagship's six) or comma-separated"
+    " names (default: a model file's own set; none for other policies)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
@@ -127,9 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--heuristics",
+        type=_heuristics,
         default=None,
-        help="comma-separated heuristics, or 'none' (default: all six: limits, collisions, oscillation, approach,"
-        " slide, escape)",
+        help="comma-separated heuristics, 'all' or 'none' (default: all six: limits, collisions, oscillation,"
+        " approach, slide, escape)",
     )
     p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base (default 256)")
     p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base (default 2)")
@@ -137,19 +153,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
-    p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
+    p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
     p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
     p.add_argument("--out", required=True, help="trajectory file to write (JSON)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores for the expert)")
+    p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
 
     p = command("evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
-    p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
+    p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
     p.add_argument("--n", type=_positive, default=1000, help="number of scenarios (default 1000)")
     p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
     p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
     p.add_argument("--json", help="also write the rates to this JSON file")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
     p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
+    p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
 
     p = command("check", "Check a trajectory file against the rules of TASK.md.")
     p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
@@ -199,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the check's observations (default 0)")
 
     p = command("animate", "Animate one run of a policy as a GIF: arm, obstacle, goal, trail and outcome.")
-    p.add_argument("--policy", required=True, help="expert, greedy, field, or a model file")
+    p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenario drawn when no --scenario is given")
     p.add_argument("--scenario", help="scenario file (JSON) to take the scenario from")
     p.add_argument("--index", type=_count, default=0, help="position of the scenario in --scenario's file (default 0)")
@@ -318,12 +336,7 @@ def _fit(args: argparse.Namespace) -> int:
     from nfarm.rollout import default_workers
 
     defaults = DaggerSettings()
-    if args.heuristics is None:
-        heuristics = defaults.heuristics
-    elif args.heuristics == "none":
-        heuristics = ()
-    else:
-        heuristics = tuple(h.strip() for h in args.heuristics.split(",") if h.strip())
+    heuristics = defaults.heuristics if args.heuristics is None else args.heuristics
     shape = {k: getattr(args, k) for k in ("hidden", "layers", "members") if getattr(args, k) is not None}
     try:
         settings = DaggerSettings(
@@ -350,11 +363,10 @@ def _fit(args: argparse.Namespace) -> int:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    from nfarm.controllers import load_policy
     from nfarm.rollout import default_workers, rollout_chunks, save_trajectories
     from nfarm.scenarios import load_scenarios
 
-    policy = load_policy(args.policy)
+    policy = _policy(args)
     scenarios = load_scenarios(args.scenarios)
     workers = args.workers or (default_workers() if policy.name == "expert" else 1)
     chunks = rollout_chunks(policy, scenarios, workers=workers, progress=not args.quiet)
@@ -364,16 +376,25 @@ def _rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _policy(args: argparse.Namespace):
+    """The ``--policy`` of a command, run with its ``--heuristics`` where it was given."""
+    from nfarm.controllers import load_policy, with_heuristics
+
+    policy = load_policy(args.policy)
+    return policy if args.heuristics is None else with_heuristics(policy, args.heuristics)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.controllers import load_policy
     from nfarm.evaluate import evaluate, expert_verdicts
     from nfarm.files import write_json
     from nfarm.network import NeuroFuzzyController
     from nfarm.scenarios import load_scenarios, sample_scenarios
 
-    policy = load_policy(args.policy)
+    if args.record and args.heuristics is not None:
+        raise NfarmError("--record keeps a model's own evaluation: leave out --heuristics")
+    policy = _policy(args)
     if args.record and not isinstance(policy, NeuroFuzzyController):
         raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
     if args.scenarios:

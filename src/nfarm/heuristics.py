@@ -62,6 +62,15 @@ def constants() -> dict[str, int | float | tuple]:
     return {name: value for name, value in tuning if name.isupper() and isinstance(value, int | float | tuple)}
 
 
+def parse_heuristics(text: str) -> tuple[str, ...]:
+    """``all`` (the six), ``none``, or comma-separated names, as the CLI's ``--heuristics`` takes them."""
+    if text.strip() == "all":
+        return HEURISTICS
+    if text.strip() == "none":
+        return ()
+    return check_heuristics(tuple(h.strip() for h in text.split(",") if h.strip()))
+
+
 def check_heuristics(names: tuple[str, ...]) -> tuple[str, ...]:
     unknown = set(names) - set(HEURISTICS)
     if unknown:

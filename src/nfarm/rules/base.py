@@ -57,16 +57,23 @@ class InputVariable:
 
 @dataclass(frozen=True)
 class OutputVariable:
-    """An output and its terms, each a constant within [low, high]."""
+    """An output and its terms: constants (zero-order Takagi-Sugeno) or linear functions of the
+    inputs (first-order), each ``c + a . x`` with x the seven inputs clipped to their ranges."""
 
     name: str
     low: float
     high: float
     terms: tuple[str, ...]
-    values: np.ndarray
-    """The terms' constants, of shape (n_terms,)."""
+    coefficients: np.ndarray
+    """Per term a_theta1 .. a_goal_dy, then c: of shape (n_terms, 8); a constant term has a == 0."""
+    linear: tuple[bool, ...]
+    """Per term: written as ``Linear`` (True) or ``Constant`` (False)."""
     default: float = 0.0
     """The output where no rule that names it fires."""
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        """Every term's value at the clipped inputs x (n, 7): (n, n_terms)."""
+        return x @ self.coefficients[:, :-1].T + self.coefficients[:, -1]
 
 
 @dataclass(frozen=True)
@@ -125,8 +132,8 @@ class RuleBase:
 
     def numpy_act(self, obs: np.ndarray) -> np.ndarray:
         """``act`` in plain NumPy: the reference the kernel is tested against."""
-        firing = self.firing(check_obs(obs))
-        return np.clip(self.defuzzify(firing), -self.task.max_step, self.task.max_step)
+        obs = check_obs(obs)
+        return np.clip(self.defuzzify(self.firing(obs), obs), -self.task.max_step, self.task.max_step)
 
     def firing(self, obs: np.ndarray) -> np.ndarray:
         """Each rule's firing strength, of shape (n, n_rules)."""
@@ -142,16 +149,28 @@ class RuleBase:
             )
         return firing
 
-    def defuzzify(self, firing: np.ndarray) -> np.ndarray:
-        """Outputs (n, 3) from the rules' firing (n, n_rules): weighted means of the named constants."""
+    def clipped(self, obs: np.ndarray) -> np.ndarray:
+        """The inputs (n, 7) clipped to their variables' ranges, as the engine sees them."""
+        return np.clip(obs, [v.low for v in self.inputs], [v.high for v in self.inputs])
+
+    def defuzzify(self, firing: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Outputs (n, 3) from the rules' firing (n, n_rules) at ``obs`` (n, 7): per output, the
+        firing-weighted mean of the named terms' values."""
+        x = self.clipped(np.asarray(obs, dtype=float))
         out = np.empty((len(firing), len(self.outputs)))
         for j, variable in enumerate(self.outputs):
             named = self.consequents[:, j] >= 0
             weight = firing[:, named]
             total = weight.sum(axis=1)
-            mean = weight @ variable.values[self.consequents[named, j]] / np.where(total > 0, total, 1.0)
+            values = variable.values(x)[:, self.consequents[named, j]]
+            mean = np.sum(weight * values, axis=1) / np.where(total > 0, total, 1.0)
             out[:, j] = np.clip(np.where(total > 0, mean, variable.default), variable.low, variable.high)
         return out
+
+    @property
+    def order(self) -> int:
+        """0: every output term a constant; 1: some are linear functions of the inputs."""
+        return int(any(any(v.linear) for v in self.outputs))
 
     @property
     def _packed(self) -> tuple[np.ndarray, ...]:
@@ -190,7 +209,7 @@ def _pack(rules: RuleBase) -> tuple[np.ndarray, ...]:
     ranges = np.array([[v.low, v.high] for v in rules.inputs], dtype=np.float64)
     flat = np.where(rules.antecedents >= 0, rules.antecedents + offsets[:-1], -1).astype(np.int64)
     out_offsets = np.cumsum([0] + [len(v.terms) for v in rules.outputs])
-    values = np.concatenate([v.values for v in rules.outputs]).astype(np.float64)
+    values = np.concatenate([v.coefficients for v in rules.outputs]).astype(np.float64)
     cons = np.where(rules.consequents >= 0, rules.consequents + out_offsets[:-1], -1).astype(np.int64)
     out_info = np.array([[v.low, v.high, v.default] for v in rules.outputs], dtype=np.float64)
     product = np.int64(rules.conjunction == "AlgebraicProduct")
@@ -199,10 +218,13 @@ def _pack(rules: RuleBase) -> tuple[np.ndarray, ...]:
 
 @numba.njit(cache=True)
 def _decide(x, ranges, shapes, term_input, ante, values, cons, out_info, product, mu, out):  # pragma: no cover
-    """One observation (7,) -> the three outputs, written into out (3,); mu is scratch (n_terms,)."""
+    """One observation (7,) -> the three outputs, written into out (3,); mu is scratch (n_terms,);
+    values holds every output term's coefficients (n_out_terms, 8)."""
+    xc = np.empty(7)
+    for i in range(7):
+        xc[i] = min(max(x[i], ranges[i, 0]), ranges[i, 1])
     for t in range(shapes.shape[0]):
-        i = term_input[t]
-        v = min(max(x[i], ranges[i, 0]), ranges[i, 1])
+        v = xc[term_input[t]]
         a, b, c, d = shapes[t, 0], shapes[t, 1], shapes[t, 2], shapes[t, 3]
         if v < a or v > d:
             mu[t] = 0.0
@@ -225,7 +247,10 @@ def _decide(x, ranges, shapes, term_input, ante, values, cons, out_info, product
         for j in range(3):
             k = cons[r, j]
             if k >= 0:
-                num[j] += w * values[k]
+                z = values[k, 7]
+                for i in range(7):
+                    z += values[k, i] * xc[i]
+                num[j] += w * z
                 den[j] += w
     for j in range(3):
         y = num[j] / den[j] if den[j] > 0.0 else out_info[j, 2]
@@ -276,4 +301,8 @@ def partition(name: str, low: float, high: float, centres: np.ndarray) -> InputV
 def constants(name: str, low: float, high: float, centres: np.ndarray, default: float = 0.0) -> OutputVariable:
     """An output whose terms are constants at ``centres`` (n,), from 0 to 1 over [low, high]."""
     values = np.round(low + np.asarray(centres, dtype=float) * (high - low), DIGITS)
-    return OutputVariable(name, float(low), float(high), labels(len(values)), values, default)
+    coefficients = np.zeros((len(values), len(INPUTS) + 1))
+    coefficients[:, -1] = values
+    return OutputVariable(
+        name, float(low), float(high), labels(len(values)), coefficients, (False,) * len(values), default
+    )

@@ -25,12 +25,13 @@ import numpy as np
 from nfarm import __version__
 from nfarm.fuzzy import concentrated_centres, input_normalizer, uniform_centres
 from nfarm.heuristics import HEURISTICS
-from nfarm.rules.base import INPUTS, OUTPUTS, RuleBase, constants, partition
+from nfarm.rules.base import INPUTS, OUTPUTS, OutputVariable, RuleBase, constants, partition
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996, Task
 
 RIDGE = 1e-6  # least-squares regularisation, relative to a rule's firing mass
 MIN_SUPPORT = 1.0  # a child rule must fire, summed over the data, at least this much to be kept
+SEARCH_ROWS = 20_000  # a split is judged on at most this many of the rule's rows (drawn at random)
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,10 @@ class DistillSettings:
     position_terms: int = 7
     """Terms of each relative position, packed near zero (fnn7's concentrated partition)."""
     output_terms: int = 9
-    """Constant terms of each delta theta, uniform over the step bound."""
+    """Constant terms of each delta theta, uniform over the step bound (order 0)."""
+    order: int = 1
+    """0: each rule's consequent is one of the output terms NL .. PL (a constant); 1: a linear function of
+    the inputs of its own (first-order Takagi-Sugeno, as ANFIS and LOLIMOT fit)."""
     rounds: int = 6
     """DAgger rounds after the teacher's own runs."""
     scenarios: int = 400
@@ -58,6 +62,8 @@ class DistillSettings:
             raise ValueError(f"max_rules must be at least 1 and max_antecedents in 1..{len(INPUTS)}")
         if min(self.angle_terms, self.position_terms, self.output_terms) < 2:
             raise ValueError("every variable needs at least 2 terms")
+        if self.order not in (0, 1):
+            raise ValueError("order must be 0 (constant consequents) or 1 (linear)")
         if self.rounds < 0 or self.scenarios < 1:
             raise ValueError("rounds must be >= 0 and scenarios >= 1")
 
@@ -90,6 +96,15 @@ class _Leaf:
     rows: np.ndarray
     firing: np.ndarray
     value: np.ndarray
+    """The rule's consequent coefficients over the features, (p, 3)."""
+
+
+def features(obs: np.ndarray, inputs: tuple, order: int) -> np.ndarray:
+    """What a consequent is a function of: 1 (order 0), or the clipped inputs and 1 (order 1); (n, p)."""
+    ones = np.ones((len(obs), 1))
+    if order == 0:
+        return ones
+    return np.concatenate([np.clip(obs, [v.low for v in inputs], [v.high for v in inputs]), ones], axis=1)
 
 
 def grow(
@@ -100,19 +115,24 @@ def grow(
     *,
     max_rules: int,
     max_antecedents: int,
+    order: int = 0,
+    rng: np.random.Generator | None = None,
     name: str = "rules",
     task: Task = KELLY1996,
 ) -> RuleBase:
     """A rule base fitted to ``targets`` (n, 3) at ``obs`` (n, 7) within the budgets."""
+    rng = rng or np.random.default_rng(0)
     mu = [v.memberships(obs[:, i]) for i, v in enumerate(inputs)]
-    root = _Leaf((-1,) * len(INPUTS), np.arange(len(obs)), np.ones(len(obs)), targets.mean(axis=0))
-    prediction = np.broadcast_to(root.value, targets.shape).copy()
+    x = features(obs, inputs, order)
+    root_value = np.linalg.lstsq(x, targets, rcond=None)[0]
+    root = _Leaf((-1,) * len(INPUTS), np.arange(len(obs)), np.ones(len(obs)), root_value)
+    prediction = x @ root_value
     leaves = {0: root}
     heap: list[tuple[float, int, int, int]] = []
     counter = 1
 
     def push(key: int) -> None:
-        best = _best_split(leaves[key], mu, targets, prediction, max_antecedents)
+        best = _best_split(leaves[key], mu, x, targets, prediction, max_antecedents, rng)
         if best is not None:
             heapq.heappush(heap, (-best[0], key, best[1], len(inputs[best[1]].terms)))
 
@@ -122,58 +142,86 @@ def grow(
         if len(leaves) - 1 + n_children > max_rules:
             continue  # a split of an input with fewer terms may still fit
         leaf = leaves.pop(key)
-        children = _split(leaf, var, mu, targets, prediction)
-        for child in children:
+        for child in _split(leaf, var, mu, x, targets, prediction):
             leaves[counter] = child
             push(counter)
             counter += 1
     rules = list(leaves.values())
-    values = _refit(rules, targets, len(obs))
-    consequents = _snap(rules, values, targets, outputs, len(obs))
-    return RuleBase(
-        name,
-        inputs,
-        outputs,
-        np.array([r.antecedents for r in rules], dtype=np.int64),
-        consequents,
-        task=task,
-    )
+    values = _refit(rules, x, targets, len(obs))
+    antecedents = np.array([r.antecedents for r in rules], dtype=np.int64)
+    if order == 0:
+        consequents = _snap(rules, values[:, 0], targets, outputs, len(obs))
+        return RuleBase(name, inputs, outputs, antecedents, consequents, task=task)
+    own = tuple(_linear_terms(out, values[:, :, j]) for j, out in enumerate(outputs))
+    consequents = np.tile(np.arange(len(rules))[:, None], (1, len(OUTPUTS)))
+    return RuleBase(name, inputs, own, antecedents, consequents, task=task)
 
 
-def _fit_children(leaf: _Leaf, memberships: np.ndarray, targets: np.ndarray, prediction: np.ndarray):
-    """The children's firing (m, k) over the leaf's rows and their least-squares values (k, 3)."""
-    a = leaf.firing[:, None] * memberships[leaf.rows]
-    t = targets[leaf.rows] - prediction[leaf.rows] + leaf.firing[:, None] * leaf.value
-    gram = a.T @ a
-    gram[np.diag_indices_from(gram)] += RIDGE * max(leaf.firing.sum(), 1.0)
-    values = np.linalg.solve(gram, a.T @ t)
-    return a, t, values
+def _linear_terms(output: OutputVariable, coefficients: np.ndarray) -> OutputVariable:
+    """One linear term per rule (R1, R2, ...), its coefficients (p=8) kept to 6 significant digits."""
+    rounded = np.array([[float(f"{c:.6g}") for c in row] for row in coefficients])
+    names = tuple(f"R{k + 1}" for k in range(len(rounded)))
+    return OutputVariable(output.name, output.low, output.high, names, rounded, (True,) * len(rounded), output.default)
+
+
+def _design(firing: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Each child's firing times each feature, (m, k p), from firing (m, k) and features (m, p)."""
+    return (firing[:, :, None] * x[:, None, :]).reshape(len(x), -1)
+
+
+def _fit_children(
+    leaf: _Leaf,
+    memberships: np.ndarray,
+    x: np.ndarray,
+    targets: np.ndarray,
+    prediction: np.ndarray,
+    rows: np.ndarray | None = None,
+):
+    """The children's firing (m, k), their design and least-squares values (k, p, 3) over the leaf's
+    rows (or the given subset of positions in them), and what they are fitted to."""
+    at = slice(None) if rows is None else rows
+    firing, index = leaf.firing[at], leaf.rows[at]
+    a = firing[:, None] * memberships[index]
+    own = x[index] @ leaf.value * firing[:, None]
+    t = targets[index] - prediction[index] + own
+    design = _design(a, x[index])
+    gram = design.T @ design
+    gram[np.diag_indices_from(gram)] += RIDGE * max(firing.sum(), 1.0)
+    values = np.linalg.solve(gram, design.T @ t).reshape(a.shape[1], x.shape[1], -1)
+    return a, design, values, t, own
 
 
 def _best_split(
-    leaf: _Leaf, mu: list[np.ndarray], targets: np.ndarray, prediction: np.ndarray, max_antecedents: int
+    leaf: _Leaf,
+    mu: list[np.ndarray],
+    x: np.ndarray,
+    targets: np.ndarray,
+    prediction: np.ndarray,
+    max_antecedents: int,
+    rng: np.random.Generator,
 ) -> tuple[float, int] | None:
-    """(error reduction, input) of the leaf's best split, or None."""
+    """(error reduction, input) of the leaf's best split, or None; judged on at most
+    ``SEARCH_ROWS`` of its rows."""
     used = [i for i, t in enumerate(leaf.antecedents) if t >= 0]
     if len(used) >= max_antecedents or len(leaf.rows) < 2:
         return None
-    before_fit = None
+    rows = np.sort(rng.choice(len(leaf.rows), SEARCH_ROWS, replace=False)) if len(leaf.rows) > SEARCH_ROWS else None
     best: tuple[float, int] | None = None
     for var in range(len(mu)):
         if var in used:
             continue
-        a, t, values = _fit_children(leaf, mu[var], targets, prediction)
-        if before_fit is None:
-            before_fit = float(np.sum((t - leaf.firing[:, None] * leaf.value) ** 2))
-        gain = before_fit - float(np.sum((t - a @ values) ** 2))
+        _, design, values, t, own = _fit_children(leaf, mu[var], x, targets, prediction, rows)
+        gain = float(np.sum((t - own) ** 2) - np.sum((t - design @ values.reshape(len(design.T), -1)) ** 2))
         if best is None or gain > best[0]:
             best = (gain, var)
     return best if best is not None and best[0] > 0 else None
 
 
-def _split(leaf: _Leaf, var: int, mu: list[np.ndarray], targets: np.ndarray, prediction: np.ndarray) -> list[_Leaf]:
-    a, _, values = _fit_children(leaf, mu[var], targets, prediction)
-    prediction[leaf.rows] += a @ values - leaf.firing[:, None] * leaf.value
+def _split(
+    leaf: _Leaf, var: int, mu: list[np.ndarray], x: np.ndarray, targets: np.ndarray, prediction: np.ndarray
+) -> list[_Leaf]:
+    a, design, values, _, own = _fit_children(leaf, mu[var], x, targets, prediction)
+    prediction[leaf.rows] += design @ values.reshape(len(design.T), -1) - own
     children = []
     for k in range(a.shape[1]):
         fires = a[:, k] > 0
@@ -196,12 +244,23 @@ def _normalised(rules: list[_Leaf], n: int) -> Any:
     return sparse.diags(1.0 / np.where(total > 0, total, 1.0)) @ firing
 
 
-def _refit(rules: list[_Leaf], targets: np.ndarray, n: int) -> np.ndarray:
-    """Every rule's values (L, 3) fitted together to the weighted-average output."""
-    weights = _normalised(rules, n)
-    gram = (weights.T @ weights).toarray()
-    gram[np.diag_indices_from(gram)] += RIDGE * np.maximum(np.asarray(weights.sum(axis=0)).ravel(), 1.0)
-    return np.linalg.solve(gram, weights.T @ targets)
+def _refit(rules: list[_Leaf], x: np.ndarray, targets: np.ndarray, n: int) -> np.ndarray:
+    """Every rule's consequent coefficients (L, p, 3) fitted together to the weighted-average output."""
+    from scipy import sparse
+
+    weights = _normalised(rules, n).tocoo()
+    p = x.shape[1]
+    design = sparse.csr_matrix(
+        (
+            (weights.data[:, None] * x[weights.row]).ravel(),
+            (np.repeat(weights.row, p), (weights.col[:, None] * p + np.arange(p)).ravel()),
+        ),
+        shape=(n, len(rules) * p),
+    )
+    gram = (design.T @ design).toarray()
+    mass = np.repeat(np.maximum(np.asarray(weights.tocsr().sum(axis=0)).ravel(), 1.0), p)
+    gram[np.diag_indices_from(gram)] += RIDGE * mass
+    return np.linalg.solve(gram, design.T @ targets).reshape(len(rules), p, -1)
 
 
 def _snap(rules: list[_Leaf], values: np.ndarray, targets: np.ndarray, outputs: tuple, n: int) -> np.ndarray:
@@ -209,7 +268,7 @@ def _snap(rules: list[_Leaf], values: np.ndarray, targets: np.ndarray, outputs: 
     weights = _normalised(rules, n).tocsc()
     consequents = np.empty(values.shape, dtype=np.int64)
     for j, out in enumerate(outputs):
-        terms = out.values
+        terms = out.coefficients[:, -1]
         pick = np.argmin(np.abs(values[:, j, None] - terms), axis=1)
         residual = targets[:, j] - weights @ terms[pick]
         for _ in range(3):  # coordinate descent on the squared error
@@ -300,6 +359,8 @@ def distill(
             outputs,
             max_rules=settings.max_rules,
             max_antecedents=settings.max_antecedents,
+            order=settings.order,
+            rng=np.random.default_rng(streams[r].spawn(1)[0]),
             name=name,
             task=task,
         )

@@ -1,8 +1,8 @@
 """FLL, fuzzylite's language: the rule base's file format, read and written by nfarm.
 
 The writer emits what fuzzylite's own exporter does for a Takagi-Sugeno engine; the reader takes
-that subset of FLL (triangle and trapezoid input terms, constant output terms, ``and``-joined
-rules, weighted-average outputs) and refuses everything else with one line that says what and
+that subset of FLL (triangle and trapezoid input terms, constant or linear output terms,
+``and``-joined rules, weighted-average outputs) and refuses everything else with one line that says what and
 where. Reading parses text only: nothing in a file is ever executed.
 """
 
@@ -63,7 +63,9 @@ def fll_text(rules: RuleBase) -> str:
             f"  default: {number(v.default)}",
             "  lock-previous: false",
         ]
-        lines += [f"  term: {name} Constant {number(x)}" for name, x in zip(v.terms, v.values, strict=True)]
+        for name, coefficients, linear in zip(v.terms, v.coefficients, v.linear, strict=True):
+            kind, numbers = ("Linear", coefficients) if linear else ("Constant", coefficients[-1:])
+            lines.append(f"  term: {name} {kind} {' '.join(number(x) for x in numbers)}")
     lines += [
         "RuleBlock: rules",
         "  enabled: true",
@@ -181,7 +183,8 @@ def _build(sections: list[_Section], notes: list[str], task: Task) -> RuleBase:
     if len(engines) > 1 or len(blocks) > 1:
         raise InputError("a rule base file holds one Engine and one RuleBlock")
     inputs = _variables(sections, "InputVariable", INPUTS, _input)
-    outputs = _variables(sections, "OutputVariable", OUTPUTS, _output)
+    order = [s.name for s in sections if s.kind == "InputVariable"]
+    outputs = _variables(sections, "OutputVariable", OUTPUTS, lambda s: _output(s, order))
     if not blocks:
         raise InputError("no RuleBlock (truncated file?)")
     block = blocks[0]
@@ -278,7 +281,7 @@ def _input(s: _Section) -> InputVariable:
     return InputVariable(s.name, low, high, tuple(t[0] for t in s.terms), np.array(shapes, dtype=float))
 
 
-def _output(s: _Section) -> OutputVariable:
+def _output(s: _Section, order: list[str]) -> OutputVariable:
     low, high = _range(s)
     _expect(s, "aggregation", "none")
     _expect(s, "lock-previous", "false")
@@ -287,15 +290,25 @@ def _output(s: _Section) -> OutputVariable:
         raise InputError(f"line {line}: {s.name}: nfarm reads Takagi-Sugeno outputs (defuzzifier: WeightedAverage)")
     value, line = s.props.get("default", ("0.0", s.line))
     default = _float(value, line, f"the default of {s.name}")
-    values = []
+    rows, linear = [], []
     for name, kind, params, line in _terms(s):
-        if kind != "Constant" or len(params) != 1:
-            raise InputError(f"line {line}: term {short(name)} of {s.name}: output terms are 'Constant value'")
-        x = _float(params[0], line, f"term {name} of {s.name}")
-        if not low - RANGE_TOLERANCE <= x <= high + RANGE_TOLERANCE:
-            raise InputError(f"line {line}: term {short(name)} of {s.name} lies outside its range [{low}, {high}]")
-        values.append(x)
-    return OutputVariable(s.name, low, high, tuple(t[0] for t in s.terms), np.array(values), default)
+        x = [_float(p, line, f"term {name} of {s.name}") for p in params]
+        row = np.zeros(len(INPUTS) + 1)
+        if kind == "Constant" and len(x) == 1:
+            row[-1] = x[0]
+            if not low - RANGE_TOLERANCE <= x[0] <= high + RANGE_TOLERANCE:
+                raise InputError(f"line {line}: term {short(name)} of {s.name} lies outside its range [{low}, {high}]")
+        elif kind == "Linear" and len(x) in (len(INPUTS), len(INPUTS) + 1):
+            for variable, a in zip(order, x, strict=False):  # the coefficients follow the file's input order
+                row[INPUTS.index(variable)] = a
+            row[-1] = x[len(INPUTS)] if len(x) > len(INPUTS) else 0.0
+        else:
+            raise InputError(
+                f"line {line}: term {short(name)} of {s.name}: output terms are 'Constant c' or 'Linear a1 .. a7 c'"
+            )
+        rows.append(row)
+        linear.append(kind == "Linear")
+    return OutputVariable(s.name, low, high, tuple(t[0] for t in s.terms), np.array(rows), tuple(linear), default)
 
 
 def _float(text: str, line: int, what: str) -> float:
