@@ -31,7 +31,7 @@ EXAMPLES = {
     "plot-mf": "nfarm plot-mf --preset fnn7 --out mf.png",
     "study-samples": "nfarm study-samples --out results/samples",
     "studio": "nfarm studio --port 8765 --data studio",
-    "export": "nfarm export fnn7.npz --onnx fnn7.onnx",
+    "export": "nfarm export fnn7.npz --onnx fnn7.onnx; nfarm export rules.fll --fis rules.fis --fcl rules.fcl",
     "animate": "nfarm animate --policy fnn7.npz --seed 3 --out run.gif",
     "info": "nfarm info fnn7.npz",
     "study": "nfarm study studies/smoke.toml --out results/smoke --backend local --workers 2",
@@ -190,9 +190,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default="studio", help="folder for saved sessions and models (default ./studio)")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
 
-    p = command("export", "Export a model, heuristics included, as one ONNX graph: obs (n, 7) -> dtheta (n, 3).")
-    p.add_argument("model", help="model file (.npz)")
-    p.add_argument("--onnx", required=True, help="ONNX file to write")
+    p = command(
+        "export",
+        "Export a model, heuristics included, as one ONNX graph: obs (n, 7) -> dtheta (n, 3); or a rule base (.fll)"
+        " as FIS, FCL or FLL for other fuzzy engines.",
+    )
+    p.add_argument("model", help="model file (.npz), or rule base file (.fll)")
+    p.add_argument("--onnx", help="ONNX file to write (a model)")
+    p.add_argument("--fis", help="MATLAB FIS file to write (a rule base)")
+    p.add_argument("--fcl", help="IEC 61131-7 FCL file to write (a rule base)")
+    p.add_argument("--fll", help="fuzzylite FLL file to write (a rule base)")
     p.add_argument(
         "--check", type=_count, default=1000, help="random observations to compare in ONNX Runtime (0: none)"
     )
@@ -501,9 +508,17 @@ def _export(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from nfarm.errors import InputError
     from nfarm.export import check_onnx, export_onnx
     from nfarm.network import NeuroFuzzyController
 
+    if args.model.lower().endswith(".fll"):
+        return _export_rules(args)
+    rule_formats = [f"--{k}" for k in RULE_FORMATS if getattr(args, k)]
+    if rule_formats:
+        raise InputError(f"{args.model}: a model exports with --onnx; {' '.join(rule_formats)} take rule bases")
+    if not args.onnx:
+        raise InputError(f"{args.model}: say where to write the model: --onnx OUT.onnx")
     model = NeuroFuzzyController.load(args.model)
     if args.check and importlib.util.find_spec("onnxruntime") is None:
         raise NfarmError("onnxruntime is missing: pip install 'nfarm[onnx]', or skip the check with --check 0")
@@ -520,6 +535,35 @@ def _export(args: argparse.Namespace) -> int:
     _say(args, f"wrote {args.onnx}: {model.name} with {heuristics}, {io}")
     if worst is not None:
         _say(args, f"ONNX Runtime matches act() on {args.check} random observations: max difference {worst:.1e} rad")
+    return 0
+
+
+RULE_FORMATS = ("fis", "fcl", "fll")
+
+
+def _export_rules(args: argparse.Namespace) -> int:
+    """``nfarm export RULES.fll --fis OUT --fcl OUT --fll OUT``: every text is made before any file is written."""
+    from pathlib import Path
+
+    from nfarm.errors import InputError
+    from nfarm.files import atomic_write
+    from nfarm.rules.fll import fll_text, load_fll
+    from nfarm.rules.interchange import fcl_text, fis_text
+
+    if args.onnx:
+        raise InputError(f"{args.model}: a rule base exports with --fis, --fcl or --fll; --onnx takes a model (.npz)")
+    targets = {k: getattr(args, k) for k in RULE_FORMATS if getattr(args, k)}
+    if not targets:
+        raise InputError(f"{args.model}: say where to write the rule base: --fis OUT.fis, --fcl OUT.fcl, --fll OUT.fll")
+    if len({Path(p).resolve() for p in targets.values()}) < len(targets):
+        raise InputError("--fis, --fcl and --fll must name different files")
+    rules = load_fll(args.model)
+    writers = {"fis": fis_text, "fcl": fcl_text, "fll": fll_text}
+    texts = {k: writers[k](rules) for k in targets}
+    for k, path in targets.items():
+        atomic_write(path, lambda f, text=texts[k]: f.write(text))
+    written = ", ".join(f"{k.upper()} {path}" for k, path in targets.items())
+    _say(args, f"wrote {rules.name} ({len(rules)} rules, {rules.conjunction} conjunction) as {written}")
     return 0
 
 
