@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,9 @@ DESCRIPTIONS = {
 }
 RULE_FORM = "a rule reads 'if VARIABLE is TERM [and ...] then OUTPUT is TERM [and ...]'"
 UNSUPPORTED_WORDS = {"or", "with", "not", "any", "very", "somewhat", "seldom", "extremely"}
+RULE_WORDS = UNSUPPORTED_WORDS | {"if", "then", "is", "and"}
+TERM_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+"""A term's name: an ASCII identifier, as fuzzylite (which drops other characters) and FIS and FCL need."""
 
 
 def number(x: float) -> str:
@@ -253,6 +257,10 @@ def _terms(s: _Section) -> list[tuple[str, str, list[str], int]]:
         raise InputError(f"line {s.line}: {s.name} has more than {MAX_TERMS} terms")
     seen: set[str] = set()
     for name, _, _, line in s.terms:
+        if not TERM_NAME.match(name) or name in RULE_WORDS:
+            raise InputError(
+                f"line {line}: term {short(name)} of {s.name}: a term's name is letters, digits and _ (no rule word)"
+            )
         if name in seen:
             raise InputError(f"line {line}: term {short(name)} of {s.name} defined twice")
         seen.add(name)
