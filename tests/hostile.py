@@ -281,3 +281,126 @@ def write_hostile_models(folder: Path) -> dict[str, Path]:
     paths["device"] = Path("/dev/null")
     paths["missing"] = folder / "model-missing.npz"
     return paths
+
+
+# -- rule bases (FLL) ---------------------------------------------------------------------------------
+
+
+def valid_rule_base(defaults: float = 0.0):
+    """A small hand-made rule base: three terms a variable, one trapezoid per input, and rules that
+    leave some outputs unnamed, so that the defaults (``defaults`` [rad]) are used."""
+    from dataclasses import replace
+
+    from nfarm.rules.base import RuleBase
+    from nfarm.rules.distill import DistillSettings, variables
+
+    inputs, outputs = variables(DistillSettings(angle_terms=3, position_terms=3, output_terms=3))
+    widened = []
+    for v in inputs:  # the middle triangle (a, b, b, d) becomes a trapezoid with a plateau around b
+        shapes = v.shapes.copy()
+        a, b, _, d = shapes[1]
+        shapes[1] = (a, b - (b - a) / 4, b + (d - b) / 4, d)
+        widened.append(replace(v, shapes=shapes))
+    outputs = tuple(replace(v, default=defaults) for v in outputs)
+    ante = np.full((4, 7), -1)
+    cons = np.full((4, 3), -1)
+    ante[0, 0], cons[0, 0] = 0, 2  # if theta1 is N then dtheta1 is P
+    ante[1, [0, 5]], cons[1, [1, 2]] = (2, 2), (0, 1)  # if theta1 is P and goal_dx is P then dtheta2 is N, dtheta3 ZE
+    ante[2, [3, 6]], cons[2, :] = (1, 0), (1, 2, 0)
+    ante[3, 1], cons[3, 2] = 1, 2
+    return RuleBase("hand_made", tuple(widened), outputs, ante, cons, description="a small hand-made rule base")
+
+
+def _rule_base_texts() -> dict[str, str | bytes]:
+    from nfarm.rules.fll import fll_text
+
+    good = fll_text(valid_rule_base())
+    lines = good.splitlines(keepends=True)
+
+    def edit(old: str, new: str, count: int = 1) -> str:
+        assert old in good, old
+        return good.replace(old, new, count)
+
+    without_rules = "".join(line for line in lines if not line.lstrip().startswith("rule:"))
+    first_term = next(line for line in lines if line.lstrip().startswith("term:"))
+    second_term = lines[lines.index(first_term) + 1]
+    return {
+        "empty": "",
+        "comments_only": "# nothing here\n",
+        "garbage": "this is not a rule base\n" * 5,
+        "nul_bytes": b"\x00" * 64,
+        "not_utf8": good.encode()[:200] + b"\xff\xfe\x80" + good.encode()[200:],
+        "utf16": good.encode("utf-16"),
+        "truncated": good[: len(good) // 2],
+        "truncated_in_rule": good[: good.rindex("rule:") + 20],
+        "no_rule_block": good[: good.index("RuleBlock:")],
+        "empty_rule_block": without_rules,
+        "unknown_term_in_rule": edit("theta1 is N then", "theta1 is NOPE then"),
+        "unknown_output_term_in_rule": edit("then dtheta1 is P", "then dtheta1 is PXL"),
+        "rule_unknown_input": edit("if theta1 is", "if theta9 is"),
+        "rule_unknown_output": edit("then dtheta1 is", "then dtheta9 is"),
+        "rule_input_as_output": edit("then dtheta1 is", "then theta1 is"),
+        "rule_names_input_twice": edit("if theta1 is N then", "if theta1 is N and theta1 is P then"),
+        "rule_no_consequent": edit("if theta1 is N then dtheta1 is P", "if theta1 is N then"),
+        "rule_or": edit("if theta1 is N then", "if theta1 is N or goal_dx is P then"),
+        "rule_hedge": edit("if theta1 is N then", "if theta1 is very N then"),
+        "duplicate_term_names": good.replace(second_term, second_term.replace("term: ZE ", "term: N "), 1),
+        "duplicate_variable": good.replace("InputVariable: theta2", "InputVariable: theta1", 1),
+        "unknown_variable": good.replace("InputVariable: theta2", "InputVariable: elbow", 1),
+        "missing_variable": good.replace("OutputVariable: dtheta3", "OutputVariable: dtheta2", 1),
+        "term_outside_range": edit("range: 0.0 3.141592653589793", "range: 0.0 1.0"),
+        "term_corner_beyond_range": good.replace(first_term, "  term: N Triangle 0.0 0.0 4.0\n", 1),
+        "output_outside_range": edit("term: P Constant 0.05", "term: P Constant 0.5"),
+        "corners_decrease": good.replace(first_term, "  term: N Triangle 1.0 0.5 0.0\n", 1),
+        "nan_parameter": good.replace(first_term, "  term: N Triangle 0.0 nan 1.0\n", 1),
+        "inf_parameter": good.replace(first_term, "  term: N Triangle 0.0 0.0 inf\n", 1),
+        "nan_range": edit("range: 0.0 3.141592653589793", "range: nan 3.141592653589793"),
+        "inf_range": edit("range: 0.0 3.141592653589793", "range: -inf inf"),
+        "inf_default": edit("default: 0.0", "default: inf"),
+        "nan_constant": edit("term: P Constant 0.05", "term: P Constant nan"),
+        "huge_number": good.replace(first_term, "  term: N Triangle 0.0 0.0 1" + "0" * 400 + "\n", 1),
+        "word_number": good.replace(first_term, "  term: N Triangle zero zero one\n", 1),
+        "term_kind_unknown": good.replace(first_term, "  term: N Gaussian 0.0 1.0\n", 1),
+        "term_too_few_params": good.replace(first_term, "  term: N Triangle 0.0 1.0\n", 1),
+        "mamdani_output": edit("WeightedAverage TakagiSugeno", "Centroid 100"),
+        "unknown_key": edit("  enabled: true\n", "  enabled: true\n  colour: blue\n"),
+        "no_colon": edit("  enabled: true\n", "  enabled true\n"),
+        "unknown_conjunction": edit("conjunction: AlgebraicProduct", "conjunction: EinsteinProduct"),
+        "two_rule_blocks": good + good[good.index("RuleBlock:") :],
+        "term_name_quote": good.replace("term: N ", "term: N'x ", 1).replace("theta1 is N ", "theta1 is N'x ", 1),
+        "term_name_keyword": good.replace("term: N ", "term: and ", 1).replace("theta1 is N ", "theta1 is and ", 1),
+        "term_name_unicode": good.replace("term: N ", "term: N\u00e9 ", 1).replace(
+            "theta1 is N ", "theta1 is N\u00e9 ", 1
+        ),
+        "many_rules": good + "  rule: if theta1 is N then dtheta1 is P\n" * 100_001,
+    }
+
+
+def write_hostile_rule_bases(folder: Path) -> dict[str, Path]:
+    """Every hostile FLL rule base, by name; also a huge sparse file, a directory, /dev/null, a missing path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, content in _rule_base_texts().items():
+        path = folder / f"rules-{name}.fll"
+        if isinstance(content, str):
+            path.write_text(content, encoding="utf-8")
+        else:
+            path.write_bytes(content)
+        paths[name] = path
+    from nfarm.rules.fll import MAX_FLL_BYTES
+
+    paths["huge"] = folder / "rules-huge.fll"
+    with open(paths["huge"], "wb") as f:
+        f.write(_rule_base_texts_valid_prefix())
+        f.truncate(MAX_FLL_BYTES + 1)  # sparse: over the reader's limit, nothing much on disk
+    paths["directory"] = folder / "rules-dir.fll"
+    paths["directory"].mkdir(exist_ok=True)
+    paths["device"] = Path("/dev/null")
+    paths["missing"] = folder / "rules-missing.fll"
+    return paths
+
+
+def _rule_base_texts_valid_prefix() -> bytes:
+    from nfarm.rules.fll import fll_text
+
+    return fll_text(valid_rule_base()).encode()
