@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from hostile import valid_model
+from hostile import valid_model, valid_rule_base
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -16,6 +16,7 @@ from nfarm.demos import Demonstrations
 from nfarm.errors import InputError
 from nfarm.network import NeuroFuzzyController
 from nfarm.rollout import load_trajectories, rollout
+from nfarm.rules.fll import fll_text, load_fll
 from nfarm.scenarios import load_scenarios, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996
 
@@ -30,11 +31,17 @@ def _scenarios_ok(s):
     return len(s) > 0 and np.all(KELLY1996.within_limits(s.theta0)) and np.all(np.isfinite(s.goal))
 
 
+def _rules_ok(r):
+    shapes_ok = all(np.all(np.isfinite(v.shapes)) and np.all(np.diff(v.shapes, axis=1) >= 0) for v in r.inputs)
+    return len(r) > 0 and shapes_ok and np.all(np.isfinite(r.act(np.zeros((1, 7)))))
+
+
 READERS = {
     "scenarios": (load_scenarios, _scenarios_ok),
     "trajectories": (load_trajectories, lambda t: all(np.all(np.isfinite(x)) for x in t.thetas)),
     "model": (NeuroFuzzyController.load, _model_ok),
     "dataset": (Demonstrations.load, lambda d: len(d) > 0 and np.all(np.isfinite(d.obs))),
+    "rules": (load_fll, _rules_ok),
 }
 
 
@@ -68,6 +75,7 @@ def seeds(tmp_path_factory):
         "trajectories": (folder / "t.json").read_bytes(),
         "model": (folder / "m.npz").read_bytes(),
         "dataset": (folder / "d.npz").read_bytes(),
+        "rules": fll_text(valid_rule_base()).encode(),
     }
 
 

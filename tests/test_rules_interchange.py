@@ -3,7 +3,8 @@ and FCL) and pyfuzzylite (in a virtual environment of its own: it pins NumPy bel
 ``RuleBase.defuzzify(RuleBase.firing(obs))`` on states that real runs visit; the FLL reader turns
 every hostile file into one InputError line, and the CLI into exit status 2 with nothing written.
 
-Where the environment variable ``CI`` is set, a missing engine fails these tests; elsewhere they skip.
+Where the environment variable ``CI`` is set (or ``NFARM_REQUIRE_ENGINES=1``, as .ci/run sets it), a
+missing engine fails these tests; elsewhere they skip, saying why.
 """
 
 from __future__ import annotations
@@ -31,9 +32,15 @@ FUZZYLITE_EPS = 1e-6  # fuzzylite 6.0 triggers a rule only where its firing exce
 SAVERS = {"fll": save_fll, "fis": save_fis, "fcl": save_fcl}
 
 
+def _strict() -> bool:
+    """Whether a missing engine fails the test: under CI (``CI`` set) or ``NFARM_REQUIRE_ENGINES=1`` (.ci/run)."""
+    ci = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+    return ci or os.environ.get("NFARM_REQUIRE_ENGINES") == "1"
+
+
 def _missing(reason: str) -> None:
-    if os.environ.get("CI"):
-        pytest.fail(f"{reason}; CI is set, so a missing engine fails the test (.ci/run installs it)")
+    if _strict():
+        pytest.fail(f"{reason}; under CI a missing engine fails the test (.ci/run installs both)")
     pytest.skip(reason)
 
 
