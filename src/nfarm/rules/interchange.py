@@ -8,9 +8,11 @@ default value where no rule fires, the variables' ranges, and the same triangles
 (shoulders included) as the FLL file. Numbers are written at full precision (``repr``), so an
 engine that loads a file reproduces nfarm's outputs.
 
-What the formats cannot say: fuzzylite imports neither format's inputs with ``lock-range``, so
-an input outside its range is clipped by nfarm (and by the FLL file) but not by an engine
-reading FIS or FCL. The task's observations never leave the ranges nfarm's rule bases use.
+What the formats cannot say: fuzzylite 6.0 imports neither format's inputs with ``lock-range``,
+so an input outside its range is clipped by nfarm (and by fuzzylite reading the FLL file) but not
+by an engine reading FIS or FCL. The task's observations stay within the ranges distillation
+gives (the joint limits; twice the reach for the relative positions). fuzzylite 6.0 also leaves
+out rules that fire at most 1e-6 (its tolerance), a difference of about 1e-8 rad on real states.
 The writers are one-way: nfarm reads rule bases from FLL only.
 """
 
@@ -39,8 +41,8 @@ def _shape(shape: tuple[float, ...]) -> tuple[str, tuple[float, ...]]:
     return ("triangle", (a, b, d)) if b == c else ("trapezoid", (a, b, c, d))
 
 
-def _numbers(values: tuple[float, ...] | list[float], sep: str = " ") -> str:
-    return sep.join(number(x) for x in values)
+def _numbers(values: tuple[float, ...]) -> str:
+    return " ".join(number(x) for x in values)
 
 
 # -- FIS (MATLAB's Fuzzy Logic Toolbox) -----------------------------------------------------------
