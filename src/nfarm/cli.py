@@ -36,6 +36,9 @@ EXAMPLES = {
     "info": "nfarm info fnn7.npz",
     "study": "nfarm study studies/smoke.toml --out results/smoke --backend local --workers 2",
     "bench": "nfarm bench --out bench.json --quick",
+    "rules show": "nfarm rules show field.fll --top 20 --n 1000 --seed 1",
+    "explain": "nfarm explain --policy field.fll --seed 3 --step 5",
+    "plot-surface": "nfarm plot-surface --policy field.fll --x goal_dx --y goal_dy --output dtheta1 --out surface.png",
 }
 
 
@@ -216,7 +219,76 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer repeats, 200 training epochs, 5 expert scenarios")
     p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+    _add_rules(sub)
+    _add_explain(command)
+    _add_plot_surface(command)
     return parser
+
+
+def _add_rules(sub: argparse._SubParsersAction) -> None:
+    """``nfarm rules SUBCOMMAND``: each subcommand is an ``_add_rules_X`` here and a ``RULES_COMMANDS`` entry."""
+    examples = "; ".join(v for k, v in EXAMPLES.items() if k.startswith("rules "))
+    help_text = "Linguistic rule bases (FLL files): read them."
+    p = sub.add_parser("rules", help=help_text, description=help_text, epilog=f"examples: {examples}")
+    group = p.add_subparsers(dest="rules_command", required=True, metavar="SUBCOMMAND")
+
+    def subcommand(name: str, help_text: str) -> argparse.ArgumentParser:
+        q = group.add_parser(
+            name,
+            help=help_text,
+            description=help_text.replace("%%", "%"),
+            epilog=f"example: {EXAMPLES['rules ' + name]}",
+        )
+        q.add_argument("--quiet", action="store_true", help="no progress output")
+        return q
+
+    _add_rules_show(subcommand)
+
+
+def _add_rules_show(subcommand) -> None:
+    p = subcommand("show", "The rules as sentences, most fired first, with their share of all firing over seeded runs.")
+    p.add_argument("rules", help="rule base (.fll)")
+    p.add_argument("--top", type=_positive, default=20, help="rules to print (default 20)")
+    p.add_argument("--n", type=_positive, default=1000, help="seeded scenarios to run (default 1000)")
+    p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
+    p.add_argument("--policy", help="run this policy instead of the rule base (expert, greedy, field, a model file)")
+    p.add_argument("--json", help="also write every rule's firing and share to this JSON file")
+
+
+def _add_explain(command) -> None:
+    p = command("explain", "Explain one decision of a run: inputs and their terms, the rules that fired, the output.")
+    p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), expert, greedy or field")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the scenario (as nfarm animate --seed; default 0)")
+    p.add_argument("--step", type=_count, default=0, help="the decision to explain, from 0 (default 0)")
+    p.add_argument(
+        "--top", type=_positive, default=10, help="fired rules, or output sets per joint, to show (default 10)"
+    )
+    p.add_argument("--json", help="also write the explanation to this JSON file")
+
+
+def _add_plot_surface(command) -> None:
+    p = command("plot-surface", "Draw a control surface: one output over two inputs, the others held at a run's state.")
+    p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), greedy or field")
+    p.add_argument(
+        "--x",
+        default="goal_dx",
+        help="input along x (default goal_dx): theta1 .. theta3, obstacle_dx, obstacle_dy, goal_dx or goal_dy",
+    )
+    p.add_argument("--y", default="goal_dy", help="input along y (default goal_dy)")
+    p.add_argument("--output", default="dtheta1", help="output drawn (default dtheta1): dtheta1, dtheta2 or dtheta3")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the scenario whose state holds the other inputs")
+    p.add_argument("--step", type=_count, default=0, help="step of that run whose state is held (default 0)")
+    p.add_argument(
+        "--range",
+        choices=("observed", "full"),
+        default="observed",
+        help="x and y over what the policy's runs visit (default) or over the inputs' whole ranges",
+    )
+    p.add_argument("--n", type=_positive, default=200, help="seeded runs whose visited states give the range (200)")
+    p.add_argument("--points", type=_positive, default=41, help="grid points per axis (default 41)")
+    p.add_argument("--style", choices=("heatmap", "3d"), default="heatmap", help="heat map (default) or 3-D surface")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -583,6 +655,64 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rules(args: argparse.Namespace) -> int:
+    return RULES_COMMANDS[args.rules_command](args)
+
+
+def _rules_show(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from nfarm.controllers import load_policy
+    from nfarm.files import write_json
+    from nfarm.rules.fll import load_fll
+    from nfarm.rules.reading import rule_usage, usage_json, usage_lines
+    from nfarm.scenarios import sample_scenarios
+
+    rules = load_fll(args.rules)
+    policy = load_policy(args.policy) if args.policy else None
+    scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
+    usage = rule_usage(rules, scenarios, policy, progress=not args.quiet)
+    print("\n".join(usage_lines(rules, usage, args.top)))
+    if args.json:
+        write_json(args.json, {**usage_json(rules, usage), "seed": args.seed}, indent=1)
+    return 0
+
+
+def _explain(args: argparse.Namespace) -> int:
+    from nfarm.controllers import load_policy
+    from nfarm.files import write_json
+    from nfarm.rules.reading import explain, explain_lines
+
+    report = explain(load_policy(args.policy), args.seed, args.step, top=args.top)
+    print("\n".join(explain_lines(report)))
+    if args.json:
+        write_json(args.json, report, indent=1)
+    return 0
+
+
+def _plot_surface(args: argparse.Namespace) -> int:
+    from nfarm.controllers import load_policy
+    from nfarm.plots import plot_surface
+    from nfarm.rules.reading import check_variables, seeded_surface
+
+    check_variables(args.x, args.y, args.output)
+    policy = load_policy(args.policy)
+    surface = seeded_surface(
+        policy,
+        args.x,
+        args.y,
+        args.output,
+        args.seed,
+        args.step,
+        observed=args.range == "observed",
+        n=args.n,
+        points=args.points,
+    )
+    plot_surface(surface, args.out, style=args.style, title_extra=f"state: seed {args.seed}, step {args.step}")
+    _say(args, f"wrote {args.out}: {args.output} of {policy.name} over {args.x} x {args.y} ({args.range} range)")
+    return 0
+
+
 def _say(args: argparse.Namespace, message: str) -> None:
     if not args.quiet:
         print(message)
@@ -605,7 +735,11 @@ COMMANDS = {
     "info": _info,
     "study": _study,
     "bench": _bench,
+    "rules": _rules,
+    "explain": _explain,
+    "plot-surface": _plot_surface,
 }
+RULES_COMMANDS = {"show": _rules_show}
 
 
 if __name__ == "__main__":

@@ -284,3 +284,37 @@ def animate_run(
         mode="wb",
     )
     return len(frames)
+
+
+def plot_surface(surface: Any, path: str | os.PathLike, style: str = "heatmap", title_extra: str = "") -> None:
+    """A control surface (:class:`nfarm.rules.reading.Surface`, MATLAB's gensurf): the output over a
+    grid of two inputs, as a heat map with a colour bar and contours, or as a 3-D surface; the held
+    state's own (x, y) is marked."""
+    from nfarm.rules.fll import DESCRIPTIONS
+    from nfarm.rules.reading import INPUTS, UNITS
+
+    plt = _pyplot()
+    s = surface
+    gx, gy = np.meshgrid(s.xs, s.ys)
+    here = s.state[INPUTS.index(s.x)], s.state[INPUTS.index(s.y)]
+    xlabel, ylabel, zlabel = (f"{name}: {DESCRIPTIONS[name]}" for name in (s.x, s.y, s.output))
+    limit = float(np.max(np.abs(s.values))) or 1.0
+    if style == "3d":
+        fig = plt.figure(figsize=(7, 5.5))
+        ax = fig.add_subplot(projection="3d")
+        art = ax.plot_surface(gx, gy, s.values, cmap="coolwarm", vmin=-limit, vmax=limit, linewidth=0)
+        xlabel, ylabel = (f"{name} [{UNITS[name]}]" for name in (s.x, s.y))  # long labels overlap in 3-D
+    else:
+        fig, ax = plt.subplots(figsize=(7, 5.5))
+        art = ax.pcolormesh(gx, gy, s.values, cmap="coolwarm", vmin=-limit, vmax=limit, shading="auto")
+        if np.ptp(s.values) > 0:
+            ax.contour(gx, gy, s.values, levels=9, colors="k", linewidths=0.5, alpha=0.5)
+        ax.plot(*here, marker="x", color="k", ms=9, mew=2, label="the held state")
+        ax.legend(loc="upper right", fontsize=8)
+    fig.colorbar(art, ax=ax, shrink=0.7, pad=0.12 if style == "3d" else 0.05, label=zlabel)
+    ax.set_xlabel(xlabel, fontsize=9)
+    ax.set_ylabel(ylabel, fontsize=9)
+    held = ", ".join(f"{n} {v:+.2f}" for n, v in zip(INPUTS, s.state, strict=True) if n not in (s.x, s.y))
+    title = f"{s.policy}: {s.output} over {s.x} and {s.y}" + (f" ({title_extra})" if title_extra else "")
+    ax.set_title(f"{title}\nheld: {held}", fontsize=9)
+    _save(fig, path)

@@ -1,0 +1,383 @@
+"""Reading a controller: which rules it uses, why it took one decision, and its control surfaces.
+
+- :func:`rule_usage`: each rule's total firing over the decisions of seeded runs, and its share.
+- :func:`explain`: one decision of a seeded run, input by input (the terms each value is in, and
+  how much), then the rules that fired (a rule base) or the output memberships (a neural rule base).
+- :func:`control_surface`: one output over a grid of two inputs, the others held at a state
+  (MATLAB's ``gensurf``).
+
+The seeded scenario of ``seed`` is ``sample_scenarios(1, rng=np.random.default_rng(seed))``, the
+one ``nfarm animate --seed`` runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nfarm.errors import InputError
+from nfarm.rules.base import INPUTS, OUTPUTS, RuleBase, labels
+from nfarm.scenarios import Scenarios, sample_scenarios
+from nfarm.task import KELLY1996, OUTCOMES, Task
+
+UNITS = {name: "rad" for name in (*INPUTS[:3], *OUTPUTS)} | {name: "m" for name in INPUTS[3:]}
+CHUNK_ROWS = 20_000  # decisions whose firing is summed at once (memory: rows x rules floats)
+PAPER_LABELS = {
+    3: ("NEG", "ZERO", "POS"),
+    7: ("NL", "NM", "NS", "ZERO", "PS", "PM", "PL"),
+    11: ("NVL", "NL", "NM", "NS", "NVS", "ZERO", "PVS", "PS", "PM", "PL", "PVL"),
+}
+"""The labels the paper's Figures 3-9 print over a partition of 3, 7 and 11 sets (its 15-set figure is
+not legible in the text we have: those get N7 .. ZERO .. P7)."""
+
+
+def seeded_scenario(seed: int, task: Task = KELLY1996) -> Scenarios:
+    """The scenario ``nfarm animate --seed SEED`` runs."""
+    return sample_scenarios(1, rng=np.random.default_rng(seed), task=task)
+
+
+def decisions(runs: Any, scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
+    """The observation (m, 7) of every decision the runs took: each run's states but its last."""
+    parts = [
+        task.observe(t[:-1], scenarios.obstacle[i], scenarios.goal[i]) for i, t in enumerate(runs.thetas) if len(t) > 1
+    ]
+    return np.concatenate(parts) if parts else np.zeros((0, len(INPUTS)))
+
+
+# -- rule usage -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RuleUsage:
+    """Each rule's firing summed over the decisions of ``runs`` runs of ``policy``."""
+
+    policy: str
+    runs: int
+    decisions: int
+    firing: np.ndarray
+    """Total firing per rule, of shape (n_rules,)."""
+    share: np.ndarray
+    """firing / firing.sum() (zeros where nothing fired), of shape (n_rules,)."""
+    outcomes: dict[str, int] = field(default_factory=dict)
+
+    def order(self) -> np.ndarray:
+        """Rule indices, most fired first (ties: lower index first)."""
+        return np.argsort(-self.firing, kind="stable")
+
+
+def firing_totals(rules: RuleBase, obs: np.ndarray) -> np.ndarray:
+    """Each rule's firing summed over observations (m, 7), a chunk at a time."""
+    total = np.zeros(len(rules))
+    for start in range(0, len(obs), CHUNK_ROWS):
+        total += rules.firing(obs[start : start + CHUNK_ROWS]).sum(axis=0)
+    return total
+
+
+def rule_usage(
+    rules: RuleBase, scenarios: Scenarios, policy: Any = None, task: Task = KELLY1996, progress: bool = False
+) -> RuleUsage:
+    """Run ``policy`` (default: the rule base itself) on ``scenarios`` and sum each rule's firing over
+    every decision the runs took."""
+    from nfarm.rollout import rollout
+
+    policy = rules if policy is None else policy
+    runs = rollout(policy, scenarios, task=task, progress=progress)
+    total = firing_totals(rules, decisions(runs, scenarios, task))
+    whole = total.sum()
+    share = total / whole if whole > 0 else np.zeros_like(total)
+    n_decisions = sum(len(t) - 1 for t in runs.thetas)
+    return RuleUsage(policy.name, len(scenarios), n_decisions, total, share, runs.counts())
+
+
+def summary_line(rules: RuleBase) -> str:
+    """'NAME: 62 rules, 2.4 antecedents per rule on average; terms per variable: theta1 5, ...'."""
+    terms = ", ".join(f"{v.name} {len(v.terms)}" for v in (*rules.inputs, *rules.outputs))
+    return (
+        f"{rules.name}: {len(rules)} rules, {rules.mean_antecedents():.2f} antecedents per rule on average; "
+        f"terms per variable: {terms}"
+    )
+
+
+def usage_lines(rules: RuleBase, usage: RuleUsage, top: int) -> list[str]:
+    """The header, then the ``top`` most fired rules as sentences with their share of all firing."""
+    outcomes = ", ".join(f"{k} {v}" for k, v in usage.outcomes.items())
+    never = int(np.sum(usage.firing == 0))
+    lines = [
+        summary_line(rules),
+        f"firing over {usage.decisions} decisions of {usage.runs} runs of {usage.policy} ({outcomes}); "
+        f"{never} rule(s) never fired; the {min(top, len(rules))} most fired:",
+        f"{'rank':>4} {'rule':>5} {'share':>7}  sentence",
+    ]
+    for rank, r in enumerate(usage.order()[:top], 1):
+        lines.append(f"{rank:>4} {r:>5} {100 * usage.share[r]:>6.2f}%  {rules.rule_text(r)}")
+    return lines
+
+
+def usage_json(rules: RuleBase, usage: RuleUsage) -> dict[str, Any]:
+    return {
+        **rules.summary(),
+        "policy": usage.policy,
+        "runs": usage.runs,
+        "decisions": usage.decisions,
+        "outcomes": usage.outcomes,
+        "usage": [
+            {
+                "rule": int(r),
+                "text": rules.rule_text(r),
+                "firing": float(usage.firing[r]),
+                "share": float(usage.share[r]),
+            }
+            for r in usage.order()
+        ],
+    }
+
+
+# -- one decision ------------------------------------------------------------------
+
+
+def run_to_step(policy: Any, scenario: Scenarios, step: int, task: Task = KELLY1996) -> tuple[np.ndarray, Any]:
+    """The observation (7,) at decision ``step`` of the run of ``policy`` on ``scenario`` (one), and the run."""
+    from nfarm.rollout import rollout
+
+    if step < 0:
+        raise InputError(f"--step must be >= 0, got {step}")
+    runs = rollout(policy, scenario, task=task)
+    thetas = runs.thetas[0]
+    taken = len(thetas) - 1
+    if step >= taken:
+        outcome = OUTCOMES[int(runs.outcome[0])]
+        raise InputError(
+            f"the run of {policy.name} ended ({outcome}) after {taken} steps, so it took no decision at step {step}"
+            f" (steps 0 .. {taken - 1})"
+        )
+    obs = task.observe(thetas[step], scenario.obstacle[0], scenario.goal[0])
+    return obs, runs
+
+
+def network_labels(n: int) -> tuple[str, ...]:
+    """Labels of a neural controller's ``n`` sets, low to high: the paper's where it prints them."""
+    if n in PAPER_LABELS:
+        return PAPER_LABELS[n]
+    if n % 2 == 1 and n not in (5, 9):
+        half = n // 2
+        return (*(f"N{k}" for k in range(half, 0, -1)), "ZERO", *(f"P{k}" for k in range(1, half + 1)))
+    return labels(n)
+
+
+def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[list[tuple[str, float]]] | None:
+    """Per input, the (term, membership) pairs with membership > 0, in the policy's own partition
+    (a rule base's terms, a neural controller's sets); None for a policy without one."""
+    from nfarm.network import NeuroFuzzyController, encode_inputs
+
+    obs = np.asarray(obs, dtype=float).reshape(1, len(INPUTS))
+    if isinstance(policy, RuleBase):
+        mus = [v.memberships(obs[:, i])[0] for i, v in enumerate(policy.inputs)]
+        names = [v.terms for v in policy.inputs]
+    elif isinstance(policy, NeuroFuzzyController) and policy.spec.fuzzy:
+        mu = encode_inputs(policy.spec, obs, task, policy.input_centres).reshape(len(INPUTS), -1)
+        mus, names = list(mu), [network_labels(mu.shape[1])] * len(INPUTS)
+    else:
+        return None
+    return [[(t, float(m)) for t, m in zip(n, mu, strict=True) if m > 0] for n, mu in zip(names, mus, strict=True)]
+
+
+def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY1996) -> dict[str, Any]:
+    """Decision ``step`` of ``policy``'s run on the seeded scenario ``seed``, as a JSON-ready dict."""
+    from nfarm.network import NeuroFuzzyController, decode_outputs
+
+    scenario = seeded_scenario(seed, task)
+    obs, runs = run_to_step(policy, scenario, step, task)
+    thetas = runs.thetas[0]
+    terms = input_terms(policy, obs, task)
+    report: dict[str, Any] = {
+        "policy": policy.name,
+        "seed": int(seed),
+        "step": int(step),
+        "run": {"outcome": OUTCOMES[int(runs.outcome[0])], "steps": len(thetas) - 1},
+        "inputs": [
+            {"name": name, "value": float(obs[i]), "unit": UNITS[name], **({"terms": terms[i]} if terms else {})}
+            for i, name in enumerate(INPUTS)
+        ],
+        "applied": (thetas[step + 1] - thetas[step]).tolist(),
+    }
+    x = obs[None, :]
+    if isinstance(policy, RuleBase):
+        strength = policy.firing(x)[0]
+        fired = np.flatnonzero(strength > 0)
+        fired = fired[np.argsort(-strength[fired], kind="stable")]
+        total = float(strength.sum())
+        report["kind"] = "rule base"
+        report["fired"] = int(len(fired))
+        report["rules"] = [
+            {
+                "rule": int(r),
+                "text": policy.rule_text(r),
+                "strength": float(strength[r]),
+                "share": float(strength[r] / total),
+            }
+            for r in fired[:top]
+        ]
+        report["output"] = policy.act(x)[0].tolist()
+    elif isinstance(policy, NeuroFuzzyController) and policy.spec.fuzzy:
+        mu = policy.memberships(x)
+        n_sets = policy.spec.n_sets
+        names = network_labels(n_sets)
+        per_joint = mu.reshape(len(OUTPUTS), n_sets)
+        report["kind"] = "neural rule base"
+        report["output_memberships"] = [
+            {
+                "name": name,
+                "terms": [
+                    (names[k], float(per_joint[j, k])) for k in sorted(np.argsort(-per_joint[j], kind="stable")[:top])
+                ],
+            }
+            for j, name in enumerate(OUTPUTS)
+        ]
+        report["network_output"] = decode_outputs(policy.spec, mu, task)[0].tolist()
+        report["output"] = policy.act(x)[0].tolist()
+        report["heuristics"] = list(policy.heuristics)
+    else:
+        report["kind"] = "policy"
+        report["output"] = np.asarray(policy.act(x), dtype=float)[0].tolist()
+    return report
+
+
+def _terms_text(terms: list[tuple[str, float]]) -> str:
+    return ", ".join(f"{t} {m:.3f}" for t, m in terms)
+
+
+def explain_lines(report: dict[str, Any]) -> list[str]:
+    """The report of :func:`explain` as text."""
+    run = report["run"]
+    lines = [
+        f"{report['policy']} ({report['kind']}), scenario of seed {report['seed']}, decision at step {report['step']}"
+        f" of {run['steps']} (the run: {run['outcome']})",
+        "inputs:",
+    ]
+    for v in report["inputs"]:
+        where = f"  {_terms_text(v['terms'])}" if "terms" in v else ""
+        lines.append(f"  {v['name']:<12} {v['value']:>+9.4f} {v['unit']:<3}{where}".rstrip())
+    if report["kind"] == "rule base":
+        shown = len(report["rules"])
+        lines.append(f"rules fired: {report['fired']}; the {shown} strongest (strength, share of all firing):")
+        lines += [
+            f"  {x['strength']:.4f} {100 * x['share']:5.1f}%  rule {x['rule']}: {x['text']}" for x in report["rules"]
+        ]
+    elif report["kind"] == "neural rule base":
+        lines.append("output memberships (strongest sets per joint, low to high):")
+        lines += [f"  {j['name']:<12} {_terms_text(j['terms'])}" for j in report["output_memberships"]]
+        lines.append(f"network output (centroid): {_vector(report['network_output'])} rad")
+        if report["heuristics"]:
+            lines.append(f"heuristics: {', '.join(report['heuristics'])}")
+    lines.append(f"output: {_vector(report['output'])} rad")
+    lines.append(f"applied in the run: {_vector(report['applied'])} rad")
+    return lines
+
+
+def _vector(values: list[float]) -> str:
+    return "  ".join(f"{name} {v:+.5f}" for name, v in zip(OUTPUTS, values, strict=True))
+
+
+# -- control surfaces ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Surface:
+    """``values[k, l]``: the output at ``x = xs[l]``, ``y = ys[k]``, the other inputs at ``state``."""
+
+    x: str
+    y: str
+    output: str
+    xs: np.ndarray
+    ys: np.ndarray
+    values: np.ndarray
+    state: np.ndarray
+    policy: str
+
+    def grid_obs(self) -> np.ndarray:
+        """The observations (len(ys) * len(xs), 7) the values were computed at, row-major."""
+        return grid_observations(self.state, INPUTS.index(self.x), INPUTS.index(self.y), self.xs, self.ys)
+
+
+def check_variables(x: str, y: str, output: str) -> None:
+    for name, allowed in ((x, INPUTS), (y, INPUTS), (output, OUTPUTS)):
+        if name not in allowed:
+            raise InputError(f"unknown variable {name!r}: choose one of {', '.join(allowed)}")
+    if x == y:
+        raise InputError(f"--x and --y must be two different inputs, got {x!r} twice")
+
+
+def full_range(policy: Any, name: str, task: Task = KELLY1996) -> tuple[float, float]:
+    """An input's whole range: a rule base's variable range, else the neural controllers' normaliser's."""
+    from nfarm.fuzzy import input_normalizer
+
+    i = INPUTS.index(name)
+    if isinstance(policy, RuleBase):
+        return policy.inputs[i].low, policy.inputs[i].high
+    norm = input_normalizer(task)
+    return float(norm.low[i]), float(norm.high[i])
+
+
+def grid_observations(state: np.ndarray, i: int, j: int, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    gx, gy = np.meshgrid(xs, ys)
+    obs = np.repeat(np.asarray(state, dtype=float)[None, :], gx.size, axis=0)
+    obs[:, i], obs[:, j] = gx.ravel(), gy.ravel()
+    return obs
+
+
+def control_surface(
+    policy: Any,
+    x: str,
+    y: str,
+    output: str,
+    state: np.ndarray,
+    x_range: tuple[float, float],
+    y_range: tuple[float, float],
+    points: int = 41,
+) -> Surface:
+    """``output`` of ``policy.act`` over a ``points`` x ``points`` grid of inputs ``x`` and ``y``, the
+    other inputs held at ``state`` (7,)."""
+    check_variables(x, y, output)
+    xs, ys = np.linspace(*x_range, points), np.linspace(*y_range, points)
+    obs = grid_observations(state, INPUTS.index(x), INPUTS.index(y), xs, ys)
+    values = np.asarray(policy.act(obs), dtype=float)[:, OUTPUTS.index(output)].reshape(points, points)
+    return Surface(x, y, output, xs, ys, values, np.asarray(state, dtype=float), policy.name)
+
+
+def observed_ranges(policy: Any, scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
+    """Each input's (min, max) over the decisions of ``policy``'s runs on ``scenarios``: (7, 2)."""
+    from nfarm.rollout import rollout
+
+    obs = decisions(rollout(policy, scenarios, task=task), scenarios, task)
+    return np.stack([obs.min(axis=0), obs.max(axis=0)], axis=1)
+
+
+def seeded_surface(
+    policy: Any,
+    x: str,
+    y: str,
+    output: str,
+    seed: int,
+    step: int = 0,
+    *,
+    observed: bool = True,
+    n: int = 200,
+    points: int = 41,
+    task: Task = KELLY1996,
+) -> Surface:
+    """:func:`control_surface` with the other inputs held at decision ``step`` of the seeded run ``seed``;
+    x and y span what ``policy`` visits over ``n`` runs seeded with ``seed`` (``observed``, widened to
+    take in the held state) or the inputs' whole ranges."""
+    check_variables(x, y, output)
+    state, _ = run_to_step(policy, seeded_scenario(seed, task), step, task)
+    ranges = [full_range(policy, name, task) for name in (x, y)]
+    if observed:
+        seen = observed_ranges(policy, sample_scenarios(n, rng=np.random.default_rng(seed), task=task), task)
+        for k, name in enumerate((x, y)):
+            i = INPUTS.index(name)
+            low, high = min(seen[i, 0], state[i]), max(seen[i, 1], state[i])
+            if high - low > 1e-9:
+                ranges[k] = (float(low), float(high))
+    return control_surface(policy, x, y, output, state, ranges[0], ranges[1], points)
