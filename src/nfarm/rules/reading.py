@@ -166,8 +166,8 @@ def network_labels(n: int) -> tuple[str, ...]:
     return labels(n)
 
 
-def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[list[tuple[str, float]]] | None:
-    """Per input, the (term, membership) pairs with membership > 0, in the policy's own partition
+def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[list[dict[str, Any]]] | None:
+    """Per input, its terms with membership > 0 ({term, membership}), in the policy's own partition
     (a rule base's terms, a neural controller's sets); None for a policy without one."""
     from nfarm.network import NeuroFuzzyController, encode_inputs
 
@@ -180,7 +180,10 @@ def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[li
         mus, names = list(mu), [network_labels(mu.shape[1])] * len(INPUTS)
     else:
         return None
-    return [[(t, float(m)) for t, m in zip(n, mu, strict=True) if m > 0] for n, mu in zip(names, mus, strict=True)]
+    return [
+        [{"term": t, "membership": float(m)} for t, m in zip(n, mu, strict=True) if m > 0]
+        for n, mu in zip(names, mus, strict=True)
+    ]
 
 
 def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY1996) -> dict[str, Any]:
@@ -230,7 +233,8 @@ def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY
             {
                 "name": name,
                 "terms": [
-                    (names[k], float(per_joint[j, k])) for k in sorted(np.argsort(-per_joint[j], kind="stable")[:top])
+                    {"term": names[k], "membership": float(per_joint[j, k])}
+                    for k in sorted(np.argsort(-per_joint[j], kind="stable")[:top])
                 ],
             }
             for j, name in enumerate(OUTPUTS)
@@ -244,8 +248,8 @@ def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY
     return report
 
 
-def _terms_text(terms: list[tuple[str, float]]) -> str:
-    return ", ".join(f"{t} {m:.3f}" for t, m in terms)
+def _terms_text(terms: list[dict[str, Any]]) -> str:
+    return ", ".join(f"{t['term']} {t['membership']:.3f}" for t in terms)
 
 
 def explain_lines(report: dict[str, Any]) -> list[str]:
@@ -273,7 +277,25 @@ def explain_lines(report: dict[str, Any]) -> list[str]:
             lines.append(f"heuristics: {', '.join(report['heuristics'])}")
     lines.append(f"output: {_vector(report['output'])} rad")
     lines.append(f"applied in the run: {_vector(report['applied'])} rad")
+    if not np.allclose(report["applied"], report["output"], rtol=0, atol=1e-12):
+        lines.append(
+            "(the run applied another command: a policy with memory, such as the escape heuristic, handed this step"
+            " to another driver)"
+        )
     return lines
+
+
+def fired_rules(rules: RuleBase, obs: np.ndarray, top: int = 5) -> tuple[list[list[dict[str, Any]]], dict[str, str]]:
+    """Per observation (m, 7), its ``top`` strongest fired rules ({rule, strength}, strongest first), and
+    the sentence of every rule named there, by rule index (as a string, for JSON)."""
+    strength = rules.firing(obs)
+    order = np.argsort(-strength, axis=1, kind="stable")[:, :top]
+    steps = [
+        [{"rule": int(r), "strength": float(strength[k, r])} for r in row if strength[k, r] > 0]
+        for k, row in enumerate(order)
+    ]
+    named = sorted({x["rule"] for step in steps for x in step})
+    return steps, {str(r): rules.rule_text(r) for r in named}
 
 
 def _vector(values: list[float]) -> str:

@@ -1,0 +1,205 @@
+"""Reading the rules: rule usage over seeded runs, one decision explained, control surfaces; their commands."""
+
+import json
+
+import numpy as np
+import pytest
+
+from nfarm.cli import main
+from nfarm.controllers import PotentialField, load_policy
+from nfarm.rollout import rollout
+from nfarm.rules import reading
+from nfarm.rules.base import INPUTS
+from nfarm.rules.distill import DistillSettings, distill
+from nfarm.rules.fll import save_fll
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996
+
+
+@pytest.fixture(scope="module")
+def fll(tmp_path_factory):
+    """A real rule base: the potential field distilled (one round, small), as an FLL file."""
+    rules, _ = distill(PotentialField(), DistillSettings(rounds=1, scenarios=40, max_rules=32))
+    path = tmp_path_factory.mktemp("rules") / "field.fll"
+    save_fll(path, rules)
+    return path
+
+
+@pytest.fixture(scope="module")
+def rules(fll):
+    return load_policy(str(fll))
+
+
+def run(*argv):
+    """The command's exit status, a usage error's (argparse exits) included."""
+    try:
+        return main([str(a) for a in argv])
+    except SystemExit as exc:
+        return exc.code
+
+
+def seeded_decisions(policy, seed, n):
+    scenarios = sample_scenarios(n, rng=np.random.default_rng(seed))
+    runs = rollout(policy, scenarios)
+    return scenarios, runs, reading.decisions(runs, scenarios)
+
+
+def test_decisions_are_the_states_each_run_acted_from(rules):
+    scenarios, runs, obs = seeded_decisions(rules, 4, 5)
+    assert len(obs) == sum(len(t) - 1 for t in runs.thetas)
+    first = runs.thetas[0]
+    assert obs[0] == pytest.approx(KELLY1996.observe(first[0], scenarios.obstacle[0], scenarios.goal[0]))
+    k = len(first) - 1  # the second run's first decision follows the first run's last
+    assert obs[k] == pytest.approx(KELLY1996.observe(runs.thetas[1][0], scenarios.obstacle[1], scenarios.goal[1]))
+    # the rule base replays its own run from these states
+    assert rules.act(obs[: len(first) - 1]) == pytest.approx(np.diff(first, axis=0), abs=1e-12)
+
+
+def test_usage_shares_sum_to_one_and_the_top_rule_is_the_hand_summed_firing(rules):
+    scenarios = sample_scenarios(30, rng=np.random.default_rng(2))
+    usage = reading.rule_usage(rules, scenarios)
+    assert usage.share.sum() == pytest.approx(1.0)
+    _, runs, obs = seeded_decisions(rules, 2, 30)
+    assert usage.decisions == len(obs) and usage.runs == 30
+    by_hand = rules.firing(obs).sum(axis=0)
+    top = usage.order()[0]
+    assert usage.firing[top] == pytest.approx(by_hand[top]) and by_hand[top] == pytest.approx(by_hand.max())
+    assert usage.firing == pytest.approx(by_hand)
+    assert np.all(np.diff(usage.firing[usage.order()]) <= 0)
+    assert usage.outcomes == runs.counts()
+    # another policy's runs: the firing is the rule base's over the states that policy visited
+    other = reading.rule_usage(rules, scenarios, PotentialField())
+    _, _, field_obs = seeded_decisions(PotentialField(), 2, 30)
+    assert other.policy == "field" and other.firing == pytest.approx(rules.firing(field_obs).sum(axis=0))
+
+
+def test_rules_show_prints_sentences_by_share_with_a_header(fll, rules, tmp_path, capsys):
+    assert run("rules", "show", fll, "--top", 5, "--n", 20, "--seed", 3, "--json", tmp_path / "u.json") == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"{rules.name}: {len(rules)} rules, {rules.mean_antecedents():.2f} antecedents")
+    assert "goal_dx 7" in lines[0] and "dtheta1 9" in lines[0]
+    assert "decisions of 20 runs" in lines[1]
+    rows = lines[3:]
+    assert len(rows) == 5
+    usage = reading.rule_usage(rules, sample_scenarios(20, rng=np.random.default_rng(3)))
+    for row, r in zip(rows, usage.order()[:5], strict=True):
+        rank, index, share, sentence = row.split(maxsplit=3)
+        assert int(index) == r and sentence == rules.rule_text(r) and sentence.startswith("IF ")
+        assert float(share.rstrip("%")) == pytest.approx(100 * usage.share[r], abs=0.006)
+    saved = json.loads((tmp_path / "u.json").read_text())
+    assert saved["rules"] == len(rules) and len(saved["usage"]) == len(rules) and saved["seed"] == 3
+    assert sum(u["share"] for u in saved["usage"]) == pytest.approx(1.0)
+    assert saved["usage"][0]["rule"] == int(usage.order()[0])
+
+
+def test_explain_prints_the_strengths_that_firing_computes(fll, rules, tmp_path, capsys):
+    seed, step = 3, 2
+    assert run("explain", "--policy", fll, "--seed", seed, "--step", step, "--json", tmp_path / "e.json") == 0
+    text = capsys.readouterr().out
+    scenario = sample_scenarios(1, rng=np.random.default_rng(seed))  # nfarm animate --seed's scenario
+    thetas = rollout(rules, scenario).thetas[0]
+    obs = KELLY1996.observe(thetas[step], scenario.obstacle[0], scenario.goal[0])
+    strength = rules.firing(obs[None])[0]
+    fired = np.flatnonzero(strength > 0)
+    report = json.loads((tmp_path / "e.json").read_text())
+    assert report["fired"] == len(fired) > 0
+    assert [x["rule"] for x in report["rules"]] == sorted(fired, key=lambda r: -strength[r])[:10]
+    for x in report["rules"]:
+        assert x["strength"] == pytest.approx(strength[x["rule"]], rel=1e-12)
+        assert f"{x['strength']:.4f}" in text and f"rule {x['rule']}: {rules.rule_text(x['rule'])}" in text
+    assert report["output"] == pytest.approx(rules.act(obs[None])[0])
+    assert report["applied"] == pytest.approx(thetas[step + 1] - thetas[step])
+    for i, v in enumerate(report["inputs"]):
+        assert v["value"] == pytest.approx(obs[i])
+        mu = rules.inputs[i].memberships(obs[i : i + 1])[0]
+        assert {t["term"]: t["membership"] for t in v["terms"]} == pytest.approx(
+            {rules.inputs[i].terms[k]: mu[k] for k in np.flatnonzero(mu > 0)}
+        )
+    assert f"{INPUTS[5]:<12} {obs[5]:>+9.4f} m" in text
+
+
+def test_explain_a_neural_controller_names_the_papers_sets(tiny_model, tmp_path, capsys):
+    path = tmp_path / "tiny.npz"
+    tiny_model.save(path)
+    assert run("explain", "--policy", path, "--seed", 1, "--step", 0, "--top", 3, "--json", tmp_path / "e.json") == 0
+    text = capsys.readouterr().out
+    report = json.loads((tmp_path / "e.json").read_text())
+    assert report["kind"] == "neural rule base"
+    scenario = sample_scenarios(1, rng=np.random.default_rng(1))
+    obs = KELLY1996.observe(scenario.theta0[0], scenario.obstacle[0], scenario.goal[0])
+    from nfarm.network import encode_inputs
+
+    mu = encode_inputs(tiny_model.spec, obs[None], KELLY1996, tiny_model.input_centres).reshape(7, -1)
+    names = reading.network_labels(5)
+    assert names == ("NL", "NS", "ZE", "PS", "PL")
+    for i, v in enumerate(report["inputs"]):
+        assert sum(t["membership"] for t in v["terms"]) == pytest.approx(1.0)  # a Ruspini partition
+        assert {t["term"]: t["membership"] for t in v["terms"]} == pytest.approx(
+            {names[k]: mu[i, k] for k in np.flatnonzero(mu[i] > 0)}
+        )
+    out = tiny_model.memberships(obs[None]).reshape(3, -1)
+    for j, joint in enumerate(report["output_memberships"]):
+        assert len(joint["terms"]) == 3
+        assert sorted(t["membership"] for t in joint["terms"]) == pytest.approx(sorted(out[j])[-3:])
+    assert report["output"] == pytest.approx(tiny_model.act(obs[None])[0])
+    assert "output memberships" in text and "heuristics: limits" in text
+    assert reading.network_labels(3) == ("NEG", "ZERO", "POS") and len(reading.network_labels(15)) == 15
+
+
+def test_surface_values_are_act_at_the_grid_states(rules):
+    scenario = sample_scenarios(1, rng=np.random.default_rng(5))
+    state = KELLY1996.observe(scenario.theta0[0], scenario.obstacle[0], scenario.goal[0])
+    s = reading.control_surface(rules, "goal_dx", "obstacle_dy", "dtheta2", state, (-2, 2), (-1, 1.5), points=7)
+    assert s.values.shape == (7, 7)
+    for k, col in ((0, 0), (3, 5), (6, 2)):
+        at = state.copy()
+        at[INPUTS.index("goal_dx")], at[INPUTS.index("obstacle_dy")] = s.xs[col], s.ys[k]
+        assert s.values[k, col] == pytest.approx(rules.act(at[None])[0, 1], abs=1e-15)
+    assert s.xs[0] == -2 and s.ys[-1] == 1.5
+    seeded = reading.seeded_surface(rules, "goal_dx", "goal_dy", "dtheta1", 5, 0, n=10, points=5)
+    assert seeded.state == pytest.approx(state)
+    seen = reading.observed_ranges(rules, sample_scenarios(10, rng=np.random.default_rng(5)))
+    assert seeded.xs[0] == pytest.approx(min(seen[5, 0], state[5])) and seeded.xs[-1] == pytest.approx(seen[5, 1])
+    full = reading.seeded_surface(rules, "theta1", "goal_dy", "dtheta1", 5, observed=False, points=5)
+    assert (full.xs[0], full.xs[-1]) == (rules.inputs[0].low, rules.inputs[0].high)
+
+
+def test_plot_surface_writes_a_png(fll, tmp_path):
+    for style in ("heatmap", "3d"):
+        out = tmp_path / f"{style}.png"
+        argv = ["plot-surface", "--policy", fll, "--out", out, "--n", 5, "--points", 9, "--style", style, "--quiet"]
+        assert run(*argv) == 0
+        assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["plot-surface", "--policy", "FLL", "--x", "goal_x", "--out", "OUT"],
+        ["plot-surface", "--policy", "FLL", "--y", "goal_dx", "--out", "OUT"],  # x and y the same input
+        ["plot-surface", "--policy", "FLL", "--output", "dtheta4", "--out", "OUT"],
+        ["plot-surface", "--policy", "FLL", "--step", "100000", "--out", "OUT"],
+        ["explain", "--policy", "FLL", "--seed", "3", "--step", "100000"],
+        ["explain", "--policy", "missing.fll"],
+        ["rules", "show", "missing.fll"],
+        ["rules", "show", "FLL", "--top", "0"],
+        ["rules"],
+    ],
+)
+def test_bad_input_exits_2_with_one_line(fll, tmp_path, capsys, argv):
+    out = tmp_path / "x.png"
+    argv = [str(fll) if a == "FLL" else str(out) if a == "OUT" else a for a in argv]
+    assert run(*argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_a_step_past_the_end_of_the_run_says_when_it_ended(fll, rules, capsys):
+    scenario = sample_scenarios(1, rng=np.random.default_rng(3))
+    steps = len(rollout(rules, scenario).thetas[0]) - 1
+    assert run("explain", "--policy", fll, "--seed", 3, "--step", steps - 1) == 0
+    capsys.readouterr()
+    assert run("explain", "--policy", fll, "--seed", 3, "--step", steps) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("nfarm: error:") and f"after {steps} steps" in err and f"0 .. {steps - 1}" in err
