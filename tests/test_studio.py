@@ -169,6 +169,38 @@ def test_policy_run_matches_the_library_rollout(client):
     assert client.post("/api/run", json={"policy": "nonesuch"}, headers=h).status_code == 404
 
 
+def test_a_rule_base_run_returns_the_rules_fired_at_each_decision(client, data):
+    from nfarm.controllers import PotentialField
+    from nfarm.rules.distill import DistillSettings, distill
+    from nfarm.rules.fll import save_fll
+
+    rules, _ = distill(PotentialField(), DistillSettings(rounds=0, scenarios=10, max_rules=16))
+    (data / "models").mkdir(parents=True)
+    save_fll(data / "models" / "field.fll", rules)
+    (data / "models" / "broken.fll").write_text("Engine: x\n")
+    listed = {m["name"]: m for m in client.get("/api/models").json()["models"]}
+    assert listed["field.fll"] == {"name": "field.fll", "kind": "rule base", "rules": len(rules)}
+    assert "error" in listed["broken.fll"]
+    h = open_session(client, HIT)
+    run = client.post("/api/run", json={"policy": "field.fll", "top_rules": 3}, headers=h).json()
+    scenario = Scenarios(
+        np.zeros(1, int), np.array([HIT["theta0"]]), np.array([HIT["obstacle"]]), np.array([HIT["goal"]])
+    )
+    thetas = rollout(rules, scenario).thetas[0]
+    assert run["thetas"] == thetas.tolist() and len(run["fired"]) == run["steps"] == len(thetas) - 1
+    for step in (0, run["steps"] - 1):
+        obs = KELLY1996.observe(thetas[step], HIT["obstacle"], HIT["goal"])
+        strength = rules.firing(obs[None])[0]
+        top = sorted(np.flatnonzero(strength > 0), key=lambda r: -strength[r])[:3]
+        assert top
+        assert [x["rule"] for x in run["fired"][step]] == top
+        assert [x["strength"] for x in run["fired"][step]] == pytest.approx(strength[top])
+        assert all(run["rule_texts"][str(r)] == rules.rule_text(r) for r in top)
+    assert "fired" not in client.post("/api/run", json={"policy": "greedy"}, headers=h).json()
+    assert client.post("/api/run", json={"policy": "nonesuch.fll"}, headers=h).status_code == 404
+    assert client.post("/api/run", json={"policy": "broken.fll"}, headers=h).status_code == 400
+
+
 def test_training_from_sessions_in_the_background(client, data):
     h = open_session(client, REACH)
     step(client, h, [0.05, 0, 0], times=4)

@@ -171,6 +171,36 @@ def test_a_controller_run_plays_beside_the_person(page):
     assert orange > 20  # the controller's trail is drawn
 
 
+def test_a_rule_base_run_shows_its_firing_rules_as_it_steps(browser, url, data):
+    from nfarm.controllers import PotentialField
+    from nfarm.rules.distill import DistillSettings, distill
+    from nfarm.rules.fll import save_fll
+
+    rules, _ = distill(PotentialField(), DistillSettings(rounds=0, scenarios=10, max_rules=16))
+    (data / "models").mkdir(parents=True, exist_ok=True)
+    save_fll(data / "models" / "e2e-rules.fll", rules)
+    page = browser.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(url)  # the page lists the models folder when it loads
+    page.wait_for_selector("body[data-ready='1']")
+    use_scenario(page, HIT)
+    assert page.is_hidden("#rules-view")
+    page.select_option("#policy-choice", "e2e-rules.fll")
+    page.click("#run-policy")
+    page.wait_for_function("document.getElementById('policy-outcome').dataset.outcome !== ''")
+    assert page.is_visible("#rules-view")
+    items = page.locator("#fired-rules li")
+    assert 1 <= items.count() <= 5
+    first = items.first.text_content()
+    assert " IF " in first and " THEN " in first and first[:2] in ("0.", "1.")
+    steps = page.evaluate("lastRun.steps")
+    assert page.text_content("#rules-step") == f"(decision at step {steps - 1}, the last)"
+    page.select_option("#policy-choice", "greedy")  # a run without rules hides the panel
+    page.click("#run-policy")
+    page.wait_for_function("document.getElementById('rules-view').hidden")
+    page.close()
+
+
 def test_training_from_the_page_shows_the_evaluation_and_its_model_runs(page, data):
     if not (data / "e2e-run.npz").exists():
         pytest.skip("needs the session saved by the success test")

@@ -91,7 +91,9 @@ class Save(Body):
 
 class PolicyRun(Body):
     policy: Name
-    """expert, greedy, field, or the name of a model in the data folder."""
+    """expert, greedy, field, or the name of a model in the data folder (a rule base: NAME.fll)."""
+    top_rules: Annotated[int, Field(ge=1, le=50)] = 5
+    """A rule base's run: the strongest fired rules sent per decision."""
 
 
 class Train(Body):
@@ -218,7 +220,8 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         """The policies that can be run: the baselines and the models in the data folder."""
         return {
             "baselines": list(BASELINE_POLICIES),
-            "models": [_describe_model(p, task) for p in _newest_first(models)],
+            "models": [_describe_model(p, task) for p in _newest_first(models)]
+            + [_describe_rule_base(p, task) for p in _newest_first(models, "*.fll")],
         }
 
     @app.post("/api/run")
@@ -232,6 +235,13 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             scenario = sessions.get(session_id).scenario
         if body.policy in BASELINE_POLICIES:
             policy = baselines.setdefault(body.policy, load_policy(body.policy, task))
+        elif body.policy.lower().endswith(".fll"):
+            from nfarm.rules.fll import load_fll
+
+            path = file_in(models, body.policy[:-4], ".fll")
+            if not path.is_file():
+                raise NotFound(f"no rule base {body.policy!r} in the data folder")
+            policy = load_fll(path, task)
         else:
             path = file_in(models, body.policy)
             if not path.is_file():
@@ -244,7 +254,7 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         else:
             runs = rollout(policy, scenario, task=task)
         thetas = runs.thetas[0]
-        return {
+        reply = {
             "policy": policy.name,
             "outcome": OUTCOMES[int(runs.outcome[0])],
             "steps": len(thetas) - 1,
@@ -252,6 +262,7 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             "thetas": thetas.tolist(),
             "arms": task.fkine_all(thetas).tolist(),
         }
+        return reply | _fired_rules(policy, runs, scenario, body.top_rules, task)
 
     @app.post("/api/train", status_code=202)
     def train(body: Train) -> dict[str, Any]:
@@ -286,10 +297,32 @@ class Conflict(NfarmError):
     """The request clashes with what exists (a file of that name)."""
 
 
-def _newest_first(folder: Path) -> list[Path]:
+def _newest_first(folder: Path, pattern: str = "*.npz") -> list[Path]:
     if not folder.is_dir():
         return []
-    return sorted(folder.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+    return sorted(folder.glob(pattern), key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def _describe_rule_base(path: Path, task: Task) -> dict[str, Any]:
+    from nfarm.rules.fll import load_fll
+
+    try:
+        rules = load_fll(path, task)
+    except NfarmError as exc:
+        return {"name": path.name, "error": str(exc).removeprefix(f"{path}: ")}
+    return {"name": path.name, "kind": "rule base", "rules": len(rules)}
+
+
+def _fired_rules(policy: Any, runs: Any, scenario: Any, top: int, task: Task) -> dict[str, Any]:
+    """A rule base's run: per decision (step 0 .. steps - 1) its strongest fired rules, and their sentences."""
+    from nfarm.rules.base import RuleBase
+
+    if not isinstance(policy, RuleBase):
+        return {}
+    from nfarm.rules.reading import decisions, fired_rules
+
+    fired, texts = fired_rules(policy, decisions(runs, scenario, task), top)
+    return {"fired": fired, "rule_texts": texts}
 
 
 def _describe_dataset(path: Path) -> dict[str, Any]:

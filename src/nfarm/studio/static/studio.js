@@ -148,9 +148,38 @@ function drawPolicy(run, frame) {
   const canvas = $("policy");
   drawWorld(canvas, current.scenario);
   drawTrail(canvas, current.trail, "rgba(45, 108, 223, 0.35)");
+  showRules(run, frame);
   if (!run) return;
   drawTrail(canvas, run.arms.slice(0, frame + 1).map((arm) => arm[3]), "#d35400");
   drawArm(canvas, run.arms[frame], "#7f3c0a");
+}
+
+// A rule base's run: the strongest rules of the decision taken at this frame (the last one once it ended).
+function showRules(run, frame) {
+  const view = $("rules-view");
+  view.hidden = !(run && run.fired);
+  if (view.hidden) return;
+  const step = Math.min(frame, run.fired.length - 1);
+  $("rules-step").textContent = step < 0 ? "" : `(decision at step ${step}${frame > step ? ", the last" : ""})`;
+  const fired = step < 0 ? [] : run.fired[step];
+  $("fired-rules").replaceChildren(
+    ...fired.map(({ rule, strength }) => {
+      const item = document.createElement("li");
+      const bar = document.createElement("span");
+      bar.className = "bar";
+      const fill = document.createElement("span");
+      fill.style.width = `${(100 * strength).toFixed(1)}%`;
+      bar.append(fill);
+      const value = document.createElement("span");
+      value.className = "strength";
+      value.textContent = strength.toFixed(3);
+      const text = document.createElement("span");
+      text.className = "text";
+      text.textContent = `rule ${rule}: ${run.rule_texts[rule]}`;
+      item.append(bar, value, text);
+      return item;
+    }),
+  );
 }
 
 function drawPolicyIdle() {
