@@ -64,6 +64,25 @@ def test_export_animate_info_and_record(workdir, capsys):
     assert json.loads(capsys.readouterr().out)["evaluation"]["n"] == 3
 
 
+def test_reading_commands_end_to_end(workdir, capsys):
+    from nfarm.controllers import Greedy
+    from nfarm.rules.distill import DistillSettings, distill
+    from nfarm.rules.fll import save_fll
+
+    w = workdir
+    rules, _ = distill(Greedy(), DistillSettings(rounds=0, scenarios=5, max_rules=8))
+    save_fll(w / "r.fll", rules)
+    capsys.readouterr()
+    assert run("rules", "show", w / "r.fll", "--n", 3, "--top", 4, "--quiet") == 0
+    out = capsys.readouterr().out
+    assert f"{len(rules)} rules" in out and "IF " in out and "%" in out
+    for policy in (w / "r.fll", w / "m.npz", "greedy"):
+        assert run("explain", "--policy", policy, "--seed", 3, "--step", 0, "--json", w / "x.json") == 0
+        assert "output:" in capsys.readouterr().out and json.loads((w / "x.json").read_text())["step"] == 0
+        argv = ["plot-surface", "--policy", policy, "--out", w / "s.png", "--n", 2, "--points", 5, "--quiet"]
+        assert run(*argv) == 0 and (w / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_new_commands_reject_bad_input(workdir, tmp_path, capsys):
     w = workdir
     for argv in (
