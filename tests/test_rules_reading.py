@@ -179,6 +179,7 @@ def test_plot_surface_writes_a_png(fll, tmp_path):
         ["plot-surface", "--policy", "FLL", "--y", "goal_dx", "--out", "OUT"],  # x and y the same input
         ["plot-surface", "--policy", "FLL", "--output", "dtheta4", "--out", "OUT"],
         ["plot-surface", "--policy", "FLL", "--step", "100000", "--out", "OUT"],
+        ["plot-surface", "--policy", "expert", "--out", "OUT"],
         ["explain", "--policy", "FLL", "--seed", "3", "--step", "100000"],
         ["explain", "--policy", "missing.fll"],
         ["rules", "show", "missing.fll"],

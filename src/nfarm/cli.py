@@ -229,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_rules(sub: argparse._SubParsersAction) -> None:
     """``nfarm rules SUBCOMMAND``: each subcommand is an ``_add_rules_X`` here and a ``RULES_COMMANDS`` entry."""
     examples = "; ".join(v for k, v in EXAMPLES.items() if k.startswith("rules "))
-    help_text = "Linguistic rule bases (FLL files): read them."
+    help_text = "Linguistic rule bases (FLL files)."
     p = sub.add_parser("rules", help=help_text, description=help_text, epilog=f"examples: {examples}")
     group = p.add_subparsers(dest="rules_command", required=True, metavar="SUBCOMMAND")
 
@@ -696,6 +696,11 @@ def _plot_surface(args: argparse.Namespace) -> int:
     from nfarm.rules.reading import check_variables, seeded_surface
 
     check_variables(args.x, args.y, args.output)
+    if args.policy == "expert":
+        raise NfarmError(
+            "the expert plans a whole path for every decision, too slow for a grid: choose a rule base,"
+            " a model, greedy or field"
+        )
     policy = load_policy(args.policy)
     surface = seeded_surface(
         policy,
