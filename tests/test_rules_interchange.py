@@ -69,6 +69,16 @@ def distilled():
 
 
 @pytest.fixture(scope="module")
+def distilled_constant():
+    """The same with constant consequents (zero-order Takagi-Sugeno: the terms NL .. PL)."""
+    from nfarm.controllers import load_policy
+    from nfarm.rules.distill import DistillSettings, distill
+
+    settings = DistillSettings(rounds=1, scenarios=100, max_rules=64, seed=0, order=0)
+    return distill(load_policy("field"), settings)[0]
+
+
+@pytest.fixture(scope="module")
 def visited(distilled):
     """10,000 observations of states visited by runs of the rule base and of the field."""
     from nfarm.controllers import load_policy
@@ -85,16 +95,18 @@ def visited(distilled):
     return obs[np.random.default_rng(0).choice(len(obs), OBSERVATIONS, replace=False)]
 
 
-VARIANTS = ("distilled", "distilled-minimum", "hand-made")
+VARIANTS = ("distilled", "distilled-minimum", "distilled-constant", "hand-made")
 
 
-def _variant(name: str, distilled):
+def _variant(name: str, distilled, distilled_constant):
     """The distilled rule base; it with the minimum as conjunction; the hand-made one (trapezoids, and
     outputs that no rule fires for, so the defaults count)."""
     if name == "distilled":
         return distilled
     if name == "distilled-minimum":
         return replace(distilled, conjunction="Minimum")
+    if name == "distilled-constant":
+        return distilled_constant
     return valid_rule_base(defaults=0.0125)
 
 
@@ -122,23 +134,23 @@ def test_act_equals_numpy_act(distilled, visited):
 
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("fmt", ["fll", "fis", "fcl"])
-def test_fuzzylite_command_reproduces_nfarm(tmp_path, distilled, visited, variant, fmt):
+def test_fuzzylite_command_reproduces_nfarm(tmp_path, distilled, distilled_constant, visited, variant, fmt):
     command = _fuzzylite()
-    rules = _variant(variant, distilled)
+    rules = _variant(variant, distilled, distilled_constant)
     engine = SAVERS[fmt](tmp_path / f"rules.{fmt}", rules)
     got = _fuzzylite_outputs(command, engine, visited, tmp_path)
     firing = rules.firing(visited)
-    worst = float(np.max(np.abs(got - rules.defuzzify(firing))))
+    worst = float(np.max(np.abs(got - rules.defuzzify(firing, visited))))
     # what is left once the rules fuzzylite leaves out (firing at most its macheps) are left out here too
-    strict = float(np.max(np.abs(got - rules.defuzzify(np.where(firing > FUZZYLITE_EPS, firing, 0.0)))))
+    strict = float(np.max(np.abs(got - rules.defuzzify(np.where(firing > FUZZYLITE_EPS, firing, 0.0), visited))))
     print(f"fuzzylite {fmt} {variant}: max difference {worst:.1e} rad ({strict:.1e} without rules under 1e-6)")
     assert worst <= TOLERANCE, f"fuzzylite reading {fmt} differs from nfarm by {worst} rad"
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_pyfuzzylite_reproduces_nfarm(tmp_path, distilled, visited, variant):
+def test_pyfuzzylite_reproduces_nfarm(tmp_path, distilled, distilled_constant, visited, variant):
     python = _pyfuzzylite_python()
-    rules = _variant(variant, distilled)
+    rules = _variant(variant, distilled, distilled_constant)
     engine = save_fll(tmp_path / "rules.fll", rules)
     np.save(tmp_path / "obs.npy", visited)
     script = Path(__file__).with_name("pyfuzzylite_eval.py")
@@ -151,7 +163,7 @@ def test_pyfuzzylite_reproduces_nfarm(tmp_path, distilled, visited, variant):
     )
     assert proc.returncode == 0, f"pyfuzzylite failed: {proc.stdout}{proc.stderr}"
     got = np.load(tmp_path / "out.npy")
-    worst = float(np.max(np.abs(got - rules.defuzzify(rules.firing(visited)))))
+    worst = float(np.max(np.abs(got - rules.defuzzify(rules.firing(visited), visited))))
     print(f"{proc.stdout.strip()}; {variant}: max difference {worst:.1e} rad")
     assert got.shape == (len(visited), 3) and worst <= TOLERANCE
 

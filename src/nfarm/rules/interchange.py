@@ -76,8 +76,9 @@ def fis_text(rules: RuleBase) -> str:
         lines += ["", f"# {v.name}: {DESCRIPTIONS.get(v.name, '')}", f"[Output{k}]"]
         lines += [f"Name='{v.name}'", f"Range=[{number(v.low)} {number(v.high)}]"]
         lines += [f"Default={number(v.default)}", "LockRange=1", f"NumMFs={len(v.terms)}"]
-        for t, (name, x) in enumerate(zip(v.terms, v.values, strict=True), start=1):
-            lines.append(f"MF{t}='{name}':'constant',[{number(x)}]")
+        for t, (name, coefficients, linear) in enumerate(zip(v.terms, v.coefficients, v.linear, strict=True), start=1):
+            kind, numbers = ("linear", coefficients) if linear else ("constant", coefficients[-1:])
+            lines.append(f"MF{t}='{name}':'{kind}',[{_numbers(numbers)}]")
     lines += ["", "[Rules]"]
     lines += [_fis_rule(rules, r) for r in range(len(rules))]
     return "\n".join(lines) + "\n"
@@ -123,7 +124,9 @@ def fcl_text(rules: RuleBase) -> str:
         lines += ["END_FUZZIFY", ""]
     for v in rules.outputs:
         lines += [f"DEFUZZIFY {v.name}", f"  RANGE := ({number(v.low)} .. {number(v.high)});"]
-        lines += [f"  TERM {name} := {number(x)};" for name, x in zip(v.terms, v.values, strict=True)]
+        for name, coefficients, linear in zip(v.terms, v.coefficients, v.linear, strict=True):
+            value = f"Linear {_numbers(coefficients)}" if linear else number(coefficients[-1])
+            lines.append(f"  TERM {name} := {value};")
         lines += ["  METHOD : COGS;", f"  DEFAULT := {number(v.default)};", "  LOCK : RANGE;", "END_DEFUZZIFY", ""]
     lines += ["RULEBLOCK rules", f"  AND : {FCL_AND[rules.conjunction]};", "  ACT : PROD;"]
     lines += [f"  RULE {r + 1} : {_rule_fll(rules, r)};" for r in range(len(rules))]
