@@ -36,6 +36,7 @@ EXAMPLES = {
     "info": "nfarm info fnn7.npz",
     "study": "nfarm study studies/smoke.toml --out results/smoke --backend local --workers 2",
     "bench": "nfarm bench --out bench.json --quick",
+    "rules distill": "nfarm rules distill flagship.npz --out flagship.fll --max-rules 256 --seed 0",
     "rules show": "nfarm rules show field.fll --top 20 --n 1000 --seed 1",
     "explain": "nfarm explain --policy field.fll --seed 3 --step 5",
     "plot-surface": "nfarm plot-surface --policy field.fll --x goal_dx --y goal_dy --output dtheta1 --out surface.png",
@@ -268,7 +269,42 @@ def _add_rules(sub: argparse._SubParsersAction) -> None:
         q.add_argument("--quiet", action="store_true", help="no progress output")
         return q
 
+    _add_rules_distill(subcommand)
     _add_rules_show(subcommand)
+
+
+def _add_rules_distill(subcommand) -> None:
+    from nfarm.rules.distill import DistillSettings
+
+    d = DistillSettings()
+    p = subcommand("distill", "Distil a policy into a fuzzy rule base (FLL), fitted on the states the rules visit.")
+    p.add_argument("policy", help="the teacher: a model file (.npz), a rule base (.fll), expert, greedy or field")
+    p.add_argument("--out", required=True, help="rule base to write (.fll)")
+    p.add_argument("--max-rules", type=_positive, default=d.max_rules, help=f"rule budget (default {d.max_rules})")
+    p.add_argument(
+        "--max-antecedents",
+        type=_positive,
+        default=d.max_antecedents,
+        help=f"most inputs one rule looks at, 1..7 (default {d.max_antecedents})",
+    )
+    p.add_argument(
+        "--order",
+        type=int,
+        choices=(0, 1),
+        default=d.order,
+        help=f"0: constant consequents (NL .. PL); 1: linear in the goal offset (default {d.order})",
+    )
+    p.add_argument("--rounds", type=_count, default=d.rounds, help=f"DAgger rounds (default {d.rounds})")
+    p.add_argument(
+        "--scenarios", type=_positive, default=d.scenarios, help=f"rule-base runs per round (default {d.scenarios})"
+    )
+    p.add_argument(
+        "--labelled",
+        type=_positive,
+        default=None,
+        help=f"of those runs, how many the teacher labels, failures first (default {d.labelled}, at most --scenarios)",
+    )
+    p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
 
 
 def _add_rules_show(subcommand) -> None:
@@ -724,6 +760,34 @@ def _rules(args: argparse.Namespace) -> int:
     return RULES_COMMANDS[args.rules_command](args)
 
 
+def _rules_distill(args: argparse.Namespace) -> int:
+    from nfarm.controllers import load_policy
+    from nfarm.rules.distill import DistillSettings, distill
+    from nfarm.rules.fll import save_fll
+
+    teacher = load_policy(args.policy)
+    try:
+        settings = DistillSettings(
+            max_rules=args.max_rules,
+            max_antecedents=args.max_antecedents,
+            order=args.order,
+            rounds=args.rounds,
+            scenarios=args.scenarios,
+            labelled=args.labelled or min(DistillSettings.labelled, args.scenarios),
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        raise NfarmError(str(exc)) from None
+    rules, report = distill(teacher, settings, progress=not args.quiet)
+    save_fll(args.out, rules)
+    _say(
+        args,
+        f"distilled {teacher.name} into {len(rules)} rules ({rules.mean_antecedents():.2f} antecedents per rule) "
+        f"from {report.samples} labelled states in {report.seconds:.0f} s; wrote {args.out}",
+    )
+    return 0
+
+
 def _rules_show(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -809,7 +873,7 @@ COMMANDS = {
     "explain": _explain,
     "plot-surface": _plot_surface,
 }
-RULES_COMMANDS = {"show": _rules_show}
+RULES_COMMANDS = {"distill": _rules_distill, "show": _rules_show}
 
 
 if __name__ == "__main__":

@@ -318,3 +318,25 @@ def plot_surface(surface: Any, path: str | os.PathLike, style: str = "heatmap", 
     title = f"{s.policy}: {s.output} over {s.x} and {s.y}" + (f" ({title_extra})" if title_extra else "")
     ax.set_title(f"{title}\nheld: {held}", fontsize=9)
     _save(fig, path)
+
+
+def plot_rule_study(report: dict[str, Any], path: str | os.PathLike) -> None:
+    """Distilled rule bases (``nfarm.rules.study``): success against rule count, without and with the
+    six safety layers, each teacher's own success as a dashed line."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), sharey=True)
+    for ax, (condition, title) in zip(axes, (("none", "no safety layers"), ("all", "all six layers")), strict=True):
+        for k, (name, found) in enumerate(report["teachers"].items()):
+            colour = f"C{k}"
+            counts = [row["rules"] for row in found["rows"]]
+            rate = [100 * row["conditions"][condition]["rates"]["success"]["rate"] for row in found["rows"]]
+            ax.plot(counts, rate, "o-", color=colour, label=f"rules from {name}")
+            own = 100 * found["teacher"][condition]["rates"]["success"]["rate"]
+            ax.axhline(own, color=colour, linestyle="--", linewidth=1, label=f"{name} itself")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("rules")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success [%]")
+    axes[1].legend(fontsize=7, loc="lower right")
+    _save(fig, path)

@@ -71,6 +71,15 @@ class OutputVariable:
     default: float = 0.0
     """The output where no rule that names it fires."""
 
+    def formula(self, k: int) -> str:
+        """Term ``k``'s value as text: '0.0123' or '0.0123 + 0.031 goal_dx - 0.0042 goal_dy'."""
+        *slopes, constant = self.coefficients[k]
+        text = f"{constant:.4g}"
+        for name, a in zip(INPUTS, slopes, strict=True):
+            if a:
+                text += f" {'-' if a < 0 else '+'} {abs(a):.4g} {name}"
+        return text
+
     def values(self, x: np.ndarray) -> np.ndarray:
         """Every term's value at the clipped inputs x (n, 7): (n, n_terms)."""
         return x @ self.coefficients[:, :-1].T + self.coefficients[:, -1]
@@ -184,9 +193,14 @@ class RuleBase:
     # -- reading --------------------------------------------------------------
 
     def rule_text(self, r: int) -> str:
-        """Rule ``r`` as a sentence: 'IF goal_dx IS PS AND obstacle_dy IS NM THEN dtheta1 IS PS ...'."""
+        """Rule ``r`` as a sentence: 'IF goal_dx IS PS AND obstacle_dy IS NM THEN dtheta1 IS PS ...', a
+        linear consequent as its formula ('THEN dtheta1 = 0.012 + 0.031 goal_dx - 0.004 goal_dy ...')."""
         ifs = [f"{v.name} IS {v.terms[t]}" for v, t in zip(self.inputs, self.antecedents[r], strict=True) if t >= 0]
-        thens = [f"{v.name} IS {v.terms[t]}" for v, t in zip(self.outputs, self.consequents[r], strict=True) if t >= 0]
+        thens = [
+            f"{v.name} = {v.formula(t)}" if v.linear[t] else f"{v.name} IS {v.terms[t]}"
+            for v, t in zip(self.outputs, self.consequents[r], strict=True)
+            if t >= 0
+        ]
         return f"IF {' AND '.join(ifs)} THEN {' AND '.join(thens)}"
 
     def mean_antecedents(self) -> float:

@@ -50,12 +50,22 @@ class DistillSettings:
     """Constant terms of each delta theta, uniform over the step bound (order 0)."""
     order: int = 1
     """0: each rule's consequent is one of the output terms NL .. PL (a constant); 1: a linear function of
-    the inputs of its own (first-order Takagi-Sugeno, as ANFIS and LOLIMOT fit)."""
-    rounds: int = 6
+    the ``linear_inputs`` of its own (first-order Takagi-Sugeno, as ANFIS and LOLIMOT fit)."""
+    linear_inputs: tuple[str, ...] = INPUTS
+    """What an order-1 consequent is linear in (every input by default: linear in the goal's offset
+    alone, the flagship's rules succeed about half as often)."""
+    rounds: int = 10
     """DAgger rounds after the teacher's own runs."""
-    scenarios: int = 400
-    """Fresh scenarios per round whose visited states the teacher labels."""
+    scenarios: int = 1000
+    """Fresh scenarios the rules run per round, half with the safety layers and half without."""
+    labelled: int = 400
+    """Of those runs, how many the teacher labels: the failed ones first, then successes."""
     seed: int = 0
+
+    @property
+    def linear(self) -> tuple[int, ...]:
+        """The input numbers an order-1 consequent is linear in."""
+        return tuple(INPUTS.index(name) for name in self.linear_inputs)
 
     def __post_init__(self) -> None:
         if self.max_rules < 1 or not 1 <= self.max_antecedents <= len(INPUTS):
@@ -64,8 +74,10 @@ class DistillSettings:
             raise ValueError("every variable needs at least 2 terms")
         if self.order not in (0, 1):
             raise ValueError("order must be 0 (constant consequents) or 1 (linear)")
-        if self.rounds < 0 or self.scenarios < 1:
-            raise ValueError("rounds must be >= 0 and scenarios >= 1")
+        if not set(self.linear_inputs) <= set(INPUTS):
+            raise ValueError(f"linear_inputs must name inputs among {', '.join(INPUTS)}")
+        if self.rounds < 0 or not 1 <= self.labelled <= self.scenarios:
+            raise ValueError("rounds must be >= 0 and 1 <= labelled <= scenarios")
 
 
 def variables(settings: DistillSettings, task: Task = KELLY1996) -> tuple[tuple, tuple]:
@@ -99,12 +111,10 @@ class _Leaf:
     """The rule's consequent coefficients over the features, (p, 3)."""
 
 
-def features(obs: np.ndarray, inputs: tuple, order: int) -> np.ndarray:
-    """What a consequent is a function of: 1 (order 0), or the clipped inputs and 1 (order 1); (n, p)."""
-    ones = np.ones((len(obs), 1))
-    if order == 0:
-        return ones
-    return np.concatenate([np.clip(obs, [v.low for v in inputs], [v.high for v in inputs]), ones], axis=1)
+def features(obs: np.ndarray, inputs: tuple, linear: tuple[int, ...]) -> np.ndarray:
+    """What a consequent is a function of: the clipped inputs numbered in ``linear`` and 1; (n, p)."""
+    clipped = np.clip(obs, [v.low for v in inputs], [v.high for v in inputs])
+    return np.concatenate([clipped[:, list(linear)], np.ones((len(obs), 1))], axis=1)
 
 
 def grow(
@@ -115,15 +125,16 @@ def grow(
     *,
     max_rules: int,
     max_antecedents: int,
-    order: int = 0,
+    linear: tuple[int, ...] = (),
     rng: np.random.Generator | None = None,
     name: str = "rules",
     task: Task = KELLY1996,
 ) -> RuleBase:
-    """A rule base fitted to ``targets`` (n, 3) at ``obs`` (n, 7) within the budgets."""
+    """A rule base fitted to ``targets`` (n, 3) at ``obs`` (n, 7) within the budgets; its consequents are
+    constants (the outputs' terms) or, with ``linear`` naming input numbers, linear in those inputs."""
     rng = rng or np.random.default_rng(0)
     mu = [v.memberships(obs[:, i]) for i, v in enumerate(inputs)]
-    x = features(obs, inputs, order)
+    x = features(obs, inputs, linear)
     root_value = np.linalg.lstsq(x, targets, rcond=None)[0]
     root = _Leaf((-1,) * len(INPUTS), np.arange(len(obs)), np.ones(len(obs)), root_value)
     prediction = x @ root_value
@@ -149,10 +160,12 @@ def grow(
     rules = list(leaves.values())
     values = _refit(rules, x, targets, len(obs))
     antecedents = np.array([r.antecedents for r in rules], dtype=np.int64)
-    if order == 0:
+    if not linear:
         consequents = _snap(rules, values[:, 0], targets, outputs, len(obs))
         return RuleBase(name, inputs, outputs, antecedents, consequents, task=task)
-    own = tuple(_linear_terms(out, values[:, :, j]) for j, out in enumerate(outputs))
+    coefficients = np.zeros((len(rules), len(INPUTS) + 1, len(OUTPUTS)))
+    coefficients[:, [*linear, len(INPUTS)]] = values
+    own = tuple(_linear_terms(out, coefficients[:, :, j]) for j, out in enumerate(outputs))
     consequents = np.tile(np.arange(len(rules))[:, None], (1, len(OUTPUTS)))
     return RuleBase(name, inputs, own, antecedents, consequents, task=task)
 
@@ -293,14 +306,11 @@ def _snap(rules: list[_Leaf], values: np.ndarray, targets: np.ndarray, outputs: 
 
 
 def teacher_labels(teacher: Any, obs: np.ndarray, task: Task = KELLY1996) -> tuple[np.ndarray, np.ndarray]:
-    """The teacher's commands at ``obs``: a neuro-fuzzy model's network alone (its safety layers run
-    beside the rules, not inside them), the expert's smoothed best move (states it cannot solve left
-    out), any other policy's ``act``. Returns the kept observations and their labels."""
-    from nfarm.network import NeuroFuzzyController
+    """The teacher's commands at ``obs``: the expert's smoothed best move (the states it cannot solve
+    left out), any other policy's single decision ``act`` (a model's own stateless safety layers
+    included, so the rules learn the guarded command). Returns the kept observations and their labels."""
     from nfarm.planner import Expert
 
-    if isinstance(teacher, NeuroFuzzyController):
-        return obs, teacher.raw_act(obs)
     if isinstance(teacher, Expert):
         from nfarm.dagger import LABEL_HORIZON
 
@@ -323,7 +333,7 @@ def distill(
 ) -> tuple[RuleBase, DistillReport]:
     """Distil ``teacher`` (any policy) into a rule base; seeded, so the same settings give the same rules."""
     from nfarm.controllers import with_heuristics
-    from nfarm.dagger import visited_states
+    from nfarm.dagger import failures_first, visited_states
     from nfarm.rollout import rollout
 
     start = time.perf_counter()
@@ -347,7 +357,8 @@ def distill(
                 continue
             runs = rollout(policy, part, task=task)
             successes.append(runs.outcome == 0)
-            for chunk in visited_states(runs.thetas, part, task=task):
+            pick = failures_first(runs, max(1, len(part) * settings.labelled // settings.scenarios))
+            for chunk in visited_states([runs.thetas[i] for i in pick], part[pick], task=task):
                 kept, labels = teacher_labels(teacher, chunk, task)
                 obs_parts.append(kept)
                 label_parts.append(labels)
@@ -359,7 +370,7 @@ def distill(
             outputs,
             max_rules=settings.max_rules,
             max_antecedents=settings.max_antecedents,
-            order=settings.order,
+            linear=settings.linear if settings.order else (),
             rng=np.random.default_rng(streams[r].spawn(1)[0]),
             name=name,
             task=task,

@@ -1,0 +1,58 @@
+"""Distilled rule bases measured: per teacher and rule budget, size, open-loop agreement and closed-loop
+outcomes without and with the six safety layers, beside the teacher's own (``nfarm.rules.study``).
+
+    python benchmarks/rules_distill.py --teachers results/models/flagship.npz results/models/fnn7.npz \
+        --out benchmarks/results/rules.json --figure docs/rules_success.png
+
+1000 scenarios drawn with ``--seed`` (default 2026, the README's); the expert's verdicts say which are
+solvable. About 3 minutes a distillation on 2 cores at the default settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from nfarm.controllers import load_policy
+from nfarm.evaluate import expert_verdicts
+from nfarm.files import write_json
+from nfarm.plots import plot_rule_study
+from nfarm.rules.study import BUDGETS, rules_study, study_markdown
+from nfarm.scenarios import sample_scenarios
+from nfarm.train import versions
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--teachers", nargs="+", required=True, help="model files (or policy names) to distil")
+    parser.add_argument("--budgets", default=",".join(map(str, BUDGETS)), help="comma-separated rule budgets")
+    parser.add_argument("--n", type=int, default=1000, help="evaluation scenarios")
+    parser.add_argument("--seed", type=int, default=2026, help="scenario seed")
+    parser.add_argument("--out", required=True, help="JSON file to write")
+    parser.add_argument("--figure", help="PNG of success against rule count")
+    args = parser.parse_args()
+    scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
+    solvable, _ = expert_verdicts(scenarios, progress=True)
+    teachers = {}
+    for name in args.teachers:
+        policy = load_policy(name)
+        teachers[policy.name] = policy
+    start = time.perf_counter()
+    budgets = tuple(int(b) for b in args.budgets.split(","))
+    report = rules_study(teachers, scenarios, solvable, budgets=budgets, progress=True)
+    report.update(
+        scenarios={"seed": args.seed, "n": args.n, "solvable": int(solvable.sum())},
+        teachers_files=args.teachers,
+        seconds=time.perf_counter() - start,
+        versions=versions(),
+    )
+    write_json(args.out, report, indent=1)
+    if args.figure:
+        plot_rule_study(report, args.figure)
+    print(study_markdown(report))
+
+
+if __name__ == "__main__":
+    main()

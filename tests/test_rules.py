@@ -1,0 +1,184 @@
+"""Rule bases: the compiled decision against its NumPy reference, FLL round trips, distillation
+(budgets, determinism, the DAgger rounds), any policy under chosen heuristics, and the CLI."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from contract import judge_file
+
+from nfarm.cli import main
+from nfarm.controllers import Guarded, load_policy, with_heuristics
+from nfarm.errors import InputError
+from nfarm.heuristics import HEURISTICS, parse_heuristics
+from nfarm.rollout import rollout
+from nfarm.rules.base import INPUTS, RuleBase
+from nfarm.rules.distill import DistillSettings, distill, grow, variables
+from nfarm.rules.fll import fll_text, load_fll, parse_fll, save_fll
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996
+
+TINY = DistillSettings(rounds=1, scenarios=60, labelled=30, max_rules=40, seed=3)
+
+
+@pytest.fixture(scope="module")
+def linear():
+    return distill(load_policy("field"), TINY)[0]
+
+
+@pytest.fixture(scope="module")
+def constant():
+    return distill(load_policy("field"), replace(TINY, order=0))[0]
+
+
+@pytest.fixture(scope="module")
+def obs():
+    scenarios = sample_scenarios(300, rng=np.random.default_rng(11))
+    return KELLY1996.observe(scenarios.theta0, scenarios.obstacle, scenarios.goal)
+
+
+def test_the_compiled_decision_is_the_numpy_reference_batched_and_single(linear, constant, obs):
+    for rules in (linear, constant, replace(linear, conjunction="Minimum")):
+        batch = rules.act(obs)
+        np.testing.assert_allclose(batch, rules.numpy_act(obs), rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(np.concatenate([rules.act(row) for row in obs[:20]]), batch[:20])
+        assert np.all(np.abs(batch) <= KELLY1996.max_step)
+
+
+def test_a_decision_is_the_firing_weighted_mean_of_the_named_terms(linear, obs):
+    firing = linear.firing(obs[:5])
+    x = linear.clipped(obs[:5])
+    for j, output in enumerate(linear.outputs):
+        values = output.values(x)[:, linear.consequents[:, j]]  # every rule names every output here
+        by_hand = np.sum(firing * values, axis=1) / firing.sum(axis=1)
+        np.testing.assert_allclose(linear.defuzzify(firing, obs[:5])[:, j], np.clip(by_hand, -0.05, 0.05))
+
+
+def test_rules_partition_unity_where_no_child_was_dropped(constant, obs):
+    """A tree's leaves fire, together, at most as much as the root: at most 1 (product conjunction)."""
+    total = constant.firing(obs).sum(axis=1)
+    assert np.all(total <= 1 + 1e-12) and np.median(total) > 0.9
+
+
+def test_fll_round_trip_is_exact(linear, constant, tmp_path, obs):
+    for rules in (linear, constant):
+        path = save_fll(tmp_path / "r.fll", rules)
+        back = load_fll(path)
+        np.testing.assert_array_equal(back.antecedents, rules.antecedents)
+        np.testing.assert_array_equal(back.consequents, rules.consequents)
+        np.testing.assert_array_equal(back.act(obs), rules.act(obs))
+        assert fll_text(back) == path.read_text()
+        assert back.notes == rules.notes and back.order == rules.order
+
+
+def test_linear_coefficients_follow_the_files_input_order(linear, obs):
+    """FLL's Linear coefficients go with the inputs in the order the file declares them."""
+    text = fll_text(linear)
+    blocks = text.split("InputVariable: ")
+    head, inputs = blocks[0], blocks[1:]
+    tail = inputs[-1][inputs[-1].index("OutputVariable: ") :]
+    inputs[-1] = inputs[-1][: inputs[-1].index("OutputVariable: ")]
+    order = [0, 1, 2, 3, 4, 6, 5]  # goal_dy before goal_dx
+    swapped = head + "".join("InputVariable: " + inputs[i] for i in order) + tail
+    lines = []
+    for line in swapped.splitlines():
+        if " Linear " in line:
+            name, kind, *numbers = line.split()[1:]
+            numbers[5], numbers[6] = numbers[6], numbers[5]
+            line = f"  term: {name} {kind} {' '.join(numbers)}"
+        lines.append(line)
+    back = parse_fll("\n".join(lines) + "\n")
+    np.testing.assert_array_equal(back.act(obs), linear.act(obs))
+
+
+def test_distillation_keeps_its_budgets_and_names_real_terms(linear, constant):
+    for rules in (linear, constant):
+        assert len(rules) <= TINY.max_rules
+        assert np.all(np.sum(rules.antecedents >= 0, axis=1) <= TINY.max_antecedents)
+    assert constant.order == 0 and linear.order == 1
+    assert {t for v in constant.outputs for t in v.terms} <= {"NL", "NM", "NS", "NVS", "ZE", "PVS", "PS", "PM", "PL"}
+    # order 1: each rule's consequents are linear functions of the inputs, written out in its sentence
+    slopes = np.concatenate([v.coefficients[:, :-1] for v in linear.outputs])
+    assert np.all(np.any(slopes != 0, axis=0))
+    assert "dtheta1 = " in linear.rule_text(0) and "goal_dx" in linear.rule_text(0).split("THEN")[1]
+
+
+def test_distillation_is_seeded_byte_for_byte(linear, tmp_path):
+    again = distill(load_policy("field"), TINY)[0]
+    assert fll_text(again) == fll_text(linear)
+    other = distill(load_policy("field"), replace(TINY, seed=4))[0]
+    assert fll_text(other) != fll_text(linear)
+
+
+def test_grow_fits_a_function_of_one_input_with_its_terms():
+    """A step in goal_dx is learned by splitting on goal_dx alone, and the error falls as rules grow."""
+    rng = np.random.default_rng(0)
+    obs = np.column_stack([rng.uniform(0, 3, (4000, 3)), rng.uniform(-3, 3, (4000, 4))])
+    target = np.column_stack([0.04 * np.tanh(3 * obs[:, 5]), np.zeros(4000), -0.02 * np.sign(obs[:, 6])])
+    inputs, outputs = variables(DistillSettings())
+    errors = []
+    for budget in (1, 7, 13):
+        rules = grow(obs, target, inputs, outputs, max_rules=budget, max_antecedents=2, linear=(5, 6))
+        errors.append(float(np.sqrt(np.mean((rules.numpy_act(obs) - target) ** 2))))
+        used = np.flatnonzero(np.any(rules.antecedents >= 0, axis=0))
+        assert set(used) <= {5, 6}
+        slopes = np.concatenate([v.coefficients[:, :-1] for v in rules.outputs])
+        assert np.all(slopes[:, :5] == 0)  # linear in goal_dx and goal_dy only, as asked
+    assert errors[0] > errors[1] > errors[2]
+
+
+def test_any_policy_runs_with_exactly_the_named_heuristics(linear):
+    scenarios = sample_scenarios(30, rng=np.random.default_rng(2))
+    assert with_heuristics(linear, ()) is linear
+    guarded = with_heuristics(linear, HEURISTICS)
+    assert isinstance(guarded, Guarded) and guarded.heuristics == HEURISTICS
+    assert with_heuristics(guarded, ()) is linear
+    bare, safe = rollout(linear, scenarios), rollout(guarded, scenarios)
+    assert safe.counts()["collision"] == 0 and safe.counts()["joint_limit"] == 0
+    assert safe.counts()["success"] >= bare.counts()["success"]
+    model = load_policy("field")
+    assert with_heuristics(model, ("limits",)).act(np.zeros((1, 7)) + 0.1).shape == (1, 3)
+
+
+def test_parse_heuristics():
+    assert parse_heuristics("all") == HEURISTICS and parse_heuristics("none") == ()
+    assert parse_heuristics("slide, limits") == ("limits", "slide")
+    with pytest.raises(ValueError, match="unknown heuristic"):
+        parse_heuristics("limits,teleport")
+
+
+def test_a_rule_base_is_a_policy(linear, tmp_path):
+    path = save_fll(tmp_path / "p.fll", linear)
+    policy = load_policy(str(path))
+    assert isinstance(policy, RuleBase) and policy.name == linear.name
+
+
+def test_rule_base_needs_the_tasks_variables(linear):
+    with pytest.raises(InputError, match="inputs"):
+        RuleBase("x", linear.inputs[::-1], linear.outputs, linear.antecedents, linear.consequents)
+    with pytest.raises(InputError, match="at least one rule"):
+        RuleBase("x", linear.inputs, linear.outputs, np.zeros((0, 7)), np.zeros((0, 3)))
+    assert tuple(v.name for v in linear.inputs) == INPUTS
+
+
+def test_cli_distills_evaluates_and_rolls_out_under_heuristics(tmp_path, capsys):
+    argv = ["rules", "distill", "field", "--out", tmp_path / "a.fll", "--rounds", "1", "--scenarios", "40"]
+    argv += ["--max-rules", "24", "--seed", "5", "--quiet"]
+    assert main([str(a) for a in argv]) == 0
+    assert main([str(a) for a in argv[:4]] + [str(tmp_path / "b.fll")] + [str(a) for a in argv[5:]]) == 0
+    assert (tmp_path / "a.fll").read_bytes() == (tmp_path / "b.fll").read_bytes()
+    assert main(["scenarios", "--n", "6", "--seed", "1", "--out", str(tmp_path / "s.json")]) == 0
+    for heuristics in ("none", "all", "limits,collisions"):
+        out = tmp_path / f"r-{heuristics}.json"
+        argv = ["rollout", "--policy", tmp_path / "a.fll", "--scenarios", tmp_path / "s.json", "--out", out]
+        assert main([str(a) for a in [*argv, "--heuristics", heuristics, "--quiet"]]) == 0
+        judge_file(json.loads((tmp_path / "s.json").read_text()), json.loads(out.read_text()))
+    capsys.readouterr()
+    argv = ["evaluate", "--policy", tmp_path / "a.fll", "--n", "5", "--heuristics", "all", "--quiet"]
+    assert main([str(a) for a in argv]) == 0
+    assert "success" in capsys.readouterr().out
+    assert main(["evaluate", "--policy", "greedy", "--n", "3", "--heuristics", "warp"]) == 2
+    assert "unknown heuristic" in capsys.readouterr().err
+    argv = ["rules", "distill", "field", "--out", str(tmp_path / "c.fll"), "--max-antecedents", "9"]
+    assert main(argv) == 2 and not (tmp_path / "c.fll").exists()
