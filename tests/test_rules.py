@@ -118,7 +118,7 @@ def test_grow_fits_a_function_of_one_input_with_its_terms():
     target = np.column_stack([0.04 * np.tanh(3 * obs[:, 5]), np.zeros(4000), -0.02 * np.sign(obs[:, 6])])
     inputs, outputs = variables(DistillSettings())
     errors = []
-    for budget in (1, 7, 13):
+    for budget in (7, 13, 19):
         rules = grow(obs, target, inputs, outputs, max_rules=budget, max_antecedents=2, linear=(5, 6))
         errors.append(float(np.sqrt(np.mean((rules.numpy_act(obs) - target) ** 2))))
         used = np.flatnonzero(np.any(rules.antecedents >= 0, axis=0))
@@ -126,6 +126,8 @@ def test_grow_fits_a_function_of_one_input_with_its_terms():
         slopes = np.concatenate([v.coefficients[:, :-1] for v in rules.outputs])
         assert np.all(slopes[:, :5] == 0)  # linear in goal_dx and goal_dy only, as asked
     assert errors[0] > errors[1] > errors[2]
+    with pytest.raises(ValueError, match="below the smallest split"):
+        grow(obs, target, inputs, outputs, max_rules=2, max_antecedents=2, linear=(5, 6))
 
 
 def test_any_policy_runs_with_exactly_the_named_heuristics(linear):
@@ -178,7 +180,8 @@ def test_cli_distills_evaluates_and_rolls_out_under_heuristics(tmp_path, capsys)
     argv = ["evaluate", "--policy", tmp_path / "a.fll", "--n", "5", "--heuristics", "all", "--quiet"]
     assert main([str(a) for a in argv]) == 0
     assert "success" in capsys.readouterr().out
-    assert main(["evaluate", "--policy", "greedy", "--n", "3", "--heuristics", "warp"]) == 2
-    assert "unknown heuristic" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:
+        main(["evaluate", "--policy", "greedy", "--n", "3", "--heuristics", "warp"])
+    assert usage.value.code == 2 and "unknown heuristic" in capsys.readouterr().err
     argv = ["rules", "distill", "field", "--out", str(tmp_path / "c.fll"), "--max-antecedents", "9"]
     assert main(argv) == 2 and not (tmp_path / "c.fll").exists()

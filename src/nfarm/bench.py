@@ -112,9 +112,14 @@ class BenchResult:
 
 
 def run_bench(
-    settings: BenchSettings, *, model: NeuroFuzzyController | None = None, say: Callable[[str], None] = print
+    settings: BenchSettings,
+    *,
+    model: NeuroFuzzyController | None = None,
+    rules: Any = None,
+    say: Callable[[str], None] = print,
 ) -> BenchResult:
-    """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row)."""
+    """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row);
+    a linguistic rule base (``rules``) gets its rows beside the model's."""
     result = BenchResult(asdict(settings), _machine())
     rng = np.random.default_rng(settings.seed)
     timer = Timer(settings)
@@ -154,6 +159,8 @@ def run_bench(
             "decisions/s",
         )
     )
+    if rules is not None:
+        _rules_rows(result, rules, obs, settings.batches, timer)
     _torch_rows(result, model, obs, settings.batches, timer)
     _numpy_rows(result, model, obs, settings.batches, timer)
     say("peers: scikit-fuzzy and simpful")
@@ -163,6 +170,16 @@ def run_bench(
     say(f"expert: planning {settings.expert_scenarios} scenarios")
     _expert_row(result, settings)
     return result
+
+
+def _rules_rows(result: BenchResult, rules: Any, obs: np.ndarray, batches: tuple[int, ...], timer: Timer) -> None:
+    """The rule base alone, compiled: batch 1 and the larger batches."""
+    rules.act(obs[:1]), rules.act(obs)  # load the kernels
+    what = f"rule base ({len(rules)} rules, {rules.mean_antecedents():.1f} antecedents)"
+    note = "clip, memberships, firing, weighted average"
+    result.rows.append(Row(f"{what}, batch 1", 1e6 * timer(lambda: rules.act(obs[:1])), "us/decision", note))
+    for n in batches:
+        result.rows.append(Row(f"{what}, batch {n}", n / timer(lambda n=n: rules.act(obs[:n])), "decisions/s"))
 
 
 def _fmt(value: float) -> str:

@@ -244,6 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="JSON file to write the measurements to")
     p.add_argument("--quick", action="store_true", help="fewer repeats, 200 training epochs, 5 expert scenarios")
     p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
+    p.add_argument("--policy", help="a rule base (.fll) to bench beside the model")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
     _add_rules(sub)
@@ -749,7 +750,13 @@ def _bench(args: argparse.Namespace) -> int:
     from nfarm.network import NeuroFuzzyController
 
     model = NeuroFuzzyController.load(args.model) if args.model else None
-    result = run_bench(BenchSettings.make(args.quick, args.seed), model=model, say=lambda m: _say(args, m))
+    rules = None
+    if args.policy:
+        from nfarm.rules.fll import load_fll
+
+        rules = load_fll(args.policy)
+    settings = BenchSettings.make(args.quick, args.seed)
+    result = run_bench(settings, model=model, rules=rules, say=lambda m: _say(args, m))
     if args.out:
         write_json(args.out, result.to_json(), indent=1)
     print(result.table())

@@ -57,7 +57,9 @@ class DistillSettings:
     rounds: int = 10
     """DAgger rounds after the teacher's own runs."""
     scenarios: int = 1000
-    """Fresh scenarios the rules run per round, half with the safety layers and half without."""
+    """Fresh scenarios the rules run per round (``layered`` of them with the safety layers)."""
+    layered: float = 0.5
+    """Share of each round's runs made with the six safety layers (the rest without any)."""
     labelled: int = 400
     """Of those runs, how many the teacher labels: the failed ones first, then successes."""
     seed: int = 0
@@ -72,6 +74,8 @@ class DistillSettings:
             raise ValueError(f"max_rules must be at least 1 and max_antecedents in 1..{len(INPUTS)}")
         if min(self.angle_terms, self.position_terms, self.output_terms) < 2:
             raise ValueError("every variable needs at least 2 terms")
+        if not 0 <= self.layered <= 1:
+            raise ValueError("layered must be a share in [0, 1]")
         if self.order not in (0, 1):
             raise ValueError("order must be 0 (constant consequents) or 1 (linear)")
         if not set(self.linear_inputs) <= set(INPUTS):
@@ -158,6 +162,8 @@ def grow(
             push(counter)
             counter += 1
     rules = list(leaves.values())
+    if len(rules) == 1:
+        raise ValueError(f"max_rules={max_rules} is below the smallest split (one rule per term of an input)")
     values = _refit(rules, x, targets, len(obs))
     antecedents = np.array([r.antecedents for r in rules], dtype=np.int64)
     if not linear:
@@ -350,7 +356,7 @@ def distill(
             drivers = [with_heuristics(teacher, ()), teacher]
         else:
             drivers = [rules, with_heuristics(rules, HEURISTICS)]
-        half = len(scenarios) // 2
+        half = round(len(scenarios) * (1 - settings.layered))
         successes = []
         for policy, part in zip(drivers, (scenarios[:half], scenarios[half:]), strict=True):
             if len(part) == 0:
