@@ -185,3 +185,20 @@ def test_cli_distills_evaluates_and_rolls_out_under_heuristics(tmp_path, capsys)
     assert usage.value.code == 2 and "unknown heuristic" in capsys.readouterr().err
     argv = ["rules", "distill", "field", "--out", str(tmp_path / "c.fll"), "--max-antecedents", "9"]
     assert main(argv) == 2 and not (tmp_path / "c.fll").exists()
+
+
+def test_reproduce_reports_the_distilled_rule_bases(tmp_path, monkeypatch):
+    from nfarm.reproduce import ReproduceSettings, reproduce
+    from nfarm.rules import study
+
+    real = study.rules_study
+    tiny = replace(TINY, scenarios=20, labelled=10)
+    monkeypatch.setattr(study, "rules_study", lambda *a, **k: real(*a, **{**k, "budgets": (16,), "settings": tiny}))
+    settings = ReproduceSettings(seeds=(0,), n_scenarios=4, samples=30, epochs=5, presets=("fnn7",), workers=1)
+    summary = reproduce(tmp_path, replace(settings, rules=True), progress=False)
+    row = summary["rules"]["teachers"]["fnn7"]["rows"][0]
+    assert row["rules"] <= 16 and set(row["conditions"]) == {"none", "all"}
+    assert sum(r["rate"] for r in row["conditions"]["all"]["rates"].values()) == pytest.approx(1.0)
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "Distilled from fnn7" in report and (tmp_path / "figures" / "rules_success.png").exists()
+    assert json.loads((tmp_path / "summary.json").read_text())["rules"]["budgets"] == [16]

@@ -185,6 +185,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
     p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
     p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 11 min more)")
+    p.add_argument(
+        "--rules",
+        action="store_true",
+        help="also distil fnn7 (and the flagship) into rule bases of 32 to 512 rules and measure them",
+    )
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
 
     p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
@@ -558,6 +563,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             presets=presets,
             workers=args.workers or default_workers(),
             flagship=args.flagship,
+            rules=args.rules,
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None

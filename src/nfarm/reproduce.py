@@ -49,6 +49,9 @@ class ReproduceSettings:
     workers: int = field(default_factory=default_workers)
     flagship: bool = False
     """Also train the flagship (``nfarm fit``'s defaults) and evaluate it on the same scenarios."""
+    rules: bool = False
+    """Also distil fnn7 (its first seed) and the flagship (with ``flagship``) into rule bases at each
+    budget of ``nfarm.rules.study.BUDGETS`` and measure them (``nfarm rules distill``'s defaults)."""
 
     def __post_init__(self) -> None:
         if not self.seeds:
@@ -209,6 +212,10 @@ def reproduce(
     summary = _summary(settings, results, rms, train_seconds, baselines, demos, solvable)
     if flagship_card is not None:
         summary["flagship"] = flagship_card
+    if settings.rules:
+        t = time.perf_counter()
+        summary["rules"] = _rules_section(out, settings, scenarios, solvable, task, log, progress)
+        timings["rules"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - started
     summary["timings_seconds"] = timings
     write_json(out / "summary.json", summary, indent=2)
@@ -480,6 +487,21 @@ def _figures(
         plots.plot_runs(shown, figures / "fig11_runs.png", task)
 
 
+def _rules_section(
+    out: Path, settings: ReproduceSettings, scenarios: Scenarios, solvable: np.ndarray, task: Task, log, progress: bool
+) -> dict[str, Any]:
+    """Distil fnn7 and the flagship into rule bases at each budget; the study and its figure."""
+    from nfarm.plots import plot_rule_study
+    from nfarm.rules.study import rules_study
+
+    names = [n for n in ("fnn7",) if n in settings.presets] + (["flagship"] if settings.flagship else [])
+    teachers = {name: NeuroFuzzyController.load(out / "models" / f"{name}.npz", task) for name in names}
+    log(f"distilling {', '.join(names) or 'nothing'} into rule bases")
+    study = rules_study(teachers, scenarios, solvable, task=task, progress=progress)
+    plot_rule_study(study, out / "figures" / "rules_success.png")
+    return study
+
+
 def report_markdown(summary: dict[str, Any]) -> str:
     """REPORT.md: tables of every controller and the paper's claims checked."""
     c, b, s = summary["controllers"], summary["baselines"], summary["scenarios"]
@@ -564,6 +586,16 @@ def report_markdown(summary: dict[str, Any]) -> str:
         for label, fractions in ablation.items():
             cells = " | ".join(f"{100 * fractions[k]:.1f}" for k in ("success", "collision", "joint_limit", "timeout"))
             lines.append(f"| {label} | {cells} |")
+    if summary.get("rules"):
+        from nfarm.rules.study import study_markdown
+
+        lines += [
+            "",
+            "## Readable rules: the controllers distilled into rule bases",
+            "",
+            study_markdown(summary["rules"]),
+        ]
+        lines += ["Figure: `figures/rules_success.png`."]
     t = summary["timings_seconds"]
     lines += [
         "",
