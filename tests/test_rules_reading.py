@@ -77,7 +77,7 @@ def test_rules_show_prints_sentences_by_share_with_a_header(fll, rules, tmp_path
     assert run("rules", "show", fll, "--top", 5, "--n", 20, "--seed", 3, "--json", tmp_path / "u.json") == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith(f"{rules.name}: {len(rules)} rules, {rules.mean_antecedents():.2f} antecedents")
-    assert "goal_dx 7" in lines[0] and "dtheta1 9" in lines[0]
+    assert "goal_dx 7" in lines[0] and f"dtheta1 {len(rules.outputs[0].terms)}" in lines[0]
     assert "decisions of 20 runs" in lines[1]
     rows = lines[3:]
     assert len(rows) == 5

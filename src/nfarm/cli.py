@@ -307,8 +307,8 @@ def _add_rules_distill(subcommand) -> None:
     p.add_argument(
         "--labelled",
         type=_positive,
-        default=None,
-        help=f"of those runs, how many the teacher labels, failures first (default {d.labelled}, at most --scenarios)",
+        default=d.labelled,
+        help=f"of those runs, how many (at most) the teacher labels, failures first (default {d.labelled})",
     )
     p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
 
@@ -786,7 +786,7 @@ def _rules_distill(args: argparse.Namespace) -> int:
             order=args.order,
             rounds=args.rounds,
             scenarios=args.scenarios,
-            labelled=args.labelled or min(DistillSettings.labelled, args.scenarios),
+            labelled=args.labelled,
             seed=args.seed,
         )
     except ValueError as exc:

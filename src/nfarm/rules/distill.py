@@ -61,7 +61,7 @@ class DistillSettings:
     layered: float = 0.5
     """Share of each round's runs made with the six safety layers (the rest without any)."""
     labelled: int = 400
-    """Of those runs, how many the teacher labels: the failed ones first, then successes."""
+    """Of those runs, how many (at most) the teacher labels: the failed ones first, then successes."""
     seed: int = 0
 
     @property
@@ -80,8 +80,8 @@ class DistillSettings:
             raise ValueError("order must be 0 (constant consequents) or 1 (linear)")
         if not set(self.linear_inputs) <= set(INPUTS):
             raise ValueError(f"linear_inputs must name inputs among {', '.join(INPUTS)}")
-        if self.rounds < 0 or not 1 <= self.labelled <= self.scenarios:
-            raise ValueError("rounds must be >= 0 and 1 <= labelled <= scenarios")
+        if self.rounds < 0 or self.scenarios < 1 or self.labelled < 1:
+            raise ValueError("rounds must be >= 0, scenarios and labelled >= 1")
 
 
 def variables(settings: DistillSettings, task: Task = KELLY1996) -> tuple[tuple, tuple]:
@@ -363,7 +363,9 @@ def distill(
                 continue
             runs = rollout(policy, part, task=task)
             successes.append(runs.outcome == 0)
-            pick = failures_first(runs, max(1, len(part) * settings.labelled // settings.scenarios))
+            pick = failures_first(
+                runs, max(1, len(part) * min(settings.labelled, settings.scenarios) // settings.scenarios)
+            )
             for chunk in visited_states([runs.thetas[i] for i in pick], part[pick], task=task):
                 kept, labels = teacher_labels(teacher, chunk, task)
                 obs_parts.append(kept)
