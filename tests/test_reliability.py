@@ -1,4 +1,4 @@
-"""Hostile input, faults and determinism at nfarm's boundaries (see RELIABILITY.md).
+"""Hostile input, faults and determinism at nfarm's boundaries (see docs/reliability.md).
 
 The central check: every hostile scenario or model file fed to ``nfarm rollout``
 gets a non-zero exit with one short line and no traceback, writes nothing and

@@ -1,0 +1,216 @@
+"""The documentation against the code: every ``nfarm`` command line the README and the pages show is one the CLI
+parses (command, ``rules`` subcommand, options, positionals), and the README stays a short front door."""
+
+import argparse
+import re
+from pathlib import Path
+
+import pytest
+
+from nfarm.cli import build_parser
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = [README, ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]
+README_COMMANDS = [
+    "python3 -m venv .venv && .venv/bin/pip install -c constraints.txt -e . && .venv/bin/nfarm reproduce",
+    "python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e '.[test]'"
+    " && .venv/bin/ruff check src tests benchmarks && .venv/bin/python -m pytest -q",
+]
+NOT_SHELL = {"python", "toml", "json"}  # code blocks whose lines are no command lines
+
+
+def command_lines(markdown: str) -> list[str]:
+    """Every ``nfarm ...`` command in a Markdown text: lines of shell code blocks and inline code spans.
+
+    A span may wrap over lines of its paragraph; ``\\|`` (a table cell's escaped pipe) stands for alternatives.
+    """
+    found: list[str] = []
+    paragraphs: list[list[str]] = [[]]
+    fence: str | None = None
+    for line in markdown.splitlines():
+        stripped = line.strip()
+        if stripped.startswith("```"):
+            fence = stripped[3:].strip().lower() if fence is None else None
+            paragraphs.append([])
+        elif fence is not None:
+            if fence not in NOT_SHELL:
+                code = re.sub(r"\s#.*", "", line)
+                found += _commands(re.split(r"&&|;|\|", code))
+        elif stripped:
+            paragraphs[-1].append(stripped)
+        else:
+            paragraphs.append([])
+    for paragraph in paragraphs:
+        for span in re.findall(r"`([^`]+)`", " ".join(paragraph)):
+            found += _commands(re.split(r"&&|;", span.replace("\\|", " | ")))
+    return found
+
+
+def _commands(segments: list[str]) -> list[str]:
+    """The segments that are an nfarm command: ``nfarm ...``, ``$ nfarm ...`` or ``.venv/bin/nfarm ...``."""
+    out = []
+    for segment in segments:
+        words = segment.split()
+        while words and (words[0] == "$" or re.fullmatch(r"[A-Z_][A-Z0-9_]*=\S*", words[0])):
+            words = words[1:]
+        if len(words) > 1 and words[1].endswith(":"):  # a message (``nfarm: error: ...``), not a command line
+            continue
+        if words and (words[0] == "nfarm" or words[0].endswith("/nfarm")):
+            out.append(" ".join(["nfarm", *words[1:]]))
+    return out
+
+
+def _choices(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def problems(line: str, parser: argparse.ArgumentParser) -> list[str]:
+    """What in one ``nfarm ...`` command line the parser does not define (empty when it all exists).
+
+    Placeholders (``MODEL``, ``RULES.fll``, ``[--seed S | --scenario FILE]``, ``...``) are fine where the parser
+    takes a value or a positional; an option is checked by name, ``--fis/--fcl/--fll`` as three options.
+    """
+    words = [w.strip("[](){},") for w in line.split()[1:]]
+    words = [w for w in words if w]
+    prog = "nfarm"
+    commands = _choices(parser)
+    if words and not words[0].startswith("-"):
+        if words[0] not in commands:
+            return [f"{line!r}: no command {words[0]!r}"]
+        prog, parser, words = f"nfarm {words[0]}", commands[words[0]], words[1:]
+        subcommands = _choices(parser)
+        if subcommands and words:
+            if words[0] not in subcommands:
+                return [f"{line!r}: {prog} has no subcommand {words[0]!r}"]
+            prog, parser, words = f"{prog} {words[0]}", subcommands[words[0]], words[1:]
+    options = {name: action for action in parser._actions for name in action.option_strings}
+    positionals = [a for a in parser._actions if not a.option_strings and not isinstance(a, argparse._SubParsersAction)]
+    found, expects_value, alternative, n_positional = [], False, False, 0
+    for word in words:
+        if word == "...":
+            expects_value = False
+        elif word == "|":  # what follows is another choice for the word before it
+            alternative, expects_value = not expects_value, False
+        elif word.startswith("-") and not re.fullmatch(r"-[\d.]+", word):
+            for name in word.split("/"):
+                action = options.get(name.split("=")[0])
+                if action is None:
+                    found.append(f"{line!r}: {prog} has no option {name!r}")
+                # an unknown option is reported once: the word after it is taken as its value
+                expects_value = (action is None or action.nargs != 0) and "=" not in name
+            alternative = False
+        elif expects_value or alternative:
+            expects_value = alternative = False
+        else:
+            n_positional += 1
+    if n_positional > len(positionals):
+        found.append(f"{line!r}: {prog} takes {len(positionals)} positional(s), the line gives {n_positional}")
+    return found
+
+
+@pytest.fixture(scope="module")
+def parser():
+    return build_parser()
+
+
+def test_the_checker_refuses_what_the_cli_lacks(parser):
+    good = "nfarm rollout --policy expert\\|MODEL --scenarios FILE --out RUNS.json [--heuristics none\\|all\\|NAME,...]"
+    assert command_lines(f"| `{good}` | runs |") == [good.replace("\\|", " | ")]
+    assert problems(command_lines(f"| `{good}` | runs |")[0], parser) == []
+    assert problems("nfarm export RULES.fll --fis/--fcl/--fll OUT", parser) == []
+    assert problems("nfarm rules show RULES.fll [--top 20]", parser) == []
+    assert problems("nfarm --version", parser) == []
+    made_up = problems("nfarm rollout --policy fnn7.npz --scenarios s.json --out r.json --speed 3", parser)
+    assert made_up == [
+        "'nfarm rollout --policy fnn7.npz --scenarios s.json --out r.json --speed 3': nfarm rollout has no option '--speed'"
+    ]
+    assert problems("nfarm export M --fis/--onnx2 OUT", parser) == [
+        "'nfarm export M --fis/--onnx2 OUT': nfarm export has no option '--onnx2'"
+    ]
+    assert problems("nfarm evaluat --policy P", parser) == ["'nfarm evaluat --policy P': no command 'evaluat'"]
+    assert problems("nfarm rules explain R.fll", parser) == [
+        "'nfarm rules explain R.fll': nfarm rules has no subcommand 'explain'"
+    ]
+    assert problems("nfarm fit MODEL.npz --out m.npz", parser) == [
+        "'nfarm fit MODEL.npz --out m.npz': nfarm fit takes 0 positional(s), the line gives 1"
+    ]
+    # an option of another command is no option of this one
+    assert problems("nfarm scenarios --n 3 --seed 1 --out s.json --record", parser) != []
+
+
+def test_command_lines_are_found_in_code_blocks_and_wrapped_spans():
+    text = (
+        "Run `nfarm scenarios --n 1000\n--seed 99` first.\n\n"
+        "```bash\n.venv/bin/nfarm studio --port 9000  # a comment --not-an-option\n"
+        "nfarm scenarios --n 1 --seed 1 --out s.json && nfarm check --scenarios s.json --trajectories r.json\n```\n"
+        "```python\nnfarm.load_policy('x')  # nfarm rollout --nothing\n```\n"
+        "`nfarm.task` and `nfarm: error: FILE` are no commands."
+    )
+    assert command_lines(text) == [
+        "nfarm studio --port 9000",
+        "nfarm scenarios --n 1 --seed 1 --out s.json",
+        "nfarm check --scenarios s.json --trajectories r.json",
+        "nfarm scenarios --n 1000 --seed 99",
+    ]
+
+
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_documented_command_line_parses(path, parser):
+    lines = command_lines(path.read_text(encoding="utf-8"))
+    assert [p for line in lines for p in problems(line, parser)] == []
+
+
+def test_the_docs_show_many_command_lines():
+    lines = [line for path in DOCS for line in command_lines(path.read_text(encoding="utf-8"))]
+    assert len(lines) > 100
+
+
+def test_readme_command_table_names_every_command(parser):
+    lines = command_lines(README.read_text(encoding="utf-8"))
+    shown = {tuple(line.split()[1:3]) for line in lines} | {(line.split() + [""])[1] for line in lines}
+    for name, sub in _choices(parser).items():
+        subcommands = _choices(sub)
+        for subname in subcommands or [None]:
+            assert (name if subname is None else (name, subname)) in shown, (name, subname)
+    # rollout's and evaluate's --heuristics, and export's rule base formats, are in the table
+    table = [
+        line for line in lines if line.startswith(("nfarm rollout --policy", "nfarm evaluate --policy", "nfarm export"))
+    ]
+    assert any("--heuristics" in line for line in table if line.startswith("nfarm rollout"))
+    assert any("--heuristics" in line for line in table if line.startswith("nfarm evaluate"))
+    assert any("--fis" in line and "--fcl" in line and "--fll" in line for line in table)
+
+
+def test_readme_is_a_short_front_door_with_the_two_commands_first():
+    text = README.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 250
+    first_block = re.search(r"```[a-z]*\n(.*?)```", text, re.S)
+    assert first_block is not None
+    assert first_block.group(1).splitlines() == README_COMMANDS
+
+
+def test_ci_runs_the_readme_test_command_in_order():
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    last = [line for line in ci.splitlines() if line.startswith("python3 -m venv .venv &&")]
+    assert len(last) == 1
+    position = 0
+    for part in README_COMMANDS[1].split(" && "):
+        found = last[0].find(part, position)
+        assert found >= 0, part
+        position = found + len(part)
+    build = last[0].find("mkdocs build --strict")
+    assert last[0].find("ruff check") < build < last[0].find("pytest"), "the docs build runs after ruff, before pytest"
+
+
+def test_every_page_is_in_the_nav_and_every_image_exists():
+    nav = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
+    for page in (ROOT / "docs").glob("*.md"):
+        assert re.search(rf":\s*{re.escape(page.name)}\s*$", nav, re.M), page.name
+        for image in re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", page.read_text(encoding="utf-8")):
+            assert (page.parent / image).is_file(), (page.name, image)
+    for image in re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", README.read_text(encoding="utf-8")):
+        assert (ROOT / image).is_file(), image
