@@ -106,7 +106,9 @@ def test_explain_prints_the_strengths_that_firing_computes(fll, rules, tmp_path,
     assert [x["rule"] for x in report["rules"]] == sorted(fired, key=lambda r: -strength[r])[:10]
     for x in report["rules"]:
         assert x["strength"] == pytest.approx(strength[x["rule"]], rel=1e-12)
-        assert f"{x['strength']:.4f}" in text and f"rule {x['rule']}: {rules.rule_text(x['rule'])}" in text
+        assert f"{x['strength']:.4f}" in text and f": {rules.rule_text(x['rule'])}" in text
+        says = rules.consequent_values(obs[None])[0, x["rule"]]
+        assert x["says"] == pytest.approx(says.tolist()) and f"rule {x['rule']} [dtheta1 {says[0]:+.5f}" in text
     assert report["output"] == pytest.approx(rules.act(obs[None])[0])
     assert report["applied"] == pytest.approx(thetas[step + 1] - thetas[step])
     for i, v in enumerate(report["inputs"]):

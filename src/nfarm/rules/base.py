@@ -176,6 +176,16 @@ class RuleBase:
             out[:, j] = np.clip(np.where(total > 0, mean, variable.default), variable.low, variable.high)
         return out
 
+    def consequent_values(self, obs: np.ndarray) -> np.ndarray:
+        """What each rule says each output should be at ``obs`` (n, 7): (n, n_rules, 3), NaN where a
+        rule names no term of that output."""
+        x = self.clipped(np.asarray(obs, dtype=float))
+        out = np.full((len(x), len(self), len(self.outputs)), np.nan)
+        for j, variable in enumerate(self.outputs):
+            named = self.consequents[:, j] >= 0
+            out[:, named, j] = variable.values(x)[:, self.consequents[named, j]]
+        return out
+
     @property
     def order(self) -> int:
         """0: every output term a constant; 1: some are linear functions of the inputs."""

@@ -211,6 +211,7 @@ def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY
         fired = np.flatnonzero(strength > 0)
         fired = fired[np.argsort(-strength[fired], kind="stable")]
         total = float(strength.sum())
+        says = policy.consequent_values(x)[0]
         report["kind"] = "rule base"
         report["fired"] = int(len(fired))
         report["rules"] = [
@@ -219,6 +220,7 @@ def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY
                 "text": policy.rule_text(r),
                 "strength": float(strength[r]),
                 "share": float(strength[r] / total),
+                "says": [None if np.isnan(z) else float(z) for z in says[r]],
             }
             for r in fired[:top]
         ]
@@ -265,10 +267,11 @@ def explain_lines(report: dict[str, Any]) -> list[str]:
         lines.append(f"  {v['name']:<12} {v['value']:>+9.4f} {v['unit']:<3}{where}".rstrip())
     if report["kind"] == "rule base":
         shown = len(report["rules"])
-        lines.append(f"rules fired: {report['fired']}; the {shown} strongest (strength, share of all firing):")
-        lines += [
-            f"  {x['strength']:.4f} {100 * x['share']:5.1f}%  rule {x['rule']}: {x['text']}" for x in report["rules"]
-        ]
+        heading = "strength, share of all firing, each one's command here"
+        lines.append(f"rules fired: {report['fired']}; the {shown} strongest ({heading}):")
+        for x in report["rules"]:
+            says = "  ".join(f"{name} {z:+.5f}" for name, z in zip(OUTPUTS, x["says"], strict=True) if z is not None)
+            lines.append(f"  {x['strength']:.4f} {100 * x['share']:5.1f}%  rule {x['rule']} [{says}]: {x['text']}")
     elif report["kind"] == "neural rule base":
         lines.append("output memberships (strongest sets per joint, low to high):")
         lines += [f"  {j['name']:<12} {_terms_text(j['terms'])}" for j in report["output_memberships"]]
