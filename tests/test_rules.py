@@ -193,12 +193,12 @@ def test_reproduce_reports_the_distilled_rule_bases(tmp_path, monkeypatch):
 
     real = study.rules_study
     tiny = replace(TINY, scenarios=20, labelled=10)
-    monkeypatch.setattr(study, "rules_study", lambda *a, **k: real(*a, **{**k, "budgets": (16,), "settings": tiny}))
+    monkeypatch.setattr(study, "rules_study", lambda *a, **k: real(*a, **{**k, "budgets": (32,), "settings": tiny}))
     settings = ReproduceSettings(seeds=(0,), n_scenarios=4, samples=30, epochs=5, presets=("fnn7",), workers=1)
     summary = reproduce(tmp_path, replace(settings, rules=True), progress=False)
     row = summary["rules"]["teachers"]["fnn7"]["rows"][0]
-    assert row["rules"] <= 16 and set(row["conditions"]) == {"none", "all"}
+    assert row["rules"] <= 32 and set(row["conditions"]) == {"none", "all"}
     assert sum(r["rate"] for r in row["conditions"]["all"]["rates"].values()) == pytest.approx(1.0)
     report = (tmp_path / "REPORT.md").read_text()
     assert "Distilled from fnn7" in report and (tmp_path / "figures" / "rules_success.png").exists()
-    assert json.loads((tmp_path / "summary.json").read_text())["rules"]["budgets"] == [16]
+    assert json.loads((tmp_path / "summary.json").read_text())["rules"]["budgets"] == [32]

@@ -29,7 +29,7 @@ from nfarm.rules.base import INPUTS, OUTPUTS, OutputVariable, RuleBase, constant
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996, Task
 
-RIDGE = 1e-6  # least-squares regularisation, relative to a rule's firing mass
+RIDGE = 0.1  # shrinkage of a rule's consequent toward its parent's, relative to its firing mass
 MIN_SUPPORT = 1.0  # a child rule must fire, summed over the data, at least this much to be kept
 SEARCH_ROWS = 20_000  # a split is judged on at most this many of the rule's rows (drawn at random)
 
@@ -204,10 +204,17 @@ def _fit_children(
     own = x[index] @ leaf.value * firing[:, None]
     t = targets[index] - prediction[index] + own
     design = _design(a, x[index])
-    gram = design.T @ design
-    gram[np.diag_indices_from(gram)] += RIDGE * max(firing.sum(), 1.0)
-    values = np.linalg.solve(gram, design.T @ t).reshape(a.shape[1], x.shape[1], -1)
+    prior = np.tile(leaf.value, (a.shape[1], 1))  # every child starts from its parent's consequent
+    ridge = np.full(len(prior), RIDGE * max(firing.sum(), 1.0))
+    values = _ridge(design.T @ design, design.T @ t, prior, ridge).reshape(a.shape[1], x.shape[1], -1)
     return a, design, values, t, own
+
+
+def _ridge(gram: np.ndarray, moment: np.ndarray, prior: np.ndarray, ridge: np.ndarray) -> np.ndarray:
+    """Least squares shrunk toward ``prior``: argmin |A v - t|^2 + sum ridge (v - prior)^2, from
+    gram = A^T A and moment = A^T t."""
+    lhs = gram + np.diag(ridge)
+    return prior + np.linalg.solve(lhs, moment - gram @ prior)
 
 
 def _best_split(
@@ -278,8 +285,8 @@ def _refit(rules: list[_Leaf], x: np.ndarray, targets: np.ndarray, n: int) -> np
     )
     gram = (design.T @ design).toarray()
     mass = np.repeat(np.maximum(np.asarray(weights.tocsr().sum(axis=0)).ravel(), 1.0), p)
-    gram[np.diag_indices_from(gram)] += RIDGE * mass
-    return np.linalg.solve(gram, design.T @ targets).reshape(len(rules), p, -1)
+    prior = np.concatenate([r.value for r in rules])  # the consequents the tree grew
+    return _ridge(gram, design.T @ targets, prior, RIDGE * mass).reshape(len(rules), p, -1)
 
 
 def _snap(rules: list[_Leaf], values: np.ndarray, targets: np.ndarray, outputs: tuple, n: int) -> np.ndarray:
