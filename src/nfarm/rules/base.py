@@ -136,8 +136,8 @@ class RuleBase:
         obs = np.ascontiguousarray(check_obs(obs), dtype=np.float64)
         out = np.empty((len(obs), 3))
         kernel = _act_parallel if len(obs) >= PARALLEL_ROWS else _act_serial
-        kernel(obs, *self._packed, out)
-        return np.clip(out, -self.task.max_step, self.task.max_step)
+        kernel(obs, *self._packed, out)  # clipped to the outputs' ranges within the step bound
+        return out
 
     def numpy_act(self, obs: np.ndarray) -> np.ndarray:
         """``act`` in plain NumPy: the reference the kernel is tested against."""
@@ -225,31 +225,52 @@ class RuleBase:
         }
 
 
-def _pack(rules: RuleBase) -> tuple[np.ndarray, ...]:
-    """Every input's range and term corners in flat arrays; antecedents as flat term indices."""
+def _pack(rules: RuleBase) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rule base in four flat arrays for the kernel (three array arguments and one switch vector
+    cost less to pass at batch 1 than a dozen).
+
+    ``floats``: per input its range (7 x 2), per input term its corners (T x 4), per output term its
+    coefficients (U x 8), per output its bounds (the range within the step bound) and default (3 x 3).
+    ``terms``: per input term the input it belongs to (T). ``rules``: per rule where its antecedents
+    start in ``antecedents`` (R + 1), then per rule and output the flat output term or -1 (R x 3).
+    ``antecedents``: the flat input terms of every rule's antecedents, rule after rule.
+    """
     offsets = np.cumsum([0] + [len(v.terms) for v in rules.inputs])
-    shapes = np.concatenate([v.shapes for v in rules.inputs]).astype(np.float64)
-    term_input = np.concatenate([np.full(len(v.terms), i) for i, v in enumerate(rules.inputs)]).astype(np.int64)
-    ranges = np.array([[v.low, v.high] for v in rules.inputs], dtype=np.float64)
-    flat = np.where(rules.antecedents >= 0, rules.antecedents + offsets[:-1], -1).astype(np.int64)
     out_offsets = np.cumsum([0] + [len(v.terms) for v in rules.outputs])
-    values = np.concatenate([v.coefficients for v in rules.outputs]).astype(np.float64)
-    cons = np.where(rules.consequents >= 0, rules.consequents + out_offsets[:-1], -1).astype(np.int64)
-    out_info = np.array([[v.low, v.high, v.default] for v in rules.outputs], dtype=np.float64)
-    product = np.int64(rules.conjunction == "AlgebraicProduct")
-    return ranges, shapes, term_input, flat, values, cons, out_info, np.array([product])
+    step = rules.task.max_step
+    bounds = [[max(v.low, -step), min(v.high, step), v.default] for v in rules.outputs]
+    floats = np.concatenate(
+        [
+            np.array([[v.low, v.high] for v in rules.inputs]).ravel(),
+            np.concatenate([v.shapes for v in rules.inputs]).ravel(),
+            np.concatenate([v.coefficients for v in rules.outputs]).ravel(),
+            np.array(bounds).ravel(),
+        ]
+    ).astype(np.float64)
+    terms = np.concatenate([np.full(len(v.terms), i) for i, v in enumerate(rules.inputs)]).astype(np.int64)
+    used = rules.antecedents >= 0
+    antecedents = (rules.antecedents + offsets[:-1])[used].astype(np.int64)  # row by row: rule order
+    starts = np.concatenate([[0], np.cumsum(used.sum(axis=1))]).astype(np.int64)
+    consequents = np.where(rules.consequents >= 0, rules.consequents + out_offsets[:-1], -1).astype(np.int64)
+    layout = np.concatenate([[int(rules.conjunction == "AlgebraicProduct")], starts, consequents.ravel()])
+    return floats, terms, layout.astype(np.int64), antecedents
 
 
 @numba.njit(cache=True)
-def _decide(x, ranges, shapes, term_input, ante, values, cons, out_info, product, mu, out):  # pragma: no cover
-    """One observation (7,) -> the three outputs, written into out (3,); mu is scratch (n_terms,);
-    values holds every output term's coefficients (n_out_terms, 8)."""
+def _decide(x, floats, terms, layout, antecedents, mu, out):  # pragma: no cover
+    """One observation (7,) -> the three outputs, written into out (3,); mu is scratch (T,)."""
+    n_terms, n_rules = terms.shape[0], (layout.shape[0] - 2) // 4
+    product = layout[0] == 1
+    starts, consequents = layout[1 : n_rules + 2], layout[n_rules + 2 :]
+    shapes = floats[14 : 14 + 4 * n_terms]
+    coefficients = floats[14 + 4 * n_terms : floats.shape[0] - 9]
+    bounds = floats[floats.shape[0] - 9 :]
     xc = np.empty(7)
     for i in range(7):
-        xc[i] = min(max(x[i], ranges[i, 0]), ranges[i, 1])
-    for t in range(shapes.shape[0]):
-        v = xc[term_input[t]]
-        a, b, c, d = shapes[t, 0], shapes[t, 1], shapes[t, 2], shapes[t, 3]
+        xc[i] = min(max(x[i], floats[2 * i]), floats[2 * i + 1])
+    for t in range(n_terms):
+        v = xc[terms[t]]
+        a, b, c, d = shapes[4 * t], shapes[4 * t + 1], shapes[4 * t + 2], shapes[4 * t + 3]
         if v < a or v > d:
             mu[t] = 0.0
             continue
@@ -258,41 +279,40 @@ def _decide(x, ranges, shapes, term_input, ante, values, cons, out_info, product
         mu[t] = min(max(min(rise, fall), 0.0), 1.0)
     num = np.zeros(3)
     den = np.zeros(3)
-    for r in range(ante.shape[0]):
+    for r in range(n_rules):
         w = 1.0
-        for i in range(ante.shape[1]):
-            t = ante[r, i]
-            if t >= 0:
-                w = w * mu[t] if product else min(w, mu[t])
-                if w == 0.0:
-                    break
+        for k in range(starts[r], starts[r + 1]):
+            m = mu[antecedents[k]]
+            w = w * m if product else min(w, m)
+            if w == 0.0:
+                break
         if w == 0.0:
             continue
         for j in range(3):
-            k = cons[r, j]
-            if k >= 0:
-                z = values[k, 7]
+            u = consequents[3 * r + j]
+            if u >= 0:
+                z = coefficients[8 * u + 7]
                 for i in range(7):
-                    z += values[k, i] * xc[i]
+                    z += coefficients[8 * u + i] * xc[i]
                 num[j] += w * z
                 den[j] += w
     for j in range(3):
-        y = num[j] / den[j] if den[j] > 0.0 else out_info[j, 2]
-        out[j] = min(max(y, out_info[j, 0]), out_info[j, 1])
+        y = num[j] / den[j] if den[j] > 0.0 else bounds[3 * j + 2]
+        out[j] = min(max(y, bounds[3 * j]), bounds[3 * j + 1])
 
 
 @numba.njit(cache=True)
-def _act_serial(obs, ranges, shapes, term_input, ante, values, cons, out_info, flags, out):  # pragma: no cover
-    mu = np.empty(shapes.shape[0])
+def _act_serial(obs, floats, terms, layout, antecedents, out):  # pragma: no cover
+    mu = np.empty(terms.shape[0])
     for n in range(obs.shape[0]):
-        _decide(obs[n], ranges, shapes, term_input, ante, values, cons, out_info, flags[0], mu, out[n])
+        _decide(obs[n], floats, terms, layout, antecedents, mu, out[n])
 
 
 @numba.njit(cache=True, parallel=True)
-def _act_parallel(obs, ranges, shapes, term_input, ante, values, cons, out_info, flags, out):  # pragma: no cover
+def _act_parallel(obs, floats, terms, layout, antecedents, out):  # pragma: no cover
     for n in numba.prange(obs.shape[0]):
-        mu = np.empty(shapes.shape[0])
-        _decide(obs[n], ranges, shapes, term_input, ante, values, cons, out_info, flags[0], mu, out[n])
+        mu = np.empty(terms.shape[0])
+        _decide(obs[n], floats, terms, layout, antecedents, mu, out[n])
 
 
 LABELS = {
