@@ -63,6 +63,12 @@ def judge_run(scenario, run):
 
 def judge_file(scenarios_json, trajectories_json):
     assert trajectories_json["task"] == "kelly1996"
+    keys = set(trajectories_json)
+    assert keys in ({"task", "policy", "runs"}, {"task", "policy", "noise", "runs"}), f"top-level keys {keys}"
+    if "noise" in trajectories_json:  # TASK.md, "Sensor noise": "noise": [sigma_theta, sigma_p]
+        noise = trajectories_json["noise"]
+        assert isinstance(noise, list) and len(noise) == 2, f"noise {noise!r}"
+        assert all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in noise), f"noise {noise!r}"
     assert len(trajectories_json["runs"]) == len(scenarios_json["scenarios"])
     for scenario, run in zip(scenarios_json["scenarios"], trajectories_json["runs"], strict=True):
         judge_run(scenario, run)

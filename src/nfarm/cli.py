@@ -80,6 +80,26 @@ def _heuristics(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _noise(text: str):
+    from nfarm.noise import parse_noise
+
+    try:
+        return parse_noise(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+NOISE_HELP = (
+    "the policy sees noisy sensors: SIGMA_THETA,SIGMA_P (rad per joint, m per relative coordinate) or"
+    " 'reference' (0.01,0.02); outcomes are judged on the true state (default: no noise)"
+)
+
+
+def _add_noise(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
+    p.add_argument("--noise-seed", type=_seed, default=0, help="seed of the sensor noise (default 0)")
+
+
 HEURISTICS_HELP = (
     "run the policy with exactly these safety layers: 'none', 'all' (the flagship's six) or comma-separated"
     " names (default: a model file's own set; none for other policies)"
@@ -162,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="trajectory file to write (JSON)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores for the expert)")
     p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
+    _add_noise(p)
 
     p = command("evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
@@ -172,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
     p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
     p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
+    _add_noise(p)
 
     p = command("check", "Check a trajectory file against the rules of TASK.md.")
     p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
@@ -240,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="GIF file to write")
     p.add_argument("--frames", type=_positive, default=100, help="most frames to draw (default 100)")
     p.add_argument("--fps", type=_positive, default=15, help="frames per second (default 15)")
+    _add_noise(p)
 
     p = command("info", "Show a model's card: preset, training data, seed, versions and evaluation figures.")
     p.add_argument("model", help="model file (.npz)")
@@ -490,8 +513,10 @@ def _rollout(args: argparse.Namespace) -> int:
     policy = _policy(args)
     scenarios = load_scenarios(args.scenarios)
     workers = args.workers or (default_workers() if policy.name == "expert" else 1)
-    chunks = rollout_chunks(policy, scenarios, workers=workers, progress=not args.quiet)
-    counts = save_trajectories(args.out, chunks, policy=policy.name)  # streamed: memory bounded by a chunk
+    chunks = rollout_chunks(
+        policy, scenarios, workers=workers, progress=not args.quiet, noise=args.noise, noise_seed=args.noise_seed
+    )
+    counts = save_trajectories(args.out, chunks, policy=policy.name, noise=args.noise)  # streamed: a chunk at a time
     outcomes = ", ".join(f"{k} {v}" for k, v in counts.items())
     _say(args, f"{policy.name} on {len(scenarios)} scenarios: {outcomes}; wrote {args.out}")
     return 0
@@ -515,6 +540,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if args.record and args.heuristics is not None:
         raise NfarmError("--record keeps a model's own evaluation: leave out --heuristics")
+    if args.record and args.noise is not None:
+        raise NfarmError("--record keeps a model's evaluation with exact sensors: leave out --noise")
     policy = _policy(args)
     if args.record and not isinstance(policy, NeuroFuzzyController):
         raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
@@ -522,8 +549,17 @@ def _evaluate(args: argparse.Namespace) -> int:
         scenarios = load_scenarios(args.scenarios)
     else:
         scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
-    solvable, _ = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
-    result, _ = evaluate(policy, scenarios, solvable, workers=1, progress=not args.quiet)
+    solvable, expert = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
+    result, _ = evaluate(
+        policy,
+        scenarios,
+        solvable,
+        workers=1,
+        progress=not args.quiet,
+        expert=expert,
+        noise=args.noise,
+        noise_seed=args.noise_seed,
+    )
     print(result.table())
     if args.json:
         write_json(args.json, result.to_json(), indent=2)
@@ -531,7 +567,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         from nfarm.card import with_evaluation
 
         where = {"file": args.scenarios} if args.scenarios else {"seed": args.seed, "n": args.n}
-        with_evaluation(policy, result, where).save(args.policy)
+        rates_only = dataclasses.replace(result, clearances=None, joint_ratios=None, end_effector_ratios=None)
+        with_evaluation(policy, rates_only, where).save(args.policy)  # the card keeps its rates as before
         _say(args, f"recorded the evaluation in {args.policy}")
     return 0
 
@@ -718,10 +755,10 @@ def _animate(args: argparse.Namespace) -> int:
         scenarios = load_scenarios(args.scenario)
         if args.index >= len(scenarios):
             raise InputError(f"{args.scenario}: --index {args.index} is out of range ({len(scenarios)} scenarios)")
-        scenario = scenarios[args.index]
+        scenario, start = scenarios[args.index], args.index
     else:
-        scenario = sample_scenarios(1, rng=np.random.default_rng(args.seed))
-    runs = rollout(policy, scenario)
+        scenario, start = sample_scenarios(1, rng=np.random.default_rng(args.seed)), 0
+    runs = rollout(policy, scenario, noise=args.noise, noise_seed=args.noise_seed, start=start)
     outcome = OUTCOMES[int(runs.outcome[0])]
     title = f"{policy.name}, scenario {int(scenario.ids[0])}"
     frames = animate_run(

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import InputError
+from nfarm.noise import Noise, NoisySensor
 from nfarm.rollout import legal_step
 from nfarm.scenarios import Scenarios, parse_scenarios, sample_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, RUNNING, SUCCESS, Task
@@ -32,12 +33,15 @@ FAILURE_PENALTY = 10.0  # reward lost on a collision or a joint limit
 RUNNING_NAME = "running"  # info["outcome"] while the episode goes on
 
 
-def observation_space(task: Task = KELLY1996) -> spaces.Box:
+def observation_space(task: Task = KELLY1996, noise: Noise | None = None) -> spaces.Box:
     """theta within the limits (give or take the last step, which may cross one); the relative
-    positions within twice the reach, as obstacle and goal must lie within the reach."""
+    positions within twice the reach, as obstacle and goal must lie within the reach; with
+    ``noise``, each widened by eight of its standard deviations."""
     span = 2 * task.reach
     low = np.concatenate([task.qlim[:, 0] - task.max_step, np.full(4, -span)])
     high = np.concatenate([task.qlim[:, 1] + task.max_step, np.full(4, span)])
+    if noise is not None:
+        low, high = low - 8 * noise.scale, high + 8 * noise.scale
     return spaces.Box(low, high, dtype=np.float64)
 
 
@@ -77,16 +81,27 @@ class ArmEnv(gym.Env):
     "running"), ``is_success``, ``theta`` (3,), ``steps`` and ``scenario`` (TASK.md's form).
 
     ``render_mode="rgb_array"``: the arm, obstacle, goal and the end-effector's path so far.
+
+    ## Sensor noise: ``noise=Noise(sigma_theta, sigma_p)``
+    the observation is the noisy one (TASK.md, "Sensor noise"); ``info["true_obs"]`` holds
+    the true one, and the episode is judged on the true state. ``reset(seed=S)`` seeds the
+    noise as ``nfarm rollout --noise-seed S`` does the first scenario of a file, so with
+    the same policy the episode is that run; an unseeded reset draws the noise seed from
+    ``self.np_random``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
 
-    def __init__(self, render_mode: str | None = None, task: Task = KELLY1996):
+    def __init__(self, render_mode: str | None = None, task: Task = KELLY1996, noise: Noise | None = None):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise InputError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if noise is not None and not isinstance(noise, Noise):
+            raise InputError(f"noise must be an nfarm.noise.Noise or None, got {type(noise).__name__}")
         self.task = task
+        self.noise = noise
+        self._sensor: NoisySensor | None = None
         self.render_mode = render_mode
-        self.observation_space = observation_space(task)
+        self.observation_space = observation_space(task, noise)
         self.action_space = action_space(task)
         self._scenario: Scenarios | None = None
         self._path: list[np.ndarray] = []
@@ -96,6 +111,9 @@ class ArmEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self._scenario = start_scenario(options, self.np_random, self.task)
+        if self.noise is not None:
+            noise_seed = seed if seed is not None else int(self.np_random.integers(2**63))
+            self._sensor = NoisySensor(self.noise, noise_seed, np.zeros(1, dtype=np.int64))
         self._path = [self._scenario.theta0[0].copy()]
         self._outcome = RUNNING_NAME
         return self._obs(), self._info()
@@ -125,12 +143,21 @@ class ArmEnv(gym.Env):
         s, outcome = self._scenario, None if self._outcome == RUNNING_NAME else self._outcome
         return self._canvas.frame(np.array(self._path), s.obstacle[0], s.goal[0], caption, outcome)
 
-    def _obs(self) -> np.ndarray:
+    def _true_obs(self) -> np.ndarray:
         s = self._scenario
         return self.task.observe(self._path[-1], s.obstacle[0], s.goal[0])
 
+    def _obs(self) -> np.ndarray:
+        obs = self._true_obs()
+        if self._sensor is None:
+            return obs
+        return self._sensor.read(obs[None], np.zeros(1, dtype=np.int64), len(self._path) - 1)[0]
+
     def _info(self) -> dict[str, Any]:
-        return episode_info(self._scenario, self._path[-1], self._outcome, len(self._path) - 1, self.task)
+        info = episode_info(self._scenario, self._path[-1], self._outcome, len(self._path) - 1, self.task)
+        if self._sensor is not None:
+            info["true_obs"] = self._true_obs()
+        return info
 
 
 class ArmVectorEnv(VectorEnv):

@@ -3,6 +3,10 @@
 A scenario counts as solvable when the expert (the complete planner) reaches its
 goal. The expert's verdicts on a scenario set are cached on disk, keyed by the
 scenarios' content, because planning 1000 worlds takes minutes.
+
+Given the expert's runs, an evaluation also reports how close the arm came to the
+obstacle (each run's clearance, TASK.md) and how long its paths were beside the
+expert's, on the scenarios both solve.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import NfarmError
+from nfarm.noise import Noise
 from nfarm.planner import Expert
 from nfarm.rollout import Policy, Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios
@@ -50,6 +55,14 @@ class EvalResult:
     seconds: float
     steps: int
     """Decisions made in all runs together."""
+    clearances: tuple[float, ...] | None = None
+    """Per run, its clearance [m] (TASK.md: smallest over its configurations, minus the obstacle radius)."""
+    joint_ratios: tuple[float, ...] | None = None
+    """Joint-space path length over the expert's, on each scenario both solve, in scenario order."""
+    end_effector_ratios: tuple[float, ...] | None = None
+    """End-effector path length over the expert's, on the same scenarios."""
+    noise: tuple[float, float] | None = None
+    """(sigma_theta, sigma_p) of the sensor noise the policy saw, or None."""
 
     @property
     def n(self) -> int:
@@ -68,8 +81,32 @@ class EvalResult:
             out[name] = {"rate": counts[name] / n if n else 0.0, "ci95": [low, high]}
         return out
 
-    def to_json(self) -> dict[str, Any]:
+    def clearance_figures(self) -> dict[str, Any] | None:
+        """The runs' clearances, their 5th percentile and their minimum [m]; None when not measured."""
+        if self.clearances is None:
+            return None
+        values = np.asarray(self.clearances, dtype=float)
         return {
+            "p5": float(np.percentile(values, 5)) if len(values) else None,
+            "min": float(values.min()) if len(values) else None,
+            "per_run": list(self.clearances),
+        }
+
+    def path_length_figures(self) -> dict[str, Any] | None:
+        """Median and 90th percentile of the path-length ratios to the expert; None when not measured."""
+        if self.joint_ratios is None or self.end_effector_ratios is None:
+            return None
+        out: dict[str, Any] = {"n": len(self.joint_ratios)}
+        for name, ratios in (("joint", self.joint_ratios), ("end_effector", self.end_effector_ratios)):
+            values = np.asarray(ratios, dtype=float)
+            out[name] = {
+                "median": float(np.median(values)) if len(values) else None,
+                "p90": float(np.percentile(values, 90)) if len(values) else None,
+            }
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        out = {
             "policy": self.policy,
             "n": self.n,
             "n_solvable": self.n_solvable,
@@ -78,6 +115,13 @@ class EvalResult:
             "rates": self.rates(),
             "solvable_rates": self.rates(solvable=True),
         }
+        if self.noise is not None:
+            out["noise"] = list(self.noise)
+        if self.clearances is not None:
+            out["clearance"] = self.clearance_figures()
+        if self.joint_ratios is not None:
+            out["path_length_ratio"] = self.path_length_figures()
+        return out
 
     def table(self) -> str:
         """Plain-text table of the rates with their intervals."""
@@ -88,6 +132,21 @@ class EvalResult:
         every, solvable = self.rates(), self.rates(solvable=True)
         for name in OUTCOMES:
             lines.append(f"{name:<12}{_cell(every[name]):>26}{_cell(solvable[name]):>26}")
+        if self.noise is not None:
+            lines[0] += f" (sensor noise {self.noise[0]:g} rad, {self.noise[1]:g} m)"
+        clearance = self.clearance_figures()
+        if clearance is not None and clearance["min"] is not None:
+            lines.append(f"clearance   5th percentile {clearance['p5']:+.3f} m, minimum {clearance['min']:+.3f} m")
+        lengths = self.path_length_figures()
+        if lengths is not None:
+            if lengths["n"]:
+                joint, ee = lengths["joint"], lengths["end_effector"]
+                lines.append(
+                    f"path length / expert's on the {lengths['n']} both solve: joint median {joint['median']:.3f},"
+                    f" p90 {joint['p90']:.3f}; end-effector median {ee['median']:.3f}, p90 {ee['p90']:.3f}"
+                )
+            else:
+                lines.append("path length / expert's: no scenario both solve")
         return "\n".join(lines)
 
 
@@ -104,13 +163,62 @@ def evaluate(
     task: Task = KELLY1996,
     workers: int = 1,
     progress: bool = False,
+    expert: Trajectories | None = None,
+    noise: Noise | None = None,
+    noise_seed: int = 0,
 ) -> tuple[EvalResult, Trajectories]:
-    """Roll ``policy`` out on every scenario and count outcomes."""
+    """Roll ``policy`` out on every scenario and count outcomes.
+
+    With the ``expert``'s runs on the same scenarios (:func:`expert_verdicts`), the result
+    also holds each run's clearance and the path-length ratios to the expert. With
+    ``noise`` the policy sees noisy observations (seeded by ``noise_seed``)."""
     start = time.perf_counter()
-    runs = rollout(policy, scenarios, task=task, workers=workers, progress=progress)
+    runs = rollout(policy, scenarios, task=task, workers=workers, progress=progress, noise=noise, noise_seed=noise_seed)
     seconds = time.perf_counter() - start
     steps = int(sum(len(t) - 1 for t in runs.thetas))
-    return EvalResult(policy.name, runs.counts(), runs.counts(solvable), seconds, steps), runs
+    figures: dict[str, Any] = {}
+    if noise is not None:
+        figures["noise"] = (noise.sigma_theta, noise.sigma_p)
+    if expert is not None:
+        joint, end_effector = path_length_ratios(runs, expert, task)
+        figures.update(
+            clearances=tuple(run_clearances(runs, scenarios, task).tolist()),
+            joint_ratios=tuple(joint.tolist()),
+            end_effector_ratios=tuple(end_effector.tolist()),
+        )
+    return EvalResult(policy.name, runs.counts(), runs.counts(solvable), seconds, steps, **figures), runs
+
+
+def run_clearances(runs: Trajectories, scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
+    """Each run's clearance (TASK.md): the smallest, over the configurations it visited, of the
+    distance from the obstacle's centre to the nearest link, minus the obstacle's radius; (n,) [m]."""
+    return np.array(
+        [
+            float(task.clearance(thetas, scenarios.obstacle[k]).min()) - task.obstacle_radius
+            for k, thetas in enumerate(runs.thetas)
+        ]
+    )
+
+
+def path_lengths(runs: Trajectories, task: Task = KELLY1996) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's joint-space length (sum of the steps' norms) [rad] and end-effector path length [m]."""
+    joint = np.array([float(np.linalg.norm(np.diff(t, axis=0), axis=-1).sum()) for t in runs.thetas])
+    end_effector = np.array([float(np.linalg.norm(np.diff(task.fkine(t), axis=0), axis=-1).sum()) for t in runs.thetas])
+    return joint, end_effector
+
+
+def path_length_ratios(
+    runs: Trajectories, expert: Trajectories, task: Task = KELLY1996
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joint-space and end-effector path length of ``runs`` over the ``expert``'s, on the scenarios
+    both solve (in scenario order; the expert's paths are never of length 0 there, as a run starts
+    at least 0.3 m from its goal)."""
+    if len(runs) != len(expert) or not np.array_equal(runs.ids, expert.ids):
+        raise NfarmError("the expert's runs are not of the same scenarios")
+    both = (runs.outcome == SUCCESS) & (expert.outcome == SUCCESS)
+    joint, end_effector = path_lengths(runs, task)
+    expert_joint, expert_end_effector = path_lengths(expert, task)
+    return joint[both] / expert_joint[both], end_effector[both] / expert_end_effector[both]
 
 
 def heuristics_ablation(

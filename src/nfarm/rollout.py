@@ -6,6 +6,10 @@ runs still going; finished runs drop out. Any object with ``name`` and
 many runs it drives at once. A policy with memory also has ``start_runs(n)`` and
 ``act_with_memory(obs, memory) -> (action, memory)``, one memory row per run, which
 the rollout carries from step to step in place of ``act``.
+
+With ``noise`` (:class:`nfarm.noise.Noise`) the policy sees noisy observations, from one
+seeded stream per scenario (``noise_seed`` and the scenario's position), while the runs are
+judged on the true state; chunk size and workers do not change the numbers.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import numpy as np
 
 from nfarm.errors import InputError, NfarmError
 from nfarm.files import atomic_write, read_json, short
+from nfarm.noise import Noise, NoisySensor
 from nfarm.parallel import process_map
 from nfarm.scenarios import Scenarios, check_keys, number_list
 from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
@@ -44,6 +49,8 @@ class Trajectories:
     """Outcome codes (index into ``task.OUTCOMES``), of shape (n,)."""
     thetas: tuple[np.ndarray, ...]
     """Per run, every configuration visited, of shape (steps + 1, 3), theta(0) first."""
+    noise: Noise | None = None
+    """The sensor noise the policy saw, or None for exact observations."""
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -53,7 +60,7 @@ class Trajectories:
         return {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES)}
 
     def to_json(self, task: Task = KELLY1996) -> dict:
-        return {"task": task.name, "policy": self.policy, "runs": list(self.run_records())}
+        return {**_header(task, self.policy, self.noise), "runs": list(self.run_records())}
 
     def run_records(self) -> Iterator[dict]:
         """Each run as its trajectory-file record, one at a time."""
@@ -61,15 +68,24 @@ class Trajectories:
             yield {"id": int(i), "outcome": OUTCOMES[int(c)], "thetas": t.tolist()}
 
     @staticmethod
-    def concatenate(parts: list[Trajectories], policy: str) -> Trajectories:
+    def concatenate(parts: list[Trajectories], policy: str, noise: Noise | None = None) -> Trajectories:
         if not parts:
-            return Trajectories(policy, np.zeros(0, np.int64), np.zeros(0, np.int8), ())
+            return Trajectories(policy, np.zeros(0, np.int64), np.zeros(0, np.int8), (), noise)
         return Trajectories(
             policy,
             np.concatenate([p.ids for p in parts]),
             np.concatenate([p.outcome for p in parts]),
             tuple(t for p in parts for t in p.thetas),
+            noise,
         )
+
+
+def _header(task: Task, policy: str, noise: Noise | None) -> dict[str, Any]:
+    """A trajectory file's keys before its runs; ``noise`` only for noisy runs."""
+    header: dict[str, Any] = {"task": task.name, "policy": policy}
+    if noise is not None:
+        header["noise"] = noise.to_json()
+    return header
 
 
 def rollout(
@@ -80,12 +96,28 @@ def rollout(
     chunk_size: int | None = None,
     workers: int = 1,
     progress: bool = False,
+    noise: Noise | None = None,
+    noise_seed: int = 0,
+    start: int = 0,
 ) -> Trajectories:
-    """Run ``policy`` once from every scenario; ``workers > 1`` spreads chunks over processes."""
+    """Run ``policy`` once from every scenario; ``workers > 1`` spreads chunks over processes.
+
+    ``noise``: the policy sees noisy observations (seeded by ``noise_seed``); ``start`` is the
+    position of the first scenario in the batch it comes from (it picks the noise streams)."""
     parts = list(
-        rollout_chunks(policy, scenarios, task=task, chunk_size=chunk_size, workers=workers, progress=progress)
+        rollout_chunks(
+            policy,
+            scenarios,
+            task=task,
+            chunk_size=chunk_size,
+            workers=workers,
+            progress=progress,
+            noise=noise,
+            noise_seed=noise_seed,
+            start=start,
+        )
     )
-    return Trajectories.concatenate(parts, policy.name)
+    return Trajectories.concatenate(parts, policy.name, noise)
 
 
 def rollout_chunks(
@@ -96,6 +128,9 @@ def rollout_chunks(
     chunk_size: int | None = None,
     workers: int = 1,
     progress: bool = False,
+    noise: Noise | None = None,
+    noise_seed: int = 0,
+    start: int = 0,
 ) -> Iterator[Trajectories]:
     """:func:`rollout` one chunk after another, in scenario order, so that a caller who
     streams them out (:func:`save_trajectories`) holds one chunk at a time, whatever the
@@ -103,15 +138,24 @@ def rollout_chunks(
     size = chunk_size or getattr(policy, "chunk_size", DEFAULT_CHUNK)
     chunks = (scenarios[i : i + size] for i in range(0, len(scenarios), size))
     bar = _progress(len(scenarios), f"rollout {policy.name}", progress)
-    for part in _map_chunks(policy, chunks, -(-len(scenarios) // size), task, workers):
+    starts = [start + i for i in range(0, len(scenarios), size)]
+    for part in _map_chunks(policy, chunks, starts, task, workers, noise, noise_seed):
         bar.update(len(part))
         yield part
     bar.close()
 
 
-def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) -> Trajectories:
-    """Run one chunk of scenarios in lockstep."""
+def rollout_chunk(
+    policy: Policy,
+    scenarios: Scenarios,
+    task: Task = KELLY1996,
+    noise: Noise | None = None,
+    noise_seed: int = 0,
+    start: int = 0,
+) -> Trajectories:
+    """Run one chunk of scenarios in lockstep; ``start`` is the position of its first scenario in the batch."""
     n = len(scenarios)
+    sensor = None if noise is None else NoisySensor(noise, noise_seed, np.arange(start, start + n))
     path = np.empty((n, task.max_steps + 1, 3))
     path[:, 0] = scenarios.theta0
     steps = np.zeros(n, dtype=np.int64)
@@ -123,6 +167,8 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
         if len(active) == 0:
             break
         obs = task.observe(theta, scenarios.obstacle[active], scenarios.goal[active])
+        if sensor is not None:
+            obs = sensor.read(obs, active, t)
         if memory is None:
             action = np.asarray(policy.act(obs), dtype=float)
         else:
@@ -143,7 +189,7 @@ def rollout_chunk(policy: Policy, scenarios: Scenarios, task: Task = KELLY1996) 
         if memory is not None:
             memory = memory[~ended]
     thetas = tuple(path[i, : steps[i] + 1].copy() for i in range(n))
-    return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas)
+    return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas, noise)
 
 
 def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:
@@ -158,14 +204,30 @@ def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarra
 
 
 def _map_chunks(
-    policy: Policy, chunks: Iterable[Scenarios], n_chunks: int, task: Task, workers: int
+    policy: Policy,
+    chunks: Iterable[Scenarios],
+    starts: list[int],
+    task: Task,
+    workers: int,
+    noise: Noise | None,
+    noise_seed: int,
 ) -> Iterator[Trajectories]:
+    n_chunks = len(starts)
     if workers <= 1 or n_chunks <= 1:
-        for chunk in chunks:
-            yield rollout_chunk(policy, chunk, task)
+        for chunk, start in zip(chunks, starts, strict=True):
+            yield rollout_chunk(policy, chunk, task, noise, noise_seed, start)
         return
     chunks = list(chunks)
-    yield from process_map(rollout_chunk, [policy] * n_chunks, chunks, [task] * n_chunks, workers=workers)
+    yield from process_map(
+        rollout_chunk,
+        [policy] * n_chunks,
+        chunks,
+        [task] * n_chunks,
+        [noise] * n_chunks,
+        [noise_seed] * n_chunks,
+        starts,
+        workers=workers,
+    )
 
 
 def default_workers() -> int:
@@ -178,18 +240,19 @@ def save_trajectories(
     task: Task = KELLY1996,
     *,
     policy: str | None = None,
+    noise: Noise | None = None,
 ) -> dict[str, int]:
     """Write a trajectory file (TASK.md format) atomically, from all runs or streamed chunk
-    by chunk (:func:`rollout_chunks`, then name the ``policy``); returns the outcome counts.
-    The bytes are those of ``json.dump(runs.to_json(task))``."""
+    by chunk (:func:`rollout_chunks`, then name the ``policy`` and the ``noise``); returns the
+    outcome counts. The bytes are those of ``json.dump(runs.to_json(task))``."""
     if isinstance(runs, Trajectories):
-        policy, runs = runs.policy, [runs]
+        policy, noise, runs = runs.policy, runs.noise, [runs]
     if policy is None:
         raise ValueError("save_trajectories needs the policy's name to stream chunks")
     counts = dict.fromkeys(OUTCOMES, 0)
 
     def dump(f: Any) -> None:
-        f.write(json.dumps({"task": task.name, "policy": policy})[:-1] + ', "runs": [')
+        f.write(json.dumps(_header(task, policy, noise))[:-1] + ', "runs": [')
         separator = ""
         for part in runs:
             for record in part.run_records():
@@ -209,13 +272,14 @@ def load_trajectories(path: str | os.PathLike, task: Task = KELLY1996) -> Trajec
     where = str(path)
     if not isinstance(data, dict):
         raise InputError(f"{where}: top level must be a JSON object")
-    check_keys(data, ("task", "policy", "runs"), where)
+    check_keys(data, ("task", "policy", "noise", "runs") if "noise" in data else ("task", "policy", "runs"), where)
     if data["task"] != task.name:
         raise InputError(f"{where}: 'task' must be {task.name!r}, got {short(data['task'])}")
     if not isinstance(data["policy"], str):
         raise InputError(f"{where}: 'policy' must be a string")
     if not isinstance(data["runs"], list):
         raise InputError(f"{where}: 'runs' must be a list")
+    noise = Noise.from_json(data["noise"], where) if "noise" in data else None
     ids, outcomes, thetas = [], [], []
     for k, run in enumerate(data["runs"]):
         at = f"{where}: run {k}"
@@ -232,7 +296,9 @@ def load_trajectories(path: str | os.PathLike, task: Task = KELLY1996) -> Trajec
         ids.append(rid)
         outcomes.append(OUTCOMES.index(run["outcome"]))
         thetas.append(_theta_rows(run["thetas"], f"{at} (id {rid}): 'thetas'"))
-    return Trajectories(data["policy"], np.array(ids, dtype=np.int64), np.array(outcomes, dtype=np.int8), tuple(thetas))
+    return Trajectories(
+        data["policy"], np.array(ids, dtype=np.int64), np.array(outcomes, dtype=np.int8), tuple(thetas), noise
+    )
 
 
 def _theta_rows(value: Any, where: str) -> np.ndarray:

@@ -1,0 +1,219 @@
+"""Sensor noise as a run condition, and the clearance and path-length figures of an evaluation."""
+
+import json
+
+import numpy as np
+import pytest
+from contract import judge_file
+
+from nfarm.cli import main
+from nfarm.controllers import Greedy, PotentialField
+from nfarm.errors import InputError, NfarmError
+from nfarm.evaluate import evaluate, expert_verdicts, path_length_ratios, run_clearances
+from nfarm.noise import REFERENCE, Noise, noise_stream, parse_noise
+from nfarm.rollout import Trajectories, load_trajectories, rollout, save_trajectories
+from nfarm.scenarios import sample_scenarios
+from nfarm.task import KELLY1996, SUCCESS
+
+
+@pytest.fixture(scope="module")
+def scenarios():
+    return sample_scenarios(12, rng=np.random.default_rng(7))
+
+
+def run(*argv):
+    return main([str(a) for a in argv])
+
+
+def same(a: Trajectories, b: Trajectories) -> bool:
+    return (
+        np.array_equal(a.ids, b.ids)
+        and np.array_equal(a.outcome, b.outcome)
+        and len(a.thetas) == len(b.thetas)
+        and all(np.array_equal(x, y) for x, y in zip(a.thetas, b.thetas, strict=True))
+    )
+
+
+class Recorder(Greedy):
+    """Greedy, keeping every observation it was given."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        return super().act(obs)
+
+
+def test_noise_settings_are_validated():
+    assert parse_noise("reference") == REFERENCE == Noise(0.01, 0.02)
+    assert parse_noise("0.05,0") == Noise(0.05, 0.0)
+    for bad in ((-0.01, 0.0), (float("nan"), 0.0), (0.0, float("inf")), (1.5, 0.0), (0.0, 2.0), ("a", 0.0)):
+        with pytest.raises(InputError):
+            Noise(*bad)
+    for text in ("0.1", "a,b", "1,2,3", ""):
+        with pytest.raises(InputError):
+            parse_noise(text)
+
+
+def test_same_seed_same_bytes_other_seed_other_runs(scenarios, tmp_path):
+    a = rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=3)
+    b = rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=3)
+    c = rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=4)
+    save_trajectories(tmp_path / "a.json", a)
+    save_trajectories(tmp_path / "b.json", b)
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+    assert not same(a, c)
+    assert not same(a, rollout(Greedy(), scenarios))
+
+
+def test_zero_noise_is_no_noise(scenarios):
+    clean = rollout(PotentialField(), scenarios)
+    assert clean.noise is None
+    assert same(rollout(PotentialField(), scenarios, noise=Noise(0.0, 0.0), noise_seed=5), clean)
+
+
+def test_policy_sees_noisy_observations_and_runs_are_judged_on_the_truth(scenarios):
+    policy = Recorder()
+    runs = rollout(policy, scenarios[:3], noise=Noise(0.02, 0.03), noise_seed=1)
+    # the observations seen at step t are the true ones plus the noise streams' row t, scaled
+    for t, seen in enumerate(policy.seen[:5]):
+        assert seen.shape == (3, 7)  # no run ends within 5 steps here (each starts 0.3 m from its goal)
+        theta = np.stack([thetas[t] for thetas in runs.thetas])
+        true = KELLY1996.observe(theta, scenarios.obstacle[:3], scenarios.goal[:3])
+        expected = np.stack(
+            [true[k] + noise_stream(1, k).standard_normal((t + 1, 7))[t] * Noise(0.02, 0.03).scale for k in range(3)]
+        )
+        np.testing.assert_array_equal(seen, expected)
+        assert np.abs(seen - true).max() > 1e-4
+    # judged on the true state: the file passes the independent checker of TASK.md's rules
+    judge_file(scenarios[:3].to_json(), runs.to_json())
+
+
+def test_chunks_and_workers_do_not_change_noisy_runs(scenarios):
+    whole = rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=2)
+    assert same(rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=2, chunk_size=5), whole)
+    assert same(rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=2, chunk_size=4, workers=2), whole)
+    # a slice run with its position in the batch is that part of the batch's run
+    part = rollout(Greedy(), scenarios[5:8], noise=REFERENCE, noise_seed=2, start=5)
+    assert all(np.array_equal(x, y) for x, y in zip(part.thetas, whole.thetas[5:8], strict=True))
+
+
+def test_noisy_trajectory_file_says_so_and_reads_back(scenarios, tmp_path):
+    (tmp_path / "s.json").write_text(json.dumps(scenarios.to_json()))
+    out = tmp_path / "r.json"
+    assert run("rollout", "--policy", "greedy", "--scenarios", tmp_path / "s.json", "--out", out, "--quiet",
+               "--noise", "reference", "--noise-seed", 9) == 0  # fmt: skip
+    data = json.loads(out.read_text())
+    assert list(data) == ["task", "policy", "noise", "runs"] and data["noise"] == [0.01, 0.02]
+    judge_file(scenarios.to_json(), data)
+    loaded = load_trajectories(out)
+    assert loaded.noise == REFERENCE
+    assert same(loaded, rollout(Greedy(), scenarios, noise=REFERENCE, noise_seed=9))
+    assert run("check", "--scenarios", tmp_path / "s.json", "--trajectories", out, "--quiet") == 0
+    save_trajectories(tmp_path / "again.json", loaded)
+    assert (tmp_path / "again.json").read_bytes() == out.read_bytes()
+    data["noise"] = [-1, 0]
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    with pytest.raises(InputError, match="sigma_theta"):
+        load_trajectories(tmp_path / "bad.json")
+
+
+@pytest.mark.parametrize("command", ["rollout", "evaluate", "animate"])
+@pytest.mark.parametrize("value", ["-0.1,0", "nan,0.02", "0.01,inf", "5,0", "0.01", "x,y"])
+def test_bad_noise_exits_2_with_one_line(command, value, tmp_path, capsys):
+    extra = {
+        "rollout": ["--scenarios", tmp_path / "s.json", "--out", tmp_path / "r.json"],
+        "evaluate": ["--n", 2],
+        "animate": ["--out", tmp_path / "a.gif"],
+    }[command]
+    with pytest.raises(SystemExit) as exit_:
+        run(command, "--policy", "greedy", *extra, f"--noise={value}")
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--noise" in err, err
+
+
+def test_clearance_figures_are_the_hand_computation(scenarios):
+    runs = rollout(PotentialField(), scenarios[:4])
+    clearance = run_clearances(runs, scenarios[:4])
+    for k, thetas in enumerate(runs.thetas):
+        o = scenarios.obstacle[k]
+        hand = np.inf
+        for theta in thetas:
+            p = KELLY1996.fkine_all(theta)
+            for a, b in zip(p[:-1], p[1:], strict=True):
+                u = np.clip(np.dot(o - a, b - a) / np.dot(b - a, b - a), 0, 1)
+                hand = min(hand, float(np.linalg.norm(o - (a + u * (b - a)))))
+        assert clearance[k] == pytest.approx(hand - 0.2, abs=1e-12)
+        assert (clearance[k] < 0) == (runs.outcome[k] == 1)  # below 0 exactly when it collided
+
+
+def test_evaluation_reports_clearance_and_path_length_ratios(scenarios):
+    sub = scenarios[:6]
+    solvable, expert = expert_verdicts(sub, workers=1)
+    result, runs = evaluate(Greedy(), sub, solvable, expert=expert)
+    clearance = run_clearances(runs, sub)
+    assert result.clearances == tuple(clearance)
+    figures = result.to_json()
+    assert figures["clearance"]["min"] == clearance.min()
+    assert figures["clearance"]["p5"] == pytest.approx(np.percentile(clearance, 5))
+    both = [k for k in range(len(sub)) if runs.outcome[k] == SUCCESS and expert.outcome[k] == SUCCESS]
+    assert both, "the test needs scenarios both solve"
+
+    def joint(t):
+        return sum(np.sqrt(np.sum((t[i + 1] - t[i]) ** 2)) for i in range(len(t) - 1))
+
+    def ee(t):
+        e = [KELLY1996.fkine(x) for x in t]
+        return sum(np.hypot(*(e[i + 1] - e[i])) for i in range(len(e) - 1))
+
+    hand_joint = [joint(runs.thetas[k]) / joint(expert.thetas[k]) for k in both]
+    hand_ee = [ee(runs.thetas[k]) / ee(expert.thetas[k]) for k in both]
+    np.testing.assert_allclose(result.joint_ratios, hand_joint, rtol=1e-12)
+    np.testing.assert_allclose(result.end_effector_ratios, hand_ee, rtol=1e-12)
+    lengths = figures["path_length_ratio"]
+    assert lengths["n"] == len(both)
+    assert lengths["joint"]["median"] == pytest.approx(np.median(hand_joint))
+    assert lengths["end_effector"]["p90"] == pytest.approx(np.percentile(hand_ee, 90))
+    assert "clearance" in result.table() and "path length" in result.table()
+    # without the expert's runs the result is what it was: rates only
+    plain, _ = evaluate(Greedy(), sub, solvable)
+    assert plain.clearances is None and set(plain.to_json()) == set(figures) - {"clearance", "path_length_ratio"}
+    assert plain.to_json() == {k: v for k, v in figures.items() if k in plain.to_json()}
+    fewer = Trajectories(expert.policy, expert.ids[:2], expert.outcome[:2], expert.thetas[:2])
+    with pytest.raises(NfarmError, match="same scenarios"):
+        path_length_ratios(runs, fewer)
+
+
+def test_evaluate_json_with_noise(tmp_path, capsys):
+    out = tmp_path / "e.json"
+    assert run("evaluate", "--policy", "greedy", "--n", 4, "--seed", 2, "--json", out, "--quiet", "--workers", 1,
+               "--noise", "0.01,0.02") == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "sensor noise 0.01 rad, 0.02 m" in text and "clearance" in text
+    data = json.loads(out.read_text())
+    assert data["noise"] == [0.01, 0.02] and len(data["clearance"]["per_run"]) == 4
+
+
+def test_env_observation_is_noisy_and_info_holds_the_truth():
+    pytest.importorskip("gymnasium")
+    from nfarm.env import ArmEnv
+
+    env = ArmEnv(noise=REFERENCE)
+    obs, info = env.reset(seed=11)
+    assert not np.array_equal(obs, info["true_obs"])
+    scenario = sample_scenarios(1, rng=np.random.default_rng(11))
+    np.testing.assert_array_equal(info["true_obs"], KELLY1996.observe(scenario.theta0[0], scenario.obstacle[0],
+                                                                      scenario.goal[0]))  # fmt: skip
+    # with the same policy, the episode is the noisy rollout with that noise seed
+    policy, path, done = Greedy(), [info["theta"]], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs[None])[0])
+        path.append(info["theta"])
+        done = terminated or truncated
+    expected = rollout(Greedy(), scenario, noise=REFERENCE, noise_seed=11)
+    np.testing.assert_array_equal(np.array(path), expected.thetas[0])
+    assert info["outcome"] == ["success", "collision", "joint_limit", "timeout"][int(expected.outcome[0])]
+    assert "true_obs" not in ArmEnv().reset(seed=11)[1]
