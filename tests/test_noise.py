@@ -199,8 +199,11 @@ def test_evaluate_json_with_noise(tmp_path, capsys):
 
 def test_env_observation_is_noisy_and_info_holds_the_truth():
     pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
     from nfarm.env import ArmEnv
 
+    check_env(ArmEnv(noise=REFERENCE), skip_render_check=True)
     env = ArmEnv(noise=REFERENCE)
     obs, info = env.reset(seed=11)
     assert not np.array_equal(obs, info["true_obs"])
@@ -217,3 +220,25 @@ def test_env_observation_is_noisy_and_info_holds_the_truth():
     np.testing.assert_array_equal(np.array(path), expected.thetas[0])
     assert info["outcome"] == ["success", "collision", "joint_limit", "timeout"][int(expected.outcome[0])]
     assert "true_obs" not in ArmEnv().reset(seed=11)[1]
+
+
+def test_native_vector_env_gives_the_sync_vector_envs_noisy_episodes():
+    gym = pytest.importorskip("gymnasium")
+    import nfarm
+
+    native = gym.make_vec(nfarm.ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", noise=REFERENCE)
+    sync = gym.make_vec(nfarm.ENV_ID, num_envs=3, vectorization_mode="sync", noise=REFERENCE)
+    a, info_a = native.reset(seed=7)
+    b, info_b = sync.reset(seed=7)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(info_a["true_obs"], info_b["true_obs"])
+    assert not np.array_equal(a, info_a["true_obs"])
+    drift = np.array([[0.05, 0.05, 0.05], [-0.05, 0.0, 0.0], [0.0, 0.05, -0.05]])  # ends some runs early
+    ended = 0
+    for _ in range(120):
+        out_a, out_b = native.step(drift), sync.step(drift)
+        for x, y in zip(out_a[:4], out_b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(out_a[4]["true_obs"], out_b[4]["true_obs"])
+        ended += int(np.sum(out_a[2] | out_a[3]))
+    assert ended >= 2  # episodes ended and restarted (new noise seeds), in the same way in both

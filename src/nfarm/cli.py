@@ -761,6 +761,8 @@ def _animate(args: argparse.Namespace) -> int:
     runs = rollout(policy, scenario, noise=args.noise, noise_seed=args.noise_seed, start=start)
     outcome = OUTCOMES[int(runs.outcome[0])]
     title = f"{policy.name}, scenario {int(scenario.ids[0])}"
+    if args.noise is not None:
+        title += f", sensor noise {args.noise.sigma_theta:g} rad, {args.noise.sigma_p:g} m"
     frames = animate_run(
         runs.thetas[0],
         scenario.obstacle[0],

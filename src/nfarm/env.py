@@ -166,17 +166,24 @@ class ArmVectorEnv(VectorEnv):
     Sub-environment i behaves as ``ArmEnv`` reset with seed ``seed + i``, as in
     ``SyncVectorEnv``, and an ended sub-environment restarts on the next step (next-step
     autoreset: that step ignores its action and returns the new start, reward 0).
+    ``noise=`` as for :class:`ArmEnv`, each sub-environment with its own noise.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, task: Task = KELLY1996):
+    def __init__(
+        self, num_envs: int = 1, render_mode: str | None = None, task: Task = KELLY1996, noise: Noise | None = None
+    ):
+        if noise is not None and not isinstance(noise, Noise):
+            raise InputError(f"noise must be an nfarm.noise.Noise or None, got {type(noise).__name__}")
         if not isinstance(num_envs, int) or num_envs < 1:
             raise InputError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise InputError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.num_envs, self.task, self.render_mode = num_envs, task, render_mode
-        self.single_observation_space = observation_space(task)
+        self.noise = noise
+        self._sensors: list[NoisySensor | None] = [None] * num_envs
+        self.single_observation_space = observation_space(task, noise)
         self.single_action_space = action_space(task)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -200,6 +207,7 @@ class ArmVectorEnv(VectorEnv):
                 raise InputError(f"reset got {len(seeds)} seeds for {self.num_envs} environments")
         self._rngs = [seeding.np_random(s)[0] for s in seeds]
         self._scenarios = [start_scenario(options, rng, self.task) for rng in self._rngs]
+        self._sensors = [self._sensor(i, s) for i, s in enumerate(seeds)]
         self._paths = [[s.theta0[0].copy()] for s in self._scenarios]
         self._outcomes = [RUNNING_NAME] * self.num_envs
         self._autoreset[:] = False
@@ -219,6 +227,7 @@ class ArmVectorEnv(VectorEnv):
         truncated = np.zeros(n, dtype=bool)
         for i in np.flatnonzero(self._autoreset):
             self._scenarios[i] = start_scenario(None, self._rngs[i], self.task)
+            self._sensors[i] = self._sensor(i, None)
             self._paths[i] = [self._scenarios[i].theta0[0].copy()]
             self._outcomes[i] = RUNNING_NAME
         if len(live):
@@ -253,14 +262,34 @@ class ArmVectorEnv(VectorEnv):
             )
         return tuple(frames)
 
-    def _obs(self) -> np.ndarray:
+    def _sensor(self, i: int, seed: int | None) -> NoisySensor | None:
+        """Sub-environment i's noise for its new episode, seeded as :meth:`ArmEnv.reset` seeds it."""
+        if self.noise is None:
+            return None
+        noise_seed = seed if seed is not None else int(self._rngs[i].integers(2**63))
+        return NoisySensor(self.noise, noise_seed, np.zeros(1, dtype=np.int64))
+
+    def _true_obs(self) -> np.ndarray:
         together = _stack(self._scenarios)
         theta = np.stack([p[-1] for p in self._paths])
         return self.task.observe(theta, together.obstacle, together.goal)
 
+    def _obs(self) -> np.ndarray:
+        obs = self._true_obs()
+        if self.noise is None:
+            return obs
+        one = np.zeros(1, dtype=np.int64)
+        return np.concatenate(
+            [sensor.read(obs[i : i + 1], one, len(self._paths[i]) - 1) for i, sensor in enumerate(self._sensors)]
+        )
+
     def _info(self, i: int) -> dict[str, Any]:
         path = self._paths[i]
-        return episode_info(self._scenarios[i], path[-1], self._outcomes[i], len(path) - 1, self.task)
+        info = episode_info(self._scenarios[i], path[-1], self._outcomes[i], len(path) - 1, self.task)
+        if self.noise is not None:
+            s = self._scenarios[i]
+            info["true_obs"] = self.task.observe(path[-1], s.obstacle[0], s.goal[0])
+        return info
 
 
 def transition(
