@@ -47,6 +47,7 @@ nav:
   - The ecosystem: ecosystem.md
   - Performance: performance.md
   - Reliability and safety: reliability.md
+  - Sensor noise and clearance: noise.md
   - Architecture and layout: architecture.md
   - Python API: api.md
   - Changelog: changelog.md

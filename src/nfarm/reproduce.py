@@ -205,7 +205,7 @@ def reproduce(
                 "decisions_per_second": result.steps / max(result.seconds, 1e-9),
                 "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=task),
             }
-            checkpoints.put("flagship", key, {"result": asdict(result), "card": flagship_card})
+            checkpoints.put("flagship", key, {"result": _result_record(result), "card": flagship_card})
         timings["flagship"] = time.perf_counter() - t
         baselines = {"flagship": result, **baselines}
 
@@ -281,7 +281,16 @@ def fingerprint(**parts: Any) -> str:
 
 
 def _cell_record(cell: dict[str, Any]) -> dict[str, Any]:
-    return {"final_rms": cell["final_rms"], "train_seconds": cell["train_seconds"], "result": asdict(cell["result"])}
+    return {
+        "final_rms": cell["final_rms"],
+        "train_seconds": cell["train_seconds"],
+        "result": _result_record(cell["result"]),
+    }
+
+
+def _result_record(result: EvalResult) -> dict[str, Any]:
+    """``EvalResult(**record)`` gives ``result`` back; the figures it does not hold (None) are left out."""
+    return {k: v for k, v in asdict(result).items() if v is not None}
 
 
 def _finished_cell(
