@@ -188,6 +188,8 @@ def test_unwritable_outputs_are_one_line_errors(tmp_path, capsys, corpus):
         ["scenarios", "--n", "3", "--seed", str(2**64), "--out", "x.json"],
         ["demos", "--out", "d.npz", "--samples", "-5"],
         ["rollout", "--policy", "greedy"],
+        ["fit", "--out", "f.npz", "--heuristics", "limits,teleport"],
+        ["evaluate", "--policy", "greedy", "--heuristics", "teleport"],
         ["nosuchcommand"],
     ],
 )
@@ -205,7 +207,6 @@ def test_bad_arguments_are_one_line_exit_2(argv, capsys, tmp_path, monkeypatch):
     [
         (["train", "--preset", "fnn9", "--data", "d.npz", "--out", "m.npz"], "unknown preset"),
         (["plot-mf", "--preset", "mlp", "--out", "mf.png"], "no membership functions"),
-        (["fit", "--out", "f.npz", "--heuristics", "limits,teleport"], "teleport"),
         (["reproduce", "--presets", "fnn1,nope"], "unknown preset"),
         (["study-samples", "--sizes", "10,x"], "--sizes"),
         (["evaluate", "--policy", "nosuch.npz"], "no such model file"),
