@@ -95,7 +95,8 @@ def visited(distilled):
     return obs[np.random.default_rng(0).choice(len(obs), OBSERVATIONS, replace=False)]
 
 
-VARIANTS = ("distilled", "distilled-minimum", "distilled-constant", "hand-made")
+VARIANTS = ("distilled", "distilled-minimum", "distilled-constant", "hand-made", "flagship-example")
+FLAGSHIP_RULES = Path(__file__).parents[1] / "examples" / "flagship_rules.fll"  # nfarm rules distill's defaults
 
 
 def _variant(name: str, distilled, distilled_constant):
@@ -107,6 +108,8 @@ def _variant(name: str, distilled, distilled_constant):
         return replace(distilled, conjunction="Minimum")
     if name == "distilled-constant":
         return distilled_constant
+    if name == "flagship-example":
+        return load_fll(FLAGSHIP_RULES)
     return valid_rule_base(defaults=0.0125)
 
 
