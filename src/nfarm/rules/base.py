@@ -14,6 +14,7 @@ compiled kernel (NumPy in :meth:`RuleBase.numpy_act`, the readable reference).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numba
@@ -191,14 +192,10 @@ class RuleBase:
         """0: every output term a constant; 1: some are linear functions of the inputs."""
         return int(any(any(v.linear) for v in self.outputs))
 
-    @property
+    @cached_property
     def _packed(self) -> tuple[np.ndarray, ...]:
-        """The arrays the kernel takes (built once per rule base)."""
-        cached = self.__dict__.get("_packed_arrays")
-        if cached is None:
-            cached = _pack(self)
-            object.__setattr__(self, "_packed_arrays", cached)
-        return cached
+        """The arrays the kernel takes (built on first use)."""
+        return _pack(self)
 
     # -- reading --------------------------------------------------------------
 

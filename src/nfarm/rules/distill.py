@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import heapq
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -409,14 +409,6 @@ def distill(
         f"nfarm {__version__}: {len(rules)} rules distilled from {teacher.name}",
         f"settings {', '.join(f'{k}={v}' for k, v in asdict(settings).items())}",
     )
-    rules = RuleBase(
-        rules.name,
-        rules.inputs,
-        rules.outputs,
-        rules.antecedents,
-        rules.consequents,
-        description=f"{teacher.name} distilled into {len(rules)} Takagi-Sugeno rules by nfarm",
-        notes=notes,
-        task=task,
-    )
+    description = f"{teacher.name} distilled into {len(rules)} Takagi-Sugeno rules by nfarm"
+    rules = replace(rules, description=description, notes=notes)
     return rules, DistillReport(rounds, int(len(obs)), time.perf_counter() - start)
