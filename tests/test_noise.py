@@ -242,3 +242,12 @@ def test_native_vector_env_gives_the_sync_vector_envs_noisy_episodes():
         np.testing.assert_array_equal(out_a[4]["true_obs"], out_b[4]["true_obs"])
         ended += int(np.sum(out_a[2] | out_a[3]))
     assert ended >= 2  # episodes ended and restarted (new noise seeds), in the same way in both
+
+
+def test_a_noise_seed_without_noise_is_refused(capsys):
+    from nfarm.cli import main
+
+    with pytest.raises(SystemExit) as usage:
+        main(["evaluate", "--policy", "greedy", "--n", "3", "--noise-seed", "4"])
+    err = capsys.readouterr().err
+    assert usage.value.code == 2 and err.count("\n") == 1 and "--noise-seed needs --noise" in err

@@ -97,7 +97,7 @@ NOISE_HELP = (
 
 def _add_noise(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
-    p.add_argument("--noise-seed", type=_seed, default=0, help="seed of the sensor noise (default 0)")
+    p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
 
 
 HEURISTICS_HELP = (
@@ -383,7 +383,12 @@ def _add_plot_surface(command) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; expected errors print one line (exit 2), an interrupt exits 130 (SIGTERM 143)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "noise_seed", None) is not None and args.noise is None:
+        parser.error("--noise-seed needs --noise")
+    if hasattr(args, "noise_seed") and args.noise_seed is None:
+        args.noise_seed = 0
     previous = _on_sigterm(_terminate)
     try:
         status = COMMANDS[args.command](args)
