@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nfarm import grid
@@ -219,3 +220,15 @@ def test_local_and_ray_write_the_same_results(tmp_path):
     ray_result = run_study(spec, tmp_path / "ray", backend="ray", workers=2, progress=False)
     assert ray_result.ran == 4 and ray_result.failed == []
     assert (tmp_path / "local" / "results.csv").read_bytes() == (tmp_path / "ray" / "results.csv").read_bytes()
+
+
+def test_mean_ci_is_students_t_interval_for_any_number_of_seeds():
+    """The half-width is t(0.975, n-1) s / sqrt(n): 12.706 for two seeds, 2.228 for eleven (not 1.96)."""
+    from nfarm.grid import mean_ci
+
+    assert mean_ci([0.5]) == (0.5, 0.0)
+    mean, half = mean_ci([0.0, 1.0])
+    assert mean == 0.5 and abs(half - 12.7062047 * np.std([0.0, 1.0], ddof=1) / np.sqrt(2)) < 1e-6
+    values = list(np.linspace(0.0, 1.0, 11))
+    _, half = mean_ci(values)
+    assert abs(half - 2.2281389 * np.std(values, ddof=1) / np.sqrt(11)) < 1e-6

@@ -41,7 +41,6 @@ learned: input centres trained with the network (ANFIS); dagger: the flagship's 
 AXES = ("preset", "recipe", "samples", "seed")
 METRICS = ("success", "collision", "joint_limit", "timeout", "success_solvable", "final_rms")
 FIGURE_KINDS = ("lines", "outcomes")
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 CSV_COLUMNS = (
     "cell",
     *AXES,
@@ -573,8 +572,9 @@ def mean_ci(values: list[float]) -> tuple[float, float]:
     mean = float(np.mean(values))
     if len(values) < 2:
         return mean, 0.0
-    t = T95.get(len(values) - 1, 1.96)
-    return mean, float(t * np.std(values, ddof=1) / math.sqrt(len(values)))
+    from scipy.stats import t as student
+
+    return mean, float(student.ppf(0.975, len(values) - 1) * np.std(values, ddof=1) / math.sqrt(len(values)))
 
 
 def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
