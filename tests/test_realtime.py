@@ -1,4 +1,8 @@
-"""The compiled real-time path against its sources of truth: the PyTorch module and the NumPy heuristics."""
+"""The compiled real-time path against its sources of truth: the PyTorch module and the NumPy heuristics.
+
+The compiled rule bases run in float32: their commands agree with the float64 sources to FLOAT32;
+the compiled heuristics agree with the NumPy layers over the same commands to 1e-9.
+"""
 
 import numpy as np
 import pytest
@@ -6,11 +10,14 @@ import torch
 
 from nfarm.controllers import PotentialField
 from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
-from nfarm.heuristics import HEURISTICS, guard
+from nfarm.export import random_memories
+from nfarm.heuristics import HEURISTICS, drive, guard, start_runs
 from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
-from nfarm.realtime import PARALLEL_ROWS
+from nfarm.realtime import BLAS_ROWS, PARALLEL_ROWS
 from nfarm.task import KELLY1996 as T
 from nfarm.train import torch_triangular
+
+FLOAT32 = {"rtol": 0, "atol": 1e-6}  # [rad] commands of float32 rule bases (measured: 2e-8; the step bound is 0.05)
 
 
 def random_controller(rng, spec, learned_centres=False, heuristics=()):
@@ -94,8 +101,10 @@ def test_network_matches_the_torch_model(rng, spec, learned):
     model = random_controller(rng, spec, learned)
     obs = np.concatenate([near_obstacle_states(rng, 300), rng.uniform(-6, 6, (20, 7))])  # some outside the ranges
     expected = torch_act(model, obs)
-    np.testing.assert_allclose(model.raw_act(obs), expected, rtol=1e-6, atol=1e-12)
-    np.testing.assert_allclose(model.act(obs), expected, rtol=1e-6, atol=1e-12)  # no heuristics: the same
+    np.testing.assert_allclose(model.raw_act(obs), expected, **FLOAT32)  # matrix products
+    np.testing.assert_allclose(model.act(obs), expected, **FLOAT32)  # no heuristics: the same
+    small = obs[: BLAS_ROWS - 1]  # one kernel, row by row
+    np.testing.assert_allclose(model.act(small), expected[: len(small)], **FLOAT32)
 
 
 @pytest.mark.parametrize("defuzzifier", ["centroid", "local"])
@@ -113,7 +122,9 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     obs[1::4, 5:7] = rng.uniform(-0.2, 0.2, (100, 2))  # the goal within the approach radius
     obs = T.observe(*T.world_from_obs(obs))
     fast, reference = model.act(obs), model.numpy_act(obs)
-    np.testing.assert_allclose(fast, reference, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fast, guard(model.raw_act, obs, names), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fast, reference, **FLOAT32)
+    np.testing.assert_allclose(model.act(obs[:20]), reference[:20], **FLOAT32)  # row by row
     acted = np.any(np.abs(reference - model.numpy_raw_act(obs)) > 1e-9, axis=1)
     assert acted.sum() >= 8  # the layers changed commands
     # escape's last driver: the reactive step in the network's place, through the same layers
@@ -136,12 +147,12 @@ def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
     assert model.spec.members == 3 and model.w2.shape == (3 * n_outputs(spec), 3 * spec.hidden)
     assert model.wh.shape == (spec.layers - 1, 3 * spec.hidden, 3 * spec.hidden)
     obs = near_obstacle_states(rng, 300)
-    np.testing.assert_allclose(model.raw_act(obs), torch_act(model, obs), rtol=1e-6, atol=1e-12)
-    np.testing.assert_allclose(model.act(obs), model.numpy_act(obs), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(model.raw_act(obs), torch_act(model, obs), **FLOAT32)
+    np.testing.assert_allclose(model.act(obs), model.numpy_act(obs), **FLOAT32)
     one = model.member(1)
     assert one.spec.members == 1 and one.spec.hidden == spec.hidden
     alone = committee([one, one]).with_(heuristics=HEURISTICS)  # a committee of one rule base twice is that rule base
-    np.testing.assert_allclose(alone.raw_act(obs), one.raw_act(obs), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(alone.raw_act(obs), one.raw_act(obs), **FLOAT32)
     # escape's drivers: the committee, each rule base alone with the same layers, then the reactive step
     assert len(model.drivers) == 5 and len(one.with_(heuristics=HEURISTICS).drivers) == 2
     np.testing.assert_array_equal(model.drivers[2](obs), model.member(1).act(obs))
@@ -150,10 +161,13 @@ def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
 def test_batches_rows_and_threads_agree(rng):
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, PARALLEL_ROWS + 17)
-    batch = model.act(obs)  # the parallel kernel
-    np.testing.assert_array_equal(model.act(obs[:100]), batch[:100])  # the serial kernel
-    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), batch[:100])
-    np.testing.assert_array_equal(model.act(obs[5]), batch[5:6])
+    batch = model.act(obs)  # the parallel kernels around the matrix products
+    np.testing.assert_allclose(model.act(obs[:100]), batch[:100], **FLOAT32)  # the serial ones
+    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), model.act(obs[:100]))
+    few = model.act(obs[:20])  # one kernel, row by row
+    np.testing.assert_allclose(few, batch[:20], **FLOAT32)
+    np.testing.assert_array_equal(model.compiled.act(obs[:20], all_cores=True), few)
+    np.testing.assert_array_equal(model.act(obs[5]), few[5:6])
     assert batch.dtype == np.float64 and batch.shape == (len(obs), 3)
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)
 
@@ -169,8 +183,32 @@ def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypa
     monkeypatch.setattr(reactive, "REPULSION_GAIN", 0.3)
     changed = model.with_(heuristics=HEURISTICS)  # packed anew, with the constants of now
     after = changed.act(obs)
-    np.testing.assert_allclose(after, changed.numpy_act(obs), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(after, guard(changed.raw_act, obs, HEURISTICS), rtol=1e-9, atol=1e-12)
     assert np.any(np.abs(after - before) > 1e-6, axis=1).sum() >= 10
     np.testing.assert_allclose(
         changed.reactive_act(obs), guard(PotentialField().act, obs, HEURISTICS), rtol=1e-9, atol=1e-12
     )
+
+
+@pytest.mark.parametrize("members", [1, 3])
+def test_act_with_memory_is_escape_over_the_drivers(rng, members):
+    """One compiled call does heuristics.drive over the controller's drivers, at any batch size."""
+    spec = FuzzySpec("c", 7, 30, concentrated=True, defuzzifier="local", layers=2)
+    model = committee([random_controller(rng, spec) for _ in range(members)]).with_(heuristics=HEURISTICS)
+    obs = near_obstacle_states(rng, 300)
+    memory = random_memories(len(obs), len(model.drivers), rng=rng)
+    memory[:10, 0] = 0.0  # no progress possible: about to hand over, or just handed over
+    expected, expected_memory = drive(model.drivers, obs, memory)
+    assert set(expected_memory[:, 2]) == set(range(len(model.drivers)))  # every driver acted
+    for rows in (slice(None), slice(0, BLAS_ROWS - 1), slice(7, 8)):
+        step, after = model.act_with_memory(obs[rows], memory[rows])
+        np.testing.assert_array_equal(after, expected_memory[rows])
+        np.testing.assert_allclose(step, expected[rows], **FLOAT32)
+    fresh, _ = model.act_with_memory(obs, start_runs(len(obs)))
+    np.testing.assert_array_equal(fresh, model.act(obs))
+    with pytest.raises(ValueError, match="memory must be"):
+        model.act_with_memory(obs[:2], start_runs(3))
+    with pytest.raises(ValueError, match="memory must be"):
+        model.act_with_memory(obs[:1], np.array([[np.nan, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match=f"driver numbers 0..{len(model.drivers) - 1}"):
+        model.act_with_memory(obs[:1], np.array([[1.0, 0.0, len(model.drivers)]]))

@@ -115,11 +115,7 @@ def drive(
     drivers: list[Callable[[np.ndarray], np.ndarray]], obs: np.ndarray, memory: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """One decision of every run by its current driver, and the memory after it; obs (n, 7)."""
-    if memory.shape != (len(obs), len(MEMORY)) or np.isnan(memory).any():
-        raise ValueError(f"memory must be a ({len(obs)}, {len(MEMORY)}) array without NaN, not {memory.shape}")
-    which = memory[:, 2]
-    if not np.all((which >= 0) & (which < len(drivers)) & (which == np.round(which))):
-        raise ValueError(f"memory's driver column must hold driver numbers 0..{len(drivers) - 1}")
+    check_memory(memory, len(obs), len(drivers))
     memory = memory.copy()
     best, since, driver = memory.T  # views into the copy
     distance = np.hypot(obs[:, 5], obs[:, 6])
@@ -139,6 +135,15 @@ def drive(
         if rows.any():
             step[rows] = act(obs[rows])
     return step, memory
+
+
+def check_memory(memory: np.ndarray, n: int, drivers: int) -> None:
+    """A ValueError unless ``memory`` is escape's memory of ``n`` runs among ``drivers`` drivers."""
+    if memory.shape != (n, len(MEMORY)) or np.isnan(memory).any():
+        raise ValueError(f"memory must be a ({n}, {len(MEMORY)}) array without NaN, not {memory.shape}")
+    which = memory[:, 2]
+    if not np.all((which >= 0) & (which < drivers) & (which == np.round(which))):
+        raise ValueError(f"memory's driver column must hold driver numbers 0..{drivers - 1}")
 
 
 def within_limits(theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996) -> np.ndarray:

@@ -3,7 +3,8 @@
 A :class:`NeuroFuzzyController` is fuzzifier -> sigmoid hidden layer(s) ->
 sigmoid output memberships -> centroid defuzzifier -> clip to the step bound.
 Its weights live in PyTorch for training (:meth:`module`); ``act`` runs the same
-arithmetic, heuristics included, as compiled kernels (:mod:`nfarm.realtime`), and
+arithmetic, heuristics included, as compiled kernels (:mod:`nfarm.realtime`, the rule bases in
+float32), and
 ``numpy_act`` in plain NumPy (the readable reference). Models are saved as ``.npz`` arrays plus a JSON
 card and load without unpickling anything.
 """
@@ -22,7 +23,7 @@ import numpy as np
 from nfarm.errors import InputError
 from nfarm.files import read_npz, short, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
-from nfarm.heuristics import check_heuristics, drive, guard, start_runs
+from nfarm.heuristics import check_heuristics, guard, start_runs
 from nfarm.realtime import CompiledController, compile_controller
 from nfarm.task import KELLY1996, Task, check_obs
 
@@ -101,7 +102,7 @@ class NeuroFuzzyController:
         obs = check_obs(obs)
         if "escape" not in self.heuristics:
             return self.act(obs), memory
-        return drive(self.drivers, obs, np.asarray(memory, dtype=float))
+        return self.compiled.act_with_memory(obs, memory)  # heuristics.drive over self.drivers, compiled
 
     @cached_property
     def drivers(self) -> list[Any]:

@@ -1,29 +1,39 @@
-"""The real-time path: the whole controller, heuristics included, as compiled kernels.
+"""The real-time path: the whole controller, heuristics and escape's memory included, as compiled kernels.
 
-One numba kernel per decision does normalise -> fuzzify -> hidden layer(s) -> output
-memberships -> defuzzify (centroid or local) -> clip, then the safety layers of
-:mod:`nfarm.heuristics`, with the same arithmetic as the NumPy reference
-(``NeuroFuzzyController.numpy_act`` with :func:`nfarm.heuristics.guard`) and the
-PyTorch module. A fuzzified input has at most two non-zero memberships per
-variable, so the hidden layer sums 14 weight columns instead of 105.
-Batches from ``PARALLEL_ROWS`` rows up are spread over the cores (``prange``).
-Kernels are cached on disk (``cache=True``): only the very first run compiles. The
-heuristics' constants travel in the parameter vector, not as globals, so that a cached kernel
-never keeps a constant that has since changed (numba's cache freezes the globals it read).
+A decision is normalise -> fuzzify -> hidden layer(s) -> output memberships -> defuzzify (centroid
+or local) -> clip, then the safety layers of :mod:`nfarm.heuristics`, with the same arithmetic as
+the NumPy reference (``NeuroFuzzyController.numpy_act`` with :func:`nfarm.heuristics.guard`) and
+the PyTorch module, except that the rule bases run in float32 (their commands agree to float32
+rounding). A fuzzified input has at most two non-zero memberships per variable, so the first
+hidden layer sums 14 weight rows instead of 105. Small batches run one numba kernel per call,
+escape's memory included; from ``BLAS_ROWS`` rows up the later layers are float32 matrix products
+(BLAS) over chunks of ``CHUNK`` rows, between kernels that fuzzify, defuzzify and guard. Batches
+from ``PARALLEL_ROWS`` rows up spread those kernels over the cores (``prange``). Only the rows
+whose driver is a rule base run one. Kernels are cached on disk (``cache=True``): only the very
+first run compiles. The heuristics' constants travel in the parameter vector, not as globals, so
+that a cached kernel never keeps a constant that has since changed (numba's cache freezes the
+globals it read).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
 
-from nfarm.heuristics import constants
+from nfarm.heuristics import check_memory, constants
 from nfarm.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
+BLAS_ROWS = 48  # batches at least this large run the later layers as matrix products
+CHUNK = 2048  # ... this many rows at a time, so that the hidden layers stay in cache
+REACTIVE = -1
+"""A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
+alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
 TUNING = (
     "COLLISION_MARGIN",
     "LIMIT_MARGIN",
@@ -38,6 +48,8 @@ TUNING = (
     "SLIDE_ITERATIONS",
     "SLIDE_CLEARANCE",
     "REVERSAL",
+    "PROGRESS",
+    "STUCK_STEPS",
 )
 """The constants of nfarm.heuristics and nfarm.reactive the kernels use, in the parameter vector's
 order (then heuristics.SHORTER, to the end); the kernels index them by these positions."""
@@ -55,23 +67,41 @@ order (then heuristics.SHORTER, to the end); the kernels index them by these pos
     SLIDE_ITERATIONS,
     SLIDE_CLEARANCE,
     REVERSAL,
+    PROGRESS,
+    STUCK_STEPS,
 ) = range(len(TUNING))
 SHORTER = len(TUNING)
 
 
 @dataclass(frozen=True)
 class CompiledController:
-    """One controller packed for the kernels (:func:`compile_controller`): every number in one
-    float64 vector, the sizes and switches in an int64 vector, so a call passes three arrays."""
+    """One controller packed for the kernels (:func:`compile_controller`): the rule bases' weights
+    in one float32 vector, every other number in one float64 vector, the sizes and switches in an
+    int64 vector, so a call passes three arrays."""
 
     params: np.ndarray
-    """in_low (7), in_span (7), in_centres (7 S), w1t (n_in H), b1 (H), wht (L-1 H H), bh (L-1 H),
-    w2t (H n_out), b2 (n_out), out_centres (3 S), out_low (3), out_span (3), link lengths (3),
-    qlim (6), radius, max step, the heuristics' constants (``TUNING``, then ``SHORTER``)."""
+    """in_low (7), in_span (7), in_centres (7 S), out_centres (3 S), out_low (3), out_span (3),
+    link lengths (3), qlim (6), radius, max step, the heuristics' constants (``TUNING``, then
+    ``SHORTER``)."""
+    weights: np.ndarray
+    """float32: w1t (n_in, H), b1 (H), wh (L-1, M, W, W), bh (L-1, H), w2 (M, P, W), b2 (M P), with
+    M rule bases of W hidden nodes (H = M W) and P output memberships each; each member's blocks
+    of the later layers as (outputs, inputs)."""
     layout: np.ndarray
     """n_sets S (0: the plain network), hidden H (all members'), local defuzzifier, one switch per
-    heuristic (oscillation, limits, collisions, approach, slide), the committee's members, then
+    heuristic (oscillation, limits, collisions, approach, slide), the committee's members M, then
     the hidden layers L."""
+
+    @property
+    def drivers(self) -> int:
+        """escape's drivers: the controller, each rule base of a committee alone, the reactive step."""
+        members = int(self.layout[8])
+        return members + 2 if members > 1 else 2
+
+    @cached_property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """Views of ``weights``: w1t, b1, wh, bh, w2, b2."""
+        return _unpack_weights(self.weights, self.layout)
 
     def act(
         self, obs: np.ndarray, *, guarded: bool = True, all_cores: bool = False, reactive: bool = False
@@ -79,11 +109,71 @@ class CompiledController:
         """(n, 7) checked observations -> (n, 3) delta theta, float64; ``all_cores`` spreads even a
         small batch over the cores (numba's threads: not for a process that forks workers that act);
         ``reactive`` puts the reactive step in the network's place (escape's last driver)."""
+        return self._act(obs, np.full(len(obs), REACTIVE if reactive else 0), guarded, all_cores)
+
+    def act_with_memory(
+        self, obs: np.ndarray, memory: np.ndarray, *, all_cores: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """heuristics.drive over this controller's drivers: each run's decision by its driver, and
+        escape's memory after it; obs (n, 7) checked, memory (n, 3)."""
+        after = np.array(memory, dtype=np.float64, order="C")
+        which = np.empty(len(obs), np.int64)
+        if after.shape != (len(obs), 3) or not _remember(obs, after, self.params, self.layout, which):
+            check_memory(after, len(obs), self.drivers)  # says what is wrong
+        return self._act(obs, which, True, all_cores), after
+
+    def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
-        kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
-        kernel(obs, self.params, self.layout, guarded, reactive, out)
+        parallel = all_cores or len(obs) >= PARALLEL_ROWS
+        if len(obs) < BLAS_ROWS:
+            kernel = _act_parallel if parallel else _act_serial
+            kernel(obs, which, self.params, self.weights, self.layout, guarded, out)
+            return out
+        first, finish = (_first_layers_parallel, _finish_parallel) if parallel else (_first_layers, _finish_serial)
+        for rows in range(0, len(obs), CHUNK):
+            part, drivers = obs[rows : rows + CHUNK], which[rows : rows + CHUNK]
+            step, after = self._commands(part, drivers, first), np.zeros((len(part), 3))
+            if guarded and self.layout[3]:  # oscillation: the rule bases' commands one step ahead
+                after = self._commands(_lookahead(part, step, self.params, self.layout), drivers, first)
+            if guarded and self.layout[3:8].any() or (drivers == REACTIVE).any():
+                finish(part, drivers, step, after, self.params, self.layout, guarded, out[rows : rows + CHUNK])
+            else:
+                out[rows : rows + CHUNK] = step
         return out
+
+    def _commands(self, obs: np.ndarray, which: np.ndarray, first: Callable[..., None]) -> np.ndarray:
+        """The rule bases' clipped commands (n, 3) of the rows whose driver is one (zero elsewhere)."""
+        step = np.zeros((len(obs), 3))
+        rows = which != REACTIVE
+        if not rows.any():
+            return step
+        whole = rows.all()
+        obs, which = (obs, which) if whole else (obs[rows], which[rows])
+        w1t, b1, wh, bh, w2, b2 = self.arrays
+        members, width = w2.shape[0], w2.shape[2]
+        hidden = np.empty((members, len(obs), width), np.float32)
+        first(obs, self.params, self.weights, self.layout, hidden)
+        for layer in range(len(wh)):
+            hidden = np.matmul(hidden, wh[layer].transpose(0, 2, 1))
+            hidden += bh[layer].reshape(members, 1, width)
+            _sigmoid_inplace(hidden)
+        y = np.matmul(hidden, w2.transpose(0, 2, 1))
+        y += b2.reshape(members, 1, -1)
+        commands = np.empty((len(obs), 3))
+        _decode_rows(y, which, self.params, self.layout, commands)
+        if whole:
+            return commands
+        step[rows] = commands
+        return step
+
+
+def _sigmoid_inplace(x: np.ndarray) -> None:
+    """x <- 1 / (1 + exp(-x)) (an overflow of exp gives 0, as it should)."""
+    with np.errstate(over="ignore"):
+        np.exp(np.negative(x, out=x), out=x)
+    x += 1
+    np.reciprocal(x, out=x)
 
 
 def compile_controller(
@@ -96,23 +186,30 @@ def compile_controller(
     task: Task = KELLY1996,
 ) -> CompiledController:
     """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
-    (w1 (H, n_in), b1, w2 (n_out, H), b2, wh (L-1, H, H), bh (L-1, H); a committee's
+    (w1 (H, n_in), b1, w2 (M P, H), b2, wh (L-1, H, H), bh (L-1, H); a committee of M rule bases
     block-diagonal) for the kernels."""
     from nfarm.fuzzy import input_normalizer, output_normalizer
 
     w1, b1, w2, b2, wh, bh = (np.asarray(w, dtype=np.float64) for w in weights)
+    n_sets = np.asarray(in_centres).reshape(7, -1).shape[1]
+    members = len(b2) // (3 * max(n_sets, 1))
+    width, per = len(b1) // members, len(b2) // members
+    blocks = [slice(m * width, (m + 1) * width) for m in range(members)]
+    outputs_of = [slice(m * per, (m + 1) * per) for m in range(members)]
+    net = (
+        w1.T,
+        b1,
+        [[layer[b, b] for b in blocks] for layer in wh],
+        bh,
+        [w2[o, b] for o, b in zip(outputs_of, blocks, strict=True)],
+        b2,
+    )
     tuning = constants()  # as they are now: the kernels read them from params, never from a cache
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
         inputs.low,
         inputs.high - inputs.low,
         in_centres,
-        w1.T,
-        b1,
-        np.swapaxes(wh, 1, 2),  # each later layer (inputs, outputs), as w1.T
-        bh,
-        w2.T,
-        b2,
         out_centres,
         outputs.low,
         outputs.high - outputs.low,
@@ -123,7 +220,7 @@ def compile_controller(
         tuning["SHORTER"],
     )
     params = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
-    n_sets = np.asarray(in_centres).reshape(7, -1).shape[1]
+    packed = np.concatenate([np.asarray(w, dtype=np.float32).reshape(-1) for w in net])
     layout = np.array(
         [
             n_sets,
@@ -134,102 +231,142 @@ def compile_controller(
             "collisions" in heuristics,
             "approach" in heuristics,
             "slide" in heuristics,
-            len(b2) // (3 * max(n_sets, 1)),
+            members,
             len(wh) + 1,
         ],
         dtype=np.int64,
     )
-    return CompiledController(params, layout)
+    return CompiledController(params, packed, layout)
 
 
 @numba.njit(cache=True)
 def _unpack(params, layout):  # pragma: no cover
     """Views into ``params``: (net, world), as the kernels below take them."""
-    n_sets, hidden, members, deep = layout[0], layout[1], layout[8], layout[9] - 1
-    n_in, n_out = 7 * max(n_sets, 1), 3 * max(n_sets, 1) * members
-    sizes = [0, 7, 7, 7 * n_sets, n_in * hidden, hidden, deep * hidden * hidden, deep * hidden]
-    at = np.cumsum(np.array(sizes + [hidden * n_out, n_out, 3 * n_sets, 3, 3, 3, 6]))
+    n_sets = layout[0]
+    at = np.cumsum(np.array([0, 7, 7, 7 * n_sets, 3 * n_sets, 3, 3, 3, 6]))
     net = (
         params[at[0] : at[1]],
         params[at[1] : at[2]],
         params[at[2] : at[3]].reshape(7, n_sets),
-        params[at[3] : at[4]].reshape(n_in, hidden),
+        params[at[3] : at[4]].reshape(3, n_sets),
         params[at[4] : at[5]],
-        params[at[5] : at[6]].reshape(deep, hidden, hidden),
-        params[at[6] : at[7]].reshape(deep, hidden),
-        params[at[7] : at[8]].reshape(hidden, n_out),
-        params[at[8] : at[9]],
-        params[at[9] : at[10]].reshape(3, n_sets),
-        params[at[10] : at[11]],
-        params[at[11] : at[12]],
+        params[at[5] : at[6]],
     )
     world = (
-        params[at[12] : at[13]],
-        params[at[13] : at[14]].reshape(3, 2),
-        params[at[14]],
-        params[at[14] + 1],
-        params[at[14] + 2 :],  # the heuristics' constants
+        params[at[6] : at[7]],
+        params[at[7] : at[8]].reshape(3, 2),
+        params[at[8]],
+        params[at[8] + 1],
+        params[at[8] + 2 :],  # the heuristics' constants
     )
     return net, world
 
 
-# -- the network ---------------------------------------------------------------
+@numba.njit(cache=True)
+def _unpack_weights(weights, layout):  # pragma: no cover
+    """Views into ``weights``: w1t, b1, wh, bh, w2, b2 (see ``CompiledController.weights``)."""
+    n_sets, hidden, members, deep = layout[0], layout[1], layout[8], layout[9] - 1
+    n_in, per, width = 7 * max(n_sets, 1), 3 * max(n_sets, 1), hidden // members
+    sizes = [0, n_in * hidden, hidden, deep * members * width * width, deep * hidden, members * per * width]
+    at = np.cumsum(np.array(sizes + [members * per]))
+    return (
+        weights[at[0] : at[1]].reshape(n_in, hidden),
+        weights[at[1] : at[2]],
+        weights[at[2] : at[3]].reshape(deep, members, width, width),
+        weights[at[3] : at[4]].reshape(deep, hidden),
+        weights[at[4] : at[5]].reshape(members, per, width),
+        weights[at[5] : at[6]],
+    )
+
+
+# -- the network (float32) -------------------------------------------------------
 
 
 @numba.njit(cache=True, inline="always")
 def _sigmoid(x):  # pragma: no cover
-    return 1.0 / (1.0 + math.exp(-x))
+    return np.float32(1.0) / (np.float32(1.0) + math.exp(-x))
 
 
 @numba.njit(cache=True)
-def _network(obs, net, local, max_step, out):  # pragma: no cover
-    """One observation (7,) -> the network's clipped command, written into out (3,)."""
-    in_low, in_span, in_centres, w1t, b1, wht, bh, w2t, b2, out_centres, out_low, out_span = net
-    n_sets = in_centres.shape[1]
-    hidden = b1.copy()
+def _fuzzify(obs, net, rows, values):  # pragma: no cover
+    """The first layer's weight rows one observation (7,) takes and their memberships, into rows
+    and values (14,): two per variable (one for the plain network); returns how many."""
+    in_low, in_span, in_centres = net[0], net[1], net[2]
+    n_sets, count = in_centres.shape[1], 0
     for d in range(7):
         u = min(max((obs[d] - in_low[d]) / in_span[d], 0.0), 1.0)
         if n_sets == 0:
-            for h in range(hidden.shape[0]):
-                hidden[h] += w1t[d, h] * u
+            rows[count], values[count] = d, u
+            count += 1
             continue
         c = in_centres[d]
         x = min(max(u, c[0]), c[n_sets - 1])
         j = 0  # the set whose centre is the last at or below x, at most the second-last
         while j < n_sets - 2 and c[j + 1] <= x:
             j += 1
-        fall = (c[j + 1] - x) / (c[j + 1] - c[j])  # membership of set j
-        rise = (x - c[j]) / (c[j + 1] - c[j])  # membership of set j + 1
-        fall = min(max(fall, 0.0), 1.0)
-        rise = min(max(rise, 0.0), 1.0)
-        row_a, row_b = w1t[d * n_sets + j], w1t[d * n_sets + j + 1]
-        for h in range(hidden.shape[0]):
-            hidden[h] += row_a[h] * fall + row_b[h] * rise
-    for h in range(hidden.shape[0]):
-        hidden[h] = _sigmoid(hidden[h])
-    per_member = 3 * max(n_sets, 1)  # output memberships of one rule base
-    members = b2.shape[0] // per_member
-    width = hidden.shape[0] // members
-    for layer in range(wht.shape[0]):  # the later hidden layers, each member's block alone
-        below = hidden
-        hidden = bh[layer].copy()
-        for m in range(members):
-            first = m * width
-            for k in range(first, first + width):
-                row, value = wht[layer, k, first : first + width], below[k]
-                for h in range(width):
-                    hidden[first + h] += row[h] * value
-        for h in range(hidden.shape[0]):
-            hidden[h] = _sigmoid(hidden[h])
-    mu = np.zeros(per_member)
-    for m in range(members):  # a committee's rule bases, their memberships averaged
-        part = b2[m * per_member : (m + 1) * per_member].copy()
-        for h in range(m * width, (m + 1) * width):
-            row, value = w2t[h, m * per_member : (m + 1) * per_member], hidden[h]
-            for k in range(per_member):
-                part[k] += row[k] * value
-        for k in range(per_member):
-            mu[k] += _sigmoid(part[k]) / members
+        rows[count], rows[count + 1] = d * n_sets + j, d * n_sets + j + 1
+        values[count] = min(max((c[j + 1] - x) / (c[j + 1] - c[j]), 0.0), 1.0)  # membership of set j
+        values[count + 1] = min(max((x - c[j]) / (c[j + 1] - c[j]), 0.0), 1.0)  # of set j + 1
+        count += 2
+    return count
+
+
+@numba.njit(cache=True, fastmath=True)
+def _first_layer(rows, values, count, w1t, b1, first, out):  # pragma: no cover
+    """Hidden nodes first.. first + len(out) of the first layer of one fuzzified observation."""
+    for h in range(out.shape[0]):
+        out[h] = b1[first + h]
+    for i in range(count):
+        row, value = w1t[rows[i], first : first + out.shape[0]], values[i]
+        for h in range(out.shape[0]):
+            out[h] += row[h] * value
+    for h in range(out.shape[0]):
+        out[h] = _sigmoid(out[h])
+
+
+@numba.njit(cache=True, fastmath=True)
+def _layer(w, b, below, out):  # pragma: no cover
+    """out = w below + b for one rule base's block w (outputs, inputs)."""
+    for k in range(out.shape[0]):
+        total = np.float32(0.0)
+        for h in range(below.shape[0]):
+            total += w[k, h] * below[h]
+        out[k] = total + b[k]
+
+
+@numba.njit(cache=True)
+def _memberships(obs, which, net, weights, parts):  # pragma: no cover
+    """Each rule base's output memberships (M, P) of one observation, before their sigmoid, into
+    parts: every member's for the controller (which 0), member which - 1's alone otherwise."""
+    w1t, b1, wh, bh, w2, b2 = weights
+    members, per, width = w2.shape
+    rows, values = np.empty(14, np.int64), np.empty(14, np.float32)
+    count = _fuzzify(obs, net, rows, values)
+    hidden, below = np.empty(width, np.float32), np.empty(width, np.float32)
+    first, last = (0, members) if which == 0 else (which - 1, which)
+    for m in range(first, last):
+        _first_layer(rows, values, count, w1t, b1, m * width, hidden)
+        for layer in range(wh.shape[0]):
+            below[:] = hidden
+            _layer(wh[layer, m], bh[layer, m * width : (m + 1) * width], below, hidden)
+            for h in range(width):
+                hidden[h] = _sigmoid(hidden[h])
+        _layer(w2[m], b2[m * per : (m + 1) * per], hidden, parts[m])
+
+
+@numba.njit(cache=True)
+def _decode(parts, which, net, local, max_step, out):  # pragma: no cover
+    """The clipped command (3,) of each rule base's output memberships (M, P) before their sigmoid
+    (taken in float64, so that saturated memberships keep their order): their average (which 0)
+    or rule base which - 1's, defuzzified; into out."""
+    out_centres, out_low, out_span = net[3], net[4], net[5]
+    n_sets = out_centres.shape[1]
+    mu = np.zeros(parts.shape[1])
+    first, last = (0, parts.shape[0]) if which == 0 else (which - 1, which)
+    for m in range(first, last):
+        for k in range(mu.shape[0]):
+            mu[k] += 1.0 / (1.0 + math.exp(-np.float64(parts[m, k])))
+    mu /= last - first
     for joint in range(3):
         if n_sets == 0:
             u = mu[joint]
@@ -249,6 +386,15 @@ def _network(obs, net, local, max_step, out):  # pragma: no cover
                 weighted += m[k] * c[k]
             u = weighted / total if total > 0 else 0.5
         out[joint] = min(max(out_low[joint] + u * out_span[joint], -max_step), max_step)
+
+
+@numba.njit(cache=True)
+def _network(obs, which, net, weights, local, max_step, out):  # pragma: no cover
+    """One observation (7,) -> the command of rule base(s) ``which``, written into out (3,)."""
+    w2 = weights[4]
+    parts = np.empty((w2.shape[0], w2.shape[1]), np.float32)
+    _memberships(obs, which, net, weights, parts)
+    _decode(parts, which, net, local, max_step, out)
 
 
 # -- the arm and the world (task.py, scalar) ------------------------------------
@@ -417,28 +563,36 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _decide(obs, net, local, world, flags, reactive, out):  # pragma: no cover
-    """heuristics.guard(network, obs) for one observation (7,), written into out (3,); with
-    ``reactive``, the reactive step in the network's place: heuristics.guard(PotentialField().act, obs)."""
-    lengths, qlim, _, max_step, tuning = world
-    oscillation, limits, collisions, approach, slide = flags
-    if not reactive:
-        _network(obs, net, local, max_step, out)
-        if not (oscillation or limits or collisions or approach or slide):
-            return
+def _world(obs, lengths):  # pragma: no cover
+    """theta (3,), the end-effector (2,), the obstacle and the goal of one observation."""
     theta = obs[:3].copy()
     e = _points(theta, lengths)[3]
-    ox, oy, gx, gy = obs[3] + e[0], obs[4] + e[1], obs[5] + e[0], obs[6] + e[1]
+    return theta, e, obs[3] + e[0], obs[4] + e[1], obs[5] + e[0], obs[6] + e[1]
+
+
+@numba.njit(cache=True)
+def _ahead(obs, step, lengths, out):  # pragma: no cover
+    """The observation (7,) after ``step``: the oscillation layer's look-ahead, into out."""
+    theta, _, ox, oy, gx, gy = _world(obs, lengths)
+    moved = theta + step
+    e2 = _points(moved, lengths)[3]
+    out[:3] = moved
+    out[3], out[4], out[5], out[6] = ox - e2[0], oy - e2[1], gx - e2[0], gy - e2[1]
+
+
+@numba.njit(cache=True)
+def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cover
+    """heuristics.guard's layers over ``command`` (3,) for one observation, into out (3,): after
+    is the command's policy one step later (the oscillation layer's look-ahead); with
+    ``reactive``, the reactive step takes the command's place: heuristics.guard(PotentialField().act, obs)."""
+    lengths, qlim, _, _, tuning = world
+    oscillation, limits, collisions, approach, slide = flags
+    theta, e, ox, oy, gx, gy = _world(obs, lengths)
+    step = command.copy()
     if reactive:
-        out[:] = _reactive_step(theta, ox, oy, gx, gy, world)
+        step = _reactive_step(theta, ox, oy, gx, gy, world)
         oscillation = False  # its way out of a reversal is this very step
-    step = out.copy()
     if oscillation:
-        moved = theta + step
-        e2 = _points(moved, lengths)[3]
-        after_obs = np.array([moved[0], moved[1], moved[2], ox - e2[0], oy - e2[1], gx - e2[0], gy - e2[1]])
-        after = np.empty(3)
-        _network(after_obs, net, local, max_step, after)
         dot = step[0] * after[0] + step[1] * after[1] + step[2] * after[2]
         norms = math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2) * math.sqrt(
             after[0] ** 2 + after[1] ** 2 + after[2] ** 2
@@ -465,6 +619,19 @@ def _decide(obs, net, local, world, flags, reactive, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _decide(obs, which, net, weights, local, world, flags, out):  # pragma: no cover
+    """One guarded decision of driver ``which`` for one observation (7,), into out (3,)."""
+    reactive, command, after = which == REACTIVE, np.zeros(3), np.zeros(3)
+    if not reactive:
+        _network(obs, which, net, weights, local, world[3], command)
+        if flags[0]:  # oscillation
+            look = np.empty(7)
+            _ahead(obs, command, world[0], look)
+            _network(look, which, net, weights, local, world[3], after)
+    _guard(obs, command, after, reactive, world, flags, out)
+
+
+@numba.njit(cache=True)
 def _flags(layout, guarded):  # pragma: no cover
     """Which heuristics run: (oscillation, limits, collisions, approach, slide)."""
     on = layout[3:8] != 0
@@ -472,16 +639,108 @@ def _flags(layout, guarded):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _act_serial(obs, params, layout, guarded, reactive, out):  # pragma: no cover
+def _decide_row(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
     net, world = _unpack(params, layout)
-    flags = _flags(layout, guarded)
+    flags, weights = _flags(layout, guarded), _unpack_weights(weights, layout)
+    if which == REACTIVE or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]:
+        _decide(obs, which, net, weights, layout[2] != 0, world, flags, out)
+    else:
+        _network(obs, which, net, weights, layout[2] != 0, world[3], out)
+
+
+@numba.njit(cache=True)
+def _act_serial(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
     for n in range(obs.shape[0]):
-        _decide(obs[n], net, layout[2] != 0, world, flags, reactive, out[n])
+        _decide_row(obs[n], which[n], params, weights, layout, guarded, out[n])
 
 
 @numba.njit(cache=True, parallel=True)
-def _act_parallel(obs, params, layout, guarded, reactive, out):  # pragma: no cover
+def _act_parallel(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+    for n in numba.prange(obs.shape[0]):
+        _decide_row(obs[n], which[n], params, weights, layout, guarded, out[n])
+
+
+@numba.njit(cache=True)
+def _remember(obs, memory, params, layout, which):  # pragma: no cover
+    """heuristics.drive's escape for every run: memory (n, 3) updated in place, each run's driver
+    into which (n,) as the kernels number them; False where the memory is not escape's."""
+    tuning = _unpack(params, layout)[1][4]
+    members = layout[8]
+    drivers = members + 2 if members > 1 else 2
+    for n in range(obs.shape[0]):
+        best, since, driver = memory[n, 0], memory[n, 1], memory[n, 2]
+        if math.isnan(best) or math.isnan(since) or not (0 <= driver < drivers and driver == round(driver)):
+            return False
+        distance = math.hypot(obs[n, 5], obs[n, 6])
+        if distance < best - tuning[PROGRESS]:
+            best, since = distance, 0.0
+        else:
+            since += 1
+        if since >= tuning[STUCK_STEPS]:
+            driver, since = (driver + 1) % drivers, 0.0
+        memory[n, 0], memory[n, 1], memory[n, 2] = best, since, driver
+        which[n] = REACTIVE if driver == drivers - 1 else int(driver)
+    return True
+
+
+# -- the kernels around the matrix products of a batch ---------------------------
+
+
+@numba.njit(cache=True)
+def _first_layer_row(obs, n, net, weights, hidden):  # pragma: no cover
+    """Every rule base's first hidden layer of observation n, into hidden[:, n] (M, W)."""
+    w1t, b1 = weights[0], weights[1]
+    rows, values = np.empty(14, np.int64), np.empty(14, np.float32)
+    count = _fuzzify(obs[n], net, rows, values)
+    for m in range(hidden.shape[0]):
+        _first_layer(rows, values, count, w1t, b1, m * hidden.shape[2], hidden[m, n])
+
+
+@numba.njit(cache=True)
+def _first_layers(obs, params, weights, layout, hidden):  # pragma: no cover
+    """The first hidden layer of every row, into hidden (M, n, W)."""
+    net, w = _unpack(params, layout)[0], _unpack_weights(weights, layout)
+    for n in range(obs.shape[0]):
+        _first_layer_row(obs, n, net, w, hidden)
+
+
+@numba.njit(cache=True, parallel=True)
+def _first_layers_parallel(obs, params, weights, layout, hidden):  # pragma: no cover
+    net, w = _unpack(params, layout)[0], _unpack_weights(weights, layout)
+    for n in numba.prange(obs.shape[0]):
+        _first_layer_row(obs, n, net, w, hidden)
+
+
+@numba.njit(cache=True)
+def _decode_rows(y, which, params, layout, out):  # pragma: no cover
+    """Each row's command (n, 3) from every rule base's output memberships before their sigmoid, y (M, n, P)."""
+    net, world = _unpack(params, layout)
+    for n in range(out.shape[0]):
+        _decode(y[:, n], which[n], net, layout[2] != 0, world[3], out[n])
+
+
+@numba.njit(cache=True)
+def _lookahead(obs, step, params, layout):  # pragma: no cover
+    """Each row's observation after its step: (n, 7)."""
+    lengths = _unpack(params, layout)[1][0]
+    out = np.empty_like(obs)
+    for n in range(obs.shape[0]):
+        _ahead(obs[n], step[n], lengths, out[n])
+    return out
+
+
+@numba.njit(cache=True)
+def _finish_serial(obs, which, command, after, params, layout, guarded, out):  # pragma: no cover
+    """The heuristics over each row's command (n, 3), into out."""
+    net, world = _unpack(params, layout)
+    flags = _flags(layout, guarded)
+    for n in range(obs.shape[0]):
+        _guard(obs[n], command[n], after[n], which[n] == REACTIVE, world, flags, out[n])
+
+
+@numba.njit(cache=True, parallel=True)
+def _finish_parallel(obs, which, command, after, params, layout, guarded, out):  # pragma: no cover
     net, world = _unpack(params, layout)
     flags = _flags(layout, guarded)
     for n in numba.prange(obs.shape[0]):
-        _decide(obs[n], net, layout[2] != 0, world, flags, reactive, out[n])
+        _guard(obs[n], command[n], after[n], which[n] == REACTIVE, world, flags, out[n])
