@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from nfarm.controllers import PotentialField
-from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.export import random_memories
+from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.heuristics import HEURISTICS, drive, guard, start_runs
 from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
 from nfarm.realtime import BLAS_ROWS, PARALLEL_ROWS
