@@ -13,7 +13,7 @@ from nfarm.export import random_memories
 from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.heuristics import HEURISTICS, drive, guard, start_runs
 from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
-from nfarm.realtime import BLAS_ROWS, PARALLEL_ROWS
+from nfarm.realtime import PARALLEL_ROWS
 from nfarm.task import KELLY1996 as T
 from nfarm.train import torch_triangular
 
@@ -101,10 +101,10 @@ def test_network_matches_the_torch_model(rng, spec, learned):
     model = random_controller(rng, spec, learned)
     obs = np.concatenate([near_obstacle_states(rng, 300), rng.uniform(-6, 6, (20, 7))])  # some outside the ranges
     expected = torch_act(model, obs)
-    np.testing.assert_allclose(model.raw_act(obs), expected, **FLOAT32)  # matrix products
+    np.testing.assert_allclose(model.raw_act(obs), expected, **FLOAT32)
     np.testing.assert_allclose(model.act(obs), expected, **FLOAT32)  # no heuristics: the same
-    small = obs[: BLAS_ROWS - 1]  # one kernel, row by row
-    np.testing.assert_allclose(model.act(small), expected[: len(small)], **FLOAT32)
+    many = np.repeat(obs, PARALLEL_ROWS // len(obs) + 1, axis=0)  # matrix products
+    np.testing.assert_allclose(model.act(many)[:: PARALLEL_ROWS // len(obs) + 1], expected, **FLOAT32)
 
 
 @pytest.mark.parametrize("defuzzifier", ["centroid", "local"])
@@ -124,7 +124,6 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     fast, reference = model.act(obs), model.numpy_act(obs)
     np.testing.assert_allclose(fast, guard(model.raw_act, obs, names), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(fast, reference, **FLOAT32)
-    np.testing.assert_allclose(model.act(obs[:20]), reference[:20], **FLOAT32)  # row by row
     acted = np.any(np.abs(reference - model.numpy_raw_act(obs)) > 1e-9, axis=1)
     assert acted.sum() >= 8  # the layers changed commands
     # escape's last driver: the reactive step in the network's place, through the same layers
@@ -162,11 +161,9 @@ def test_batches_rows_and_threads_agree(rng):
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, PARALLEL_ROWS + 17)
     batch = model.act(obs)  # the parallel kernels around the matrix products
-    np.testing.assert_allclose(model.act(obs[:100]), batch[:100], **FLOAT32)  # the serial ones
-    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), model.act(obs[:100]))
-    few = model.act(obs[:20])  # one kernel, row by row
-    np.testing.assert_allclose(few, batch[:20], **FLOAT32)
-    np.testing.assert_array_equal(model.compiled.act(obs[:20], all_cores=True), few)
+    few = model.act(obs[:100])  # one kernel, row by row
+    np.testing.assert_allclose(few, batch[:100], **FLOAT32)
+    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), few)
     np.testing.assert_array_equal(model.act(obs[5]), few[5:6])
     assert batch.dtype == np.float64 and batch.shape == (len(obs), 3)
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)
@@ -200,10 +197,14 @@ def test_act_with_memory_is_escape_over_the_drivers(rng, members):
     memory[:10, 0] = 0.0  # no progress possible: about to hand over, or just handed over
     expected, expected_memory = drive(model.drivers, obs, memory)
     assert set(expected_memory[:, 2]) == set(range(len(model.drivers)))  # every driver acted
-    for rows in (slice(None), slice(0, BLAS_ROWS - 1), slice(7, 8)):
+    for rows in (slice(None), slice(7, 8)):
         step, after = model.act_with_memory(obs[rows], memory[rows])
         np.testing.assert_array_equal(after, expected_memory[rows])
         np.testing.assert_allclose(step, expected[rows], **FLOAT32)
+    many = PARALLEL_ROWS // len(obs) + 1  # matrix products
+    step, after = model.act_with_memory(np.repeat(obs, many, axis=0), np.repeat(memory, many, axis=0))
+    np.testing.assert_array_equal(after[::many], expected_memory)
+    np.testing.assert_allclose(step[::many], expected, **FLOAT32)
     fresh, _ = model.act_with_memory(obs, start_runs(len(obs)))
     np.testing.assert_array_equal(fresh, model.act(obs))
     with pytest.raises(ValueError, match="memory must be"):

@@ -5,11 +5,12 @@ or local) -> clip, then the safety layers of :mod:`nfarm.heuristics`, with the s
 the NumPy reference (``NeuroFuzzyController.numpy_act`` with :func:`nfarm.heuristics.guard`) and
 the PyTorch module, except that the rule bases run in float32 (their commands agree to float32
 rounding). A fuzzified input has at most two non-zero memberships per variable, so the first
-hidden layer sums 14 weight rows instead of 105. Small batches run one numba kernel per call,
-escape's memory included; from ``BLAS_ROWS`` rows up the later layers are float32 matrix products
-(BLAS) over chunks of ``CHUNK`` rows, between kernels that fuzzify, defuzzify and guard. Batches
-from ``PARALLEL_ROWS`` rows up spread those kernels over the cores (``prange``). Only the rows
-whose driver is a rule base run one. Kernels are cached on disk (``cache=True``): only the very
+hidden layer sums 14 weight rows instead of 105. A batch runs one numba kernel per call, row by
+row, escape's memory included; from ``PARALLEL_ROWS`` rows up the later layers are float32 matrix
+products (BLAS, on all cores) over chunks of ``CHUNK`` rows, between kernels that fuzzify,
+defuzzify and guard spread over the cores (``prange``); only the rows whose driver is a rule base
+run one. (Below that size, and on a loaded machine at any size, BLAS's threads cost more than
+they give.) Kernels are cached on disk (``cache=True``): only the very
 first run compiles. The heuristics' constants travel in the parameter vector, not as globals, so
 that a cached kernel never keeps a constant that has since changed (numba's cache freezes the
 globals it read).
@@ -18,7 +19,6 @@ globals it read).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -29,8 +29,7 @@ from nfarm.heuristics import check_memory, constants
 from nfarm.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
-BLAS_ROWS = 48  # batches at least this large run the later layers as matrix products
-CHUNK = 2048  # ... this many rows at a time, so that the hidden layers stay in cache
+CHUNK = 8192  # ... their later layers as matrix products over this many rows at a time
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
@@ -125,24 +124,22 @@ class CompiledController:
     def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
-        parallel = all_cores or len(obs) >= PARALLEL_ROWS
-        if len(obs) < BLAS_ROWS:
-            kernel = _act_parallel if parallel else _act_serial
+        if len(obs) < PARALLEL_ROWS:
+            kernel = _act_parallel if all_cores else _act_serial
             kernel(obs, which, self.params, self.weights, self.layout, guarded, out)
             return out
-        first, finish = (_first_layers_parallel, _finish_parallel) if parallel else (_first_layers, _finish_serial)
         for rows in range(0, len(obs), CHUNK):
             part, drivers = obs[rows : rows + CHUNK], which[rows : rows + CHUNK]
-            step, after = self._commands(part, drivers, first), np.zeros((len(part), 3))
+            step, after = self._commands(part, drivers), np.zeros((len(part), 3))
             if guarded and self.layout[3]:  # oscillation: the rule bases' commands one step ahead
-                after = self._commands(_lookahead(part, step, self.params, self.layout), drivers, first)
+                after = self._commands(_lookahead(part, step, self.params, self.layout), drivers)
             if guarded and self.layout[3:8].any() or (drivers == REACTIVE).any():
-                finish(part, drivers, step, after, self.params, self.layout, guarded, out[rows : rows + CHUNK])
+                _guard_rows(part, drivers, step, after, self.params, self.layout, guarded, out[rows : rows + CHUNK])
             else:
                 out[rows : rows + CHUNK] = step
         return out
 
-    def _commands(self, obs: np.ndarray, which: np.ndarray, first: Callable[..., None]) -> np.ndarray:
+    def _commands(self, obs: np.ndarray, which: np.ndarray) -> np.ndarray:
         """The rule bases' clipped commands (n, 3) of the rows whose driver is one (zero elsewhere)."""
         step = np.zeros((len(obs), 3))
         rows = which != REACTIVE
@@ -153,7 +150,7 @@ class CompiledController:
         w1t, b1, wh, bh, w2, b2 = self.arrays
         members, width = w2.shape[0], w2.shape[2]
         hidden = np.empty((members, len(obs), width), np.float32)
-        first(obs, self.params, self.weights, self.layout, hidden)
+        _first_layers(obs, self.params, self.weights, self.layout, hidden)
         for layer in range(len(wh)):
             hidden = np.matmul(hidden, wh[layer].transpose(0, 2, 1))
             hidden += bh[layer].reshape(members, 1, width)
@@ -696,50 +693,35 @@ def _first_layer_row(obs, n, net, weights, hidden):  # pragma: no cover
         _first_layer(rows, values, count, w1t, b1, m * hidden.shape[2], hidden[m, n])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _first_layers(obs, params, weights, layout, hidden):  # pragma: no cover
     """The first hidden layer of every row, into hidden (M, n, W)."""
-    net, w = _unpack(params, layout)[0], _unpack_weights(weights, layout)
-    for n in range(obs.shape[0]):
-        _first_layer_row(obs, n, net, w, hidden)
-
-
-@numba.njit(cache=True, parallel=True)
-def _first_layers_parallel(obs, params, weights, layout, hidden):  # pragma: no cover
     net, w = _unpack(params, layout)[0], _unpack_weights(weights, layout)
     for n in numba.prange(obs.shape[0]):
         _first_layer_row(obs, n, net, w, hidden)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _decode_rows(y, which, params, layout, out):  # pragma: no cover
     """Each row's command (n, 3) from every rule base's output memberships before their sigmoid, y (M, n, P)."""
     net, world = _unpack(params, layout)
-    for n in range(out.shape[0]):
+    for n in numba.prange(out.shape[0]):
         _decode(y[:, n], which[n], net, layout[2] != 0, world[3], out[n])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def _lookahead(obs, step, params, layout):  # pragma: no cover
     """Each row's observation after its step: (n, 7)."""
     lengths = _unpack(params, layout)[1][0]
     out = np.empty_like(obs)
-    for n in range(obs.shape[0]):
+    for n in numba.prange(obs.shape[0]):
         _ahead(obs[n], step[n], lengths, out[n])
     return out
 
 
-@numba.njit(cache=True)
-def _finish_serial(obs, which, command, after, params, layout, guarded, out):  # pragma: no cover
-    """The heuristics over each row's command (n, 3), into out."""
-    net, world = _unpack(params, layout)
-    flags = _flags(layout, guarded)
-    for n in range(obs.shape[0]):
-        _guard(obs[n], command[n], after[n], which[n] == REACTIVE, world, flags, out[n])
-
-
 @numba.njit(cache=True, parallel=True)
-def _finish_parallel(obs, which, command, after, params, layout, guarded, out):  # pragma: no cover
+def _guard_rows(obs, which, command, after, params, layout, guarded, out):  # pragma: no cover
+    """The heuristics over each row's command (n, 3), into out."""
     net, world = _unpack(params, layout)
     flags = _flags(layout, guarded)
     for n in numba.prange(obs.shape[0]):
