@@ -103,8 +103,6 @@ def test_network_matches_the_torch_model(rng, spec, learned):
     expected = torch_act(model, obs)
     np.testing.assert_allclose(model.raw_act(obs), expected, **FLOAT32)
     np.testing.assert_allclose(model.act(obs), expected, **FLOAT32)  # no heuristics: the same
-    many = np.repeat(obs, PARALLEL_ROWS // len(obs) + 1, axis=0)  # matrix products
-    np.testing.assert_allclose(model.act(many)[:: PARALLEL_ROWS // len(obs) + 1], expected, **FLOAT32)
 
 
 @pytest.mark.parametrize("defuzzifier", ["centroid", "local"])
@@ -160,11 +158,10 @@ def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
 def test_batches_rows_and_threads_agree(rng):
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, PARALLEL_ROWS + 17)
-    batch = model.act(obs)  # the parallel kernels around the matrix products
-    few = model.act(obs[:100])  # one kernel, row by row
-    np.testing.assert_allclose(few, batch[:100], **FLOAT32)
-    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), few)
-    np.testing.assert_array_equal(model.act(obs[5]), few[5:6])
+    batch = model.act(obs)  # the parallel kernel
+    np.testing.assert_array_equal(model.act(obs[:100]), batch[:100])  # the serial kernel
+    np.testing.assert_array_equal(model.compiled.act(obs[:100], all_cores=True), batch[:100])
+    np.testing.assert_array_equal(model.act(obs[5]), batch[5:6])
     assert batch.dtype == np.float64 and batch.shape == (len(obs), 3)
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)
 
@@ -201,10 +198,10 @@ def test_act_with_memory_is_escape_over_the_drivers(rng, members):
         step, after = model.act_with_memory(obs[rows], memory[rows])
         np.testing.assert_array_equal(after, expected_memory[rows])
         np.testing.assert_allclose(step, expected[rows], **FLOAT32)
-    many = PARALLEL_ROWS // len(obs) + 1  # matrix products
+    many = PARALLEL_ROWS // len(obs) + 1  # the parallel kernel
     step, after = model.act_with_memory(np.repeat(obs, many, axis=0), np.repeat(memory, many, axis=0))
     np.testing.assert_array_equal(after[::many], expected_memory)
-    np.testing.assert_allclose(step[::many], expected, **FLOAT32)
+    np.testing.assert_array_equal(step[::many], model.act_with_memory(obs, memory)[0])
     fresh, _ = model.act_with_memory(obs, start_runs(len(obs)))
     np.testing.assert_array_equal(fresh, model.act(obs))
     with pytest.raises(ValueError, match="memory must be"):

@@ -1,6 +1,9 @@
 """Speed, measured side by side in one process: the real-time controller against what a user
-would pick instead (a torch forward, a bare NumPy MLP, scikit-fuzzy, simpful), plus the
-rollout, the expert and training. Sits at the end of the data flow, beside ``reproduce``.
+would pick instead (a torch forward, a bare NumPy MLP, scikit-fuzzy, simpful), the flagship
+(with its memory, against a bare NumPy forward of its rule bases and ONNX Runtime), plus the
+rollout, the expert and training. Each decision row states its floor: the multiply-adds and
+weight bytes a decision needs, and the time they take at the machine's measured float32
+matrix-product speed. Sits at the end of the data flow, beside ``reproduce``.
 
 Timings are medians of repeated loops; absolute numbers drift with the machine and its
 load (recorded with the result), the ratios within one run are what to compare.
@@ -26,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.fuzzy import preset
-from nfarm.heuristics import HEURISTICS
+from nfarm.heuristics import HEURISTICS, LAYERS
 from nfarm.network import NeuroFuzzyController, encode_inputs
 from nfarm.scenarios import sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996
@@ -86,6 +89,18 @@ class BenchResult:
                 "ours, batch 100000",
                 "NumPy float32 MLP, batch 100000",
             ),
+            "flagship, batch 100000: with memory decisions/s / bare NumPy forward": (
+                "flagship + 6 heuristics and memory, batch 100000",
+                "NumPy float32 forward of the flagship's rule bases, batch 100000",
+            ),
+            "flagship, batch 1: ONNX Runtime time / ours": (
+                "ONNX Runtime, flagship, batch 1",
+                "flagship + 6 heuristics and memory, batch 1",
+            ),
+            "flagship, batch 1000: ours decisions/s / ONNX Runtime": (
+                "flagship + 6 heuristics and memory, batch 1000",
+                "ONNX Runtime, flagship, batch 1000",
+            ),
         }
         out = {}
         for label, (a, b) in pairs.items():
@@ -116,13 +131,16 @@ def run_bench(
     *,
     model: NeuroFuzzyController | None = None,
     rules: Any = None,
+    flagship: NeuroFuzzyController | None = None,
     say: Callable[[str], None] = print,
 ) -> BenchResult:
     """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row);
-    a linguistic rule base (``rules``) gets its rows beside the model's."""
+    a linguistic rule base (``rules``) and a flagship (``nfarm fit``'s model) get their rows
+    beside the model's."""
     result = BenchResult(asdict(settings), _machine())
     rng = np.random.default_rng(settings.seed)
     timer = Timer(settings)
+    peak = _peak_row(result, timer)
     if model is None:
         model = _train_row(result, settings, rng, say)
     say(f"benching {model.name} ({model.spec.hidden_text})")
@@ -132,7 +150,9 @@ def run_bench(
     fresh, last, everyone = guarded.start_runs(1), guarded.start_runs(1), guarded.start_runs(len(obs))
     last[:, 2] = len(guarded.drivers) - 1  # a run escape has handed to its last driver, the reactive step
     latency = timer(lambda: plain.act(obs[:1]))
-    result.rows.append(Row("ours, batch 1", 1e6 * latency, "us/decision", "fuzzify, network, defuzzify, clip"))
+    result.rows.append(
+        Row("ours, batch 1", 1e6 * latency, "us/decision", "fuzzify, network, defuzzify, clip; " + _floor(plain, peak))
+    )
     result.rows.append(Row("ours, batch 1, throughput", 1 / latency, "decisions/s"))
     for n in settings.batches:
         result.rows.append(Row(f"ours, batch {n}", n / timer(lambda n=n: plain.act(obs[:n])), "decisions/s"))
@@ -163,13 +183,83 @@ def run_bench(
         _rules_rows(result, rules, obs, settings.batches, timer)
     _torch_rows(result, model, obs, settings.batches, timer)
     _numpy_rows(result, model, obs, settings.batches, timer)
+    if flagship is not None:
+        say(f"flagship: {flagship.spec.hidden_text}, {', '.join(flagship.heuristics)}")
+        _flagship_rows(result, flagship, obs, settings, timer, peak)
     say("peers: scikit-fuzzy and simpful")
     peer_rows(result, rng, timer)
-    say(f"rollout of {model.name} over {settings.rollout_scenarios} scenarios")
-    _rollout_rows(result, model, settings)
+    for policy in (model, flagship) if flagship is not None else (model,):
+        say(f"rollout of {policy.name} over {settings.rollout_scenarios} scenarios")
+        _rollout_rows(result, policy, settings)
     say(f"expert: planning {settings.expert_scenarios} scenarios")
     _expert_row(result, settings)
     return result
+
+
+def _flagship_rows(
+    result: BenchResult,
+    flagship: NeuroFuzzyController,
+    obs: np.ndarray,
+    settings: BenchSettings,
+    timer: Timer,
+    peak: float,
+) -> None:
+    """The deployed controller (``nfarm fit``'s): batch 1 and the large batch, with and without its
+    memory, beside a bare NumPy forward of its rule bases and ONNX Runtime on its export."""
+    big = max(settings.batches)
+    flagship.act(obs[:1]), flagship.act(obs)  # load the kernels
+    layers = f"flagship + {sum(h in LAYERS for h in flagship.heuristics)} layers"
+    runs = {n: flagship.start_runs(n) for n in (1, 1000, big)}
+    note = _floor(flagship, peak)
+    result.rows.append(Row(f"{layers}, batch 1", 1e6 * timer(lambda: flagship.act(obs[:1])), "us/decision", note))
+    what = f"flagship + {len(flagship.heuristics)} heuristics and memory"
+    for n in (1, 1000, big):
+        seconds = timer(lambda n=n: flagship.act_with_memory(obs[:n], runs[n]))
+        result.rows.append(
+            Row(f"{what}, batch {n}", 1e6 * seconds, "us/decision", note)
+            if n == 1
+            else Row(f"{what}, batch {n}", n / seconds, "decisions/s")
+        )
+    result.rows.append(Row(f"{layers}, batch {big}", big / timer(lambda: flagship.act(obs)), "decisions/s"))
+    forward, x, size = numpy_forward(flagship, obs)
+    result.rows.append(
+        Row(
+            f"NumPy float32 forward of the flagship's rule bases, batch {big}",
+            big / timer(lambda: forward(x)),
+            "decisions/s",
+            f"{size}, one pass, no fuzzifier, defuzzifier or heuristics; "
+            f"floor {2 * multiply_adds(flagship) * big / peak:.2f} s at the machine's peak",
+        )
+    )
+    _onnx_rows(result, flagship, obs, timer)
+
+
+def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, timer: Timer) -> None:
+    """ONNX Runtime on the model's export (``nfarm export --onnx``), batch 1 and 1000, one thread
+    per call as nfarm's own decision below ``PARALLEL_ROWS``; a note where a package is missing."""
+    try:
+        import onnxruntime
+
+        from nfarm.export import INPUT, MEMORY_IN, OUTPUT, export_onnx
+    except ImportError:
+        result.notes.append("ONNX Runtime rows skipped: not installed (pip install 'nfarm[onnx]')")
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_onnx(model, Path(tmp) / "model.onnx")
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+        session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    for n in (1, 1000):
+        feed = {INPUT: obs[:n]}
+        if "escape" in model.heuristics:
+            feed[MEMORY_IN] = model.start_runs(n)
+        seconds = timer(lambda feed=feed: session.run([OUTPUT], feed))
+        name = f"ONNX Runtime, {model.name}, batch {n}"
+        result.rows.append(
+            Row(name, 1e6 * seconds, "us/decision", "the exported graph, memory included")
+            if n == 1
+            else Row(name, n / seconds, "decisions/s")
+        )
 
 
 def _rules_rows(result: BenchResult, rules: Any, obs: np.ndarray, batches: tuple[int, ...], timer: Timer) -> None:
@@ -255,22 +345,63 @@ def _numpy_rows(
     result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, batches: tuple[int, ...], timer: Timer
 ) -> None:
     """A bare MLP of the network's size in NumPy float32: what a hand-rolled forward costs."""
+    forward, x, size = numpy_forward(model, obs)
+    result.rows.append(Row("NumPy float32 MLP, batch 1", 1e6 * timer(lambda: forward(x[:1])), "us/decision", size))
+    for n in batches:
+        result.rows.append(Row(f"NumPy float32 MLP, batch {n}", n / timer(lambda n=n: forward(x[:n])), "decisions/s"))
+
+
+def numpy_forward(model: NeuroFuzzyController, obs: np.ndarray) -> tuple[Callable, np.ndarray, str]:
+    """A bare float32 forward of the model's rule bases (a committee's members as matrix products
+    side by side, each its own blocks), the fuzzified inputs it takes, and its size."""
     x = encode_inputs(model.spec, obs, centres=model.input_centres).astype(np.float32)
+    members, width, per = model.spec.members, model.spec.hidden, model.n_outputs
+    blocks = [slice(m * width, (m + 1) * width) for m in range(members)]
+    outs = [slice(m * per, (m + 1) * per) for m in range(members)]
     w1, b1 = model.w1.T.astype(np.float32).copy(), model.b1.astype(np.float32)
-    w2, b2 = model.w2.T.astype(np.float32).copy(), model.b2.astype(np.float32)
-    middle = [(w.T.astype(np.float32).copy(), b.astype(np.float32)) for w, b in zip(model.wh, model.bh, strict=True)]
+    middle = [
+        (np.stack([w[b, b].T for b in blocks]).astype(np.float32), b.reshape(members, 1, width).astype(np.float32))
+        for w, b in zip(model.wh, model.bh, strict=True)
+    ]
+    w2 = np.stack([model.w2[o, b].T for o, b in zip(outs, blocks, strict=True)]).astype(np.float32)
+    b2 = model.b2.reshape(members, 1, per).astype(np.float32)
 
     def forward(rows: np.ndarray) -> np.ndarray:
         hidden = 1.0 / (1.0 + np.exp(-(rows @ w1 + b1)))
+        hidden = hidden.reshape(len(rows), members, width).transpose(1, 0, 2)
         for w, b in middle:
             hidden = 1.0 / (1.0 + np.exp(-(hidden @ w + b)))
         return 1.0 / (1.0 + np.exp(-(hidden @ w2 + b2)))
 
-    size = "-".join(str(n) for n in (w1.shape[0], w1.shape[1], *(w.shape[1] for w, _ in middle), w2.shape[1]))
-    size += " sigmoid"
-    result.rows.append(Row("NumPy float32 MLP, batch 1", 1e6 * timer(lambda: forward(x[:1])), "us/decision", size))
-    for n in batches:
-        result.rows.append(Row(f"NumPy float32 MLP, batch {n}", n / timer(lambda n=n: forward(x[:n])), "decisions/s"))
+    sizes = (w1.shape[0], width, *(width for _ in middle), per)
+    size = ("" if members == 1 else f"{members} x ") + "-".join(str(n) for n in sizes) + " sigmoid"
+    return forward, x, size
+
+
+def _peak_row(result: BenchResult, timer: Timer) -> float:
+    """The machine's float32 matrix-product speed (NumPy's BLAS, all cores) [FLOP/s], the peak
+    the floors are stated against."""
+    a, b = np.ones((4096, 512), np.float32), np.ones((512, 512), np.float32)
+    flops = 2 * a.shape[0] * a.shape[1] * b.shape[1] / timer(lambda: a @ b)
+    result.rows.append(Row("machine: NumPy float32 matrix product", flops / 1e9, "GFLOP/s", "4096x512 @ 512x512"))
+    return flops
+
+
+def multiply_adds(model: NeuroFuzzyController) -> int:
+    """Multiply-adds of one pass of the rule bases: the first layer sums two weight rows per input
+    (one for the plain network), a committee's later layers are its members' blocks."""
+    members, width, per = model.spec.members, model.spec.hidden, model.n_outputs
+    rows = 14 if model.spec.fuzzy else 7
+    return members * width * (rows + (model.spec.layers - 1) * width + per)
+
+
+def _floor(model: NeuroFuzzyController, peak: float, memory: bool = False) -> str:
+    """What one decision must at least compute and read, and the time that takes at ``peak``."""
+    passes = 2 if "oscillation" in model.heuristics else 1  # the look-ahead runs the rule bases again
+    macs = passes * multiply_adds(model)
+    weights = 4 * multiply_adds(model)  # float32 weights one pass reads (batch 1: each once)
+    text = f"floor: {macs:,} multiply-adds ({passes} pass{'es' if passes > 1 else ''}), "
+    return text + f"{weights / 1e3:,.0f} kB of weights, {1e6 * 2 * macs / peak:.2f} us at the machine's peak"
 
 
 def peer_rules() -> list[tuple[tuple[int, int, int], tuple[int, int, int], int, int]]:

@@ -273,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer repeats, 200 training epochs, 5 expert scenarios")
     p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
     p.add_argument("--policy", help="a rule base (.fll) to bench beside the model")
+    p.add_argument("--flagship", help="nfarm fit's model file: its rows with memory, ONNX Runtime and its rollout")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
     _add_rules(sub)
@@ -800,13 +801,14 @@ def _bench(args: argparse.Namespace) -> int:
     from nfarm.network import NeuroFuzzyController
 
     model = NeuroFuzzyController.load(args.model) if args.model else None
+    flagship = NeuroFuzzyController.load(args.flagship) if args.flagship else None
     rules = None
     if args.policy:
         from nfarm.rules.fll import load_fll
 
         rules = load_fll(args.policy)
     settings = BenchSettings.make(args.quick, args.seed)
-    result = run_bench(settings, model=model, rules=rules, say=lambda m: _say(args, m))
+    result = run_bench(settings, model=model, rules=rules, flagship=flagship, say=lambda m: _say(args, m))
     if args.out:
         write_json(args.out, result.to_json(), indent=1)
     print(result.table())

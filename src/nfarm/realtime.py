@@ -5,22 +5,20 @@ or local) -> clip, then the safety layers of :mod:`nfarm.heuristics`, with the s
 the NumPy reference (``NeuroFuzzyController.numpy_act`` with :func:`nfarm.heuristics.guard`) and
 the PyTorch module, except that the rule bases run in float32 (their commands agree to float32
 rounding). A fuzzified input has at most two non-zero memberships per variable, so the first
-hidden layer sums 14 weight rows instead of 105. A batch runs one numba kernel per call, row by
-row, escape's memory included; from ``PARALLEL_ROWS`` rows up the later layers are float32 matrix
-products (BLAS, on all cores) over chunks of ``CHUNK`` rows, between kernels that fuzzify,
-defuzzify and guard spread over the cores (``prange``); only the rows whose driver is a rule base
-run one. (Below that size, and on a loaded machine at any size, BLAS's threads cost more than
-they give.) Kernels are cached on disk (``cache=True``): only the very
-first run compiles. The heuristics' constants travel in the parameter vector, not as globals, so
-that a cached kernel never keeps a constant that has since changed (numba's cache freezes the
-globals it read).
+hidden layer sums 14 weight rows instead of 105; a committee's later layers are its members'
+blocks, and a row whose driver is one rule base alone (escape) runs that one only. A call is one
+numba kernel, row by row, escape's memory included; batches from ``PARALLEL_ROWS`` rows up are
+spread over the cores (``prange``). (Float32 matrix products through NumPy's BLAS were measured
+in their place and were not faster on the 2-core machine: docs/performance.md.) Kernels are
+cached on disk (``cache=True``): only the very first run compiles. The heuristics' constants
+travel in the parameter vector, not as globals, so that a cached kernel never keeps a constant
+that has since changed (numba's cache freezes the globals it read).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numba
 import numpy as np
@@ -29,7 +27,6 @@ from nfarm.heuristics import check_memory, constants
 from nfarm.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
-CHUNK = 8192  # ... their later layers as matrix products over this many rows at a time
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
@@ -97,11 +94,6 @@ class CompiledController:
         members = int(self.layout[8])
         return members + 2 if members > 1 else 2
 
-    @cached_property
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """Views of ``weights``: w1t, b1, wh, bh, w2, b2."""
-        return _unpack_weights(self.weights, self.layout)
-
     def act(
         self, obs: np.ndarray, *, guarded: bool = True, all_cores: bool = False, reactive: bool = False
     ) -> np.ndarray:
@@ -124,53 +116,9 @@ class CompiledController:
     def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
-        if len(obs) < PARALLEL_ROWS:
-            kernel = _act_parallel if all_cores else _act_serial
-            kernel(obs, which, self.params, self.weights, self.layout, guarded, out)
-            return out
-        for rows in range(0, len(obs), CHUNK):
-            part, drivers = obs[rows : rows + CHUNK], which[rows : rows + CHUNK]
-            step, after = self._commands(part, drivers), np.zeros((len(part), 3))
-            if guarded and self.layout[3]:  # oscillation: the rule bases' commands one step ahead
-                after = self._commands(_lookahead(part, step, self.params, self.layout), drivers)
-            if guarded and self.layout[3:8].any() or (drivers == REACTIVE).any():
-                _guard_rows(part, drivers, step, after, self.params, self.layout, guarded, out[rows : rows + CHUNK])
-            else:
-                out[rows : rows + CHUNK] = step
+        kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
+        kernel(obs, which, self.params, self.weights, self.layout, guarded, out)
         return out
-
-    def _commands(self, obs: np.ndarray, which: np.ndarray) -> np.ndarray:
-        """The rule bases' clipped commands (n, 3) of the rows whose driver is one (zero elsewhere)."""
-        step = np.zeros((len(obs), 3))
-        rows = which != REACTIVE
-        if not rows.any():
-            return step
-        whole = rows.all()
-        obs, which = (obs, which) if whole else (obs[rows], which[rows])
-        w1t, b1, wh, bh, w2, b2 = self.arrays
-        members, width = w2.shape[0], w2.shape[2]
-        hidden = np.empty((members, len(obs), width), np.float32)
-        _first_layers(obs, self.params, self.weights, self.layout, hidden)
-        for layer in range(len(wh)):
-            hidden = np.matmul(hidden, wh[layer].transpose(0, 2, 1))
-            hidden += bh[layer].reshape(members, 1, width)
-            _sigmoid_inplace(hidden)
-        y = np.matmul(hidden, w2.transpose(0, 2, 1))
-        y += b2.reshape(members, 1, -1)
-        commands = np.empty((len(obs), 3))
-        _decode_rows(y, which, self.params, self.layout, commands)
-        if whole:
-            return commands
-        step[rows] = commands
-        return step
-
-
-def _sigmoid_inplace(x: np.ndarray) -> None:
-    """x <- 1 / (1 + exp(-x)) (an overflow of exp gives 0, as it should)."""
-    with np.errstate(over="ignore"):
-        np.exp(np.negative(x, out=x), out=x)
-    x += 1
-    np.reciprocal(x, out=x)
 
 
 def compile_controller(
@@ -678,51 +626,3 @@ def _remember(obs, memory, params, layout, which):  # pragma: no cover
         memory[n, 0], memory[n, 1], memory[n, 2] = best, since, driver
         which[n] = REACTIVE if driver == drivers - 1 else int(driver)
     return True
-
-
-# -- the kernels around the matrix products of a batch ---------------------------
-
-
-@numba.njit(cache=True)
-def _first_layer_row(obs, n, net, weights, hidden):  # pragma: no cover
-    """Every rule base's first hidden layer of observation n, into hidden[:, n] (M, W)."""
-    w1t, b1 = weights[0], weights[1]
-    rows, values = np.empty(14, np.int64), np.empty(14, np.float32)
-    count = _fuzzify(obs[n], net, rows, values)
-    for m in range(hidden.shape[0]):
-        _first_layer(rows, values, count, w1t, b1, m * hidden.shape[2], hidden[m, n])
-
-
-@numba.njit(cache=True, parallel=True)
-def _first_layers(obs, params, weights, layout, hidden):  # pragma: no cover
-    """The first hidden layer of every row, into hidden (M, n, W)."""
-    net, w = _unpack(params, layout)[0], _unpack_weights(weights, layout)
-    for n in numba.prange(obs.shape[0]):
-        _first_layer_row(obs, n, net, w, hidden)
-
-
-@numba.njit(cache=True, parallel=True)
-def _decode_rows(y, which, params, layout, out):  # pragma: no cover
-    """Each row's command (n, 3) from every rule base's output memberships before their sigmoid, y (M, n, P)."""
-    net, world = _unpack(params, layout)
-    for n in numba.prange(out.shape[0]):
-        _decode(y[:, n], which[n], net, layout[2] != 0, world[3], out[n])
-
-
-@numba.njit(cache=True, parallel=True)
-def _lookahead(obs, step, params, layout):  # pragma: no cover
-    """Each row's observation after its step: (n, 7)."""
-    lengths = _unpack(params, layout)[1][0]
-    out = np.empty_like(obs)
-    for n in numba.prange(obs.shape[0]):
-        _ahead(obs[n], step[n], lengths, out[n])
-    return out
-
-
-@numba.njit(cache=True, parallel=True)
-def _guard_rows(obs, which, command, after, params, layout, guarded, out):  # pragma: no cover
-    """The heuristics over each row's command (n, 3), into out."""
-    net, world = _unpack(params, layout)
-    flags = _flags(layout, guarded)
-    for n in numba.prange(obs.shape[0]):
-        _guard(obs[n], command[n], after[n], which[n] == REACTIVE, world, flags, out[n])
