@@ -27,6 +27,7 @@ from nfarm.heuristics import check_memory, constants
 from nfarm.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
+TILE = 4  # rows the kernels take through the rule bases together, each weight read once for all
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
@@ -271,32 +272,53 @@ def _first_layer(rows, values, count, w1t, b1, first, out):  # pragma: no cover
 
 @numba.njit(cache=True, fastmath=True)
 def _layer(w, b, below, out):  # pragma: no cover
-    """out = w below + b for one rule base's block w (outputs, inputs)."""
-    for k in range(out.shape[0]):
-        total = np.float32(0.0)
-        for h in range(below.shape[0]):
-            total += w[k, h] * below[h]
-        out[k] = total + b[k]
+    """out = below w^T + b for a tile's rows below (r, inputs), out (r, outputs) and one rule
+    base's block w (outputs, inputs): a full tile reads each weight once for its TILE rows."""
+    rows, inputs = below.shape
+    for k in range(w.shape[0]):
+        if rows == TILE:
+            a0 = a1 = a2 = a3 = np.float32(0.0)
+            for h in range(inputs):
+                weight = w[k, h]
+                a0 += weight * below[0, h]
+                a1 += weight * below[1, h]
+                a2 += weight * below[2, h]
+                a3 += weight * below[3, h]
+            out[0, k], out[1, k], out[2, k], out[3, k] = a0 + b[k], a1 + b[k], a2 + b[k], a3 + b[k]
+            continue
+        for r in range(rows):
+            total = np.float32(0.0)
+            for h in range(inputs):
+                total += w[k, h] * below[r, h]
+            out[r, k] = total + b[k]
 
 
 @numba.njit(cache=True)
 def _memberships(obs, which, net, weights, parts):  # pragma: no cover
-    """Each rule base's output memberships (M, P) of one observation, before their sigmoid, into
-    parts: every member's for the controller (which 0), member which - 1's alone otherwise."""
+    """Each rule base's output memberships of a tile of observations (r, 7), before their
+    sigmoid, into parts (r, M, P): the rule bases some row's driver takes (which: 0 all, k > 0
+    the k-th alone, REACTIVE none)."""
     w1t, b1, wh, bh, w2, b2 = weights
     members, per, width = w2.shape
-    rows, values = np.empty(14, np.int64), np.empty(14, np.float32)
-    count = _fuzzify(obs, net, rows, values)
-    hidden, below = np.empty(width, np.float32), np.empty(width, np.float32)
-    first, last = (0, members) if which == 0 else (which - 1, which)
-    for m in range(first, last):
-        _first_layer(rows, values, count, w1t, b1, m * width, hidden)
+    n = obs.shape[0]
+    rows, values, counts = np.empty((n, 14), np.int64), np.empty((n, 14), np.float32), np.empty(n, np.int64)
+    for r in range(n):
+        counts[r] = _fuzzify(obs[r], net, rows[r], values[r])
+    hidden, below = np.empty((n, width), np.float32), np.empty((n, width), np.float32)
+    memberships = np.empty((n, per), np.float32)
+    for m in range(members):
+        if not np.any((which == 0) | (which == m + 1)):
+            continue
+        for r in range(n):
+            _first_layer(rows[r], values[r], counts[r], w1t, b1, m * width, hidden[r])
         for layer in range(wh.shape[0]):
             below[:] = hidden
             _layer(wh[layer, m], bh[layer, m * width : (m + 1) * width], below, hidden)
-            for h in range(width):
-                hidden[h] = _sigmoid(hidden[h])
-        _layer(w2[m], b2[m * per : (m + 1) * per], hidden, parts[m])
+            for r in range(n):
+                for h in range(width):
+                    hidden[r, h] = _sigmoid(hidden[r, h])
+        _layer(w2[m], b2[m * per : (m + 1) * per], hidden, memberships)
+        parts[:, m] = memberships
 
 
 @numba.njit(cache=True)
@@ -335,11 +357,14 @@ def _decode(parts, which, net, local, max_step, out):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _network(obs, which, net, weights, local, max_step, out):  # pragma: no cover
-    """One observation (7,) -> the command of rule base(s) ``which``, written into out (3,)."""
+    """A tile of observations (r, 7) -> each row's command by its rule base(s), into out (r, 3)
+    (the reactive driver's rows untouched)."""
     w2 = weights[4]
-    parts = np.empty((w2.shape[0], w2.shape[1]), np.float32)
+    parts = np.empty((obs.shape[0], w2.shape[0], w2.shape[1]), np.float32)
     _memberships(obs, which, net, weights, parts)
-    _decode(parts, which, net, local, max_step, out)
+    for r in range(obs.shape[0]):
+        if which[r] != REACTIVE:
+            _decode(parts[r], which[r], net, local, max_step, out[r])
 
 
 # -- the arm and the world (task.py, scalar) ------------------------------------
@@ -565,15 +590,17 @@ def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cove
 
 @numba.njit(cache=True)
 def _decide(obs, which, net, weights, local, world, flags, out):  # pragma: no cover
-    """One guarded decision of driver ``which`` for one observation (7,), into out (3,)."""
-    reactive, command, after = which == REACTIVE, np.zeros(3), np.zeros(3)
-    if not reactive:
-        _network(obs, which, net, weights, local, world[3], command)
-        if flags[0]:  # oscillation
-            look = np.empty(7)
-            _ahead(obs, command, world[0], look)
-            _network(look, which, net, weights, local, world[3], after)
-    _guard(obs, command, after, reactive, world, flags, out)
+    """The guarded decisions of a tile of observations (r, 7), each by its driver, into out (r, 3)."""
+    n = obs.shape[0]
+    command, after = np.zeros((n, 3)), np.zeros((n, 3))
+    _network(obs, which, net, weights, local, world[3], command)
+    if flags[0]:  # oscillation: the same rule bases one step ahead
+        look = np.empty((n, 7))
+        for r in range(n):
+            _ahead(obs[r], command[r], world[0], look[r])
+        _network(look, which, net, weights, local, world[3], after)
+    for r in range(n):
+        _guard(obs[r], command[r], after[r], which[r] == REACTIVE, world, flags, out[r])
 
 
 @numba.njit(cache=True)
@@ -584,10 +611,10 @@ def _flags(layout, guarded):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _decide_row(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+def _decide_tile(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
     net, world = _unpack(params, layout)
     flags, weights = _flags(layout, guarded), _unpack_weights(weights, layout)
-    if which == REACTIVE or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]:
+    if np.any(which == REACTIVE) or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]:
         _decide(obs, which, net, weights, layout[2] != 0, world, flags, out)
     else:
         _network(obs, which, net, weights, layout[2] != 0, world[3], out)
@@ -595,14 +622,16 @@ def _decide_row(obs, which, params, weights, layout, guarded, out):  # pragma: n
 
 @numba.njit(cache=True)
 def _act_serial(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
-    for n in range(obs.shape[0]):
-        _decide_row(obs[n], which[n], params, weights, layout, guarded, out[n])
+    for start in range(0, obs.shape[0], TILE):
+        end = start + TILE
+        _decide_tile(obs[start:end], which[start:end], params, weights, layout, guarded, out[start:end])
 
 
 @numba.njit(cache=True, parallel=True)
 def _act_parallel(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
-    for n in numba.prange(obs.shape[0]):
-        _decide_row(obs[n], which[n], params, weights, layout, guarded, out[n])
+    for tile in numba.prange((obs.shape[0] + TILE - 1) // TILE):
+        start, end = tile * TILE, tile * TILE + TILE
+        _decide_tile(obs[start:end], which[start:end], params, weights, layout, guarded, out[start:end])
 
 
 @numba.njit(cache=True)
