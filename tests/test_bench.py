@@ -7,6 +7,7 @@ import pytest
 from nfarm.bench import BenchResult, BenchSettings, Timer, peer_rows, peer_rules, run_bench
 from nfarm.cli import main
 from nfarm.fuzzy import preset
+from nfarm.heuristics import HEURISTICS
 from nfarm.network import NeuroFuzzyController, n_inputs, n_outputs
 
 TINY = BenchSettings(rollout_scenarios=4, expert_scenarios=1, repeats=1, min_seconds=0.0, batches=(10, 100))
@@ -75,3 +76,30 @@ def test_bench_without_the_peers_says_so(monkeypatch, rng):
 def test_bench_cli_rejects_a_missing_model(tmp_path, capsys):
     assert main(["bench", "--quick", "--model", str(tmp_path / "none.npz"), "--out", str(tmp_path / "b.json")]) == 2
     assert "none.npz" in capsys.readouterr().err and not (tmp_path / "b.json").exists()
+
+
+def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
+    """A committee with memory gets its batch-1 and large-batch rows, the bare forward of its rule
+    bases and, without ONNX Runtime, a note saying so; the floors count its multiply-adds."""
+    from nfarm import bench
+    from nfarm.network import committee
+
+    flagship = committee([tiny_model.with_(heuristics=(), input_centres=None)] * 2).with_(heuristics=HEURISTICS)
+    assert bench.multiply_adds(flagship) == 2 * 16 * (14 + 0 + 15)  # two members: 14 input rows, 15 outputs
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)
+    result = BenchResult({}, {})
+    obs = bench._observations(100, np.random.default_rng(0))
+    bench._flagship_rows(result, flagship, obs, TINY, Timer(TINY), peak=1e11)
+    names = [r.name for r in result.rows]
+    assert names == [
+        "flagship + 5 layers, batch 1",
+        "flagship + 6 heuristics and memory, batch 1",
+        "flagship + 6 heuristics and memory, batch 100",
+        "flagship + 5 layers, batch 100",
+        "NumPy float32 forward of the flagship's rule bases, batch 100",
+    ]
+    assert all(r.value > 0 and np.isfinite(r.value) for r in result.rows)
+    assert "floor: 1,856 multiply-adds (2 passes), 4 kB of weights, 0.04 us" in result.rows[0].note
+    assert any("ONNX Runtime rows skipped" in note for note in result.notes)
+    forward, x, size = bench.numpy_forward(flagship, obs)
+    assert size == "2 x 35-16-15 sigmoid" and forward(x).shape == (2, 100, 15)

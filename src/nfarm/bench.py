@@ -209,11 +209,12 @@ def _flagship_rows(
     big = max(settings.batches)
     flagship.act(obs[:1]), flagship.act(obs)  # load the kernels
     layers = f"flagship + {sum(h in LAYERS for h in flagship.heuristics)} layers"
-    runs = {n: flagship.start_runs(n) for n in (1, 1000, big)}
+    sizes = tuple(dict.fromkeys((1, min(1000, big), big)))
+    runs = {n: flagship.start_runs(n) for n in sizes}
     note = _floor(flagship, peak)
     result.rows.append(Row(f"{layers}, batch 1", 1e6 * timer(lambda: flagship.act(obs[:1])), "us/decision", note))
     what = f"flagship + {len(flagship.heuristics)} heuristics and memory"
-    for n in (1, 1000, big):
+    for n in sizes:
         seconds = timer(lambda n=n: flagship.act_with_memory(obs[:n], runs[n]))
         result.rows.append(
             Row(f"{what}, batch {n}", 1e6 * seconds, "us/decision", note)
@@ -249,7 +250,7 @@ def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
         session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    for n in (1, 1000):
+    for n in (1, min(1000, len(obs))):
         feed = {INPUT: obs[:n]}
         if "escape" in model.heuristics:
             feed[MEMORY_IN] = model.start_runs(n)
