@@ -60,7 +60,9 @@ def test_bench_measures_every_row(fnn1):  # a few seconds: one `nfarm rollout` p
         "batch 1: scikit-fuzzy time / ours",
         "batch 1: torch eager time / ours",
     }  # the batch-100000 ratio needs that batch
-    assert json.loads(json.dumps(result.to_json()))["rows"][0]["name"] == "ours, batch 1"
+    rows = json.loads(json.dumps(result.to_json()))["rows"]
+    assert [r["name"] for r in rows[:2]] == ["machine: NumPy float32 matrix product", "ours, batch 1"]
+    assert "floor: 805 multiply-adds (1 pass)" in rows[1]["note"]  # 35 hidden x (14 input rows + 9 outputs)
     assert "| ours, batch 1 |" in result.table()
 
 

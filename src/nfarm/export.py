@@ -7,7 +7,8 @@ The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of
 ``nfarm.fuzzy``, ``nfarm.heuristics``, ``nfarm.reactive`` and ``nfarm.task``)
 without data-dependent control flow: every branch the NumPy code takes row by
 row is computed for all rows and chosen with ``where``. It runs in float64, so
-ONNX Runtime's output matches ``act`` to rounding (the tests hold it to 1e-5).
+ONNX Runtime's output matches ``act`` (whose rule bases run in float32) to float32 rounding
+(the tests hold it to 1e-5).
 PyTorch and onnxscript are needed to export; running the file needs only
 ``onnxruntime`` and NumPy.
 """
