@@ -46,8 +46,8 @@ def test_act_is_bounded_and_matches_the_torch_model(demos):
 
     with torch.no_grad():
         y = model.module()(torch.from_numpy(encode_inputs(model.spec, obs))).numpy()
-    np.testing.assert_allclose(action, decode_outputs(model.spec, y), rtol=1e-6, atol=1e-12)
-    np.testing.assert_allclose(model.act(obs[3]), action[3:4], rtol=1e-12, atol=1e-15)  # a row is a batch of one
+    np.testing.assert_allclose(action, decode_outputs(model.spec, y), rtol=0, atol=1e-6)  # float32 rule bases
+    np.testing.assert_allclose(model.act(obs[3]), action[3:4], rtol=0, atol=1e-6)  # a row is a batch of one
 
 
 def test_act_rejects_bad_observations(demos):

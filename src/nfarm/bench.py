@@ -356,16 +356,12 @@ def numpy_forward(model: NeuroFuzzyController, obs: np.ndarray) -> tuple[Callabl
     """A bare float32 forward of the model's rule bases (a committee's members as matrix products
     side by side, each its own blocks), the fuzzified inputs it takes, and its size."""
     x = encode_inputs(model.spec, obs, centres=model.input_centres).astype(np.float32)
-    members, width, per = model.spec.members, model.spec.hidden, model.n_outputs
-    blocks = [slice(m * width, (m + 1) * width) for m in range(members)]
-    outs = [slice(m * per, (m + 1) * per) for m in range(members)]
-    w1, b1 = model.w1.T.astype(np.float32).copy(), model.b1.astype(np.float32)
+    w1, b1, wh, bh, w2, b2 = model.compiled.blocks()
+    members, per, width = w2.shape
     middle = [
-        (np.stack([w[b, b].T for b in blocks]).astype(np.float32), b.reshape(members, 1, width).astype(np.float32))
-        for w, b in zip(model.wh, model.bh, strict=True)
+        (np.ascontiguousarray(w.transpose(0, 2, 1)), b.reshape(members, 1, width)) for w, b in zip(wh, bh, strict=True)
     ]
-    w2 = np.stack([model.w2[o, b].T for o, b in zip(outs, blocks, strict=True)]).astype(np.float32)
-    b2 = model.b2.reshape(members, 1, per).astype(np.float32)
+    w2, b2 = np.ascontiguousarray(w2.transpose(0, 2, 1)), b2.reshape(members, 1, per)
 
     def forward(rows: np.ndarray) -> np.ndarray:
         hidden = 1.0 / (1.0 + np.exp(-(rows @ w1 + b1)))

@@ -6,9 +6,9 @@ driver computed for every row and each row's taken.
 The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of
 ``nfarm.fuzzy``, ``nfarm.heuristics``, ``nfarm.reactive`` and ``nfarm.task``)
 without data-dependent control flow: every branch the NumPy code takes row by
-row is computed for all rows and chosen with ``where``. It runs in float64, so
-ONNX Runtime's output matches ``act`` (whose rule bases run in float32) to float32 rounding
-(the tests hold it to 1e-5).
+row is computed for all rows and chosen with ``where``. It runs in float64 but for the rule
+bases, which run in float32 as in :mod:`nfarm.realtime`, so ONNX Runtime's output matches
+``act`` to float32 rounding (the tests hold it to 1e-5).
 PyTorch and onnxscript are needed to export; running the file needs only
 ``onnxruntime`` and NumPy.
 """
@@ -141,13 +141,19 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             self.members, self.drivers = spec.members, len(model.drivers)
             self.max_step, self.radius = task.max_step, task.obstacle_radius
             inputs, outputs = input_normalizer(task), output_normalizer(task)
+            w1t, b1, wh, bh, w2, b2 = model.compiled.blocks()  # float32, each rule base's own blocks
+            self.width, self.per = w2.shape[2], w2.shape[1]
+            net = {
+                "w1t": w1t,
+                "b1": b1,
+                "wht": wh.transpose(0, 1, 3, 2),
+                "bh": bh.reshape(len(bh), self.members, 1, self.width),
+                "w2t": w2.transpose(0, 2, 1),
+                "b2": b2.reshape(self.members, 1, self.per),
+            }
+            for name, value in net.items():
+                self.register_buffer(name, torch.as_tensor(np.array(value, dtype=np.float32)))
             constants = {
-                "w1": model.w1,
-                "b1": model.b1,
-                "w2": model.w2,
-                "b2": model.b2,
-                "wh": model.wh,
-                "bh": model.bh,
                 "in_low": inputs.low,
                 "in_span": inputs.high - inputs.low,
                 "out_low": outputs.low,
@@ -183,11 +189,13 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             k: rule base k - 1 alone; the reactive driver's rows get the last rule base's)."""
             u = torch.clamp((obs - self.in_low) / self.in_span, 0.0, 1.0)
             x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
-            hidden = _sigmoid(x @ self.w1.T + self.b1)
-            for layer in range(self.wh.shape[0]):
-                hidden = _sigmoid(hidden @ self.wh[layer].T + self.bh[layer])
-            y = _sigmoid(hidden @ self.w2.T + self.b2)
-            y = y.reshape(y.shape[0], self.members, -1)
+            # the rule bases in float32, as nfarm.realtime: (members, n, width), their output
+            # memberships' sigmoid in float64
+            hidden = _sigmoid(x.float() @ self.w1t + self.b1)
+            hidden = hidden.reshape(hidden.shape[0], self.members, self.width).transpose(0, 1)
+            for layer in range(self.wht.shape[0]):
+                hidden = _sigmoid(hidden @ self.wht[layer] + self.bh[layer])
+            y = _sigmoid((hidden @ self.w2t + self.b2).double()).transpose(0, 1)  # (n, members, per)
             if driver is None:
                 y = y.mean(dim=1)  # a committee's memberships averaged
             else:

@@ -89,6 +89,10 @@ class CompiledController:
     heuristic (oscillation, limits, collisions, approach, slide), the committee's members M, then
     the hidden layers L."""
 
+    def blocks(self) -> tuple[np.ndarray, ...]:
+        """The float32 weights as arrays (views): w1t, b1, wh, bh, w2, b2 (see ``weights``)."""
+        return _unpack_weights(self.weights, self.layout)
+
     @property
     def drivers(self) -> int:
         """escape's drivers: the controller, each rule base of a committee alone, the reactive step."""
