@@ -163,7 +163,7 @@ def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
     model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
     assert model.wh.shape == (1, 2 * spec.hidden, 2 * spec.hidden) and model.bh.shape == (1, 2 * spec.hidden)
     assert report.final_rms < report.rms_history[0]
-    np.testing.assert_allclose(model.act(demos.obs), model.numpy_act(demos.obs), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(model.act(demos.obs), model.numpy_act(demos.obs), rtol=0, atol=1e-6)  # float32
     model.save(tmp_path / "d.npz")
     back = NeuroFuzzyController.load(tmp_path / "d.npz")
     assert back.spec == spec
