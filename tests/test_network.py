@@ -46,8 +46,8 @@ def test_act_is_bounded_and_matches_the_torch_model(demos):
 
     with torch.no_grad():
         y = model.module()(torch.from_numpy(encode_inputs(model.spec, obs))).numpy()
-    np.testing.assert_allclose(action, decode_outputs(model.spec, y), rtol=1e-6, atol=1e-12)
-    np.testing.assert_allclose(model.act(obs[3]), action[3:4], rtol=1e-12, atol=1e-15)  # a row is a batch of one
+    np.testing.assert_allclose(action, decode_outputs(model.spec, y), rtol=0, atol=1e-6)  # float32 rule bases
+    np.testing.assert_allclose(model.act(obs[3]), action[3:4], rtol=0, atol=1e-6)  # a row is a batch of one
 
 
 def test_act_rejects_bad_observations(demos):
@@ -163,7 +163,7 @@ def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
     model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
     assert model.wh.shape == (1, 2 * spec.hidden, 2 * spec.hidden) and model.bh.shape == (1, 2 * spec.hidden)
     assert report.final_rms < report.rms_history[0]
-    np.testing.assert_allclose(model.act(demos.obs), model.numpy_act(demos.obs), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(model.act(demos.obs), model.numpy_act(demos.obs), rtol=0, atol=1e-6)  # float32
     model.save(tmp_path / "d.npz")
     back = NeuroFuzzyController.load(tmp_path / "d.npz")
     assert back.spec == spec
