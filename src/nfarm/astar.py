@@ -60,26 +60,34 @@ def factor_at(points, n, ox, oy, radius, limit_term):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def goal_nodes(end_effector, reach, tolerance, gx, gy, points, limit_term, ox, oy, radius):  # pragma: no cover
-    """The free nodes from which one step may reach the goal: (node indices, end-effector
-    distances to the goal [m], cost factors)."""
-    found = np.empty(end_effector.shape[0], np.int64)
-    distance = np.empty(end_effector.shape[0])
+def goal_nodes(cells, tolerance, gx, gy, points, limit_term, ox, oy, radius):  # pragma: no cover
+    """The free nodes from which one step may reach the goal, in node order: (node indices,
+    end-effector distances to the goal [m], cost factors). Only the nodes whose end-effector
+    lies in the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
+    size, origin, shape, starts, order, end_effector, reach, most = cells
+    r = most + tolerance + 1e-9  # no node farther than this reaches the goal
+    i0, i1 = max(int(math.floor((gx - r - origin[0]) / size)), 0), int(math.floor((gx + r - origin[0]) / size))
+    j0, j1 = max(int(math.floor((gy - r - origin[1]) / size)), 0), int(math.floor((gy + r - origin[1]) / size))
+    found = np.empty(order.shape[0], np.int64)
     count = 0
-    for n in range(end_effector.shape[0]):
-        dx, dy = end_effector[n, 0] - gx, end_effector[n, 1] - gy
-        d = math.sqrt(dx * dx + dy * dy)
-        if d <= reach[n] + tolerance:
-            found[count], distance[count] = n, d
-            count += 1
-    factors = np.empty(count)
+    for i in range(i0, min(i1, shape[0] - 1) + 1):
+        for j in range(j0, min(j1, shape[1] - 1) + 1):
+            cell = i * shape[1] + j
+            for e in range(starts[cell], starts[cell + 1]):
+                dx, dy = end_effector[e, 0] - gx, end_effector[e, 1] - gy
+                if math.sqrt(dx * dx + dy * dy) <= reach[e] + tolerance:
+                    found[count] = order[e]
+                    count += 1
+    found = np.sort(found[:count])
+    near, factors = np.empty(count), np.empty(count)
     keep = 0
-    for c in range(count):
-        f = factor_at(points, found[c], ox, oy, radius, limit_term)
+    for n in found:
+        f = factor_at(points, n, ox, oy, radius, limit_term)
         if f < np.inf:
-            found[keep], distance[keep], factors[keep] = found[c], distance[c], f
+            dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
+            found[keep], near[keep], factors[keep] = n, math.sqrt(dx * dx + dy * dy), f
             keep += 1
-    return found[:keep].copy(), distance[:keep].copy(), factors[:keep].copy()
+    return found[:keep].copy(), near[:keep].copy(), factors[:keep].copy()
 
 
 @numba.njit(cache=True)

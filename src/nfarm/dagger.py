@@ -282,7 +282,7 @@ def visited_states(thetas: Sequence[np.ndarray], scenarios: Scenarios, *, task: 
 
 
 def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    moves, cost = Expert(task).smoothed_moves(obs, LABEL_HORIZON)
+    moves, cost = Expert(task, cache_size=1).smoothed_moves(obs, LABEL_HORIZON)  # world by world
     return obs, moves, cost
 
 

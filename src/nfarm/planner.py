@@ -35,6 +35,7 @@ LIMIT_WEIGHT = 1.0  # cost factor added at a joint limit
 FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step
 ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m]
 SOURCE_BATCH = 0.5  # [rad] goal nodes get their final step evaluated in shells this deep
+BUCKET = 0.05  # [m] side of the squares the nodes are sorted into by end-effector position
 
 
 @dataclass(frozen=True)
@@ -87,13 +88,16 @@ class Expert:
     # -- fields --------------------------------------------------------------
 
     def field(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
-        """The cost-to-go for one world, cached; it is searched as far as the questions need."""
+        """The cost-to-go for one world, cached; it is searched as far as the questions need.
+
+        A field pushed out of a full cache hands its arrays to the new one (memory already
+        mapped: a fresh grid's pages would cost about as much as a plan) and is unusable after.
+        """
         key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
         cached = self._cache.get(key)
         if cached is None:
-            cached = self._cache[key] = Field(self, np.array(key[:2]), np.array(key[2:]))
-            if len(self._cache) > self.cache_size:
-                self._cache.popitem(last=False)
+            spare = self._cache.popitem(last=False)[1] if len(self._cache) >= self.cache_size else None
+            cached = self._cache[key] = Field(self, np.array(key[:2]), np.array(key[2:]), spare)
         self._cache.move_to_end(key)
         return cached
 
@@ -132,16 +136,20 @@ class Expert:
         goal cannot be reached from that state.
         """
         obs = check_obs(obs)
-        theta, obstacle, goal = self.task.world_from_obs(obs)
-        keys = np.round(np.concatenate([obstacle, goal], axis=-1), ROUND_DIGITS)
+        theta = obs[:, :3]
         moves = np.zeros((len(obs), 3))
         costs = np.full(len(obs), np.inf)
-        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-        for g, row in enumerate(first):
-            rows = np.flatnonzero(group.reshape(-1) == g)
-            obstacle, goal = keys[row, :2], keys[row, 2:]
+        for rows, obstacle, goal in self._worlds(obs):
             moves[rows], costs[rows] = self._moves_in(self.field(obstacle, goal), theta[rows], obstacle, goal)
         return moves, costs
+
+    def _worlds(self, obs: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(rows, obstacle, goal) of each world among (n, 7) observations, the world as it is planned."""
+        _, obstacle, goal = self.task.world_from_obs(obs)
+        keys = np.round(np.concatenate([obstacle, goal], axis=-1), ROUND_DIGITS)
+        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        group = group.reshape(-1)
+        return [(np.flatnonzero(group == g), keys[row, :2], keys[row, 2:]) for g, row in enumerate(first)]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
@@ -151,9 +159,16 @@ class Expert:
         """The mean move over the expert's next ``horizon`` steps (fewer if it arrives).
 
         A smoother label than the single grid move, whose zig-zag between
-        neighbouring directions a network would have to average anyway.
+        neighbouring directions a network would have to average anyway. The worlds are
+        labelled one after another, so that a small cache (``cache_size=1``) is enough.
         """
         obs = check_obs(obs)
+        moves, costs = np.zeros((len(obs), 3)), np.full(len(obs), np.inf)
+        for rows, _, _ in self._worlds(obs):
+            moves[rows], costs[rows] = self._smoothed_in_world(obs[rows], horizon)
+        return moves, costs
+
+    def _smoothed_in_world(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         theta, obstacle, goal = self.task.world_from_obs(obs)
         first, cost = self.best_moves(obs)
         position, moving = theta + first, np.isfinite(cost)
@@ -224,17 +239,22 @@ class Field:
     states are proven; ``dist`` then holds the exact cost-to-go of every closed node.
     """
 
-    def __init__(self, expert: Expert, obstacle: np.ndarray, goal: np.ndarray):
+    def __init__(self, expert: Expert, obstacle: np.ndarray, goal: np.ndarray, spare: Field | None = None):
+        """``spare``: a field no longer needed, whose arrays this one takes over."""
         task, grid = expert.task, expert.grid
         self.expert, self.obstacle, self.goal = expert, obstacle, goal
         self.geometry = geometry = _geometry(task, grid)
         self.status_shape = geometry.status.shape
-        self.status = geometry.status.copy().reshape(-1)  # the border is blocked
-        self.dist = np.empty(self.status.size)  # valid where touched (pages are mapped on first use)
-        self.factor = np.empty(self.status.size)
+        if spare is None:
+            self.status = geometry.status.copy().reshape(-1)  # the border is blocked
+            self.dist = np.empty(self.status.size)  # valid where touched: closed or open
+            self.factor = np.empty(self.status.size)
+        else:
+            self.status, self.dist, self.factor = spare.status, spare.dist, spare.factor
+            self.status[:] = geometry.status.reshape(-1)
+            spare.status = spare.dist = spare.factor = None
         nodes, near, factors = astar.goal_nodes(
-            geometry.end_effector,
-            geometry.reach,
+            geometry.cells,
             task.goal_tolerance,
             float(goal[0]),
             float(goal[1]),
@@ -329,6 +349,9 @@ class _Geometry:
     offsets: np.ndarray  # (26, 3) the neighbour moves, in grid steps
     flat_offsets: np.ndarray  # (26,) the same in the padded grid's flat indices
     lengths: np.ndarray  # (26,) their joint-space lengths [rad]
+    cells: tuple  # the nodes sorted into squares by end-effector position, for ``astar.goal_nodes``: (square
+    # side [m], the first square's corner (2,) [m], squares (2,), where each square starts in the order (squares + 1,),
+    # the nodes in that order (N,), their end-effectors (N, 2) [m] and reach (N,), the largest reach [m])
 
 
 _GEOMETRY: dict[tuple, _Geometry] = {}
@@ -349,8 +372,15 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
         offsets = offsets[np.any(offsets != 0, axis=1)]
         flat_offsets = offsets @ np.array([status.shape[1] * status.shape[2], status.shape[2], 1])
         lengths = np.linalg.norm(offsets * grid.step, axis=1)
+        origin = end_effector.min(axis=0)
+        square = np.floor((end_effector - origin) / BUCKET).astype(np.int64)
+        squares = square.max(axis=0) + 1
+        flat = square[:, 0] * squares[1] + square[:, 1]
+        order = np.argsort(flat, kind="stable")
+        starts = np.searchsorted(flat[order], np.arange(squares.prod() + 1))
+        cells = (BUCKET, origin, squares, starts, order, end_effector[order], reach[order], float(reach.max()))
         _GEOMETRY[key] = _Geometry(
-            nodes, points, end_effector, reach, limit_term, status, offsets, flat_offsets, lengths
+            nodes, points, end_effector, reach, limit_term, status, offsets, flat_offsets, lengths, cells
         )
     return _GEOMETRY[key]
 
