@@ -25,6 +25,18 @@ def test_labels_are_the_experts_moves_at_visited_states(rng):
     np.testing.assert_allclose(obs[0, :3], sc.theta0[0])
 
 
+def test_rounds_label_every_other_visited_state(rng):
+    from nfarm.dagger import STATES_PER_RUN, visited_states
+
+    sc = sample_scenarios(2, rng=rng)
+    thetas = [rng.uniform(-1, 1, (n, 3)) for n in (7, STATES_PER_RUN + 20)]
+    every, other = (np.concatenate(visited_states(thetas, sc, every=k)) for k in (1, DaggerSettings().label_every))
+    assert DaggerSettings().label_every == 2 and len(every) == 6 + STATES_PER_RUN
+    np.testing.assert_array_equal(other, np.concatenate([every[:6:2], every[6::2]]))
+    with pytest.raises(ValueError, match="label_every"):
+        DaggerSettings(label_every=0)
+
+
 def test_labels_read_off_the_experts_path_equal_its_smoothed_moves(rng):
     from nfarm.dagger import LABEL_HORIZON
     from nfarm.demos import samples_from_runs

@@ -4,7 +4,7 @@ from contract import judge_file
 from reference_planner import reference_moves, whole_field
 
 from nfarm import astar
-from nfarm.planner import Expert, Grid
+from nfarm.planner import Expert, Grid, _geometry
 from nfarm.rollout import rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
 from nfarm.task import KELLY1996 as T
@@ -67,7 +67,8 @@ def test_expert_says_when_the_goal_cannot_be_reached(expert):
 
 def test_the_search_answers_like_a_dijkstra_over_the_whole_grid(rng):
     """Same moves and costs, bit for bit, however the questions come: the start of a fresh
-    world, many worlds in one batch, one state at a time in reverse order (the search resumes)."""
+    world, many worlds in one batch (with a cache of one field, each world planned in the last
+    one's arrays), one state at a time in reverse order (the search resumes)."""
     sc = sample_scenarios(16, rng=np.random.default_rng(12))
     # the README's scenario 527, where the earlier bucket (Dial) search left nodes unexpanded
     extra = sample_scenarios(528, rng=np.random.default_rng(2026))[527]
@@ -87,11 +88,41 @@ def test_the_search_answers_like_a_dijkstra_over_the_whole_grid(rng):
         np.testing.assert_array_equal(fresh[0], want[-1][0][:1])
         np.testing.assert_array_equal(fresh[1], want[-1][1][:1])
     batched = Expert().best_moves(np.concatenate(obs))
+    recycled = Expert(cache_size=1).best_moves(np.concatenate(obs))  # each world takes the last one's arrays
     one_expert = Expert()
     one_by_one = [one_expert.best_moves(o[None]) for o in np.concatenate(obs)[::-1]][::-1]
-    for got in (batched, tuple(np.concatenate(a) for a in zip(*one_by_one, strict=True))):
+    for got in (batched, recycled, tuple(np.concatenate(a) for a in zip(*one_by_one, strict=True))):
         np.testing.assert_array_equal(got[0], np.concatenate([w[0] for w in want]))
         np.testing.assert_array_equal(got[1], np.concatenate([w[1] for w in want]))
+
+
+def test_goal_nodes_are_every_node_one_step_from_the_goal():
+    """The squares ``goal_nodes`` looks in hold every node a brute-force scan finds, in node order."""
+    expert = Expert()
+    g = _geometry(T, expert.grid)
+    obstacle = np.array([-1.5, -1.0])
+    for goal in ([0.5, 0.5], [2.38, 0.1], [-0.3, 2.35], [0.0, 0.05], [-2.3, -0.6]):
+        nodes, near, factors = astar.goal_nodes(
+            g.cells, T.goal_tolerance, *goal, g.points, g.limit_term, *obstacle, T.obstacle_radius
+        )
+        d = g.end_effector - goal
+        d = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        want = np.flatnonzero(d <= g.reach + T.goal_tolerance)
+        free = [astar.factor_at(g.points, n, *obstacle, T.obstacle_radius, g.limit_term) for n in want]
+        want = want[np.isfinite(free)]
+        np.testing.assert_array_equal(nodes, want)
+        np.testing.assert_array_equal(near, d[want])
+        np.testing.assert_array_equal(factors, np.asarray(free)[np.isfinite(free)])
+    assert len(nodes) > 0
+
+
+def test_a_field_pushed_out_of_the_cache_gives_its_arrays_away():
+    sc = sample_scenarios(2, rng=np.random.default_rng(13))
+    expert = Expert(cache_size=1)
+    first = expert.field(sc.obstacle[0], sc.goal[0])
+    dist = first.dist
+    second = expert.field(sc.obstacle[1], sc.goal[1])
+    assert second.dist is dist and first.dist is None and first.status is None
 
 
 def test_a_question_searches_a_small_part_of_the_grid():

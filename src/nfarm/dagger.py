@@ -48,20 +48,23 @@ class DaggerSettings:
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = 2150
     """Paper-protocol demonstrations the first model is trained on."""
-    iterations: int = 26
+    iterations: int = 20
     """DAgger rounds; 0 is plain imitation of the demonstrations."""
-    scenarios_per_iteration: int = 150
+    scenarios_per_iteration: int = 200
     """Learner runs whose states the expert labels in each round."""
     candidates_per_iteration: int = 1000
     """Fresh scenarios the learner runs in each round; its failures are labelled first, then
     successes up to ``scenarios_per_iteration`` runs."""
+    label_every: int = 2
+    """The expert labels every this many of the states a run visited (states one step apart
+    get nearly the same label)."""
     heuristics: tuple[str, ...] = HEURISTICS
     """Heuristics of the deployed controller; the learner collects its states with the stateless
     ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
     expert_scenarios: int = 300
     """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100
-    epochs: int = 6
+    epochs: int = 3
     """Passes over each round's training draw (warm-started)."""
     round_samples: int = 80_000
     """Most samples a round trains on: its new labels and a random draw of the older ones (0: all)."""
@@ -89,10 +92,17 @@ class DaggerSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
-        counts = (self.iterations, self.scenarios_per_iteration - 1, self.initial_samples - 1, self.round_samples)
+        counts = (
+            self.iterations,
+            self.scenarios_per_iteration - 1,
+            self.initial_samples - 1,
+            self.round_samples,
+            self.label_every - 1,
+        )
         if min(counts) < 0:
             raise ValueError(
-                "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1 and round_samples >= 0 are needed"
+                "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1, round_samples >= 0 and "
+                "label_every >= 1 are needed"
             )
         if self.candidates_per_iteration < self.scenarios_per_iteration:
             raise ValueError("candidates_per_iteration must be at least scenarios_per_iteration")
@@ -183,7 +193,8 @@ def train_flagship(
                 )
                 tried = rollout(_OnAllCores(model), candidates, task=task)
                 pick = failures_first(tried, settings.scenarios_per_iteration)
-                chunks = visited_states([tried.thetas[i] for i in pick], candidates[pick], task=task)
+                thetas = [tried.thetas[i] for i in pick]
+                chunks = visited_states(thetas, candidates[pick], task=task, every=settings.label_every)
                 started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
                 if pending is not None:  # retrain on the previous round's labels while this round's are made
                     retrain(pending[0].get(), *pending[1:])
@@ -271,11 +282,15 @@ def label_visited(
     return _reachable(answers)
 
 
-def visited_states(thetas: Sequence[np.ndarray], scenarios: Scenarios, *, task: Task = KELLY1996) -> list[np.ndarray]:
+def visited_states(
+    thetas: Sequence[np.ndarray], scenarios: Scenarios, *, task: Task = KELLY1996, every: int = 1
+) -> list[np.ndarray]:
     """The observations of the states each run (its path ``thetas[k]`` in ``scenarios[k]``) visited
-    before it ended, at most ``STATES_PER_RUN`` a run, in chunks of ``Expert.chunk_size`` runs."""
+    before it ended, every ``every``-th of its first ``STATES_PER_RUN``, in chunks of
+    ``Expert.chunk_size`` runs."""
     states = [
-        task.observe(t[:-1][:STATES_PER_RUN], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(thetas)
+        task.observe(t[:-1][:STATES_PER_RUN:every], scenarios.obstacle[k], scenarios.goal[k])
+        for k, t in enumerate(thetas)
     ]
     size = Expert.chunk_size
     return [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
