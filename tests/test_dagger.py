@@ -76,6 +76,9 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
     model.save(tmp_path / "f.npz")
     back = NeuroFuzzyController.load(tmp_path / "f.npz")
     assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels
+    from nfarm.card import card_text
+
+    assert f"{report.expert_labels} expert labels (one visited state in 2)" in card_text(back)
     sc = sample_scenarios(10, rng=np.random.default_rng(4))
     runs = rollout(back, sc)
     judge_file(sc.to_json(), runs.to_json())

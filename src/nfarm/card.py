@@ -82,7 +82,9 @@ def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     line = f"  recipe: DAgger, {dagger.get('iterations')} rounds of {runs} learner runs"
     if "candidates_per_iteration" in dagger:
         line += f" (failures first among {dagger['candidates_per_iteration']})"
+    every = dagger.get("label_every", 1)
     line += f", {card.get('expert_labels', '?')} expert labels"
+    line += f" (one visited state in {every})" if every > 1 else ""
     if rounds:
         line += f"; learner success in the last round {100 * rounds[-1]['learner_success']:.1f}%"
     lines = [
