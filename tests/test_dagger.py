@@ -25,13 +25,13 @@ def test_labels_are_the_experts_moves_at_visited_states(rng):
     np.testing.assert_allclose(obs[0, :3], sc.theta0[0])
 
 
-def test_rounds_label_every_other_visited_state(rng):
+def test_rounds_can_label_every_other_visited_state(rng):
     from nfarm.dagger import STATES_PER_RUN, visited_states
 
     sc = sample_scenarios(2, rng=rng)
     thetas = [rng.uniform(-1, 1, (n, 3)) for n in (7, STATES_PER_RUN + 20)]
-    every, other = (np.concatenate(visited_states(thetas, sc, every=k)) for k in (1, DaggerSettings().label_every))
-    assert DaggerSettings().label_every == 2 and len(every) == 6 + STATES_PER_RUN
+    every, other = (np.concatenate(visited_states(thetas, sc, every=k)) for k in (1, 2))
+    assert DaggerSettings().label_every == 1 and len(every) == 6 + STATES_PER_RUN
     np.testing.assert_array_equal(other, np.concatenate([every[:6:2], every[6::2]]))
     with pytest.raises(ValueError, match="label_every"):
         DaggerSettings(label_every=0)
@@ -67,7 +67,7 @@ def tiny_dagger(**changes):
 
 
 def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path):
-    settings = tiny_dagger(spec=dataclasses.replace(TINY, members=2), member_epochs=4)
+    settings = tiny_dagger(spec=dataclasses.replace(TINY, members=2), member_epochs=4, label_every=2)
     model, report = train_flagship(settings)
     assert len(report.rounds) == 2 and report.expert_labels > 0
     assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80

@@ -141,9 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 20; 0 = plain imitation)")
+    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 26; 0 = plain imitation)")
     p.add_argument(
-        "--scenarios", type=_positive, default=None, help="learner runs the expert labels per round (default 200)"
+        "--scenarios", type=_positive, default=None, help="learner runs the expert labels per round (default 150)"
     )
     p.add_argument(
         "--candidates",

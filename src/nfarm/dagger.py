@@ -48,23 +48,23 @@ class DaggerSettings:
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = 2150
     """Paper-protocol demonstrations the first model is trained on."""
-    iterations: int = 20
+    iterations: int = 26
     """DAgger rounds; 0 is plain imitation of the demonstrations."""
-    scenarios_per_iteration: int = 200
+    scenarios_per_iteration: int = 150
     """Learner runs whose states the expert labels in each round."""
     candidates_per_iteration: int = 1000
     """Fresh scenarios the learner runs in each round; its failures are labelled first, then
     successes up to ``scenarios_per_iteration`` runs."""
-    label_every: int = 2
-    """The expert labels every this many of the states a run visited (states one step apart
-    get nearly the same label)."""
+    label_every: int = 1
+    """The expert labels one in this many of the states a run visited (states one step apart
+    get nearly the same label; 2 halves the labels, see docs/flagship.md)."""
     heuristics: tuple[str, ...] = HEURISTICS
     """Heuristics of the deployed controller; the learner collects its states with the stateless
     ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
     expert_scenarios: int = 300
     """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100
-    epochs: int = 3
+    epochs: int = 6
     """Passes over each round's training draw (warm-started)."""
     round_samples: int = 80_000
     """Most samples a round trains on: its new labels and a random draw of the older ones (0: all)."""
