@@ -91,7 +91,7 @@ class Expert:
         """The cost-to-go for one world, cached; it is searched as far as the questions need.
 
         A field pushed out of a full cache hands its arrays to the new one (memory already
-        mapped: a fresh grid's pages would cost about as much as a plan) and is unusable after.
+        mapped: writing into a fresh grid's pages takes milliseconds) and is unusable after.
         """
         key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
         cached = self._cache.get(key)
