@@ -55,6 +55,9 @@ class DaggerSettings:
     candidates_per_iteration: int = 1000
     """Fresh scenarios the learner runs in each round; its failures are labelled first, then
     successes up to ``scenarios_per_iteration`` runs."""
+    label_every: int = 1
+    """The expert labels one in this many of the states a run visited (states one step apart
+    get nearly the same label; 2 halves the labels, see docs/flagship.md)."""
     heuristics: tuple[str, ...] = HEURISTICS
     """Heuristics of the deployed controller; the learner collects its states with the stateless
     ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
@@ -89,10 +92,17 @@ class DaggerSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
-        counts = (self.iterations, self.scenarios_per_iteration - 1, self.initial_samples - 1, self.round_samples)
+        counts = (
+            self.iterations,
+            self.scenarios_per_iteration - 1,
+            self.initial_samples - 1,
+            self.round_samples,
+            self.label_every - 1,
+        )
         if min(counts) < 0:
             raise ValueError(
-                "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1 and round_samples >= 0 are needed"
+                "iterations >= 0, scenarios_per_iteration >= 1, initial_samples >= 1, round_samples >= 0 and "
+                "label_every >= 1 are needed"
             )
         if self.candidates_per_iteration < self.scenarios_per_iteration:
             raise ValueError("candidates_per_iteration must be at least scenarios_per_iteration")
@@ -183,7 +193,8 @@ def train_flagship(
                 )
                 tried = rollout(_OnAllCores(model), candidates, task=task)
                 pick = failures_first(tried, settings.scenarios_per_iteration)
-                chunks = visited_states([tried.thetas[i] for i in pick], candidates[pick], task=task)
+                thetas = [tried.thetas[i] for i in pick]
+                chunks = visited_states(thetas, candidates[pick], task=task, every=settings.label_every)
                 started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
                 if pending is not None:  # retrain on the previous round's labels while this round's are made
                     retrain(pending[0].get(), *pending[1:])
@@ -271,18 +282,22 @@ def label_visited(
     return _reachable(answers)
 
 
-def visited_states(thetas: Sequence[np.ndarray], scenarios: Scenarios, *, task: Task = KELLY1996) -> list[np.ndarray]:
+def visited_states(
+    thetas: Sequence[np.ndarray], scenarios: Scenarios, *, task: Task = KELLY1996, every: int = 1
+) -> list[np.ndarray]:
     """The observations of the states each run (its path ``thetas[k]`` in ``scenarios[k]``) visited
-    before it ended, at most ``STATES_PER_RUN`` a run, in chunks of ``Expert.chunk_size`` runs."""
+    before it ended, every ``every``-th of its first ``STATES_PER_RUN``, in chunks of
+    ``Expert.chunk_size`` runs."""
     states = [
-        task.observe(t[:-1][:STATES_PER_RUN], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(thetas)
+        task.observe(t[:-1][:STATES_PER_RUN:every], scenarios.obstacle[k], scenarios.goal[k])
+        for k, t in enumerate(thetas)
     ]
     size = Expert.chunk_size
     return [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
 
 
 def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    moves, cost = Expert(task).smoothed_moves(obs, LABEL_HORIZON)
+    moves, cost = Expert(task, cache_size=1).smoothed_moves(obs, LABEL_HORIZON)  # world by world
     return obs, moves, cost
 
 
