@@ -40,6 +40,7 @@ EXAMPLES = {
     "rules show": "nfarm rules show field.fll --top 20 --n 1000 --seed 1",
     "explain": "nfarm explain --policy field.fll --seed 3 --step 5",
     "plot-surface": "nfarm plot-surface --policy field.fll --x goal_dx --y goal_dy --output dtheta1 --out surface.png",
+    "peers": "nfarm peers --budget tiny --n 100 --out results/peers-tiny",
 }
 
 
@@ -278,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_rules(sub)
     _add_explain(command)
     _add_plot_surface(command)
+    _add_peers(command)
     return parser
 
 
@@ -379,6 +381,16 @@ def _add_plot_surface(command) -> None:
     p.add_argument("--n", type=_positive, default=200, help="seeded runs whose visited states give the range (200)")
     p.add_argument("--points", type=_positive, default=41, help="grid points per axis (default 41)")
     p.add_argument("--style", choices=("heatmap", "3d"), default="heatmap", help="heat map (default) or 3-D surface")
+
+
+def _add_peers(command) -> None:
+    p = command("peers", "Run what users would pick instead (RL, imitation, OMPL) through nfarm's evaluation.")
+    p.add_argument("--budget", required=True, choices=("tiny", "default"), help="tiny (CI, minutes) or default")
+    p.add_argument("--n", type=_positive, default=1000, help="evaluation scenarios (default 1000)")
+    p.add_argument("--seed", type=_seed, default=2026, help="scenario seed, and the peers' first seed (default 2026)")
+    p.add_argument("--only", default=None, help="comma-separated peers (default: all; see docs/peers.md)")
+    p.add_argument("--imitation-python", default=None, help="the imitation environment's Python (docs/peers.md)")
+    p.add_argument("--out", required=True, help="folder for the run (resumed when it holds the same run)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -904,6 +916,16 @@ def _plot_surface(args: argparse.Namespace) -> int:
     return 0
 
 
+def _peers(args: argparse.Namespace) -> int:
+    from nfarm.peers.run import exit_status, parse_only, run_peers
+
+    only = parse_only(args.only)
+    results = run_peers(
+        args.out, args.budget, n=args.n, seed=args.seed, only=only, imitation=args.imitation_python, quiet=args.quiet
+    )
+    return exit_status(results)
+
+
 def _say(args: argparse.Namespace, message: str) -> None:
     if not args.quiet:
         print(message)
@@ -929,6 +951,7 @@ COMMANDS = {
     "rules": _rules,
     "explain": _explain,
     "plot-surface": _plot_surface,
+    "peers": _peers,
 }
 RULES_COMMANDS = {"distill": _rules_distill, "show": _rules_show}
 

@@ -1,0 +1,65 @@
+"""nfarm's own entries beside the peers: the expert (the planner every label comes from) and the
+flagship's recipe, ``nfarm fit`` (DAgger with the expert), at the run's budget."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+from nfarm.peers.common import Context, success_rate
+
+SHAPE_KEYS = ("hidden", "layers", "members")
+
+
+def run(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]:
+    if peer == "expert":
+        return _expert(context)
+    return _dagger(settings, context)
+
+
+def _expert(context: Context) -> dict[str, Any]:
+    from nfarm.evaluate import expert_verdicts
+    from nfarm.rollout import default_workers
+
+    start = time.perf_counter()
+    _, runs = expert_verdicts(context.scenarios, task=context.task, workers=default_workers())
+    seconds = time.perf_counter() - start
+    return {
+        "files": [context.save(runs)],
+        "used": {"expert_labels": 0},
+        "planning_seconds_per_scenario": seconds / max(1, len(context.scenarios)),
+        "note": "the complete grid planner (nfarm.planner); planning time includes a cached verdict's reading",
+    }
+
+
+def _dagger(settings: dict[str, Any], context: Context) -> dict[str, Any]:
+    from nfarm.dagger import DaggerSettings, train_flagship
+    from nfarm.rollout import rollout
+
+    defaults = DaggerSettings()
+    shape = {k: settings[k] for k in SHAPE_KEYS if k in settings}
+    recipe = {k: v for k, v in settings.items() if k not in (*SHAPE_KEYS, "curve_scenarios")}
+    dagger = DaggerSettings(spec=dataclasses.replace(defaults.spec, **shape), seed=context.seed, **recipe)
+    context.say(f"nfarm fit's recipe, {dagger.iterations} DAgger rounds")
+    model, report = train_flagship(dagger, task=context.task)
+    runs = rollout(model, context.scenarios, task=context.task)
+    runs = dataclasses.replace(runs, policy="nfarm-dagger")
+    labels = dagger.initial_samples + report.expert_labels
+    first = labels - sum(r["labels_added"] for r in report.rounds)
+    curve = []
+    for j, r in enumerate(report.rounds):  # round j's learner was trained on the labels of rounds < j - 1
+        seen = first + sum(q["labels_added"] for q in report.rounds[: max(0, j - 1)])
+        curve.append({"x": seen, "success": r["learner_success"], "seed": context.seed, "on": "round's candidates"})
+    final = context.curve_scenarios(settings["curve_scenarios"])
+    curve.append(
+        {"x": labels, "success": success_rate(model, final, context.task), "seed": context.seed, "on": "curve"}
+    )
+    return {
+        "files": [context.save(runs)],
+        "used": {"expert_labels": labels, "training_seconds": report.seconds},
+        "curve_axis": "expert_labels",
+        "curve": curve,
+        "note": "round points: each round's learner on that round's fresh scenarios (nfarm's own report); "
+        "the last point: the deployed controller on the run's curve scenarios",
+    }
