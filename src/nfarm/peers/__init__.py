@@ -70,11 +70,11 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {
         "expert": {},
         "nfarm-dagger": {
-            "initial_samples": 300,
+            "initial_samples": 100,
             "iterations": 1,
-            "scenarios_per_iteration": 4,
-            "candidates_per_iteration": 8,
-            "expert_scenarios": 4,
+            "scenarios_per_iteration": 2,
+            "candidates_per_iteration": 4,
+            "expert_scenarios": 2,
             "first_epochs": 3,
             "epochs": 2,
             "polish_epochs": 1,
