@@ -53,9 +53,8 @@ def as_policy(peer: str, agent: Any) -> ScaledPolicy:
 
 
 def run(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]:
-    from stable_baselines3.common.callbacks import BaseCallback
-
     import torch
+    from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)  # small networks: one thread beats two shared ones (docs/peers.md)
     curve_set = context.curve_scenarios(settings["curve_scenarios"])

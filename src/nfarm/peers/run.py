@@ -155,7 +155,10 @@ def _run_worker(peer: Peer, folder: Path, budget: str, seed: int, imitation: str
     else:
         python = sys.executable
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(SOURCE), env.get("PYTHONPATH", "")) if p)
-    job = json.dumps({"peer": peer.name, "budget": budget, "seed": seed, "folder": str(folder), "quiet": quiet})
+    settings = BUDGETS[budget][peer.name]
+    job = json.dumps(
+        {"peer": peer.name, "budget": budget, "settings": settings, "seed": seed, "folder": str(folder), "quiet": quiet}
+    )
     log_path = folder / f"{peer.name}.log"
     with open(log_path, "w", encoding="utf-8") as log:
         process = subprocess.Popen(

@@ -1,6 +1,7 @@
 """One peer's run in a process of its own: ``python -m nfarm.peers.worker JOB``.
 
-JOB is a JSON object: ``{"peer", "budget", "seed", "folder", "quiet"}``. The worker reads
+JOB is a JSON object: ``{"peer", "budget", "settings", "seed", "folder", "quiet"}`` (``settings``:
+the budget's entry for the peer, :data:`nfarm.peers.BUDGETS`). The worker reads
 ``folder/scenarios.json``, runs the peer's adapter, which writes its trajectory files, then
 writes ``folder/PEER.meta.json`` last, so that a peer whose meta file exists is complete.
 Exit status 0: done; 3: the peer's library is missing (the reason on stderr's last line);
@@ -21,7 +22,7 @@ MISSING = 3
 
 def main(argv: list[str]) -> int:
     job = json.loads(argv[0])
-    from nfarm.peers import BUDGETS, PEERS
+    from nfarm.peers import PEERS
 
     peer = PEERS[job["peer"]]
     if peer.library is not None and importlib.util.find_spec(peer.library) is None:
@@ -35,7 +36,7 @@ def main(argv: list[str]) -> int:
     context = Context(
         peer.name, job["budget"], folder, load_scenarios(folder / "scenarios.json"), int(job["seed"]), job["quiet"]
     )
-    settings = BUDGETS[job["budget"]][peer.name]
+    settings = job["settings"]
     adapter = importlib.import_module(f"nfarm.peers.{peer.module}")
     start = time.perf_counter()
     meta = adapter.run(peer.name, settings, context)
