@@ -42,6 +42,7 @@ nav:
   - Results and the paper's claims: results.md
   - The flagship and its ablations: flagship.md
   - Readable rules: rules.md
+  - What you would use instead (peers): peers.md
   - Studies (samples, grids, Ray): studies.md
   - The studio: studio.md
   - The ecosystem: ecosystem.md
