@@ -23,13 +23,14 @@ def _expert(context: Context) -> dict[str, Any]:
     from nfarm.rollout import default_workers
 
     start = time.perf_counter()
-    _, runs = expert_verdicts(context.scenarios, task=context.task, workers=default_workers())
+    _, runs = expert_verdicts(context.scenarios, task=context.task, workers=default_workers(), cache=False)
     seconds = time.perf_counter() - start
     return {
         "files": [context.save(runs)],
         "used": {"expert_labels": 0},
         "planning_seconds_per_scenario": seconds / max(1, len(context.scenarios)),
-        "note": "the complete grid planner (nfarm.planner); planning time includes a cached verdict's reading",
+        "note": "the complete grid planner (nfarm.planner), planned afresh (not from the verdict cache) on "
+        f"{default_workers()} processes",
     }
 
 
