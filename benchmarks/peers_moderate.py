@@ -17,6 +17,7 @@ from nfarm.peers.run import DEFAULT_SEED, exit_status, run_peers
 MODERATE = {
     "expert": {},
     "nfarm-dagger": {"iterations": 4, "curve_scenarios": 100},
+    "nfarm-dagger-crisp": {"iterations": 4, "curve_scenarios": 100},
     "ppo": {
         "env_steps": 150_000,
         "n_envs": 8,

@@ -43,6 +43,7 @@ PEERS: dict[str, Peer] = {
     for p in (
         Peer("expert", "own", None, "", family="reference"),
         Peer("nfarm-dagger", "own", None, "", family="labels"),
+        Peer("nfarm-dagger-crisp", "own", None, "", family="labels"),
         Peer("ppo", "rl", "stable_baselines3", "pip install 'nfarm[peers]'", family="rl"),
         Peer("sac", "rl", "stable_baselines3", "pip install 'nfarm[peers]'", family="rl"),
         Peer(
@@ -83,6 +84,7 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
             "members": 1,
             "curve_scenarios": 8,
         },
+        "nfarm-dagger-crisp": {},  # nfarm-dagger's, set below
         "ppo": {"env_steps": 1024, "n_envs": 2, "n_steps": 256, "seeds": 1, "eval_every": 512, "curve_scenarios": 8},
         "sac": {"env_steps": 300, "learning_starts": 100, "seeds": 1, "eval_every": 150, "curve_scenarios": 8},
         "imitation-bc": {"labels": [300, 600], "epochs": 2, "batch_size": 64, "curve_scenarios": 8},
@@ -91,7 +93,8 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     },
     "default": {
         "expert": {},
-        "nfarm-dagger": {"curve_scenarios": 200},  # nfarm fit's defaults
+        "nfarm-dagger": {"seeds": 3, "curve_scenarios": 200},  # nfarm fit's defaults
+        "nfarm-dagger-crisp": {"seeds": 3, "curve_scenarios": 200},
         "ppo": {
             "env_steps": 2_000_000,
             "n_envs": 8,
@@ -123,6 +126,8 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         "ompl-rrtconnect": {"planning_seconds": 1.0, "simplify_seconds": 0.0},
     },
 }
+
+BUDGETS["tiny"]["nfarm-dagger-crisp"] = dict(BUDGETS["tiny"]["nfarm-dagger"])
 
 
 def peer_names() -> tuple[str, ...]:

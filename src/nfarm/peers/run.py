@@ -285,11 +285,11 @@ def _figures(folder: Path, peers: dict[str, Any]) -> list[str]:
 
 def table(results: dict[str, Any]) -> str:
     """The results as a plain-text table, one line per peer."""
-    lines = [f"{'peer':<18}{'status':<9}{'success':>24}{'collision':>11}{'joint_limit':>13}{'timeout':>9}  used"]
+    lines = [f"{'peer':<20}{'status':<9}{'success':>24}{'collision':>11}{'joint_limit':>13}{'timeout':>9}  used"]
     for name, entry in results["peers"].items():
         if entry.get("status") != "done":
             lines.append(
-                f"{name:<18}{entry.get('status', '?'):<9}  {entry.get('reason', entry.get('first_problem', ''))}"
+                f"{name:<20}{entry.get('status', '?'):<9}  {entry.get('reason', entry.get('first_problem', ''))}"
             )
             continue
         r, (low, high) = entry["rates"], entry["ci95"]["success"]
@@ -298,7 +298,7 @@ def table(results: dict[str, Any]) -> str:
         )
         success = f"{100 * r['success']:5.1f}% [{100 * low:5.1f}, {100 * high:5.1f}]"
         lines.append(
-            f"{name:<18}{'done':<9}{success:>24}{100 * r['collision']:>10.1f}%{100 * r['joint_limit']:>12.1f}%"
+            f"{name:<20}{'done':<9}{success:>24}{100 * r['collision']:>10.1f}%{100 * r['joint_limit']:>12.1f}%"
             f"{100 * r['timeout']:>8.1f}%  {used}; {entry['seconds']:.0f} s"
         )
     return "\n".join(lines)
