@@ -106,6 +106,8 @@ def run_peers(
             continue
         if _complete(folder, name, identity):
             peers[name] = measure(folder, name, scenarios, solvable, expert)
+        elif status[name].get("status") == "done":  # done once, its files gone since
+            peers[name] = {"status": "incomplete", "reason": "its files are incomplete: run it again"}
         else:
             peers[name] = {k: v for k, v in status[name].items() if k in ("status", "reason")}
     results = {"version": RESULTS_VERSION, "run": identity, "peers": peers, "figures": _figures(folder, peers)}
