@@ -14,6 +14,7 @@ import argparse
 from nfarm.peers import BUDGETS
 from nfarm.peers.run import DEFAULT_SEED, exit_status, run_peers
 
+LABELS = 96_038  # what nfarm-dagger used at this budget (4 rounds, seed 2026), measured
 MODERATE = {
     "expert": {},
     "nfarm-dagger": {"iterations": 4, "curve_scenarios": 100},
@@ -27,8 +28,13 @@ MODERATE = {
         "curve_scenarios": 100,
     },
     "sac": {"env_steps": 20_000, "learning_starts": 1000, "seeds": 1, "eval_every": 5000, "curve_scenarios": 100},
-    "imitation-bc": {"labels": [10_000, 20_000, 40_000], "epochs": 10, "batch_size": 256, "curve_scenarios": 100},
-    "imitation-dagger": {"labels": 40_000, "rounds": 8, "epochs": 4, "batch_size": 256, "curve_scenarios": 100},
+    "imitation-bc": {
+        "labels": [12_000, 24_000, 48_000, LABELS],
+        "epochs": 10,
+        "batch_size": 256,
+        "curve_scenarios": 100,
+    },
+    "imitation-dagger": {"labels": LABELS, "rounds": 8, "epochs": 4, "batch_size": 256, "curve_scenarios": 100},
     "ompl-rrtconnect": dict(BUDGETS["default"]["ompl-rrtconnect"]),
 }
 
