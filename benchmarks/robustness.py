@@ -6,6 +6,7 @@ same 1000 scenarios without noise, at TASK.md's reference level and at twice it.
 
 The expert is left out: planning afresh on every noisy observation costs a new field per step (hours
 for 1000 runs on 2 cores). A rule base runs with the flagship's six safety layers (``--heuristics all``).
+Every policy is measured twice: as it is, and behind the sensor filter (``--filter``, ``*_filtered``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from nfarm.controllers import load_policy, with_heuristics
 from nfarm.evaluate import evaluate, expert_verdicts
 from nfarm.files import write_json
 from nfarm.heuristics import HEURISTICS
-from nfarm.noise import REFERENCE, Noise
+from nfarm.noise import REFERENCE, Noise, SensorFilter
 from nfarm.plots import _pyplot, _save
 from nfarm.scenarios import sample_scenarios
 from nfarm.train import versions
@@ -44,6 +45,7 @@ def main() -> None:
     policies = [load_policy(m) for m in args.models]
     policies += [with_heuristics(load_policy(r), HEURISTICS) for r in args.rules]
     policies += [load_policy(b) for b in args.baselines.split(",") if b]
+    policies += [SensorFilter(p) for p in policies]  # each again behind the sensor filter (--filter)
     rows = []
     for policy in policies:
         for level, noise in LEVELS.items():

@@ -251,3 +251,78 @@ def test_a_noise_seed_without_noise_is_refused(capsys):
         main(["evaluate", "--policy", "greedy", "--n", "3", "--noise-seed", "4"])
     err = capsys.readouterr().err
     assert usage.value.code == 2 and err.count("\n") == 1 and "--noise-seed needs --noise" in err
+
+
+# -- the sensor filter ----------------------------------------------------------
+
+
+def test_filter_changes_nothing_without_noise(scenarios):
+    """Exact readings: the filter's estimate is the state itself, so the runs are the policy's own."""
+    from nfarm.noise import SensorFilter
+
+    plain = rollout(PotentialField(), scenarios)
+    filtered = rollout(SensorFilter(PotentialField()), scenarios)
+    assert np.array_equal(plain.outcome, filtered.outcome)
+    for a, b in zip(plain.thetas, filtered.thetas, strict=True):
+        assert a.shape == b.shape and np.allclose(a, b, atol=1e-9)
+
+
+def test_filter_estimate_converges_to_the_true_state():
+    """A still arm read 400 times at the reference noise: the estimate's error shrinks toward
+    sigma / sqrt(t), far below one reading's."""
+    from nfarm.noise import SensorFilter
+
+    rng = np.random.default_rng(0)
+    theta = np.tile([1.0, 0.5, -0.4], (200, 1))
+    obstacle, goal = np.tile([1.2, 1.5], (200, 1)), np.tile([-1.0, 1.0], (200, 1))
+    truth = KELLY1996.observe(theta, obstacle, goal)
+    policy = SensorFilter(Greedy())
+    memory = policy.start_runs(200)
+    for _ in range(400):
+        seen = truth + rng.standard_normal(truth.shape) * REFERENCE.scale
+        estimate, memory = policy.estimate(seen, memory)
+        memory[:, 3:6] = 0.0  # the arm stands still
+    error = np.abs(estimate - truth)
+    assert error[:, :3].max() < 0.004 and error[:, 3:].max() < 0.008  # one reading: 0.01 rad, 0.02 m
+    sigma = np.sqrt(memory[:, 11] / (3 * 399) / (1 + 1 / 399))
+    assert np.allclose(sigma, REFERENCE.sigma_theta, rtol=0.1)  # the noise it estimates
+
+
+def test_filter_keeps_baselines_safe_under_noise():
+    """At the reference noise the filtered field baseline ends (almost) no run at a joint limit or in
+    collision where the unfiltered one loses about half its runs at the limits (1000 runs: 47% and 0.5%)."""
+    from nfarm.noise import SensorFilter
+
+    scenarios = sample_scenarios(100, rng=np.random.default_rng(11))
+    solvable = np.ones(len(scenarios), dtype=bool)
+    raw, _ = evaluate(PotentialField(), scenarios, solvable, noise=REFERENCE)
+    kept, _ = evaluate(SensorFilter(PotentialField()), scenarios, solvable, noise=REFERENCE)
+    assert raw.counts["joint_limit"] >= 25
+    assert kept.counts["joint_limit"] + kept.counts["collision"] <= 2
+    assert kept.counts["success"] >= raw.counts["success"] + 15
+
+
+def test_filter_cli(tmp_path, scenarios):
+    from nfarm.scenarios import save_scenarios
+
+    path = tmp_path / "s.json"
+    save_scenarios(path, scenarios)
+    out = tmp_path / "runs.json"
+    assert (
+        run(
+            "rollout",
+            "--policy",
+            "field",
+            "--scenarios",
+            str(path),
+            "--out",
+            str(out),
+            "--noise",
+            "reference",
+            "--filter",
+        )
+        == 0
+    )
+    data = json.loads(out.read_text())
+    assert data["policy"] == "field_filtered" and data["noise"] == [0.01, 0.02]
+    judge_file(json.loads(path.read_text()), data)

@@ -99,6 +99,11 @@ NOISE_HELP = (
 def _add_noise(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
     p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
+    p.add_argument(
+        "--filter",
+        action="store_true",
+        help="the policy filters its sensors over the run before it decides (nfarm.noise.SensorFilter)",
+    )
 
 
 HEURISTICS_HELP = (
@@ -545,7 +550,14 @@ def _policy(args: argparse.Namespace):
     from nfarm.controllers import load_policy, with_heuristics
 
     policy = load_policy(args.policy)
-    return policy if args.heuristics is None else with_heuristics(policy, args.heuristics)
+    return _filtered(args, policy if args.heuristics is None else with_heuristics(policy, args.heuristics))
+
+
+def _filtered(args: argparse.Namespace, policy):
+    """The policy behind the sensor filter where ``--filter`` was given."""
+    from nfarm.noise import SensorFilter
+
+    return SensorFilter(policy) if args.filter else policy
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -560,6 +572,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise NfarmError("--record keeps a model's own evaluation: leave out --heuristics")
     if args.record and args.noise is not None:
         raise NfarmError("--record keeps a model's evaluation with exact sensors: leave out --noise")
+    if args.record and args.filter:
+        raise NfarmError("--record keeps a model's own evaluation: leave out --filter")
     policy = _policy(args)
     if args.record and not isinstance(policy, NeuroFuzzyController):
         raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
@@ -768,7 +782,7 @@ def _animate(args: argparse.Namespace) -> int:
     from nfarm.scenarios import load_scenarios, sample_scenarios
     from nfarm.task import OUTCOMES
 
-    policy = load_policy(args.policy)
+    policy = _filtered(args, load_policy(args.policy))
     if args.scenario:
         scenarios = load_scenarios(args.scenario)
         if args.index >= len(scenarios):

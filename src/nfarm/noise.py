@@ -18,6 +18,8 @@ import numpy as np
 
 from nfarm.errors import InputError
 from nfarm.files import short
+from nfarm.heuristics import COLLISION_MARGIN
+from nfarm.task import KELLY1996, Task, check_obs
 
 MAX_SIGMA_THETA = 1.0  # [rad] a larger sigma is not a sensor, it is a mistake
 MAX_SIGMA_P = 1.0  # [m]
@@ -102,3 +104,104 @@ class NoisySensor:
                 self.block[i] = self.streams[i].standard_normal((BLOCK, 7))
             self.blocks += 1
         return obs + self.block[active, t % BLOCK] * self.scale
+
+
+FILTER_COLUMNS = 13
+"""The filter's memory per run: its estimate of theta (3), the last command (3), the sums of the
+obstacle's and the goal's estimated positions (2 + 2), how many observations it has seen, and the
+sum of the squared differences between the angles read and the angles predicted, and the sum of
+the obstacle's squared position readings."""
+LIMIT_SIGMAS = 4.0  # the commands keep this many standard errors of the estimate from the limits, the obstacle
+
+
+class SensorFilter:
+    """A policy that filters its sensors over the run before it decides (``--filter``).
+
+    The arm moves exactly as commanded, and in this task the obstacle and the goal stand still, so
+    the filter keeps the running mean of every observation so far brought forward to now: theta is
+    the last estimate plus the last command, corrected by 1 / (t + 1) of what the new reading says
+    (clipped to the joint limits); the obstacle's and the goal's positions are the mean of their
+    readings placed at the estimated end-effector. The policy sees the observation of that state,
+    so its error shrinks as 1 / sqrt(t + 1) and its safety layers work from it. The filter also
+    estimates the noise from the readings and keeps the commands ``LIMIT_SIGMAS`` standard errors of
+    its estimate from the joint limits (without noise: stopped at them) and from the obstacle's
+    surface (:meth:`keep_clear`; without noise: not at all). A single decision (``act``) has seen
+    one reading and passes it on unchanged."""
+
+    def __init__(self, policy, task: Task = KELLY1996) -> None:
+        self.policy, self.task = policy, task
+        self.name = f"{policy.name}_filtered"
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.act(obs)
+
+    def start_runs(self, n: int) -> np.ndarray:
+        inner = self.policy.start_runs(n) if hasattr(self.policy, "start_runs") else np.zeros((n, 0))
+        return np.concatenate([np.zeros((n, FILTER_COLUMNS)), inner], axis=1)
+
+    def estimate(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The filtered observations (n, 7) and the filter's memory after this reading."""
+        obs, memory = check_obs(obs), np.asarray(memory, dtype=float)
+        if memory.ndim != 2 or memory.shape[0] != len(obs) or memory.shape[1] < FILTER_COLUMNS:
+            raise ValueError(f"the filter's memory must be ({len(obs)}, {FILTER_COLUMNS} or more)")
+        count = memory[:, 10:11]
+        predicted = memory[:, 0:3] + memory[:, 3:6]
+        surprise = memory[:, 11:12] + np.where(
+            count > 0, np.sum((obs[:, :3] - predicted) ** 2, axis=1, keepdims=True), 0
+        )
+        theta = np.where(count > 0, predicted + (obs[:, :3] - predicted) / (count + 1), obs[:, :3])
+        theta = np.clip(theta, self.task.qlim[:, 0], self.task.qlim[:, 1])
+        end = self.task.fkine(theta)
+        obstacle_sum = memory[:, 6:8] + obs[:, 3:5] + end
+        goal_sum = memory[:, 8:10] + obs[:, 5:7] + end
+        seen = count + 1
+        filtered = self.task.observe(theta, obstacle_sum / seen, goal_sum / seen)
+        reading = obs[:, 3:5] + end
+        squares = memory[:, 12:13] + np.sum(reading**2, axis=1, keepdims=True)
+        after = np.concatenate([theta, np.zeros_like(theta), obstacle_sum, goal_sum, seen, surprise, squares], axis=1)
+        return filtered, after
+
+    def limit_margin(self, state: np.ndarray) -> np.ndarray:
+        """How far (n, 1) [rad] the filtered commands stay from the joint limits: LIMIT_SIGMAS standard
+        errors of the angle estimate, the noise estimated from the readings' surprise (a prediction
+        after t readings is off by sigma^2 (1 + 1/t) in variance, per joint)."""
+        seen, surprise = state[:, 10:11], state[:, 11:12]
+        sigma = np.sqrt(surprise / np.maximum(3 * (seen - 1), 1) / (1 + 1 / np.maximum(seen - 1, 1)))
+        return LIMIT_SIGMAS * sigma / np.sqrt(seen)
+
+    def keep_clear(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """The commands, shortened (by half, a quarter, then to no move) where they would bring a link
+        closer than LIMIT_SIGMAS standard errors of the obstacle's estimated position to its surface,
+        unless they move away from it."""
+        seen, theta = state[:, 10:11], state[:, 0:3]
+        obstacle = state[:, 6:8] / seen
+        spread = (state[:, 12:13] - np.sum(state[:, 6:8] ** 2, axis=1, keepdims=True) / seen) / np.maximum(
+            2 * (seen - 1), 1
+        )
+        margin = (LIMIT_SIGMAS * np.sqrt(np.maximum(spread, 0.0)) / np.sqrt(seen))[:, 0]
+        radius = self.task.obstacle_radius + COLLISION_MARGIN
+        now = self.task.clearance(theta, obstacle)
+        out, pending = action.copy(), np.ones(len(action), dtype=bool)
+        for fraction in (1.0, 0.5, 0.25, 0.0):  # no move always passes: it does not come closer
+            after = self.task.clearance(theta + fraction * action, obstacle)
+            fine = (after >= radius + margin) | (after >= now) | (margin == 0)
+            take = pending & fine
+            out[take] = fraction * action[take]
+            pending &= ~fine
+        return out
+
+    def act_with_memory(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        filtered, state = self.estimate(obs, memory)
+        inner = np.asarray(memory, dtype=float)[:, FILTER_COLUMNS:]
+        if hasattr(self.policy, "act_with_memory"):
+            action, inner = self.policy.act_with_memory(filtered, inner)
+        else:
+            action = self.policy.act(filtered)
+        action = np.clip(np.asarray(action, dtype=float), -self.task.max_step, self.task.max_step)
+        theta, margin = state[:, 0:3], self.limit_margin(state)
+        low, high = self.task.qlim[:, 0] + margin, self.task.qlim[:, 1] - margin
+        toward = ((action < 0) & (theta + action < low)) | ((action > 0) & (theta + action > high))
+        action = np.where(toward, np.clip(theta + action, low, high) - theta, action)  # never past the margin
+        action = self.keep_clear(state, action)
+        state[:, 3:6] = action  # what the arm will do
+        return action, np.concatenate([state, np.asarray(inner, dtype=float)], axis=1)
