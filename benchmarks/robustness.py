@@ -21,7 +21,7 @@ from nfarm.evaluate import evaluate, expert_verdicts
 from nfarm.files import write_json
 from nfarm.heuristics import HEURISTICS
 from nfarm.noise import REFERENCE, Noise, SensorFilter
-from nfarm.plots import _pyplot, _save
+from nfarm.plots import plot_success_against_noise
 from nfarm.scenarios import sample_scenarios
 from nfarm.train import versions
 
@@ -73,7 +73,7 @@ def main() -> None:
     write_json(args.out, report, indent=1)
     print(markdown(rows))
     if args.figure:
-        plot(rows, args.figure)
+        plot_success_against_noise(rows, list(LEVELS), args.figure)
 
 
 def markdown_row(row: dict) -> str:
@@ -88,21 +88,6 @@ def markdown_row(row: dict) -> str:
 def markdown(rows: list[dict]) -> str:
     head = "| policy | noise | success [95% CI] | collision | joint_limit | timeout | clearance p5 [m] |\n"
     return head + "|---|---|---|---|---|---|---|\n" + "\n".join(markdown_row(r) for r in rows)
-
-
-def plot(rows: list[dict], path: str) -> None:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for name in dict.fromkeys(r["policy"] for r in rows):
-        mine = [r for r in rows if r["policy"] == name]
-        ax.plot(range(len(mine)), [100 * r["success"] for r in mine], marker="o", label=name)
-    ax.set_xticks(range(len(LEVELS)), list(LEVELS))
-    ax.set_xlabel("sensor noise (reference: 0.01 rad, 0.02 m)")
-    ax.set_ylabel("success [%]")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    _save(fig, path)
 
 
 if __name__ == "__main__":

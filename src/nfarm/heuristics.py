@@ -146,9 +146,12 @@ def check_memory(memory: np.ndarray, n: int, drivers: int) -> None:
         raise ValueError(f"memory's driver column must hold driver numbers 0..{drivers - 1}")
 
 
-def within_limits(theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
-    """The step clipped so that theta + step stays inside the joint limits."""
-    low, high = task.qlim[:, 0] + LIMIT_MARGIN, task.qlim[:, 1] - LIMIT_MARGIN
+def within_limits(
+    theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996, margin: float | np.ndarray = LIMIT_MARGIN
+) -> np.ndarray:
+    """The step clipped so that theta + step stays ``margin`` [rad] (a number, or one per row (n, 1))
+    inside the joint limits; a joint already closer is not pushed, only kept from going further."""
+    low, high = task.qlim[:, 0] + margin, task.qlim[:, 1] - margin
     return np.clip(theta + step, np.minimum(low, theta), np.maximum(high, theta)) - theta
 
 

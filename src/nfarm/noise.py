@@ -18,7 +18,7 @@ import numpy as np
 
 from nfarm.errors import InputError
 from nfarm.files import short
-from nfarm.heuristics import COLLISION_MARGIN
+from nfarm.heuristics import COLLISION_MARGIN, SHORTER, within_limits
 from nfarm.task import KELLY1996, Task, check_obs
 
 MAX_SIGMA_THETA = 1.0  # [rad] a larger sigma is not a sensor, it is a mistake
@@ -170,9 +170,9 @@ class SensorFilter:
         return LIMIT_SIGMAS * sigma / np.sqrt(seen)
 
     def keep_clear(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """The commands, shortened (by half, a quarter, then to no move) where they would bring a link
-        closer than LIMIT_SIGMAS standard errors of the obstacle's estimated position to its surface,
-        unless they move away from it."""
+        """The commands, shortened (by the layers' ``SHORTER`` fractions, then to no move) where they
+        would bring a link closer than LIMIT_SIGMAS standard errors of the obstacle's estimated position
+        to its surface, unless they move away from it."""
         seen, theta = state[:, 10:11], state[:, 0:3]
         obstacle = state[:, 6:8] / seen
         spread = (state[:, 12:13] - np.sum(state[:, 6:8] ** 2, axis=1, keepdims=True) / seen) / np.maximum(
@@ -182,7 +182,7 @@ class SensorFilter:
         radius = self.task.obstacle_radius + COLLISION_MARGIN
         now = self.task.clearance(theta, obstacle)
         out, pending = action.copy(), np.ones(len(action), dtype=bool)
-        for fraction in (1.0, 0.5, 0.25, 0.0):  # no move always passes: it does not come closer
+        for fraction in (1.0, *SHORTER, 0.0):  # no move always passes: it does not come closer
             after = self.task.clearance(theta + fraction * action, obstacle)
             fine = (after >= radius + margin) | (after >= now) | (margin == 0)
             take = pending & fine
@@ -198,10 +198,7 @@ class SensorFilter:
         else:
             action = self.policy.act(filtered)
         action = np.clip(np.asarray(action, dtype=float), -self.task.max_step, self.task.max_step)
-        theta, margin = state[:, 0:3], self.limit_margin(state)
-        low, high = self.task.qlim[:, 0] + margin, self.task.qlim[:, 1] - margin
-        toward = ((action < 0) & (theta + action < low)) | ((action > 0) & (theta + action > high))
-        action = np.where(toward, np.clip(theta + action, low, high) - theta, action)  # never past the margin
+        action = within_limits(state[:, 0:3], action, self.task, margin=self.limit_margin(state))
         action = self.keep_clear(state, action)
         state[:, 3:6] = action  # what the arm will do
         return action, np.concatenate([state, np.asarray(inner, dtype=float)], axis=1)

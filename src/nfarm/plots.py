@@ -340,3 +340,22 @@ def plot_rule_study(report: dict[str, Any], path: str | os.PathLike) -> None:
     axes[0].set_ylabel("success [%]")
     axes[1].legend(fontsize=7, loc="lower right")
     _save(fig, path)
+
+
+def plot_success_against_noise(rows: Sequence[dict[str, Any]], levels: Sequence[str], path: str | os.PathLike) -> None:
+    """Success [%] against the sensor noise level, a line per policy; rows hold "policy", "noise" (one
+    of ``levels``, in their order) and "success" (a fraction)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for name in dict.fromkeys(r["policy"] for r in rows):
+        mine = sorted((r for r in rows if r["policy"] == name), key=lambda r: list(levels).index(r["noise"]))
+        ax.plot(
+            [list(levels).index(r["noise"]) for r in mine], [100 * r["success"] for r in mine], marker="o", label=name
+        )
+    ax.set_xticks(range(len(levels)), list(levels))
+    ax.set_xlabel("sensor noise (reference: 0.01 rad, 0.02 m)")
+    ax.set_ylabel("success [%]")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save(fig, path)
