@@ -13,24 +13,14 @@ import argparse
 
 import numpy as np
 
+from nfarm.controllers import with_heuristics
 from nfarm.files import write_json
-from nfarm.heuristics import COLLISION_MARGIN, LAYERS, guard
+from nfarm.heuristics import LAYERS, MARGIN
 from nfarm.planner import Expert
 from nfarm.rollout import default_workers, rollout
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996 as T
 from nfarm.task import SUCCESS
-
-
-class ExpertUnder:
-    """The expert with its moves passed through the named layers."""
-
-    def __init__(self, names: tuple[str, ...]):
-        self.expert, self.names = Expert(T), names
-        self.name = "expert+" + "+".join(names) if names else "expert"
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return guard(self.expert.act, obs, self.names)
 
 
 def main() -> None:
@@ -43,12 +33,12 @@ def main() -> None:
     scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
     rows = []
     for names in [(), *((name,) for name in LAYERS), LAYERS]:
-        runs = rollout(ExpertUnder(names), scenarios, workers=args.workers)
+        runs = rollout(with_heuristics(Expert(T), names), scenarios, workers=args.workers)
         failed = np.flatnonzero(runs.outcome != SUCCESS)
         rows.append({"layers": list(names), **runs.counts(), "failed_ids": failed.tolist()})
         print(f"{'+'.join(names) or 'none':<48} {runs.counts()}", flush=True)
     if args.out:
-        report = {"scenarios": args.n, "seed": args.seed, "collision_margin": COLLISION_MARGIN, "rows": rows}
+        report = {"scenarios": args.n, "seed": args.seed, "margin": MARGIN, "rows": rows}
         write_json(args.out, report, indent=1)
 
 

@@ -41,23 +41,24 @@ def whole_field(expert: Expert, obstacle: np.ndarray, goal: np.ndarray) -> tuple
     """(cost-to-go, cost factor) of every grid node."""
     task, grid = expert.task, expert.grid
     g = _geometry(task, grid)
-    factor = _all_factors(g.points, float(obstacle[0]), float(obstacle[1]), task.obstacle_radius, g.limit_term)
+    factor = _all_factors(
+        g.points, float(obstacle[0]), float(obstacle[1]), task.obstacle_radius, expert.margin, g.limit_term
+    )
     near = np.linalg.norm(g.end_effector - goal, axis=-1)
     source = np.full(len(factor), np.inf)
     candidates = np.flatnonzero((near <= g.reach + task.goal_tolerance) & np.isfinite(factor))
     if len(candidates):
-        step, ok = expert._finish(g.nodes[candidates], obstacle, goal)
-        source[candidates[ok]] = np.linalg.norm(step[ok], axis=-1)
+        source[candidates] = expert._finish(g.nodes[candidates], obstacle, goal)[1]
         source[candidates[near[candidates] <= GOAL_SLACK * task.goal_tolerance]] = 0.0
     dist = _dijkstra(factor, source, g.offsets, g.lengths, np.array(grid.shape))
     return np.where(np.isfinite(factor), dist, np.inf), factor
 
 
 @numba.njit(cache=True)
-def _all_factors(points, ox, oy, radius, limit_term):  # pragma: no cover
+def _all_factors(points, ox, oy, radius, margin, limit_term):  # pragma: no cover
     out = np.empty(points.shape[0])
     for n in range(points.shape[0]):
-        out[n] = factor_at(points, n, ox, oy, radius, limit_term)
+        out[n] = factor_at(points, n, ox, oy, radius, margin, limit_term)
     return out
 
 

@@ -62,6 +62,16 @@ def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
     assert "memory" not in meta
 
 
+def test_onnx_keeps_the_models_own_margin(tiny_model, tmp_path):
+    model = tiny_model.with_(heuristics=LAYERS, margin=0.06)
+    path = export_onnx(model, tmp_path / "wide.onnx")
+    obs = random_observations(3000, rng=np.random.default_rng(1))
+    expected = model.act(obs)
+    assert np.any(np.abs(expected - tiny_model.with_(heuristics=LAYERS).act(obs)) > 1e-6)
+    np.testing.assert_allclose(run_onnx(path, obs), expected, rtol=0, atol=1e-5)
+    assert {p.key: p.value for p in onnx.load(str(path)).metadata_props}["margin"] == "0.06"
+
+
 def test_onnx_with_escape_carries_the_memory_and_runs_as_nfarm_does(tiny_model, tmp_path):
     path = export_onnx(tiny_model, tmp_path / "tiny.onnx")
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}

@@ -5,7 +5,17 @@ import pytest
 from contract import judge_file
 
 from nfarm.controllers import Greedy
-from nfarm.heuristics import HEURISTICS, LAYERS, PROGRESS, STUCK_STEPS, check_heuristics, drive, guard, start_runs
+from nfarm.heuristics import (
+    HEURISTICS,
+    LAYERS,
+    MARGIN,
+    PROGRESS,
+    STUCK_STEPS,
+    check_heuristics,
+    drive,
+    guard,
+    start_runs,
+)
 from nfarm.rollout import rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
 from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
@@ -92,19 +102,35 @@ def test_slide_takes_a_blocked_arm_around_the_obstacle():
     assert np.all(T.clearance(runs.thetas[0], sc.obstacle[0]) >= T.obstacle_radius)
 
 
-def test_the_layers_let_the_expert_through_its_narrowest_passages():
-    """Seed-99 scenarios whose expert path passes 0.002-0.009 m from the obstacle: the five
-    layers must not block the expert there (a 1 cm margin made all three time out)."""
+def test_the_layers_let_the_expert_through_where_it_keeps_the_margin_and_hold_it_where_it_cannot():
+    """Seed-99 scenarios whose expert path passed 0.002-0.009 m from the obstacle before the planner
+    kept the margin: now it keeps it in two (the layers let it through) and passes 0.002 m away in
+    the third, its only way, where the layers hold the margin and the run times out."""
     from nfarm.planner import Expert
 
-    scenarios = sample_scenarios(300, rng=np.random.default_rng(99))[[133, 149, 203]]
+    scenarios = sample_scenarios(300, rng=np.random.default_rng(99))[[133, 203, 149]]
     expert = Expert(T)
     plain = rollout(expert, scenarios)
     paths = zip(plain.thetas, scenarios.obstacle, strict=True)
-    closest = [np.min(T.clearance(t, o)) for t, o in paths]
-    assert np.all(np.array(closest) - T.obstacle_radius < 0.01)
+    closest = np.array([np.min(T.clearance(t, o)) for t, o in paths]) - T.obstacle_radius
+    assert np.all(closest[:2] >= MARGIN) and closest[2] < 0.005
     guarded = rollout(Guarded(expert.act, HEURISTICS), scenarios)
-    assert np.all(plain.outcome == SUCCESS) and np.all(guarded.outcome == SUCCESS)
+    assert np.all(plain.outcome == SUCCESS)
+    np.testing.assert_array_equal(guarded.outcome, [SUCCESS, SUCCESS, TIMEOUT])
+    held = [np.min(T.clearance(t, o)) for t, o in zip(guarded.thetas, scenarios.obstacle, strict=True)]
+    assert np.min(held) - T.obstacle_radius >= MARGIN
+
+
+def test_from_inside_the_margin_a_command_may_only_move_away():
+    """A start 5 mm from the obstacle: the layers let no command come closer, and lead the arm out."""
+    greedy = Greedy()
+    theta0 = np.array([[1.2, 0.7, -0.5]])
+    obstacle = T.fkine_all(theta0)[0, 2] + np.array([0.0, T.obstacle_radius + 0.005])
+    obs = T.observe(theta0, obstacle[None], np.array([[1.6, 0.2]]))
+    before = T.clearance(theta0, obstacle[None])
+    step = guard(greedy.act, obs, ("limits", "collisions"))
+    assert T.clearance(theta0 + step, obstacle[None]) >= before
+    assert np.any(step != 0)
 
 
 def test_escape_hands_a_run_that_stops_getting_closer_to_the_next_driver_in_turn():

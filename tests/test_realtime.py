@@ -173,7 +173,7 @@ def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypa
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, 300)
     before = model.act(obs)
-    monkeypatch.setattr(heuristics, "COLLISION_MARGIN", 0.05)
+    monkeypatch.setattr(heuristics, "SLIDE_CLEARANCE", 0.02)
     monkeypatch.setattr(reactive, "REPULSION_GAIN", 0.3)
     changed = model.with_(heuristics=HEURISTICS)  # packed anew, with the constants of now
     after = changed.act(obs)
@@ -182,6 +182,14 @@ def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypa
     np.testing.assert_allclose(
         changed.reactive_act(obs), guard(PotentialField().act, obs, HEURISTICS), rtol=1e-9, atol=1e-12
     )
+
+
+def test_a_controller_keeps_its_own_margin_in_the_kernels_as_in_numpy(rng):
+    model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
+    obs = near_obstacle_states(rng, 300)
+    wide = model.with_(margin=0.06)
+    np.testing.assert_allclose(wide.act(obs), guard(wide.raw_act, obs, HEURISTICS, margin=0.06), rtol=1e-9, atol=1e-12)
+    assert np.any(np.abs(wide.act(obs) - model.act(obs)) > 1e-6, axis=1).sum() >= 10
 
 
 @pytest.mark.parametrize("members", [1, 3])

@@ -117,7 +117,7 @@ def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
 
     before = flagship_key("inputs", DaggerSettings(), KELLY1996)
     assert flagship_key("inputs", DaggerSettings(workers=7), KELLY1996) == before
-    monkeypatch.setattr(heuristics, "COLLISION_MARGIN", heuristics.COLLISION_MARGIN * 2)
+    monkeypatch.setattr(heuristics, "SLIDE_CLEARANCE", heuristics.SLIDE_CLEARANCE * 2)
     changed = flagship_key("inputs", DaggerSettings(), KELLY1996)
     assert changed != before
     monkeypatch.setattr(reactive, "REPULSION_GAIN", reactive.REPULSION_GAIN * 2)  # the layers' reactive step

@@ -37,12 +37,14 @@ SEARCH_AHEAD = 1e-6  # the search goes this far past a proof, so that the states
 CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than the radius
 OBSTACLE_MARGIN = 0.15  # [m] soft margin around the obstacle surface
 OBSTACLE_WEIGHT = 3.0  # cost factor added at the obstacle surface
+MARGIN_WEIGHT = 30.0  # cost factor added inside the safety margin: the plan passes there only where it must
 
 
 @numba.njit(cache=True)
-def factor_at(points, n, ox, oy, radius, limit_term):  # pragma: no cover
-    """Cost factor of entering node ``n``: its limit term plus the obstacle margin term,
-    inf where a link is closer to the obstacle than the radius plus the slack."""
+def factor_at(points, n, ox, oy, radius, margin, limit_term):  # pragma: no cover
+    """Cost factor of entering node ``n``: its limit term plus the obstacle's soft-margin term, plus
+    MARGIN_WEIGHT inside the safety ``margin`` [m]; inf where a link is closer to the obstacle than
+    the radius plus the slack."""
     best = np.inf
     for s in range(3):
         ax, ay = points[n, s, 0], points[n, s, 1]
@@ -56,11 +58,12 @@ def factor_at(points, n, ox, oy, radius, limit_term):  # pragma: no cover
     surface = best - radius
     if surface < CLEARANCE_SLACK:
         return np.inf
-    return limit_term[n] + OBSTACLE_WEIGHT * min(max(1.0 - surface / OBSTACLE_MARGIN, 0.0), 1.0)
+    factor = limit_term[n] + OBSTACLE_WEIGHT * min(max(1.0 - surface / OBSTACLE_MARGIN, 0.0), 1.0)
+    return factor + MARGIN_WEIGHT if surface < margin else factor
 
 
 @numba.njit(cache=True)
-def goal_nodes(cells, tolerance, gx, gy, points, limit_term, ox, oy, radius):  # pragma: no cover
+def goal_nodes(cells, tolerance, gx, gy, points, limit_term, ox, oy, radius, margin):  # pragma: no cover
     """The free nodes from which one step may reach the goal, in node order: (node indices,
     end-effector distances to the goal [m], cost factors). Only the nodes whose end-effector
     lies in the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
@@ -82,7 +85,7 @@ def goal_nodes(cells, tolerance, gx, gy, points, limit_term, ox, oy, radius):  #
     near, factors = np.empty(count), np.empty(count)
     keep = 0
     for n in found:
-        f = factor_at(points, n, ox, oy, radius, limit_term)
+        f = factor_at(points, n, ox, oy, radius, margin, limit_term)
         if f < np.inf:
             dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
             found[keep], near[keep], factors[keep] = n, math.sqrt(dx * dx + dy * dy), f
@@ -218,6 +221,7 @@ def search(
     ox,
     oy,
     radius,
+    margin,
     low,
     step,
     shape,
@@ -281,7 +285,7 @@ def search(
                 candidate = g + lengths[o] * f  # the arm moves v -> u, entering u
                 if state == 0:
                     vi, vj, vk = ui - 1 + offsets[o, 0], uj - 1 + offsets[o, 1], uk - 1 + offsets[o, 2]
-                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, ox, oy, radius, limit_term)
+                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, ox, oy, radius, margin, limit_term)
                     if fv == np.inf:
                         status[v] = BLOCKED
                         continue

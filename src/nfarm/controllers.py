@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.heuristics import LAYERS, check_heuristics, drive, guard, start_runs
+from nfarm.heuristics import LAYERS, MARGIN, check_heuristics, check_margin, drive, guard, start_runs
 from nfarm.network import NeuroFuzzyController, check_obs
 from nfarm.planner import Expert
 from nfarm.reactive import reactive_step
@@ -65,20 +65,21 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
 
 class Guarded:
     """A policy run through exactly the named heuristics (:mod:`nfarm.heuristics`): the stateless
-    layers around every command and, with ``escape``, the policy then the reactive step as drivers."""
+    layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
+    policy then the reactive step as drivers."""
 
-    def __init__(self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996):
-        self.policy, self.task = policy, task
+    def __init__(self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = MARGIN):
+        self.policy, self.task, self.margin = policy, task, check_margin(margin)
         self.heuristics = check_heuristics(tuple(heuristics))
         self.layers = tuple(h for h in self.heuristics if h in LAYERS)
         self.name = policy.name
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return guard(self.policy.act, check_obs(obs), self.layers, self.task)
+        return guard(self.policy.act, check_obs(obs), self.layers, self.task, self.margin)
 
     def reactive_act(self, obs: np.ndarray) -> np.ndarray:
         """escape's last driver: the reactive step through the same layers."""
-        return guard(PotentialField(self.task).act, check_obs(obs), self.layers, self.task)
+        return guard(PotentialField(self.task).act, check_obs(obs), self.layers, self.task, self.margin)
 
     def start_runs(self, n: int) -> np.ndarray:
         return start_runs(n)
@@ -90,11 +91,14 @@ class Guarded:
         return drive([self.act, self.reactive_act], obs, np.asarray(memory, dtype=float))
 
 
-def with_heuristics(policy, heuristics: tuple[str, ...]):
-    """``policy`` with exactly these heuristics: a model's own compiled ones replaced, any other
-    policy (a rule base, a baseline, the expert) wrapped in :class:`Guarded`; none: the bare policy."""
+def with_heuristics(policy, heuristics: tuple[str, ...], margin: float | None = None):
+    """``policy`` with exactly these heuristics, keeping ``margin`` [m] (None: the policy's own, or
+    ``MARGIN``): a model's own compiled ones replaced, any other policy (a rule base, a baseline,
+    the expert) wrapped in :class:`Guarded`; none: the bare policy."""
+    margin = getattr(policy, "margin", MARGIN) if margin is None else margin
     if isinstance(policy, Guarded):
         policy = policy.policy
     if isinstance(policy, NeuroFuzzyController):
-        return policy.with_(heuristics=tuple(heuristics))
-    return Guarded(policy, heuristics, policy.task if hasattr(policy, "task") else KELLY1996) if heuristics else policy
+        return policy.with_(heuristics=tuple(heuristics), margin=margin)
+    task = policy.task if hasattr(policy, "task") else KELLY1996
+    return Guarded(policy, heuristics, task, margin) if heuristics else policy

@@ -27,8 +27,9 @@ import numpy as np
 
 from nfarm.demos import Demonstrations, make_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
-from nfarm.heuristics import HEURISTICS, check_heuristics
+from nfarm.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
 from nfarm.network import NeuroFuzzyController, committee
+from nfarm.noise import Noise, SensorFilter
 from nfarm.parallel import background_pool, process_map, submit
 from nfarm.planner import Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
@@ -61,6 +62,13 @@ class DaggerSettings:
     heuristics: tuple[str, ...] = HEURISTICS
     """Heuristics of the deployed controller; the learner collects its states with the stateless
     ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
+    margin: float = MARGIN
+    """The safety margin [m]: the clearance the expert plans with and the controller's layers keep."""
+    sensor_filter: bool = True
+    """The deployed controller filters its sensors over each run (nfarm.noise.SensorFilter)."""
+    learner_noise: tuple[float, float] | None = None
+    """Sensor noise (sigma_theta [rad], sigma_p [m]) of the learner's DAgger runs; the expert labels
+    the true states they visited. None: exact sensors."""
     expert_scenarios: int = 300
     """Random scenarios whose expert runs join the first data set (0: the paper's demonstrations only)."""
     first_epochs: int = 100
@@ -92,6 +100,7 @@ class DaggerSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
+        object.__setattr__(self, "margin", check_margin(self.margin))
         counts = (
             self.iterations,
             self.scenarios_per_iteration - 1,
@@ -124,9 +133,11 @@ def train_flagship(
         raise ValueError("learned input centres need a single rule base (a spec with members=1)")
     start = time.perf_counter()
     seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 3)
+    expert = Expert(task, margin=settings.margin)
     demos = make_demos(
         settings.initial_samples,
         rng=np.random.default_rng(seeds[0]),
+        expert=expert,
         task=task,
         workers=settings.workers,
         progress=progress,
@@ -134,7 +145,7 @@ def train_flagship(
     labels = 0
     if settings.expert_scenarios:  # the expert's own runs from random starts widen the first data set
         scenarios = sample_scenarios(settings.expert_scenarios, rng=np.random.default_rng(seeds[-1]), task=task)
-        runs = rollout(Expert(task), scenarios, task=task, workers=settings.workers, progress=progress)
+        runs = rollout(expert, scenarios, task=task, workers=settings.workers, progress=progress)
         more = samples_from_runs(runs, scenarios, task, horizon=LABEL_HORIZON)
         more_obs, more_actions = more.obs, more.actions
         labels += len(more_obs)
@@ -147,7 +158,7 @@ def train_flagship(
     train = settings.training(settings.first_epochs, settings.seed)
     single = replace(settings.spec, members=1)  # DAgger trains one rule base; the committee comes last
     model, report = fit(single, demos, train, task=task, progress=progress)
-    model = model.with_(heuristics=settings.heuristics)
+    model = model.with_(heuristics=settings.heuristics, margin=settings.margin)
     obs, actions = [demos.obs], [demos.actions]
     draw = np.random.default_rng(seeds[-2])
     rounds: list[dict[str, Any]] = []
@@ -164,7 +175,7 @@ def train_flagship(
         train = settings.training(settings.epochs, settings.seed + len(rounds) + 1)
         sample = _draw(data, len(new_obs), settings.round_samples, draw)
         model, report = fit(single, sample, train, task=task, init=model)
-        model = model.with_(heuristics=settings.heuristics)
+        model = model.with_(heuristics=settings.heuristics, margin=settings.margin)
         rounds.append(
             {
                 "round": len(rounds) + 1,
@@ -183,19 +194,24 @@ def train_flagship(
                 flush=True,
             )
 
+    noise = None if settings.learner_noise is None else Noise(*settings.learner_noise)
     if settings.iterations:
-        Expert(task).best_moves(demos.obs[:1])  # load the planner's kernels once: every forked labeller inherits them
+        expert.best_moves(demos.obs[:1])  # load the planner's kernels once: every forked labeller inherits them
         with background_pool(settings.workers) as pool:
             pending = None  # the previous round's runs, being labelled
             for round_index in range(settings.iterations):
                 candidates = sample_scenarios(
                     settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
                 )
-                tried = rollout(_OnAllCores(model), candidates, task=task)
+                learner = _OnAllCores(model)
+                if noise is not None and settings.sensor_filter:  # the learner filters as the deployed one will
+                    learner = SensorFilter(learner, task)
+                tried = rollout(learner, candidates, task=task, noise=noise, noise_seed=round_index)
                 pick = failures_first(tried, settings.scenarios_per_iteration)
                 thetas = [tried.thetas[i] for i in pick]
                 chunks = visited_states(thetas, candidates[pick], task=task, every=settings.label_every)
-                started = submit(pool, _label_chunk, chunks, [task] * len(chunks)), tried, len(pick)
+                n = len(chunks)
+                started = submit(pool, _label_chunk, chunks, [task] * n, [settings.margin] * n), tried, len(pick)
                 if pending is not None:  # retrain on the previous round's labels while this round's are made
                     retrain(pending[0].get(), *pending[1:])
                 pending = started
@@ -217,7 +233,7 @@ def train_flagship(
                 else [_member(single, data, settings, i, task, progress) for i in extra]
             )
             model = committee([model, *fresh])
-    model = model.with_(heuristics=settings.heuristics)
+    model = model.with_(heuristics=settings.heuristics, margin=settings.margin, sensor_filter=settings.sensor_filter)
     seconds = time.perf_counter() - start
     card = {
         **model.card,
@@ -241,6 +257,10 @@ class _OnAllCores:
     @property
     def name(self) -> str:
         return self.model.name
+
+    @property
+    def margin(self) -> float:
+        return self.model.margin
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.model.compiled.act(check_obs(obs), all_cores=True)
@@ -267,7 +287,7 @@ def failures_first(runs: Trajectories, n: int) -> np.ndarray:
 
 
 def label_visited(
-    runs: Trajectories, scenarios: Scenarios, *, task: Task = KELLY1996, workers: int = 1
+    runs: Trajectories, scenarios: Scenarios, *, task: Task = KELLY1996, workers: int = 1, margin: float = MARGIN
 ) -> tuple[np.ndarray, np.ndarray]:
     """The expert's (smoothed) best move at the states the runs visited before they ended.
 
@@ -276,9 +296,10 @@ def label_visited(
     """
     chunks = visited_states(runs.thetas, scenarios, task=task)
     if workers > 1 and len(chunks) > 1:
-        answers = list(process_map(_label_chunk, chunks, [task] * len(chunks), workers=workers))
+        n = len(chunks)
+        answers = list(process_map(_label_chunk, chunks, [task] * n, [margin] * n, workers=workers))
     else:
-        answers = [_label_chunk(chunk, task) for chunk in chunks]
+        answers = [_label_chunk(chunk, task, margin) for chunk in chunks]
     return _reachable(answers)
 
 
@@ -296,8 +317,8 @@ def visited_states(
     return [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
 
 
-def _label_chunk(obs: np.ndarray, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    moves, cost = Expert(task, cache_size=1).smoothed_moves(obs, LABEL_HORIZON)  # world by world
+def _label_chunk(obs: np.ndarray, task: Task, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    moves, cost = Expert(task, cache_size=1, margin=margin).smoothed_moves(obs, LABEL_HORIZON)  # world by world
     return obs, moves, cost
 
 

@@ -33,7 +33,6 @@ from nfarm.heuristics import (
     APPROACH_GAIN,
     APPROACH_ITERATIONS,
     APPROACH_RADIUS,
-    COLLISION_MARGIN,
     GRADIENT_STEP,
     LIMIT_MARGIN,
     MEMORY,
@@ -113,6 +112,7 @@ def onnx_metadata(model: NeuroFuzzyController) -> dict[str, str]:
         "nfarm_version": __version__,
         "preset": model.spec.name,
         "heuristics": ",".join(model.heuristics) or "none",
+        "margin": repr(model.margin),
         "task": model.task.name,
         "inputs": "theta1, theta2, theta3, xo - xe, yo - ye, xg - xe, yg - ye",
         "outputs": "dtheta1, dtheta2, dtheta3 [rad], each within +-max_step",
@@ -140,6 +140,7 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             self.fuzzy, self.defuzzifier, self.heuristics = spec.fuzzy, spec.defuzzifier, model.heuristics
             self.members, self.drivers = spec.members, len(model.drivers)
             self.max_step, self.radius = task.max_step, task.obstacle_radius
+            self.keep = task.obstacle_radius + model.margin  # the clearance the layers keep
             inputs, outputs = input_normalizer(task), output_normalizer(task)
             w1t, b1, wh, bh, w2, b2 = model.compiled.blocks()  # float32, each rule base's own blocks
             self.width, self.per = w2.shape[2], w2.shape[1]
@@ -236,15 +237,18 @@ def controller_module(model: NeuroFuzzyController) -> Any:
                 step = self.avoid_contact(theta, step, obstacle)
             return step
 
-        def safe(self, theta: Any, obstacle: Any) -> Any:
-            return self.clearance(theta, obstacle) >= self.radius + COLLISION_MARGIN
+        def safe(self, theta: Any, step: Any, obstacle: Any) -> Any:
+            """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer."""
+            probes = torch.stack([theta + step, theta], dim=1)
+            after, now = self.clearance(probes, obstacle[:, None, :]).unbind(-1)
+            return (after >= self.keep) | (after >= now)
 
         def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any) -> Any:
             distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
             direct = self.step_onto_goal(theta, goal, APPROACH_ITERATIONS)
             after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
             closer = (distance < APPROACH_RADIUS) & (after < distance - APPROACH_GAIN)
-            take = closer & self.safe(theta + direct, obstacle)
+            take = closer & self.safe(theta, direct, obstacle)
             return torch.where(take[:, None], direct, step)
 
         def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any) -> Any:
@@ -252,13 +256,13 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             normal = self.clearance_gradient(theta, obstacle)
             unit = normal / torch.clamp(torch.sum(normal * normal, -1, keepdim=True), min=1e-12)
             into = torch.clamp(torch.sum(goalward * normal, -1, keepdim=True), max=0.0)
-            deficit = self.radius + COLLISION_MARGIN + SLIDE_CLEARANCE - self.clearance(theta, obstacle)
+            deficit = self.keep + SLIDE_CLEARANCE - self.clearance(theta, obstacle)
             slide = goalward - into * unit + torch.clamp(deficit, min=0.0)[:, None] * unit
             largest = torch.amax(torch.abs(slide), dim=-1, keepdim=True)
             slide = slide * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
             if "limits" in self.heuristics:
                 slide = self.within_limits(theta, slide)
-            take = ~self.safe(theta + step, obstacle) & self.safe(theta + slide, obstacle)
+            take = ~self.safe(theta, step, obstacle) & self.safe(theta, slide, obstacle)
             return torch.where(take[:, None], slide, step)
 
         def clearance_gradient(self, theta: Any, obstacle: Any) -> Any:
@@ -276,15 +280,16 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             # every candidate of the NumPy cascade is judged at once: the command, its shorter
             # versions, and the step away from the obstacle
             fractions = (1.0, *SHORTER)
-            probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in fractions], dim=1)
+            probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in (*fractions, 0.0)], dim=1)
             clear = self.clearance(probes, obstacle[:, None, :])
+            now = clear[:, -1:]
             grad = self.clearance_gradient(theta, obstacle)
             largest = torch.amax(torch.abs(grad), dim=-1, keepdim=True)
             away = self.max_step * grad / torch.clamp(largest, min=1e-12)
             if "limits" in self.heuristics:
                 away = self.within_limits(theta, away)
-            safe = clear >= self.radius + COLLISION_MARGIN
-            away_safe = self.safe(theta + away, obstacle)
+            safe = (clear[:, :-1] >= self.keep) | (clear[:, :-1] >= now)
+            away_safe = self.safe(theta, away, obstacle)
             chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
             for k in reversed(range(len(fractions))):
                 chosen = torch.where(safe[:, k, None], step * fractions[k], chosen)

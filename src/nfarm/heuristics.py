@@ -2,9 +2,11 @@
 
 - ``limits``: the command stops short of the joint limits, so a run never ends
   at a joint limit;
-- ``collisions``: a command whose next configuration would touch the obstacle
-  (with a small margin) is shortened, and failing that replaced by a step that
-  moves the arm away from the obstacle, or by no move at all;
+- ``collisions``: a command whose next configuration would come closer to the
+  obstacle than the safety margin (``margin``, metres of clearance, default
+  ``MARGIN``) is shortened, and failing that replaced by a step that moves the arm
+  away from the obstacle, or by no move at all; inside the margin (a run that
+  starts there, a noisy reading) a command is let through when it comes no closer;
 - ``oscillation``: a two-step look-ahead spots a command the policy would undo
   at once (the two-point oscillation the paper reports) and takes a reactive
   step instead (toward the goal, pushed off the obstacle), which leaves the cycle;
@@ -42,11 +44,12 @@ from nfarm.task import KELLY1996, Task
 LAYERS = ("limits", "collisions", "oscillation", "approach", "slide")
 """The stateless layers, applied to every decision."""
 HEURISTICS = (*LAYERS, "escape")
-COLLISION_MARGIN = 0.001  # [m] extra clearance a command must keep (the expert passes as close as 0.002)
+MARGIN = 0.02  # [m] default safety margin: the clearance every command keeps (one reference-noise sigma_p)
 APPROACH_RADIUS = 0.25  # [m] end-effector this close to the goal: step onto it directly
 APPROACH_GAIN = 0.005  # [m] ... when the direct step gets at least this much closer
 APPROACH_ITERATIONS = 10  # iterations of the constrained step onto the goal
 SLIDE_ITERATIONS = 3  # ... of the goalward step that slide projects
+MAX_MARGIN = 0.15  # [m] largest margin: the goal may lie this close to the obstacle's surface
 SLIDE_CLEARANCE = 0.003  # [m] slide pushes the arm out to this much beyond the margin
 GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient
 SHORTER = (0.5, 0.25)  # fractions of a command tried before giving up on it
@@ -79,24 +82,39 @@ def check_heuristics(names: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def guard(
-    policy: Callable[[np.ndarray], np.ndarray], obs: np.ndarray, names: tuple[str, ...], task: Task = KELLY1996
+    policy: Callable[[np.ndarray], np.ndarray],
+    obs: np.ndarray,
+    names: tuple[str, ...],
+    task: Task = KELLY1996,
+    margin: float = MARGIN,
 ) -> np.ndarray:
-    """``policy(obs)`` passed through the named heuristics; obs (n, 7) -> (n, 3)."""
+    """``policy(obs)`` passed through the named heuristics, keeping ``margin`` [m] of clearance;
+    obs (n, 7) -> (n, 3)."""
     step = policy(obs)
     if not names:
         return step
     theta, obstacle, goal = task.world_from_obs(obs)
+    world = (obstacle, task, task.obstacle_radius + margin)
     if "oscillation" in names:
         step = _avoid_reversal(policy, step, theta, obstacle, goal, task)
     if "limits" in names:
         step = within_limits(theta, step, task)
     if "approach" in names:
-        step = _approach(theta, step, obstacle, goal, task)
+        step = _approach(theta, step, goal, world)
     if "slide" in names:
-        step = _slide(theta, step, obstacle, goal, task, keep_limits="limits" in names)
+        step = _slide(theta, step, goal, world, keep_limits="limits" in names)
     if "collisions" in names:
-        step = _avoid_contact(theta, step, obstacle, task, keep_limits="limits" in names)
+        step = _avoid_contact(theta, step, world, keep_limits="limits" in names)
     return step
+
+
+def check_margin(margin: float) -> float:
+    """``margin`` as a float, or a ValueError unless it is a finite number of metres in [0, MAX_MARGIN]."""
+    if isinstance(margin, bool) or not isinstance(margin, int | float | np.integer | np.floating):
+        raise ValueError(f"margin must be a number of metres, got {type(margin).__name__}")
+    if not np.isfinite(margin) or not 0 <= margin <= MAX_MARGIN:
+        raise ValueError(f"margin must be in [0, {MAX_MARGIN:g}] m, got {float(margin):g}")
+    return float(margin)
 
 
 MEMORY = ("best", "since", "driver")
@@ -155,31 +173,39 @@ def within_limits(
     return np.clip(theta + step, np.minimum(low, theta), np.maximum(high, theta)) - theta
 
 
-def _safe(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
-    return task.clearance(theta, obstacle) >= task.obstacle_radius + COLLISION_MARGIN
+def _safe(theta: np.ndarray, step: np.ndarray, world: tuple) -> np.ndarray:
+    """Where theta + step keeps the margin (``world``: obstacle, task, radius + margin), or,
+    from inside it, comes no closer to the obstacle."""
+    obstacle, task, keep = world
+    after = task.clearance(theta + step, obstacle)
+    return (after >= keep) | (after >= task.clearance(theta, obstacle))
 
 
-def _avoid_contact(
-    theta: np.ndarray, step: np.ndarray, obstacle: np.ndarray, task: Task, keep_limits: bool
-) -> np.ndarray:
+def _avoid_contact(theta: np.ndarray, step: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
+    obstacle, task, _ = world
     step = step.copy()
-    bad = ~_safe(theta + step, obstacle, task)
+    bad = ~_safe(theta, step, world)
     for fraction in SHORTER:
         if not bad.any():
             return step
-        trial = step[bad] * fraction
-        ok = _safe(theta[bad] + trial, obstacle[bad], task)
-        rows = np.flatnonzero(bad)[ok]
-        step[rows] = trial[ok]
-        bad[rows] = False
-    if bad.any():
-        away = _away_from_obstacle(theta[bad], obstacle[bad], task)
-        if keep_limits:
-            away = within_limits(theta[bad], away, task)
-        ok = _safe(theta[bad] + away, obstacle[bad], task)
         rows = np.flatnonzero(bad)
+        trial = step[rows] * fraction
+        ok = _safe(theta[rows], trial, _rows(world, rows))
+        step[rows[ok]] = trial[ok]
+        bad[rows[ok]] = False
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        away = _away_from_obstacle(theta[rows], obstacle[rows], task)
+        if keep_limits:
+            away = within_limits(theta[rows], away, task)
+        ok = _safe(theta[rows], away, _rows(world, rows))
         step[rows] = np.where(ok[:, None], away, 0.0)
     return step
+
+
+def _rows(world: tuple, rows: np.ndarray) -> tuple:
+    obstacle, task, keep = world
+    return obstacle[rows], task, keep
 
 
 def _clearance_gradient(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
@@ -196,39 +222,39 @@ def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> 
     return task.max_step * grad / np.maximum(largest, 1e-12)
 
 
-def _approach(theta: np.ndarray, step: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, task: Task) -> np.ndarray:
+def _approach(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple) -> np.ndarray:
+    task = world[1]
     distance = np.linalg.norm(task.fkine(theta) - goal, axis=-1)
-    near = distance < APPROACH_RADIUS
-    if not near.any():
+    near = np.flatnonzero(distance < APPROACH_RADIUS)
+    if not len(near):
         return step
     direct = step_onto_goal(theta[near], goal[near], APPROACH_ITERATIONS, task)
     after = np.linalg.norm(task.fkine(theta[near] + direct) - goal[near], axis=-1)
-    take = (after < distance[near] - APPROACH_GAIN) & _safe(theta[near] + direct, obstacle[near], task)
+    take = (after < distance[near] - APPROACH_GAIN) & _safe(theta[near], direct, _rows(world, near))
     step = step.copy()
-    step[np.flatnonzero(near)[take]] = direct[take]
+    step[near[take]] = direct[take]
     return step
 
 
-def _slide(
-    theta: np.ndarray, step: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, task: Task, keep_limits: bool
-) -> np.ndarray:
-    bad = ~_safe(theta + step, obstacle, task)
-    if not bad.any():
+def _slide(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
+    bad = np.flatnonzero(~_safe(theta, step, world))
+    if not len(bad):
         return step
-    theta_b, obstacle_b = theta[bad], obstacle[bad]
+    obstacle, task, keep = _rows(world, bad)
+    theta_b = theta[bad]
     goalward = step_onto_goal(theta_b, goal[bad], SLIDE_ITERATIONS, task)
-    normal = _clearance_gradient(theta_b, obstacle_b, task)
+    normal = _clearance_gradient(theta_b, obstacle, task)
     unit = normal / np.maximum(np.sum(normal * normal, axis=-1, keepdims=True), 1e-12)  # normal / |normal|^2
     into = np.minimum(np.sum(goalward * normal, axis=-1, keepdims=True), 0.0)
-    deficit = task.obstacle_radius + COLLISION_MARGIN + SLIDE_CLEARANCE - task.clearance(theta_b, obstacle_b)
+    deficit = keep + SLIDE_CLEARANCE - task.clearance(theta_b, obstacle)
     slide = goalward - into * unit + np.maximum(deficit, 0.0)[:, None] * unit
     largest = np.max(np.abs(slide), axis=-1, keepdims=True)
     slide = slide * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
     if keep_limits:
         slide = within_limits(theta_b, slide, task)
-    take = _safe(theta_b + slide, obstacle_b, task)
+    take = _safe(theta_b, slide, _rows(world, bad))
     step = step.copy()
-    step[np.flatnonzero(bad)[take]] = slide[take]
+    step[bad[take]] = slide[take]
     return step
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from nfarm.errors import InputError
 from nfarm.files import read_npz, short, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
-from nfarm.heuristics import check_heuristics, guard, start_runs
+from nfarm.heuristics import MARGIN, check_heuristics, check_margin, guard, start_runs
 from nfarm.realtime import CompiledController, compile_controller
 from nfarm.task import KELLY1996, Task, check_obs
 
@@ -38,7 +38,7 @@ class NeuroFuzzyController:
 
     Commands are clipped to the step bound and, as in the paper, not to the joint
     limits, unless ``heuristics`` names the safety layers to apply (see
-    :mod:`nfarm.heuristics`).
+    :mod:`nfarm.heuristics`), which keep ``margin`` [m] of clearance from the obstacle.
     """
 
     spec: FuzzySpec
@@ -50,6 +50,10 @@ class NeuroFuzzyController:
     card: dict[str, Any] = field(default_factory=dict)
     """What made the model: preset, data, seed, training figures, versions."""
     heuristics: tuple[str, ...] = ()
+    margin: float = MARGIN
+    sensor_filter: bool = False
+    """Filter the sensors over each run before deciding (:class:`nfarm.noise.SensorFilter`), in
+    ``start_runs`` / ``act_with_memory``; a single decision (``act``) has one reading and is unchanged."""
     input_centres: np.ndarray | None = None
     """Learned set centres of the inputs, of shape (7, n_sets); None keeps the preset's."""
     wh: np.ndarray | None = None
@@ -59,6 +63,9 @@ class NeuroFuzzyController:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "heuristics", check_heuristics(tuple(self.heuristics)))
+        object.__setattr__(self, "margin", check_margin(self.margin))
+        if not isinstance(self.sensor_filter, bool):
+            raise ValueError(f"sensor_filter must be true or false, not {self.sensor_filter!r}")
         width = len(self.b1)
         for name, empty in (("wh", (0, width, width)), ("bh", (0, width))):
             value = getattr(self, name)
@@ -94,15 +101,24 @@ class NeuroFuzzyController:
 
     def start_runs(self, n: int) -> np.ndarray:
         """The memory of ``n`` runs about to start, for :meth:`act_with_memory`."""
-        return start_runs(n)
+        return self._filtered.start_runs(n) if self.sensor_filter else start_runs(n)
 
     def act_with_memory(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One decision of each run with the ``escape`` heuristic, which remembers the run so far:
-        ``action, memory = act_with_memory(obs, memory)``, starting from ``start_runs(n)``."""
+        """One decision of each run with the memory of the run so far (the sensor filter's, the
+        ``escape`` heuristic's): ``action, memory = act_with_memory(obs, memory)``, starting from
+        ``start_runs(n)``."""
         obs = check_obs(obs)
+        if self.sensor_filter:
+            return self._filtered.act_with_memory(obs, memory)
         if "escape" not in self.heuristics:
             return self.act(obs), memory
         return self.compiled.act_with_memory(obs, memory)  # heuristics.drive over self.drivers, compiled
+
+    @cached_property
+    def _filtered(self) -> Any:
+        from nfarm.noise import SensorFilter
+
+        return SensorFilter(self.with_(sensor_filter=False), self.task)
 
     @cached_property
     def drivers(self) -> list[Any]:
@@ -122,7 +138,7 @@ class NeuroFuzzyController:
 
     def numpy_act(self, obs: np.ndarray) -> np.ndarray:
         """``act`` in plain NumPy: the reference the compiled path is tested against."""
-        return guard(self.numpy_raw_act, check_obs(obs), self.heuristics, self.task)
+        return guard(self.numpy_raw_act, check_obs(obs), self.heuristics, self.task, self.margin)
 
     def numpy_raw_act(self, obs: np.ndarray) -> np.ndarray:
         return decode_outputs(self.spec, self.memberships(obs), self.task)
@@ -159,11 +175,12 @@ class NeuroFuzzyController:
             (self.w1, self.b1, self.w2, self.b2, self.wh, self.bh),
             defuzzifier=self.spec.defuzzifier,
             heuristics=self.heuristics,
+            margin=self.margin,
             task=self.task,
         )
 
     def with_(self, **changes: Any) -> NeuroFuzzyController:
-        """A copy with some fields replaced (heuristics, card)."""
+        """A copy with some fields replaced (heuristics, margin, card)."""
         return dataclasses.replace(self, **changes)
 
     def module(self) -> Any:
@@ -211,6 +228,8 @@ class NeuroFuzzyController:
             "task": self.task.name,
             "card": self.card,
             "heuristics": list(self.heuristics),
+            "margin": self.margin,
+            "sensor_filter": self.sensor_filter,
         }
         arrays = {k: getattr(self, k) for k in (*WEIGHTS, *DEEP_WEIGHTS)}
         if self.input_centres is not None:
@@ -241,6 +260,8 @@ class NeuroFuzzyController:
                 task=task,
                 card=card,
                 heuristics=tuple(heuristics),
+                margin=meta.get("margin", MARGIN),
+                sensor_filter=meta.get("sensor_filter", False),
                 input_centres=arrays.get("input_centres"),
                 **{k: np.asarray(arrays[k], dtype=float) for k in DEEP_WEIGHTS if k in arrays},
             )

@@ -18,7 +18,7 @@ import numpy as np
 
 from nfarm.errors import InputError
 from nfarm.files import short
-from nfarm.heuristics import COLLISION_MARGIN, SHORTER, within_limits
+from nfarm.heuristics import MARGIN, SHORTER, within_limits
 from nfarm.task import KELLY1996, Task, check_obs
 
 MAX_SIGMA_THETA = 1.0  # [rad] a larger sigma is not a sensor, it is a mistake
@@ -130,6 +130,7 @@ class SensorFilter:
 
     def __init__(self, policy, task: Task = KELLY1996) -> None:
         self.policy, self.task = policy, task
+        self.margin = getattr(policy, "margin", MARGIN)  # the policy's own safety margin [m]
         self.name = f"{policy.name}_filtered"
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -171,15 +172,15 @@ class SensorFilter:
 
     def keep_clear(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
         """The commands, shortened (by the layers' ``SHORTER`` fractions, then to no move) where they
-        would bring a link closer than LIMIT_SIGMAS standard errors of the obstacle's estimated position
-        to its surface, unless they move away from it."""
+        would bring a link closer than the policy's margin plus LIMIT_SIGMAS standard errors of the
+        obstacle's estimated position to its surface, unless they move away from it."""
         seen, theta = state[:, 10:11], state[:, 0:3]
         obstacle = state[:, 6:8] / seen
         spread = (state[:, 12:13] - np.sum(state[:, 6:8] ** 2, axis=1, keepdims=True) / seen) / np.maximum(
             2 * (seen - 1), 1
         )
         margin = (LIMIT_SIGMAS * np.sqrt(np.maximum(spread, 0.0)) / np.sqrt(seen))[:, 0]
-        radius = self.task.obstacle_radius + COLLISION_MARGIN
+        radius = self.task.obstacle_radius + self.margin
         now = self.task.clearance(theta, obstacle)
         out, pending = action.copy(), np.ones(len(action), dtype=bool)
         for fraction in (1.0, *SHORTER, 0.0):  # no move always passes: it does not come closer

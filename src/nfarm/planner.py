@@ -10,7 +10,9 @@ construction: grid spacing <= the step bound, every visited node is checked.
 
 Edge costs are joint-space lengths, raised near the obstacle and the joint limits
 (a soft margin) so the teacher keeps its distance where it can, which makes it
-easier to imitate; the search stays complete because the margin is a cost, not a wall.
+easier to imitate, and raised steeply inside the safety margin (``margin``, the
+clearance the safety layers keep), which the plan then enters only where no other
+way leads to the goal; the search stays complete because the margins are costs, not walls.
 Ties are broken the same way every time (fixed neighbour order).
 """
 
@@ -26,6 +28,7 @@ import numpy as np
 
 from nfarm import astar
 from nfarm.astar import CLEARANCE_SLACK
+from nfarm.heuristics import MARGIN, check_margin
 from nfarm.task import KELLY1996, Task, check_obs
 
 EDGE_MARGIN = 1e-6  # [rad] grid nodes stay this far inside the joint limits
@@ -72,8 +75,10 @@ class Expert:
     name = "expert"
     chunk_size = 32  # rollouts advance this many runs at once (one field each)
 
-    def __init__(self, task: Task = KELLY1996, *, spacing: float | None = None, cache_size: int = 64):
-        self.task = task
+    def __init__(
+        self, task: Task = KELLY1996, *, spacing: float | None = None, cache_size: int = 64, margin: float = MARGIN
+    ):
+        self.task, self.margin = task, check_margin(margin)
         self.grid = Grid.for_task(task, spacing)
         if np.any(self.grid.step > task.max_step):
             raise ValueError("grid spacing must not exceed the step bound")
@@ -102,7 +107,8 @@ class Expert:
         return cached
 
     def _finish(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A final step from each of (m, 3) states onto the goal; (step (m, 3), valid (m,)).
+        """A final step from each of (m, 3) states onto the goal; (step (m, 3), cost (m,)): its
+        length, times 1 + MARGIN_WEIGHT where it ends inside the safety margin; inf where invalid.
 
         Damped least squares inside the step box and the joint limits.
         """
@@ -121,11 +127,13 @@ class Expert:
             FINISH_ITERATIONS,
         )
         q = theta + step
+        surface = task.clearance(q, obstacle) - task.obstacle_radius
         ok = (np.linalg.norm(task.fkine(q) - goal, axis=-1) <= GOAL_SLACK * task.goal_tolerance) & (
-            task.clearance(q, obstacle) >= task.obstacle_radius + CLEARANCE_SLACK
+            surface >= CLEARANCE_SLACK
         )
         ok &= np.all(np.abs(step) <= task.max_step, axis=-1) & task.within_limits(q)
-        return step, ok
+        factor = np.where(surface < self.margin, 1.0 + astar.MARGIN_WEIGHT, 1.0)
+        return step, np.where(ok, np.linalg.norm(step, axis=-1) * factor, np.inf)
 
     # -- acting --------------------------------------------------------------
 
@@ -213,8 +221,7 @@ class Expert:
         task = self.task
         near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
         if np.any(near):
-            step, ok = self._finish(theta[near], obstacle, goal)
-            finish_cost = np.where(ok, np.linalg.norm(step, axis=-1), np.inf)
+            step, finish_cost = self._finish(theta[near], obstacle, goal)
             take = finish_cost <= costs[near]
             idx = np.flatnonzero(near)[take]
             moves[idx], costs[idx] = step[take], finish_cost[take]
@@ -263,6 +270,7 @@ class Field:
             float(obstacle[0]),
             float(obstacle[1]),
             task.obstacle_radius,
+            expert.margin,
         )
         padded = np.ravel_multi_index(tuple(np.add(np.unravel_index(nodes, grid.shape), 1)), self.status_shape)
         done = near <= GOAL_SLACK * task.goal_tolerance  # already there: cost 0
@@ -306,6 +314,7 @@ class Field:
                 float(self.obstacle[0]),
                 float(self.obstacle[1]),
                 self.expert.task.obstacle_radius,
+                self.expert.margin,
                 grid.low,
                 grid.step,
                 np.array(grid.shape),
@@ -324,10 +333,10 @@ class Field:
         bound = (1 - astar.HEURISTIC_SLACK) * np.linalg.norm(g.nodes[self._pending_nodes] - self.ref, axis=-1)
         take = (bound <= self.keys[0] + SOURCE_BATCH) | (self._pending == -self.nodes[0] - 1)
         padded, bound = self._pending[take], bound[take]
-        step, ok = self.expert._finish(g.nodes[self._pending_nodes[take]], self.obstacle, self.goal)
+        _, cost = self.expert._finish(g.nodes[self._pending_nodes[take]], self.obstacle, self.goal)
         self.status[padded] &= ~np.uint8(astar.PENDING)
-        cost = np.linalg.norm(step[ok], axis=-1)
-        padded, bound = padded[ok], bound[ok]
+        ok = np.isfinite(cost)
+        cost, padded, bound = cost[ok], padded[ok], bound[ok]
         lower = cost < self.dist[padded]
         self.dist[padded[lower]] = cost[lower]
         self.keys, self.nodes, self.size = astar.push_all(

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from nfarm.heuristics import MARGIN as DEFAULT_MARGIN
 from nfarm.heuristics import check_memory, constants
 from nfarm.task import KELLY1996, Task
 
@@ -32,7 +33,7 @@ REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
 TUNING = (
-    "COLLISION_MARGIN",
+    "MARGIN",
     "LIMIT_MARGIN",
     "DAMPING",
     "REPULSION_GAIN",
@@ -49,9 +50,10 @@ TUNING = (
     "STUCK_STEPS",
 )
 """The constants of nfarm.heuristics and nfarm.reactive the kernels use, in the parameter vector's
-order (then heuristics.SHORTER, to the end); the kernels index them by these positions."""
+order (then heuristics.SHORTER, to the end); the kernels index them by these positions. MARGIN's
+place holds the controller's own margin."""
 (
-    COLLISION_MARGIN,
+    MARGIN,
     LIMIT_MARGIN,
     DAMPING,
     REPULSION_GAIN,
@@ -133,11 +135,12 @@ def compile_controller(
     *,
     defuzzifier: str,
     heuristics: tuple[str, ...],
+    margin: float = DEFAULT_MARGIN,
     task: Task = KELLY1996,
 ) -> CompiledController:
     """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
     (w1 (H, n_in), b1, w2 (M P, H), b2, wh (L-1, H, H), bh (L-1, H); a committee of M rule bases
-    block-diagonal) for the kernels."""
+    block-diagonal) and its safety margin [m] for the kernels."""
     from nfarm.fuzzy import input_normalizer, output_normalizer
 
     w1, b1, w2, b2, wh, bh = (np.asarray(w, dtype=np.float64) for w in weights)
@@ -154,7 +157,7 @@ def compile_controller(
         [w2[o, b] for o, b in zip(outputs_of, blocks, strict=True)],
         b2,
     )
-    tuning = constants()  # as they are now: the kernels read them from params, never from a cache
+    tuning = {**constants(), "MARGIN": margin}  # as they are now: the kernels read them from params, never a cache
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
         inputs.low,
@@ -402,8 +405,10 @@ def _clearance(theta, ox, oy, lengths):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _safe(theta, step, ox, oy, world):  # pragma: no cover
+    """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer."""
     lengths, _, radius, _, tuning = world
-    return _clearance(theta + step, ox, oy, lengths) >= radius + tuning[COLLISION_MARGIN]
+    after = _clearance(theta + step, ox, oy, lengths)
+    return after >= radius + tuning[MARGIN] or after >= _clearance(theta, ox, oy, lengths)
 
 
 @numba.njit(cache=True)
@@ -520,7 +525,7 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
     normal = _clearance_gradient(theta, ox, oy, world)
     scale = max(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2], 1e-12)
     into = min(goalward[0] * normal[0] + goalward[1] * normal[1] + goalward[2] * normal[2], 0.0)
-    margin = tuning[COLLISION_MARGIN] + tuning[SLIDE_CLEARANCE]
+    margin = tuning[MARGIN] + tuning[SLIDE_CLEARANCE]
     deficit = max(radius + margin - _clearance(theta, ox, oy, lengths), 0.0)
     slide = np.empty(3)
     for i in range(3):
