@@ -1,4 +1,7 @@
-"""Checks a trajectory file against TASK.md's rules: legal steps and agreeing outcome labels."""
+"""Checks a trajectory file against TASK.md's rules: legal steps and agreeing outcome labels.
+
+In every task: configuration t is judged against the world at step t, among all obstacles.
+"""
 
 from __future__ import annotations
 
@@ -30,7 +33,8 @@ def check_runs(
             problems.append(f"run {k} (id {sid}): a step of {steps.max():.17g} rad exceeds {task.max_step}")
         if len(thetas) - 1 > task.max_steps:
             problems.append(f"run {k} (id {sid}): {len(thetas) - 1} steps, more than {task.max_steps}")
-        codes = task.judge(thetas[1:], scenarios.obstacle[k], scenarios.goal[k])
+        obstacles, goal = scenarios.world(np.arange(1, len(thetas)), k)
+        codes = task.judge_among(thetas[1:], obstacles, goal)
         ended = np.flatnonzero(codes != RUNNING)
         if len(ended) and ended[0] != len(codes) - 1:
             problems.append(f"run {k} (id {sid}): goes on after ending at step {ended[0] + 1}")

@@ -106,6 +106,18 @@ def _add_noise(p: argparse.ArgumentParser) -> None:
     )
 
 
+TASK_HELP = (
+    "the world (TASK.md): kelly1996 (default, the paper's), kelly1996-clutter (2-3 obstacles) or kelly1996-moving"
+    " (a moving obstacle and goal)"
+)
+
+
+def _add_task(p: argparse.ArgumentParser) -> None:
+    from nfarm.task import TASKS
+
+    p.add_argument("--task", choices=tuple(TASKS), default="kelly1996", help=TASK_HELP)
+
+
 HEURISTICS_HELP = (
     "run the policy with exactly these safety layers: 'none', 'all' (the flagship's six) or comma-separated"
     " names (default: a model file's own set; none for other policies)"
@@ -130,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=_positive, required=True, help="number of scenarios")
     p.add_argument("--seed", type=_seed, required=True, help="random seed")
     p.add_argument("--out", required=True, help="scenario file to write (JSON)")
+    _add_task(p)
 
     p = command("demos", "Record expert demonstrations under the paper's protocol.")
     p.add_argument("--out", required=True, help="dataset file to write (.npz)")
@@ -189,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores for the expert)")
     p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
     _add_noise(p)
+    _add_task(p)
 
     p = command("evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
@@ -200,10 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
     p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
     _add_noise(p)
+    _add_task(p)
 
     p = command("check", "Check a trajectory file against the rules of TASK.md.")
     p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
     p.add_argument("--trajectories", required=True, help="trajectory file (JSON)")
+    _add_task(p)
 
     p = command("reproduce", "Regenerate the paper's experiment: models, report and figures.")
     p.add_argument("--out", default="results", help="results folder (default results/)")
@@ -450,8 +466,10 @@ def _scenarios(args: argparse.Namespace) -> int:
     import numpy as np
 
     from nfarm.scenarios import sample_scenarios, save_scenarios
+    from nfarm.task import task_named
 
-    save_scenarios(args.out, sample_scenarios(args.n, rng=np.random.default_rng(args.seed)))
+    task = task_named(args.task)
+    save_scenarios(args.out, sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task), task)
     _say(args, f"wrote {args.n} scenarios to {args.out}")
     return 0
 
@@ -533,16 +551,33 @@ def _rollout(args: argparse.Namespace) -> int:
     from nfarm.rollout import default_workers, rollout_chunks, save_trajectories
     from nfarm.scenarios import load_scenarios
 
+    task = _task(args)
     policy = _policy(args)
-    scenarios = load_scenarios(args.scenarios)
+    scenarios = load_scenarios(args.scenarios, task)
     workers = args.workers or (default_workers() if policy.name == "expert" else 1)
     chunks = rollout_chunks(
-        policy, scenarios, workers=workers, progress=not args.quiet, noise=args.noise, noise_seed=args.noise_seed
+        policy,
+        scenarios,
+        task=task,
+        workers=workers,
+        progress=not args.quiet,
+        noise=args.noise,
+        noise_seed=args.noise_seed,
     )
-    counts = save_trajectories(args.out, chunks, policy=policy.name, noise=args.noise)  # streamed: a chunk at a time
+    counts = save_trajectories(args.out, chunks, task, policy=policy.name, noise=args.noise)  # a chunk at a time
     outcomes = ", ".join(f"{k} {v}" for k, v in counts.items())
     _say(args, f"{policy.name} on {len(scenarios)} scenarios: {outcomes}; wrote {args.out}")
     return 0
+
+
+def _task(args: argparse.Namespace):
+    """The ``--task`` of a command; the expert plans the default world only, so far."""
+    from nfarm.task import KELLY1996, task_named
+
+    task = task_named(args.task)
+    if task is not KELLY1996 and getattr(args, "policy", None) == "expert":
+        raise NfarmError(f"the expert plans one still obstacle: not yet available in {task.name} (issue 21)")
+    return task
 
 
 def _policy(args: argparse.Namespace):
@@ -567,6 +602,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from nfarm.files import write_json
     from nfarm.network import NeuroFuzzyController
     from nfarm.scenarios import load_scenarios, sample_scenarios
+    from nfarm.task import KELLY1996
 
     if args.record and args.heuristics is not None:
         raise NfarmError("--record keeps a model's own evaluation: leave out --heuristics")
@@ -574,27 +610,35 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise NfarmError("--record keeps a model's evaluation with exact sensors: leave out --noise")
     if args.record and args.filter:
         raise NfarmError("--record keeps a model's own evaluation: leave out --filter")
+    if args.record and args.task != KELLY1996.name:
+        raise NfarmError("--record keeps a model's evaluation on the default task: leave out --task")
+    task = _task(args)
     policy = _policy(args)
     if args.record and not isinstance(policy, NeuroFuzzyController):
         raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
     if args.scenarios:
-        scenarios = load_scenarios(args.scenarios)
+        scenarios = load_scenarios(args.scenarios, task)
     else:
-        scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
-    solvable, expert = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
+        scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
+    solvable, expert = None, None  # the expert gives verdicts in the default world only, so far
+    if task is KELLY1996:
+        solvable, expert = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
     result, _ = evaluate(
         policy,
         scenarios,
         solvable,
+        task=task,
         workers=1,
         progress=not args.quiet,
         expert=expert,
         noise=args.noise,
         noise_seed=args.noise_seed,
+        clearance=True,
     )
     print(result.table())
     if args.json:
-        write_json(args.json, result.to_json(), indent=2)
+        out = result.to_json() if task is KELLY1996 else {"task": task.name, **result.to_json()}
+        write_json(args.json, out, indent=2)
     if args.record:
         from nfarm.card import with_evaluation
 
@@ -610,7 +654,9 @@ def _check(args: argparse.Namespace) -> int:
     from nfarm.rollout import load_trajectories
     from nfarm.scenarios import load_scenarios
 
-    problems = check_runs(load_scenarios(args.scenarios), load_trajectories(args.trajectories), progress=not args.quiet)
+    task = _task(args)
+    scenarios, runs = load_scenarios(args.scenarios, task), load_trajectories(args.trajectories, task)
+    problems = check_runs(scenarios, runs, task, progress=not args.quiet)
     for line in problems:
         print(line)
     print(f"{len(problems)} problem(s) found")

@@ -50,8 +50,8 @@ class EvalResult:
     policy: str
     counts: dict[str, int]
     """Outcome counts over all scenarios."""
-    solvable_counts: dict[str, int]
-    """Outcome counts over the scenarios the expert solves."""
+    solvable_counts: dict[str, int] | None
+    """Outcome counts over the scenarios the expert solves; None where the expert gave no verdicts."""
     seconds: float
     steps: int
     """Decisions made in all runs together."""
@@ -69,11 +69,13 @@ class EvalResult:
         return sum(self.counts.values())
 
     @property
-    def n_solvable(self) -> int:
-        return sum(self.solvable_counts.values())
+    def n_solvable(self) -> int | None:
+        return None if self.solvable_counts is None else sum(self.solvable_counts.values())
 
-    def rates(self, solvable: bool = False) -> dict[str, dict[str, float]]:
+    def rates(self, solvable: bool = False) -> dict[str, dict[str, float]] | None:
         counts = self.solvable_counts if solvable else self.counts
+        if counts is None:
+            return None
         n = sum(counts.values())
         out = {}
         for name in OUTCOMES:
@@ -125,13 +127,19 @@ class EvalResult:
 
     def table(self) -> str:
         """Plain-text table of the rates with their intervals."""
-        lines = [
-            f"policy {self.policy}: {self.n} scenarios, {self.n_solvable} solvable by the expert",
-            f"{'outcome':<12}{'all':>26}{'solvable':>26}",
-        ]
         every, solvable = self.rates(), self.rates(solvable=True)
-        for name in OUTCOMES:
-            lines.append(f"{name:<12}{_cell(every[name]):>26}{_cell(solvable[name]):>26}")
+        if solvable is None:
+            lines = [
+                f"policy {self.policy}: {self.n} scenarios (no expert verdicts in this world)",
+                f"{'outcome':<12}{'all':>26}",
+            ]
+            lines += [f"{name:<12}{_cell(every[name]):>26}" for name in OUTCOMES]
+        else:
+            lines = [
+                f"policy {self.policy}: {self.n} scenarios, {self.n_solvable} solvable by the expert",
+                f"{'outcome':<12}{'all':>26}{'solvable':>26}",
+            ]
+            lines += [f"{name:<12}{_cell(every[name]):>26}{_cell(solvable[name]):>26}" for name in OUTCOMES]
         if self.noise is not None:
             lines[0] += f" (sensor noise {self.noise[0]:g} rad, {self.noise[1]:g} m)"
         clearance = self.clearance_figures()
@@ -158,7 +166,7 @@ def _cell(rate: dict[str, Any]) -> str:
 def evaluate(
     policy: Policy,
     scenarios: Scenarios,
-    solvable: np.ndarray,
+    solvable: np.ndarray | None,
     *,
     task: Task = KELLY1996,
     workers: int = 1,
@@ -166,12 +174,15 @@ def evaluate(
     expert: Trajectories | None = None,
     noise: Noise | None = None,
     noise_seed: int = 0,
+    clearance: bool = False,
 ) -> tuple[EvalResult, Trajectories]:
-    """Roll ``policy`` out on every scenario and count outcomes.
+    """Roll ``policy`` out on every scenario and count outcomes (over the ``solvable`` ones too,
+    unless None: a world without the expert's verdicts).
 
     With the ``expert``'s runs on the same scenarios (:func:`expert_verdicts`), the result
-    also holds each run's clearance and the path-length ratios to the expert. With
-    ``noise`` the policy sees noisy observations (seeded by ``noise_seed``)."""
+    also holds each run's clearance and the path-length ratios to the expert; with
+    ``clearance``, the clearances without the expert. With ``noise`` the policy sees noisy
+    observations (seeded by ``noise_seed``)."""
     start = time.perf_counter()
     runs = rollout(policy, scenarios, task=task, workers=workers, progress=progress, noise=noise, noise_seed=noise_seed)
     seconds = time.perf_counter() - start
@@ -179,22 +190,23 @@ def evaluate(
     figures: dict[str, Any] = {}
     if noise is not None:
         figures["noise"] = (noise.sigma_theta, noise.sigma_p)
+    if expert is not None or clearance:
+        figures["clearances"] = tuple(run_clearances(runs, scenarios, task).tolist())
     if expert is not None:
         joint, end_effector = path_length_ratios(runs, expert, task)
-        figures.update(
-            clearances=tuple(run_clearances(runs, scenarios, task).tolist()),
-            joint_ratios=tuple(joint.tolist()),
-            end_effector_ratios=tuple(end_effector.tolist()),
-        )
-    return EvalResult(policy.name, runs.counts(), runs.counts(solvable), seconds, steps, **figures), runs
+        figures.update(joint_ratios=tuple(joint.tolist()), end_effector_ratios=tuple(end_effector.tolist()))
+    solvable_counts = None if solvable is None else runs.counts(solvable)
+    return EvalResult(policy.name, runs.counts(), solvable_counts, seconds, steps, **figures), runs
 
 
 def run_clearances(runs: Trajectories, scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
     """Each run's clearance (TASK.md): the smallest, over the configurations it visited, of the
-    distance from the obstacle's centre to the nearest link, minus the obstacle's radius; (n,) [m]."""
+    distance from any obstacle's centre (where it stood at that step) to the nearest link, minus
+    the obstacle's radius; (n,) [m]."""
     return np.array(
         [
-            float(task.clearance(thetas, scenarios.obstacle[k]).min()) - task.obstacle_radius
+            float(task.clearance_among(thetas, scenarios.world(np.arange(len(thetas)), k)[0]).min())
+            - task.obstacle_radius
             for k, thetas in enumerate(runs.thetas)
         ]
     )

@@ -7,6 +7,10 @@ many runs it drives at once. A policy with memory also has ``start_runs(n)`` and
 ``act_with_memory(obs, memory) -> (action, memory)``, one memory row per run, which
 the rollout carries from step to step in place of ``act``.
 
+In the variants of TASK.md the policy sees, as its one obstacle, the one nearest to the arm,
+and the world as it stands at the step it decides on; each step is judged against all obstacles
+as they stand after it (:meth:`nfarm.scenarios.Scenarios.world`).
+
 With ``noise`` (:class:`nfarm.noise.Noise`) the policy sees noisy observations, from one
 seeded stream per scenario (``noise_seed`` and the scenario's position), while the runs are
 judged on the true state; chunk size and workers do not change the numbers.
@@ -166,7 +170,8 @@ def rollout_chunk(
     for t in range(task.max_steps):
         if len(active) == 0:
             break
-        obs = task.observe(theta, scenarios.obstacle[active], scenarios.goal[active])
+        obstacles, goal = scenarios.world(t, active)
+        obs = task.observe(theta, task.nearest_obstacle(theta, obstacles), goal)
         if sensor is not None:
             obs = sensor.read(obs, active, t)
         if memory is None:
@@ -182,7 +187,8 @@ def rollout_chunk(
         theta = legal_step(theta, np.clip(action, -task.max_step, task.max_step), task.max_step)
         path[active, t + 1] = theta
         steps[active] = t + 1
-        code = task.judge(theta, scenarios.obstacle[active], scenarios.goal[active])
+        obstacles, goal = scenarios.world(t + 1, active)
+        code = task.judge_among(theta, obstacles, goal)
         ended = code != RUNNING
         outcome[active[ended]] = code[ended]
         active, theta = active[~ended], theta[~ended]

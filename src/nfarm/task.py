@@ -2,6 +2,8 @@
 
 This module is the top of the data flow: every other module judges runs with it.
 All functions broadcast over leading batch dimensions; one arm is a batch of one.
+:data:`TASKS` names the default task and its variants ("Worlds beyond the paper"):
+the same arm and rules, with several obstacles or a moving world.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nfarm.errors import InputError
+from nfarm.files import short
 
 # Outcome codes, in the order TASK.md's names are listed. RUNNING marks a run
 # whose last configuration ended nothing yet.
@@ -38,6 +41,9 @@ class Task:
     max_step: float = 0.05  # [rad] per joint per step
     max_steps: int = 400  # steps before a run is a timeout
     name: str = "kelly1996"
+    obstacle_counts: tuple[int, ...] = (1,)  # a scenario's number of obstacles, drawn from these with equal chance
+    obstacle_spacing: float = 0.0  # [m] obstacle centres lie at least this far apart
+    max_speed: float = 0.0  # [m per step] obstacle and goal speeds are drawn in [0, this]; 0: a still world
 
     def __post_init__(self) -> None:
         qlim = np.asarray(self.qlim, dtype=float)
@@ -45,8 +51,22 @@ class Task:
             raise InputError("Task.qlim must be a (3, 2) array of increasing [low, high] pairs")
         if len(self.link_lengths) != 3 or min(self.link_lengths) <= 0:
             raise InputError("Task.link_lengths must be three positive lengths")
+        if not self.obstacle_counts or min(self.obstacle_counts) < 1:
+            raise InputError("Task.obstacle_counts must be one or more positive numbers of obstacles")
+        if self.obstacle_spacing < 0 or self.max_speed < 0:
+            raise InputError("Task.obstacle_spacing and Task.max_speed must be >= 0")
         qlim.setflags(write=False)
         object.__setattr__(self, "qlim", qlim)
+
+    @property
+    def several(self) -> bool:
+        """True where scenarios list their obstacles (``"obstacles"``) rather than one ``"obstacle"``."""
+        return self.obstacle_counts != (1,)
+
+    @property
+    def moving(self) -> bool:
+        """True where obstacle and goal move with the step count."""
+        return self.max_speed > 0
 
     @property
     def reach(self) -> float:
@@ -88,6 +108,22 @@ class Task:
         """True where some link is closer than the obstacle radius to its centre."""
         return self.clearance(theta, obstacle) < self.obstacle_radius
 
+    def clearance_among(self, theta: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+        """:meth:`clearance` to the nearest of the obstacles (..., K, 2), of shape (...)."""
+        return self._clearances(theta, obstacles).min(axis=-1)
+
+    def nearest_obstacle(self, theta: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+        """The centre, of shape (..., 2), of the obstacle (of (..., K, 2)) nearest to any link."""
+        obstacles = np.asarray(obstacles, dtype=float)
+        if obstacles.shape[-2] == 1:
+            return obstacles[..., 0, :]
+        nearest = self._clearances(theta, obstacles).argmin(axis=-1)
+        return np.take_along_axis(obstacles, nearest[..., None, None], axis=-2)[..., 0, :]
+
+    def _clearances(self, theta: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+        """:meth:`clearance` to each of the obstacles (..., K, 2), of shape (..., K)."""
+        return self.clearance(np.asarray(theta, dtype=float)[..., None, :], obstacles)
+
     def within_limits(self, theta: np.ndarray) -> np.ndarray:
         """True where every joint lies inside its closed limit interval."""
         theta = np.asarray(theta, dtype=float)
@@ -119,9 +155,13 @@ class Task:
 
         joint_limit first, then collision, then success; RUNNING where none holds.
         """
+        return self.judge_among(theta, np.asarray(obstacle, dtype=float)[..., None, :], goal)
+
+    def judge_among(self, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """:meth:`judge` among the obstacles (..., K, 2): touching any of them is a collision."""
         code = np.full(np.shape(theta)[:-1], RUNNING, dtype=np.int8)
         code[self.at_goal(theta, goal)] = SUCCESS
-        code[self.touches(theta, obstacle)] = COLLISION
+        code[self.clearance_among(theta, obstacles) < self.obstacle_radius] = COLLISION
         code[~self.within_limits(theta)] = JOINT_LIMIT
         return code
 
@@ -159,3 +199,14 @@ def segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
 
 
 KELLY1996 = Task()
+CLUTTER = Task(name="kelly1996-clutter", obstacle_counts=(2, 3), obstacle_spacing=0.5)
+MOVING = Task(name="kelly1996-moving", max_speed=0.002)
+TASKS = {task.name: task for task in (KELLY1996, CLUTTER, MOVING)}
+"""The default task and its variants (TASK.md, "Worlds beyond the paper"), by name."""
+
+
+def task_named(name: str) -> Task:
+    """The task of :data:`TASKS` called ``name``; any other name is an InputError."""
+    if name not in TASKS:
+        raise InputError(f"unknown task {short(name)}: one of {', '.join(TASKS)}")
+    return TASKS[name]
