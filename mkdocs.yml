@@ -49,6 +49,7 @@ nav:
   - Performance: performance.md
   - Reliability and safety: reliability.md
   - Sensor noise and clearance: noise.md
+  - Worlds beyond the paper: worlds.md
   - Architecture and layout: architecture.md
   - Python API: api.md
   - Changelog: changelog.md

@@ -571,12 +571,14 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _task(args: argparse.Namespace):
-    """The ``--task`` of a command; the expert plans the default world only, so far."""
+    """The ``--task`` of a command; the expert and the sensor filter know the default world only, so far."""
     from nfarm.task import KELLY1996, task_named
 
     task = task_named(args.task)
     if task is not KELLY1996 and getattr(args, "policy", None) == "expert":
         raise NfarmError(f"the expert plans one still obstacle: not yet available in {task.name} (issue 21)")
+    if task is not KELLY1996 and getattr(args, "filter", False):
+        raise NfarmError(f"--filter averages one still obstacle over the run: not available in {task.name}")
     return task
 
 
