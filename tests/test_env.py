@@ -32,12 +32,34 @@ def drive(env, policy, seed=None, options=None):
             return np.array(thetas), np.array(rewards), info
 
 
-def test_registered_on_import_and_passes_the_env_checker():
-    env = gym.make(nfarm.ENV_ID)
+@pytest.mark.parametrize("env_id", nfarm.ENV_IDS.values())
+def test_registered_on_import_and_passes_the_env_checker(env_id):
+    env = gym.make(env_id)
     check_env(env.unwrapped, skip_render_check=True)
-    check_env(gym.make(nfarm.ENV_ID, render_mode="rgb_array").unwrapped)
+    check_env(gym.make(env_id, render_mode="rgb_array").unwrapped)
     assert env.observation_space.dtype == np.float64 and env.observation_space.shape == (7,)
     assert env.action_space == gym.spaces.Box(-0.05, 0.05, (3,), np.float64)
+    assert env.unwrapped.task.name == {v: k for k, v in nfarm.ENV_IDS.items()}[env_id]
+
+
+@pytest.mark.parametrize("task", ["kelly1996-clutter", "kelly1996-moving"])
+def test_variant_episodes_are_the_rollout_runs(task):
+    """In the variants too an episode is the run `nfarm rollout --task` makes."""
+    variant = nfarm.task.task_named(task)
+    policy = nfarm.load_policy("field")
+    scenarios = sample_scenarios(6, rng=np.random.default_rng(5), task=variant)
+    env = ArmEnv(task=task)
+    for k, entry in enumerate(scenarios.to_json(variant)["scenarios"]):
+        obs, info = env.reset(options={"scenario": entry})
+        assert info["scenario"] == entry
+        thetas, _, info = drive(env, policy, options={"scenario": entry})
+        alone = rollout(policy, scenarios[k], task=variant)
+        np.testing.assert_array_equal(thetas, alone.thetas[0])
+        assert info["outcome"] == nfarm.OUTCOMES[alone.outcome[0]]
+        judge_run(entry, {"id": entry["id"], "outcome": info["outcome"], "thetas": thetas.tolist()})
+    far = {"id": 0, "theta0": [1.0, 0.0, 0.0], "goal": [0.5, 1.0], "obstacles": [[1.5, 0.5], [9.0, 0.0]]}
+    with pytest.raises(InputError, match="'obstacles' lies beyond"):
+        ArmEnv(task="kelly1996-clutter").reset(options={"scenario": far})
 
 
 def test_import_nfarm_works_without_gymnasium():
@@ -117,9 +139,10 @@ def test_bad_scenario_options_are_input_errors():
         env.step([np.nan, 0.0, 0.0])
 
 
-def test_native_vector_env_gives_the_sync_vector_envs_episodes():
-    native = gym.make_vec(nfarm.ENV_ID, num_envs=3, vectorization_mode="vector_entry_point")
-    sync = gym.make_vec(nfarm.ENV_ID, num_envs=3, vectorization_mode="sync")
+@pytest.mark.parametrize("env_id", nfarm.ENV_IDS.values())
+def test_native_vector_env_gives_the_sync_vector_envs_episodes(env_id):
+    native = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point")
+    sync = gym.make_vec(env_id, num_envs=3, vectorization_mode="sync")
     assert type(native.unwrapped).__name__ == "ArmVectorEnv"
     a, info_a = native.reset(seed=7)
     b, info_b = sync.reset(seed=7)
@@ -161,3 +184,12 @@ def test_stable_baselines3_trains_on_it(tmp_path, monkeypatch):
     agent.learn(total_timesteps=2048)
     action, _ = agent.predict(env.reset(), deterministic=True)
     assert action.shape == (2, 3) and np.all(np.abs(action) <= 0.05)
+
+
+def test_render_draws_every_obstacle_of_clutter_where_it_stands():
+    env = ArmEnv(render_mode="rgb_array", task="kelly1996-clutter")
+    entry = {"id": 0, "theta0": [1.0, 0.0, 0.0], "goal": [0.5, 1.0], "obstacles": [[1.5, 0.5], [-1.5, 0.5]]}
+    env.reset(options={"scenario": entry})
+    both = env.render()
+    env.reset(options={"scenario": {**entry, "obstacles": [[1.5, 0.5], [1.5, 1.5]]}})
+    assert np.mean(both != env.render()) > 0.001  # the second disk is drawn where it stands

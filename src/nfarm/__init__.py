@@ -6,6 +6,11 @@ on the task of ``shared/TASK.md``, with a complete planner as the expert.
 
 __version__ = "0.1.0"
 ENV_ID = "nfarm/Kelly1996-v0"  # the Gymnasium environment (nfarm.env), registered below when Gymnasium is installed
+ENV_IDS = {  # the environment of each task (TASK.md's variants beside the default)
+    "kelly1996": ENV_ID,
+    "kelly1996-clutter": "nfarm/Kelly1996Clutter-v0",
+    "kelly1996-moving": "nfarm/Kelly1996Moving-v0",
+}
 
 from nfarm.errors import InputError, NfarmError  # noqa: E402
 from nfarm.task import KELLY1996, OUTCOMES, Task  # noqa: E402
@@ -19,17 +24,29 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
 
 
 def _register_env() -> None:
-    """Register the environment by name only; nfarm.env is imported when one is made."""
+    """Register the environments by name only; nfarm.env is imported when one is made."""
     import importlib.util
 
     if importlib.util.find_spec("gymnasium") is None:
         return
     from gymnasium.envs.registration import register, registry
 
-    if ENV_ID not in registry:
-        register(ENV_ID, entry_point="nfarm.env:ArmEnv", vector_entry_point="nfarm.env:ArmVectorEnv")
+    for task, env_id in ENV_IDS.items():
+        if env_id not in registry:
+            kwargs = {} if env_id == ENV_ID else {"task": task}
+            register(env_id, entry_point="nfarm.env:ArmEnv", vector_entry_point="nfarm.env:ArmVectorEnv", kwargs=kwargs)
 
 
 _register_env()
 
-__all__ = ["ENV_ID", "KELLY1996", "OUTCOMES", "InputError", "NfarmError", "Task", "load_policy", "__version__"]
+__all__ = [
+    "ENV_ID",
+    "ENV_IDS",
+    "KELLY1996",
+    "OUTCOMES",
+    "InputError",
+    "NfarmError",
+    "Task",
+    "load_policy",
+    "__version__",
+]

@@ -1,4 +1,5 @@
-"""The task of TASK.md as a Gymnasium environment, ``nfarm/Kelly1996-v0``, single and vectorised.
+"""The task of TASK.md as a Gymnasium environment, ``nfarm/Kelly1996-v0``, single and vectorised,
+and its variants ``nfarm/Kelly1996Clutter-v0`` and ``nfarm/Kelly1996Moving-v0`` (``task=``).
 
 Registered on ``import nfarm`` when Gymnasium is installed (``pip install 'nfarm[gym]'``).
 The rules are ``nfarm.task``'s and the step rule is ``nfarm.rollout``'s, so an
@@ -15,7 +16,7 @@ from nfarm.errors import InputError
 from nfarm.noise import Noise, NoisySensor
 from nfarm.rollout import legal_step
 from nfarm.scenarios import Scenarios, parse_scenarios, sample_scenarios
-from nfarm.task import KELLY1996, OUTCOMES, RUNNING, SUCCESS, Task
+from nfarm.task import KELLY1996, OUTCOMES, RUNNING, SUCCESS, Task, task_named
 
 try:
     import gymnasium as gym
@@ -35,9 +36,10 @@ RUNNING_NAME = "running"  # info["outcome"] while the episode goes on
 
 def observation_space(task: Task = KELLY1996, noise: Noise | None = None) -> spaces.Box:
     """theta within the limits (give or take the last step, which may cross one); the relative
-    positions within twice the reach, as obstacle and goal must lie within the reach; with
-    ``noise``, each widened by eight of its standard deviations."""
-    span = 2 * task.reach
+    positions within twice the reach, as obstacle and goal must lie within the reach (plus, in a
+    moving world, the farthest they travel); with ``noise``, each widened by eight of its standard
+    deviations."""
+    span = 2 * task.reach + task.max_steps * task.max_speed
     low = np.concatenate([task.qlim[:, 0] - task.max_step, np.full(4, -span)])
     high = np.concatenate([task.qlim[:, 1] + task.max_step, np.full(4, span)])
     if noise is not None:
@@ -82,6 +84,10 @@ class ArmEnv(gym.Env):
 
     ``render_mode="rgb_array"``: the arm, obstacle, goal and the end-effector's path so far.
 
+    ## Variants: ``task="kelly1996-clutter"`` or ``"kelly1996-moving"`` (TASK.md)
+    the world of that variant (its scenario form in ``options`` and ``info``); the observation's
+    obstacle is the one nearest to the arm, and obstacle and goal where they are at this step.
+
     ## Sensor noise: ``noise=Noise(sigma_theta, sigma_p)``
     the observation is the noisy one (TASK.md, "Sensor noise"); ``info["true_obs"]`` holds
     the true one, and the episode is judged on the true state. ``reset(seed=S)`` seeds the
@@ -92,7 +98,8 @@ class ArmEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
 
-    def __init__(self, render_mode: str | None = None, task: Task = KELLY1996, noise: Noise | None = None):
+    def __init__(self, render_mode: str | None = None, task: Task | str = KELLY1996, noise: Noise | None = None):
+        task = task_named(task) if isinstance(task, str) else task
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise InputError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if noise is not None and not isinstance(noise, Noise):
@@ -140,12 +147,13 @@ class ArmEnv(gym.Env):
 
             self._canvas = RunCanvas(self.task)
         caption = f"step {len(self._path) - 1}" + ("" if self._outcome == RUNNING_NAME else f": {self._outcome}")
-        s, outcome = self._scenario, None if self._outcome == RUNNING_NAME else self._outcome
-        return self._canvas.frame(np.array(self._path), s.obstacle[0], s.goal[0], caption, outcome)
+        outcome = None if self._outcome == RUNNING_NAME else self._outcome
+        return self._canvas.frame(
+            np.array(self._path), *drawn_world(self._scenario, len(self._path) - 1), caption, outcome
+        )
 
     def _true_obs(self) -> np.ndarray:
-        s = self._scenario
-        return self.task.observe(self._path[-1], s.obstacle[0], s.goal[0])
+        return self._scenario.observe(self.task, self._path[-1], len(self._path) - 1, 0)
 
     def _obs(self) -> np.ndarray:
         obs = self._true_obs()
@@ -172,8 +180,13 @@ class ArmVectorEnv(VectorEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(
-        self, num_envs: int = 1, render_mode: str | None = None, task: Task = KELLY1996, noise: Noise | None = None
+        self,
+        num_envs: int = 1,
+        render_mode: str | None = None,
+        task: Task | str = KELLY1996,
+        noise: Noise | None = None,
     ):
+        task = task_named(task) if isinstance(task, str) else task
         if noise is not None and not isinstance(noise, Noise):
             raise InputError(f"noise must be an nfarm.noise.Noise or None, got {type(noise).__name__}")
         if not isinstance(num_envs, int) or num_envs < 1:
@@ -231,7 +244,7 @@ class ArmVectorEnv(VectorEnv):
             self._paths[i] = [self._scenarios[i].theta0[0].copy()]
             self._outcomes[i] = RUNNING_NAME
         if len(live):
-            together = _stack([self._scenarios[i] for i in live])
+            together = Scenarios.concatenate([self._scenarios[i] for i in live])
             theta = np.stack([self._paths[i][-1] for i in live])
             steps = np.array([len(self._paths[i]) - 1 for i in live])
             theta, reward[live], code, truncated[live] = transition(self.task, theta, actions[live], together, steps)
@@ -258,7 +271,7 @@ class ArmVectorEnv(VectorEnv):
             done = "" if self._outcomes[i] == RUNNING_NAME else f": {self._outcomes[i]}"
             outcome = None if self._outcomes[i] == RUNNING_NAME else self._outcomes[i]
             frames.append(
-                canvas.frame(np.array(path), s.obstacle[0], s.goal[0], f"step {len(path) - 1}{done}", outcome)
+                canvas.frame(np.array(path), *drawn_world(s, len(path) - 1), f"step {len(path) - 1}{done}", outcome)
             )
         return tuple(frames)
 
@@ -270,9 +283,9 @@ class ArmVectorEnv(VectorEnv):
         return NoisySensor(self.noise, noise_seed, np.zeros(1, dtype=np.int64))
 
     def _true_obs(self) -> np.ndarray:
-        together = _stack(self._scenarios)
+        together = Scenarios.concatenate(self._scenarios)
         theta = np.stack([p[-1] for p in self._paths])
-        return self.task.observe(theta, together.obstacle, together.goal)
+        return together.observe(self.task, theta, np.array([len(p) - 1 for p in self._paths]))
 
     def _obs(self) -> np.ndarray:
         obs = self._true_obs()
@@ -287,8 +300,7 @@ class ArmVectorEnv(VectorEnv):
         path = self._paths[i]
         info = episode_info(self._scenarios[i], path[-1], self._outcomes[i], len(path) - 1, self.task)
         if self.noise is not None:
-            s = self._scenarios[i]
-            info["true_obs"] = self.task.observe(path[-1], s.obstacle[0], s.goal[0])
+            info["true_obs"] = self._scenarios[i].observe(self.task, path[-1], len(path) - 1, 0)
         return info
 
 
@@ -297,9 +309,10 @@ def transition(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One step of n episodes: new theta (n, 3), reward (n,), outcome code (n,), truncated (n,)."""
     new = legal_step(theta, np.clip(action, -task.max_step, task.max_step), task.max_step)
-    code = task.judge(new, scenarios.obstacle, scenarios.goal)
-    before = np.linalg.norm(task.fkine(theta) - scenarios.goal, axis=-1)
-    after = np.linalg.norm(task.fkine(new) - scenarios.goal, axis=-1)
+    obstacles, goal = scenarios.world(steps + 1)  # theta(t+1) is judged against the world at t+1
+    code = task.judge_among(new, obstacles, goal)
+    before = np.linalg.norm(task.fkine(theta) - scenarios.world(steps)[1], axis=-1)
+    after = np.linalg.norm(task.fkine(new) - goal, axis=-1)
     reward = PROGRESS_GAIN * (before - after) - STEP_COST
     reward = reward + np.where(code == SUCCESS, SUCCESS_BONUS, 0.0)
     reward = reward - np.where((code != RUNNING) & (code != SUCCESS), FAILURE_PENALTY, 0.0)
@@ -316,10 +329,16 @@ def start_scenario(options: dict[str, Any] | None, rng: np.random.Generator, tas
     if "scenario" not in options:
         return sample_scenarios(1, rng=rng, task=task)
     scenario = parse_scenarios({"task": task.name, "scenarios": [options["scenario"]]}, "options['scenario']", task)
-    for name in ("obstacle", "goal"):
-        if np.linalg.norm(getattr(scenario, name)[0]) > task.reach:
+    for name, points in (("obstacles" if task.several else "obstacle", scenario.obstacles[0]), ("goal", scenario.goal)):
+        if np.any(np.linalg.norm(points, axis=-1) > task.reach):
             raise InputError(f"options['scenario']: '{name}' lies beyond the arm's reach ({task.reach} m)")
     return scenario
+
+
+def drawn_world(scenario: Scenarios, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """The obstacles (k, 2) and the goal (2,) of a scenario (a batch of one) as they stand at step t."""
+    obstacles, goal = scenario.world(t, 0)
+    return obstacles[: scenario.obstacle_count[0]], goal
 
 
 def episode_info(scenario: Scenarios, theta: np.ndarray, outcome: str, steps: int, task: Task) -> dict[str, Any]:
@@ -340,12 +359,3 @@ def _actions(action: Any, n: int) -> np.ndarray:
     if not np.all(np.isfinite(out)):
         raise InputError("action must be finite (no NaN or infinity)")
     return out
-
-
-def _stack(scenarios: list[Scenarios]) -> Scenarios:
-    return Scenarios(
-        np.concatenate([s.ids for s in scenarios]),
-        np.concatenate([s.theta0 for s in scenarios]),
-        np.concatenate([s.obstacle for s in scenarios]),
-        np.concatenate([s.goal for s in scenarios]),
-    )

@@ -209,7 +209,11 @@ class RunCanvas:
         self.task = task
         self.figure = Figure(figsize=size, dpi=dpi)
         ax = self.figure.add_subplot()
-        self.obstacle = ax.add_patch(Circle((0, 0), task.obstacle_radius, color=COLOURS["collision"], alpha=0.6))
+        disk = {"radius": task.obstacle_radius, "color": COLOURS["collision"], "alpha": 0.6}
+        self.obstacle = ax.add_patch(Circle((0, 0), **disk))
+        self.more_obstacles = [
+            ax.add_patch(Circle((0, 0), visible=False, **disk)) for _ in range(max(task.obstacle_counts) - 1)
+        ]  # the variants' further obstacles
         self.goal = ax.add_patch(Circle((0, 0), task.goal_tolerance, color=COLOURS["success"], alpha=0.9))
         (self.start,) = ax.plot([], [], "-o", color="#bbbbbb", ms=3, lw=2)
         (self.trail,) = ax.plot([], [], color="#1d3557", lw=1.2, ls="--")
@@ -231,12 +235,16 @@ class RunCanvas:
     def frame(
         self, thetas: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, caption: str = "", outcome: str | None = None
     ) -> np.ndarray:
-        """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm;
-        an ``outcome`` colours the caption."""
+        """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm,
+        with the obstacle (2,), or the obstacles (k, 2) of a variant; an ``outcome`` colours the caption."""
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         points = self.task.fkine_all(np.asarray(thetas, dtype=float).reshape(-1, 3))
-        self.obstacle.set_center(tuple(obstacle))
+        centres = np.asarray(obstacle, dtype=float).reshape(-1, 2)
+        self.obstacle.set_center(tuple(centres[0]))
+        for k, disk in enumerate(self.more_obstacles, start=1):
+            disk.set_visible(k < len(centres))
+            disk.set_center(tuple(centres[min(k, len(centres) - 1)]))
         self.goal.set_center(tuple(goal))
         self.start.set_data(points[0, :, 0], points[0, :, 1])
         self.trail.set_data(points[:, 3, 0], points[:, 3, 1])

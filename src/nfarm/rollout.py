@@ -170,8 +170,7 @@ def rollout_chunk(
     for t in range(task.max_steps):
         if len(active) == 0:
             break
-        obstacles, goal = scenarios.world(t, active)
-        obs = task.observe(theta, task.nearest_obstacle(theta, obstacles), goal)
+        obs = scenarios.observe(task, theta, t, active)
         if sensor is not None:
             obs = sensor.read(obs, active, t)
         if memory is None:

@@ -89,12 +89,27 @@ class Scenarios:
 
     def world(self, t: int | np.ndarray, rows: Any = slice(None)) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle centres (..., K, 2) and goals (..., 2) at step ``t`` (TASK.md: o + t v_o, g + t v_g):
-        of the scenarios ``rows`` at one step, or of one scenario (an int ``rows``) at the steps ``t`` (T,)."""
+        of the scenarios ``rows`` at one step or each at its own (``t`` of their shape), or of one
+        scenario (an int ``rows``) at the steps ``t`` (T,)."""
         obstacles, goal = self.obstacles[rows], self.goal[rows]
         if self.obstacle_velocity is None:
             return obstacles, goal
         t = np.asarray(t, dtype=float)[..., None]
         return obstacles + (t * self.obstacle_velocity[rows])[..., None, :], goal + t * self.goal_velocity[rows]
+
+    def observe(self, task: Task, theta: np.ndarray, t: int | np.ndarray, rows: Any = slice(None)) -> np.ndarray:
+        """The controller's inputs (Table 1) at step ``t`` (as :meth:`world`): the obstacle nearest
+        to the arm stands for all, and the goal is where it is at ``t``."""
+        obstacles, goal = self.world(t, rows)
+        return task.observe(theta, task.nearest_obstacle(theta, obstacles), goal)
+
+    @staticmethod
+    def concatenate(parts: list[Scenarios]) -> Scenarios:
+        """One batch of the scenarios of ``parts``, in order (of one task: the same K)."""
+        moving = parts[0].obstacle_velocity is not None
+        names = ["ids", "theta0", "obstacle", "goal", "obstacles", "obstacle_count"]
+        names += ["obstacle_velocity", "goal_velocity"] if moving else []
+        return Scenarios(**{name: np.concatenate([getattr(s, name) for s in parts]) for name in names})
 
     def to_json(self, task: Task = KELLY1996) -> dict:
         """The scenario file's content (TASK.md)."""
