@@ -101,9 +101,28 @@ def _add_noise(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
     p.add_argument(
         "--filter",
-        action="store_true",
-        help="the policy filters its sensors over the run before it decides (nfarm.noise.SensorFilter)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the policy filters its sensors over the run before it decides (nfarm.noise.SensorFilter), or"
+        " not (--no-filter); default: a model's own choice (the flagship filters), no filter for other policies",
     )
+    p.add_argument(
+        "--margin",
+        type=_margin,
+        default=None,
+        metavar="METRES",
+        help="the safety margin: the clearance the expert plans with and the safety layers keep (default: a"
+        " model's own, else 0.02)",
+    )
+
+
+def _margin(text: str) -> float:
+    from nfarm.heuristics import check_margin
+
+    try:
+        return check_margin(float(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 TASK_HELP = (
@@ -194,6 +213,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base (default 2)")
     p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (default 2)")
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
+    p.add_argument(
+        "--margin",
+        type=_margin,
+        default=None,
+        metavar="METRES",
+        help="the safety margin the expert plans with and the flagship's layers keep (default 0.02)",
+    )
+    p.add_argument(
+        "--filter",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the flagship filters its sensors over each run (default), or not (--no-filter)",
+    )
+    p.add_argument(
+        "--learner-noise",
+        type=_noise,
+        default=None,
+        metavar="SIGMA_THETA,SIGMA_P",
+        help="sensor noise of the learner's DAgger runs ('reference' or two numbers); the expert labels the true"
+        " states (default: exact sensors)",
+    )
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
@@ -533,6 +573,9 @@ def _fit(args: argparse.Namespace) -> int:
             expert_scenarios=defaults.expert_scenarios if args.expert_scenarios is None else args.expert_scenarios,
             round_samples=defaults.round_samples if args.round_samples is None else args.round_samples,
             heuristics=heuristics,
+            margin=defaults.margin if args.margin is None else args.margin,
+            sensor_filter=args.filter,
+            learner_noise=None if args.learner_noise is None else tuple(args.learner_noise.to_json()),
             seed=args.seed,
             workers=args.workers or default_workers(),
         )
@@ -552,7 +595,7 @@ def _rollout(args: argparse.Namespace) -> int:
     from nfarm.scenarios import load_scenarios
 
     task = _task(args)
-    policy = _policy(args)
+    policy = _policy(args, task)
     scenarios = load_scenarios(args.scenarios, task)
     workers = args.workers or (default_workers() if policy.name == "expert" else 1)
     chunks = rollout_chunks(
@@ -582,18 +625,35 @@ def _task(args: argparse.Namespace):
     return task
 
 
-def _policy(args: argparse.Namespace):
-    """The ``--policy`` of a command, run with its ``--heuristics`` where it was given."""
+def _policy(args: argparse.Namespace, task=None):
+    """The ``--policy`` of a command in its world, with its ``--heuristics``, ``--margin`` and
+    ``--filter`` where they were given."""
     from nfarm.controllers import load_policy, with_heuristics
+    from nfarm.planner import Expert
+    from nfarm.task import KELLY1996
 
-    policy = load_policy(args.policy)
-    return _filtered(args, policy if args.heuristics is None else with_heuristics(policy, args.heuristics))
+    task = task or KELLY1996
+    policy = load_policy(args.policy)  # a model or rule base of the default world sees the nearest obstacle
+    margin = getattr(args, "margin", None)
+    if isinstance(policy, Expert) and margin is not None:
+        policy = Expert(policy.task, margin=margin)
+    heuristics = getattr(args, "heuristics", None)
+    if heuristics is not None or margin is not None:
+        own = getattr(policy, "heuristics", ())  # a model's own layers, kept where only --margin is given
+        policy = with_heuristics(policy, own if heuristics is None else heuristics, margin)
+    return _filtered(args, policy, task)
 
 
-def _filtered(args: argparse.Namespace, policy):
-    """The policy behind the sensor filter where ``--filter`` was given."""
+def _filtered(args: argparse.Namespace, policy, task):
+    """The policy with its sensor filter as ``--filter`` / ``--no-filter`` say (default: its own); a
+    model's own filter averages one still obstacle, so it is off in the other worlds."""
+    from nfarm.network import NeuroFuzzyController
     from nfarm.noise import SensorFilter
+    from nfarm.task import KELLY1996
 
+    if isinstance(policy, NeuroFuzzyController):
+        wanted = policy.sensor_filter if args.filter is None else args.filter
+        return policy.with_(sensor_filter=wanted and task is KELLY1996)
     return SensorFilter(policy) if args.filter else policy
 
 
@@ -610,12 +670,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise NfarmError("--record keeps a model's own evaluation: leave out --heuristics")
     if args.record and args.noise is not None:
         raise NfarmError("--record keeps a model's evaluation with exact sensors: leave out --noise")
-    if args.record and args.filter:
-        raise NfarmError("--record keeps a model's own evaluation: leave out --filter")
+    if args.record and (args.filter is not None or args.margin is not None):
+        raise NfarmError("--record keeps a model's own evaluation: leave out --filter, --no-filter and --margin")
     if args.record and args.task != KELLY1996.name:
         raise NfarmError("--record keeps a model's evaluation on the default task: leave out --task")
     task = _task(args)
-    policy = _policy(args)
+    policy = _policy(args, task)
     if args.record and not isinstance(policy, NeuroFuzzyController):
         raise NfarmError(f"--record needs a model file, not the {policy.name!r} policy")
     if args.scenarios:
@@ -823,14 +883,13 @@ def _export_rules(args: argparse.Namespace) -> int:
 def _animate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.controllers import load_policy
     from nfarm.errors import InputError
     from nfarm.plots import animate_run
     from nfarm.rollout import rollout
     from nfarm.scenarios import load_scenarios, sample_scenarios
     from nfarm.task import OUTCOMES
 
-    policy = _filtered(args, load_policy(args.policy))
+    policy = _policy(args)
     if args.scenario:
         scenarios = load_scenarios(args.scenario)
         if args.index >= len(scenarios):
