@@ -326,3 +326,64 @@ def test_filter_cli(tmp_path, scenarios):
     data = json.loads(out.read_text())
     assert data["policy"] == "field_filtered" and data["noise"] == [0.01, 0.02]
     judge_file(json.loads(path.read_text()), data)
+
+
+# -- the safety margin -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", ["rollout", "evaluate", "animate", "fit"])
+@pytest.mark.parametrize("value", ["-0.01", "nan", "inf", "0.5", "x"])
+def test_bad_margin_exits_2_with_one_line(command, value, tmp_path, capsys):
+    extra = {
+        "rollout": ["--policy", "greedy", "--scenarios", tmp_path / "s.json", "--out", tmp_path / "r.json"],
+        "evaluate": ["--policy", "greedy", "--n", 2],
+        "animate": ["--policy", "greedy", "--out", tmp_path / "a.gif"],
+        "fit": ["--out", tmp_path / "m.npz"],
+    }[command]
+    with pytest.raises(SystemExit) as exit_:
+        run(command, *extra, f"--margin={value}")
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--margin" in err, err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("margin", [0.02, 0.05])
+def test_the_layers_keep_the_margin_from_every_start_outside_it(margin):
+    """The field baseline behind the stateless layers: every run whose start keeps the margin keeps
+    it to the end (clearance as TASK.md measures it), and no run collides."""
+    from nfarm.controllers import with_heuristics
+    from nfarm.heuristics import LAYERS
+
+    scenarios = sample_scenarios(60, rng=np.random.default_rng(5))
+    runs = rollout(with_heuristics(PotentialField(), LAYERS, margin), scenarios)
+    start = KELLY1996.clearance(scenarios.theta0, scenarios.obstacle) - KELLY1996.obstacle_radius
+    clearance = np.array(run_clearances(runs, scenarios))
+    assert np.all(clearance[start >= margin] >= margin - 1e-12)
+    assert np.all(runs.outcome != 1) and np.sum(runs.outcome == SUCCESS) >= 30
+
+
+def test_the_expert_plans_with_the_margin_it_is_given():
+    """A wider margin makes the planner keep farther from the obstacle where it passed close."""
+    from nfarm.planner import Expert
+
+    scenarios = sample_scenarios(300, rng=np.random.default_rng(99))[[117, 133, 203]]
+    narrow = run_clearances(rollout(Expert(margin=0.0), scenarios), scenarios)
+    wide = run_clearances(rollout(Expert(margin=0.05), scenarios), scenarios)
+    assert np.min(narrow) < 0.02 and np.all(np.array(wide)[1:] >= 0.05)
+
+
+def test_a_model_keeps_its_margin_and_its_filter_in_its_file(tiny_model, tmp_path):
+    from nfarm.network import NeuroFuzzyController
+    from nfarm.noise import SensorFilter
+
+    model = tiny_model.with_(margin=0.04, sensor_filter=True)
+    back = NeuroFuzzyController.load(model.save(tmp_path / "m.npz"))
+    assert back.margin == 0.04 and back.sensor_filter
+    scenarios = sample_scenarios(20, rng=np.random.default_rng(3))
+    own = rollout(back, scenarios, noise=REFERENCE)
+    wrapped = rollout(SensorFilter(back.with_(sensor_filter=False)), scenarios, noise=REFERENCE)
+    unfiltered = rollout(back.with_(sensor_filter=False), scenarios, noise=REFERENCE)
+    assert own.policy == back.name and np.array_equal(own.outcome, wrapped.outcome)
+    assert all(np.array_equal(a, b) for a, b in zip(own.thetas, wrapped.thetas, strict=True))
+    assert not same(own, unfiltered)
