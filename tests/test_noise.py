@@ -387,3 +387,17 @@ def test_a_model_keeps_its_margin_and_its_filter_in_its_file(tiny_model, tmp_pat
     assert own.policy == back.name and np.array_equal(own.outcome, wrapped.outcome)
     assert all(np.array_equal(a, b) for a, b in zip(own.thetas, wrapped.thetas, strict=True))
     assert not same(own, unfiltered)
+
+
+def test_reproduce_with_noise_evaluates_every_controller_on_noisy_sensors(tmp_path):
+    out = tmp_path / "results"
+    argv = ["reproduce", "--out", out, "--n", 3, "--seeds", 1, "--presets", "fnn1", "--epochs", 3, "--samples", 40]
+    assert run(*argv, "--workers", 1, "--quiet", "--noise", "reference", "--noise-seed", 4) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["noise"] == [0.01, 0.02] and summary["settings"]["noise_seed"] == 4
+    for name in ("fnn1", "field", "greedy"):
+        runs = json.loads((out / "trajectories" / f"{name}.json").read_text())
+        assert runs["noise"] == [0.01, 0.02]
+        judge_file(json.loads((out / "scenarios.json").read_text()), runs)
+    assert "noise" not in json.loads((out / "trajectories" / "expert.json").read_text())
+    assert "noisy sensors (0.01 rad, 0.02 m, noise seed 4)" in (out / "REPORT.md").read_text()

@@ -275,6 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="also distil fnn7 (and the flagship) into rule bases of 32 to 512 rules and measure them",
     )
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
+    p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
+    p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
 
     p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
     p.add_argument("--out", default="results/samples", help="folder to write (default results/samples)")
@@ -741,6 +743,8 @@ def _reproduce(args: argparse.Namespace) -> int:
             workers=args.workers or default_workers(),
             flagship=args.flagship,
             rules=args.rules,
+            noise=None if args.noise is None else tuple(args.noise.to_json()),
+            noise_seed=args.noise_seed,
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None

@@ -36,7 +36,7 @@ GOAL_SLACK = 0.9  # planned final configurations lie within this fraction of the
 LIMIT_MARGIN = 0.15  # [rad] soft margin inside the joint limits
 LIMIT_WEIGHT = 1.0  # cost factor added at a joint limit
 FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step
-ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m]
+ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m], by default
 SOURCE_BATCH = 0.5  # [rad] goal nodes get their final step evaluated in shells this deep
 BUCKET = 0.05  # [m] side of the squares the nodes are sorted into by end-effector position
 
@@ -76,9 +76,17 @@ class Expert:
     chunk_size = 32  # rollouts advance this many runs at once (one field each)
 
     def __init__(
-        self, task: Task = KELLY1996, *, spacing: float | None = None, cache_size: int = 64, margin: float = MARGIN
+        self,
+        task: Task = KELLY1996,
+        *,
+        spacing: float | None = None,
+        cache_size: int = 64,
+        margin: float = MARGIN,
+        world_digits: int = ROUND_DIGITS,
     ):
-        self.task, self.margin = task, check_margin(margin)
+        """``world_digits``: the decimals [m] the obstacle and the goal are rounded to before planning; a
+        coarser world (2: a centimetre) plans again only when a (filtered) noisy estimate moves that much."""
+        self.task, self.margin, self.world_digits = task, check_margin(margin), int(world_digits)
         self.grid = Grid.for_task(task, spacing)
         if np.any(self.grid.step > task.max_step):
             raise ValueError("grid spacing must not exceed the step bound")
@@ -98,7 +106,7 @@ class Expert:
         A field pushed out of a full cache hands its arrays to the new one (memory already
         mapped: writing into a fresh grid's pages takes milliseconds) and is unusable after.
         """
-        key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
+        key = tuple(np.round(np.concatenate([obstacle, goal]), self.world_digits).tolist())
         cached = self._cache.get(key)
         if cached is None:
             spare = self._cache.popitem(last=False)[1] if len(self._cache) >= self.cache_size else None
@@ -154,7 +162,7 @@ class Expert:
     def _worlds(self, obs: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """(rows, obstacle, goal) of each world among (n, 7) observations, the world as it is planned."""
         _, obstacle, goal = self.task.world_from_obs(obs)
-        keys = np.round(np.concatenate([obstacle, goal], axis=-1), ROUND_DIGITS)
+        keys = np.round(np.concatenate([obstacle, goal], axis=-1), self.world_digits)
         _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
         group = group.reshape(-1)
         return [(np.flatnonzero(group == g), keys[row, :2], keys[row, 2:]) for g, row in enumerate(first)]

@@ -24,6 +24,7 @@ from nfarm.evaluate import EvalResult, evaluate, expert_verdicts, heuristics_abl
 from nfarm.files import atomic_write, read_json, write_json
 from nfarm.fuzzy import PRESETS, hidden_words, preset
 from nfarm.network import NeuroFuzzyController
+from nfarm.noise import Noise
 from nfarm.parallel import process_map
 from nfarm.rollout import default_workers, load_trajectories, save_trajectories
 from nfarm.scenarios import Scenarios, sample_scenarios, save_scenarios
@@ -52,6 +53,11 @@ class ReproduceSettings:
     rules: bool = False
     """Also distil fnn7 (its first seed) and the flagship (with ``flagship``) into rule bases at each
     budget of ``nfarm.rules.study.BUDGETS`` and measure them (``nfarm rules distill``'s defaults)."""
+    noise: tuple[float, float] | None = None
+    """Sensor noise (sigma_theta [rad], sigma_p [m]) of the evaluations of the controllers, the
+    baselines and the flagship (not of the expert's verdicts, the ablation or the rules study);
+    None: exact sensors."""
+    noise_seed: int = 0
 
     def __post_init__(self) -> None:
         if not self.seeds:
@@ -60,14 +66,14 @@ class ReproduceSettings:
             preset(name)
 
 
-def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task]) -> dict[str, Any]:
+def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task, dict]) -> dict[str, Any]:
     """Train one preset with one seed and evaluate it: a pure function of its arguments."""
     import torch
 
     torch.set_num_threads(1)
-    name, seed, demos, scenarios, solvable, epochs, task = args
+    name, seed, demos, scenarios, solvable, epochs, task, sensors = args
     model, report = fit(preset(name), demos, TrainSettings(epochs=epochs, seed=seed), task=task)
-    result, runs = evaluate(model, scenarios, solvable, task=task)
+    result, runs = evaluate(model, scenarios, solvable, task=task, **sensors)
     return {
         "preset": name,
         "seed": seed,
@@ -97,6 +103,8 @@ def reproduce(
 
     scenarios = sample_scenarios(settings.n_scenarios, rng=np.random.default_rng(settings.scenario_seed), task=task)
     drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios}  # recorded with each model's evaluation
+    if settings.noise is not None:
+        drawn.update(noise=list(settings.noise), noise_seed=settings.noise_seed)
     save_scenarios(out / "scenarios.json", scenarios, task)
     log(f"planning {len(scenarios)} scenarios with the expert")
     t = time.perf_counter()
@@ -123,8 +131,11 @@ def reproduce(
         checkpoints.put("demos", demos_key, {})
     timings["demos"] = time.perf_counter() - t
     inputs = fingerprint(
-        demos=[demos.obs, demos.actions], scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal]
+        demos=[demos.obs, demos.actions],
+        scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal],
+        **({} if settings.noise is None else {"noise": list(settings.noise), "noise_seed": settings.noise_seed}),
     )
+    sensors = {"noise": None if settings.noise is None else Noise(*settings.noise), "noise_seed": settings.noise_seed}
 
     results: dict[str, list[EvalResult]] = {}
     rms: dict[str, list[float]] = {}
@@ -137,7 +148,7 @@ def reproduce(
             if cell is not None:
                 cells[name, seed] = cell
     jobs = [
-        (name, seed, demos, scenarios, solvable, settings.epochs, task)
+        (name, seed, demos, scenarios, solvable, settings.epochs, task, sensors)
         for name in settings.presets
         for seed in settings.seeds
         if (name, seed) not in cells
@@ -176,7 +187,7 @@ def reproduce(
         "expert", expert_runs.counts(), expert_runs.counts(solvable), timings["expert"], expert_steps
     )
     for policy in (Greedy(task), PotentialField(task)):
-        baselines[policy.name], runs = evaluate(policy, scenarios, solvable, task=task)
+        baselines[policy.name], runs = evaluate(policy, scenarios, solvable, task=task, **sensors)
         save_trajectories(out / "trajectories" / f"{policy.name}.json", runs, task)
     flagship_card = None
     if settings.flagship:
@@ -193,7 +204,7 @@ def reproduce(
         else:
             log("training the flagship (demonstrations + DAgger + heuristics)")
             flagship, report = train_flagship(dagger, task=task, progress=progress)
-            result, runs = evaluate(flagship, scenarios, solvable, task=task)
+            result, runs = evaluate(flagship, scenarios, solvable, task=task, **sensors)
             with_evaluation(flagship, result, drawn).save(out / "models" / "flagship.npz")
             save_trajectories(out / "trajectories" / "flagship.json", runs, task)
             flagship_card = {
@@ -511,6 +522,15 @@ def _rules_section(
     return study
 
 
+def _noise_sentence(noise: list[float] | None, seed: int | None) -> str:
+    if noise is None:
+        return ""
+    return (
+        f" Every controller and baseline sees noisy sensors ({noise[0]:g} rad, {noise[1]:g} m, noise seed {seed});"
+        " the expert's verdicts are on exact sensors."
+    )
+
+
 def report_markdown(summary: dict[str, Any]) -> str:
     """REPORT.md: tables of every controller and the paper's claims checked."""
     c, b, s = summary["controllers"], summary["baselines"], summary["scenarios"]
@@ -521,7 +541,8 @@ def report_markdown(summary: dict[str, Any]) -> str:
         f"{s['n']} random scenarios (seed {summary['settings']['scenario_seed']}); the expert solves "
         f"{s['solvable']} of them. {summary['demos']['samples']} demonstration samples from "
         f"{summary['demos'].get('runs', '?')} expert runs under the paper's protocol. Training seeds {seeds}; "
-        "rates are mean ± std over seeds, in percent of all scenarios.",
+        "rates are mean ± std over seeds, in percent of all scenarios."
+        + _noise_sentence(summary["settings"].get("noise"), summary["settings"].get("noise_seed")),
         "",
         "| controller | sets | hidden | final RMS | success | collision | joint_limit | timeout | success (solvable) |",
         "|---|---|---|---|---|---|---|---|---|",
