@@ -105,3 +105,7 @@ def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
     assert any("ONNX Runtime rows skipped" in note for note in result.notes)
     forward, x, size = bench.numpy_forward(flagship, obs)
     assert size == "2 x 35-16-15 sigmoid" and forward(x).shape == (2, 100, 15)
+    filtering = BenchResult({}, {})
+    bench._flagship_rows(filtering, flagship.with_(sensor_filter=True), obs, TINY, Timer(TINY), peak=1e11)
+    behind = [r.name for r in filtering.rows if "sensor filter" in r.name]
+    assert behind == [f"flagship + 6 heuristics and memory behind its sensor filter, batch {n}" for n in (1, 100)]

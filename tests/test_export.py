@@ -132,3 +132,12 @@ def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
     assert model.wh.shape == (2, 2 * spec.hidden, 2 * spec.hidden)
     path = export_onnx(model, tmp_path / "deep.onnx")
     assert_matches_act_with_memory(path, model, random_observations(1000, rng=np.random.default_rng(2)), rng)
+
+
+def test_a_model_that_filters_its_sensors_exports_its_controller_and_says_so(tiny_model, tmp_path):
+    from nfarm.export import check_onnx
+
+    model = tiny_model.with_(heuristics=HEURISTICS, sensor_filter=True)
+    path = export_onnx(model, tmp_path / "filtering.onnx")
+    assert check_onnx(model, path, 200) < 1e-5
+    assert "not in this graph" in {p.key: p.value for p in onnx.load(str(path)).metadata_props}["sensor_filter"]

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.fuzzy import preset
-from nfarm.heuristics import HEURISTICS, LAYERS
+from nfarm.heuristics import HEURISTICS, LAYERS, start_runs
 from nfarm.network import NeuroFuzzyController, encode_inputs
 from nfarm.scenarios import sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996
@@ -205,8 +205,10 @@ def _flagship_rows(
     peak: float,
 ) -> None:
     """The deployed controller (``nfarm fit``'s): batch 1 and the large batch, with and without its
-    memory, beside a bare NumPy forward of its rule bases and ONNX Runtime on its export."""
+    memory, and with its sensor filter where it has one, beside a bare NumPy forward of its rule
+    bases and ONNX Runtime on its export."""
     big = max(settings.batches)
+    filtering, flagship = flagship.sensor_filter, flagship.with_(sensor_filter=False)
     flagship.act(obs[:1]), flagship.act(obs)  # load the kernels
     layers = f"flagship + {sum(h in LAYERS for h in flagship.heuristics)} layers"
     sizes = tuple(dict.fromkeys((1, min(1000, big), big)))
@@ -221,6 +223,15 @@ def _flagship_rows(
             if n == 1
             else Row(f"{what}, batch {n}", n / seconds, "decisions/s")
         )
+    if filtering:
+        filtered = flagship.with_(sensor_filter=True)
+        for n in sizes:
+            memory = filtered.start_runs(n)
+            seconds = timer(lambda n=n, memory=memory: filtered.act_with_memory(obs[:n], memory))
+            name = f"{what} behind its sensor filter, batch {n}"
+            result.rows.append(
+                Row(name, 1e6 * seconds, "us/decision") if n == 1 else Row(name, n / seconds, "decisions/s")
+            )
     result.rows.append(Row(f"{layers}, batch {big}", big / timer(lambda: flagship.act(obs)), "decisions/s"))
     forward, x, size = numpy_forward(flagship, obs)
     result.rows.append(
@@ -253,7 +264,7 @@ def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray
     for n in (1, min(1000, len(obs))):
         feed = {INPUT: obs[:n]}
         if "escape" in model.heuristics:
-            feed[MEMORY_IN] = model.start_runs(n)
+            feed[MEMORY_IN] = start_runs(n)  # escape's memory: the graph holds no sensor filter
         seconds = timer(lambda feed=feed: session.run([OUTPUT], feed))
         name = f"ONNX Runtime, {model.name}, batch {n}"
         result.rows.append(

@@ -125,6 +125,14 @@ def onnx_metadata(model: NeuroFuzzyController) -> dict[str, str]:
             if "escape" in model.heuristics
             else {}
         ),
+        **(
+            {
+                "sensor_filter": "not in this graph: in nfarm the model filters its sensors over each run "
+                "(nfarm.noise.SensorFilter); filter the observations before they reach it"
+            }
+            if model.sensor_filter
+            else {}
+        ),
     }
 
 
@@ -427,6 +435,7 @@ def check_onnx(model: NeuroFuzzyController, path: str | os.PathLike, n: int = 10
         import onnxruntime
     except ImportError:
         raise NfarmError("onnxruntime is missing: checking the export needs pip install 'nfarm[onnx]'") from None
+    model = model.with_(sensor_filter=False)  # the graph holds the controller, not its sensor filter
     rng = np.random.default_rng(seed)
     obs = random_observations(n, rng=rng, task=model.task)
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
