@@ -145,14 +145,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_task(p)
 
     p = command("demos", "Record expert demonstrations under the paper's protocol.")
-    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument(
+        "--out", required=True, help="dataset file to write (.npz); with --format minari, the Minari datasets root"
+    )
     p.add_argument("--samples", type=_positive, default=2150, help="number of samples (default 2150)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
+    p.add_argument(
+        "--format",
+        choices=("npz", "minari"),
+        default="npz",
+        help="npz (nfarm's dataset file, default) or minari (a Minari dataset under --out; needs nfarm[minari])",
+    )
+    p.add_argument(
+        "--dataset-id", default=None, help="the Minari dataset id (default nfarm/<task>/expert-v0; --format minari)"
+    )
+    _add_task(p)
 
     p = command("train", "Train a controller preset on a dataset.")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7 or mlp")
-    p.add_argument("--data", help="dataset file (default: make the default demonstrations)")
+    p.add_argument(
+        "--data",
+        help="dataset file, or a Minari dataset's folder or id (under MINARI_DATASETS_PATH)"
+        " (default: make the default demonstrations)",
+    )
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--seed", type=_seed, default=0, help="training seed (default 0)")
     p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
@@ -477,31 +493,50 @@ def _scenarios(args: argparse.Namespace) -> int:
 def _demos(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.demos import make_demos
+    from nfarm.demos import record_demos
     from nfarm.rollout import default_workers
 
-    demos = make_demos(
+    args.policy = "expert"
+    task = _task(args)
+    if args.format == "npz" and args.dataset_id is not None:
+        raise NfarmError("--dataset-id names a Minari dataset: add --format minari")
+    if args.format == "minari":
+        from nfarm.minari_format import check_target, default_id
+
+        args.dataset_id = args.dataset_id or default_id(task)
+        check_target(args.out, args.dataset_id)  # before the expert runs: nothing is recorded in vain
+    recording = record_demos(
         args.samples,
         rng=np.random.default_rng(args.seed),
+        task=task,
         workers=args.workers or default_workers(),
         progress=not args.quiet,
     )
-    demos.save(args.out)
-    _say(args, f"wrote {len(demos)} samples from {demos.settings['runs']} expert runs to {args.out}")
+    demos = recording.demos
+    if args.format == "minari":
+        from nfarm.minari_format import save_minari
+
+        scenarios, runs = recording.used_runs()
+        save_minari(args.out, args.dataset_id, scenarios, runs, task, demos.settings, samples=len(demos))
+        where = f"the Minari dataset {args.dataset_id} under {args.out}"
+    else:
+        demos.save(args.out)
+        where = args.out
+    _say(args, f"wrote {len(demos)} samples from {demos.settings['runs']} expert runs to {where}")
     return 0
 
 
 def _train(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.demos import Demonstrations, make_demos
+    from nfarm.demos import load_data, make_demos
     from nfarm.fuzzy import preset
     from nfarm.rollout import default_workers
     from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit
 
     spec = preset(args.preset)
     if args.data:
-        demos = Demonstrations.load(args.data)
+        demos = load_data(args.data)
     else:
         demos = make_demos(rng=np.random.default_rng(0), workers=default_workers(), progress=not args.quiet)
     model, report = fit(

@@ -111,7 +111,7 @@ def samples_from_runs(
         before = thetas[:-1]
         steps = np.arange(len(before))
         ahead = np.minimum(steps + horizon, len(before))
-        obs.append(task.observe(before, scenarios.obstacle[k], scenarios.goal[k]))
+        obs.append(scenarios.observe(task, before, steps, np.full(len(before), k)))
         actions.append((thetas[ahead] - before) / (ahead - steps)[:, None])
         episode.append(np.full(len(before), k))
     if not obs:
@@ -148,6 +148,22 @@ def paper_scenarios(n_cycles: int, *, rng: np.random.Generator, task: Task = KEL
     )
 
 
+@dataclass(frozen=True)
+class Recording:
+    """Demonstrations with the runs they came from: ``demos.episode`` indexes ``scenarios`` and ``runs``."""
+
+    demos: Demonstrations
+    scenarios: Scenarios
+    runs: Trajectories
+
+    def used_runs(self) -> tuple[Scenarios, Trajectories]:
+        """The scenarios and runs whose moves are samples (the successful ones the protocol reached)."""
+        used = np.unique(self.demos.episode)
+        runs = self.runs
+        picked = Trajectories(runs.policy, runs.ids[used], runs.outcome[used], tuple(runs.thetas[k] for k in used))
+        return self.scenarios[used], picked
+
+
 def make_demos(
     n_samples: int = DEFAULT_SAMPLES,
     *,
@@ -158,18 +174,32 @@ def make_demos(
     progress: bool = False,
 ) -> Demonstrations:
     """Record the expert under the paper's protocol until ``n_samples`` moves are collected."""
+    return record_demos(n_samples, rng=rng, expert=expert, task=task, workers=workers, progress=progress).demos
+
+
+def record_demos(
+    n_samples: int = DEFAULT_SAMPLES,
+    *,
+    rng: np.random.Generator,
+    expert: Expert | None = None,
+    task: Task = KELLY1996,
+    workers: int = 1,
+    progress: bool = False,
+) -> Recording:
+    """:func:`make_demos`, keeping the expert's runs (for :mod:`nfarm.minari_format`)."""
     if n_samples < 1:
         raise InputError(f"--samples must be at least 1, got {n_samples}")
     expert = expert or Expert(task)
     pairs_per_cycle = math.prod(OBSTACLE_STRATA) * math.prod(GOAL_STRATA)
     scenarios = paper_scenarios(1 + n_samples // (10 * pairs_per_cycle), rng=rng, task=task)
-    parts, total, start = [], 0, 0
+    parts, runs, total, start = [], [], 0, 0
     while total < n_samples:
         batch = math.ceil((n_samples - total) / SAMPLES_PER_RUN_GUESS)
         if start >= len(scenarios):
             raise InputError("the protocol ran out of solvable runs before reaching --samples")
         chunk = scenarios[start : start + batch]
-        demos = samples_from_runs(rollout(expert, chunk, task=task, workers=workers, progress=progress), chunk, task)
+        runs.append(rollout(expert, chunk, task=task, workers=workers, progress=progress))
+        demos = samples_from_runs(runs[-1], chunk, task)
         parts.append(Demonstrations(demos.obs, demos.actions, demos.episode + start))
         total += len(demos)
         start += batch
@@ -183,7 +213,17 @@ def make_demos(
         "runs": int(len(np.unique(episode))),
         "task": task.name,
     }
-    return Demonstrations(obs, actions, episode, settings)
+    demos = Demonstrations(obs, actions, episode, settings)
+    return Recording(demos, scenarios[:start], Trajectories.concatenate(runs, expert.name))
+
+
+def load_data(source: str | os.PathLike) -> Demonstrations:
+    """A dataset file (``.npz``), or a Minari dataset (its folder, or its id under the datasets root)."""
+    if Path(source).is_file():
+        return Demonstrations.load(source)
+    from nfarm.minari_format import load_minari
+
+    return load_minari(source)
 
 
 def _stratified(rng: np.random.Generator, radii: tuple[float, float], strata: tuple[int, int]) -> list[np.ndarray]:
