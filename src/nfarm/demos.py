@@ -219,7 +219,7 @@ def record_demos(
 
 def load_data(source: str | os.PathLike) -> Demonstrations:
     """A dataset file (``.npz``), or a Minari dataset (its folder, or its id under the datasets root)."""
-    if Path(source).is_file():
+    if Path(source).is_file() or str(source).endswith(".npz"):
         return Demonstrations.load(source)
     from nfarm.minari_format import load_minari
 

@@ -1,0 +1,211 @@
+"""Demonstrations as Minari datasets: written by ``nfarm demos --format minari``, opened by minari, read back
+by ``nfarm train --data`` as the samples of the native file; bad datasets get one line and exit 2."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from nfarm import ENV_IDS
+from nfarm.cli import main
+from nfarm.demos import Demonstrations, load_data
+from nfarm.errors import InputError, NfarmError
+from nfarm.task import CLUTTER, MOVING, TASKS
+
+if os.environ.get("CI") or os.environ.get("NFARM_REQUIRE_PEERS") == "1":  # .ci/run installs nfarm[minari]
+    import minari
+else:
+    minari = pytest.importorskip("minari")
+
+from nfarm.minari_format import load_minari, save_minari  # noqa: E402
+
+SAMPLES = 150  # a few expert runs, the last one cut short in the native file
+DATASET = "nfarm/kelly1996/expert-v0"
+
+
+def run(*argv):
+    return main([str(a) for a in argv])
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """The same demonstrations written natively and as a Minari dataset by the CLI."""
+    w = tmp_path_factory.mktemp("minari")
+    common = ("--samples", SAMPLES, "--seed", 3, "--workers", 1, "--quiet")
+    assert run("demos", "--out", w / "d.npz", *common) == 0
+    assert run("demos", "--format", "minari", "--out", w / "root", *common) == 0
+    return w
+
+
+@pytest.fixture
+def root(made, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(made / "root"))
+    return made / "root"
+
+
+def test_minari_opens_it_with_the_spec_of_the_nfarm_environment(made, root):
+    dataset = minari.load_dataset(DATASET)
+    assert dataset.spec.env_spec.id == ENV_IDS["kelly1996"] == "nfarm/Kelly1996-v0"
+    assert dataset.spec.observation_space.shape == (7,) and dataset.spec.action_space.shape == (3,)
+    native = Demonstrations.load(made / "d.npz")
+    assert dataset.total_episodes == native.settings["runs"] >= 2
+    assert dataset.total_steps >= SAMPLES  # whole episodes: the native file cuts the last one
+    assert DATASET in minari.list_local_datasets()
+    assert not list(root.glob(".nfarm-minari-*"))  # no scratch left behind
+
+
+def test_episodes_are_the_environments_own(root):
+    """Each episode replays in the environment from its options: same observations, rewards and ends."""
+    gym = pytest.importorskip("gymnasium")
+    dataset = minari.load_dataset(DATASET)
+    meta = {m["id"]: m for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
+    for episode in dataset.iterate_episodes():
+        assert episode.terminations[-1] and not episode.terminations[:-1].any()  # expert demos: successes
+        assert not episode.truncations.any()
+        env = gym.make(dataset.spec.env_spec.id)
+        _replay(env, episode, meta[episode.id]["options"])
+
+
+def _replay(env, episode, options):
+    obs, _ = env.reset(options=options)
+    np.testing.assert_allclose(obs, episode.observations[0], atol=1e-12)
+    for t, action in enumerate(episode.actions):
+        obs, reward, terminated, truncated, info = env.step(action)
+        np.testing.assert_allclose(obs, episode.observations[t + 1], atol=1e-9)
+        assert reward == pytest.approx(episode.rewards[t], abs=1e-9)
+        assert (terminated, truncated) == (episode.terminations[t], episode.truncations[t])
+    return info
+
+
+def test_read_back_gives_the_native_samples(made, root):
+    native = Demonstrations.load(made / "d.npz")
+    for source in (DATASET, root / DATASET, root / DATASET / "data"):
+        back = load_data(str(source))
+        np.testing.assert_array_equal(back.obs, native.obs)
+        np.testing.assert_array_equal(back.actions, native.actions)
+        np.testing.assert_array_equal(back.episode, native.episode)
+        assert back.settings == {**native.settings, "minari": DATASET}
+
+
+def test_train_on_a_minari_dataset(made, root, capsys):
+    from nfarm.network import NeuroFuzzyController
+
+    for data, out in ((DATASET, "m.npz"), (made / "d.npz", "n.npz")):
+        assert run("train", "--preset", "fnn1", "--data", data, "--out", made / out, "--epochs", 2, "--quiet") == 0
+    a, b = (NeuroFuzzyController.load(made / name) for name in ("m.npz", "n.npz"))
+    assert a.card["data_sha256"] == b.card["data_sha256"]  # the same training samples
+    assert a.card["data"]["minari"] == DATASET
+
+
+@pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
+def test_variants_name_their_environment_and_replay(tmp_path, monkeypatch, task):
+    """Runs in a variant's world (greedy's: the expert plans one still obstacle, so far) as a dataset of its env."""
+    gym = pytest.importorskip("gymnasium")
+    from nfarm.controllers import load_policy
+    from nfarm.rollout import rollout
+    from nfarm.scenarios import sample_scenarios
+
+    scenarios = sample_scenarios(6, rng=np.random.default_rng(1), task=task)
+    runs = rollout(load_policy("greedy", task), scenarios, task=task)
+    save_minari(tmp_path, "nfarm/variant-v0", scenarios, runs, task, {"task": task.name})
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    dataset = minari.load_dataset("nfarm/variant-v0")
+    assert dataset.spec.env_spec.id == ENV_IDS[task.name]
+    meta = {m["id"]: m for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
+    for k, episode in enumerate(dataset.iterate_episodes()):
+        info = _replay(gym.make(ENV_IDS[task.name]), episode, meta[episode.id]["options"])
+        assert info["outcome"] == ("success", "collision", "joint_limit", "timeout")[runs.outcome[k]]
+    back = load_minari("nfarm/variant-v0")
+    assert back.settings["task"] == task.name and len(back) == sum(len(t) - 1 for t in runs.thetas)
+
+
+# -- bad input: one line, exit 2, nothing written ------------------------------------------------------------
+
+
+def _fails(capsys, *argv, says):
+    capsys.readouterr()
+    assert run(*argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("nfarm: error: ") and says in err, err
+    return err
+
+
+def _copy(made, tmp_path):
+    import shutil
+
+    shutil.copytree(made / "root", tmp_path / "root")
+    return tmp_path / "root" / DATASET / "data"
+
+
+def _edit_metadata(data, change):
+    meta = json.loads((data / "metadata.json").read_text())
+    change(meta)
+    (data / "metadata.json").write_text(json.dumps(meta))
+
+
+def test_a_missing_dataset_id(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "none"))
+    out = tmp_path / "m.npz"
+    _fails(capsys, "train", "--preset", "fnn1", "--data", "nfarm/nope-v0", "--out", out, says="no dataset file")
+    _fails(capsys, "train", "--preset", "fnn1", "--data", "no/such.npz", "--out", out, says="no such dataset file")
+    assert not out.exists() and not (tmp_path / "none").exists()  # minari would have made its root
+
+
+def _spec(meta, **changes):
+    spec = json.loads(meta["env_spec"])
+    spec.update(changes)
+    meta["env_spec"] = json.dumps(spec)
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        (lambda m: _spec(m, id="CartPole-v1"), "not of an nfarm environment"),
+        (lambda m: _spec(m, entry_point="os:system"), "entry point"),
+        (lambda m: m.pop("observation_space"), "lacks 'observation_space'"),  # minari would gym.make the spec
+        (lambda m: m.update(env_spec="{not json"), "not JSON"),
+        (lambda m: m.update(data_format="pickle"), "malformed Minari dataset"),
+    ],
+    ids=["other-env", "entry-point", "no-space", "spec-not-json", "format"],
+)
+def test_a_dataset_of_another_environment_or_malformed(made, tmp_path, capsys, change, says):
+    data = _copy(made, tmp_path)
+    _edit_metadata(data, change)
+    out = tmp_path / "m.npz"
+    _fails(capsys, "train", "--preset", "fnn1", "--data", data.parent, "--out", out, says=says)
+    assert not out.exists()
+
+
+def test_broken_episode_files(made, tmp_path, capsys):
+    data = _copy(made, tmp_path)
+    part = data / "0" / "part-0.arrow"
+    part.write_bytes(part.read_bytes()[:100])
+    _fails(capsys, "train", "--preset", "fnn1", "--data", data.parent, "--out", tmp_path / "m.npz", says="malformed")
+    (data / "metadata.json").write_text("[1, 2")
+    _fails(capsys, "train", "--preset", "fnn1", "--data", data.parent, "--out", tmp_path / "m.npz", says="invalid JSON")
+    (data / "metadata.json").unlink()
+    _fails(capsys, "train", "--preset", "fnn1", "--data", data.parent, "--out", tmp_path / "m.npz", says="not a Minari")
+
+
+def test_demos_refuses_before_writing(made, tmp_path, capsys):
+    before = sorted(p.relative_to(made) for p in (made / "root").rglob("*"))
+    demos = ("demos", "--format", "minari", "--samples", 5, "--workers", 1, "--quiet", "--out")
+    _fails(capsys, *demos, made / "root", says="exists there already")
+    assert sorted(p.relative_to(made) for p in (made / "root").rglob("*")) == before
+    _fails(capsys, *demos, tmp_path / "a", "--dataset-id", "../up-v0", says="not a Minari dataset id")
+    _fails(capsys, *demos, tmp_path / "a", "--dataset-id", "nfarm/no-version", says="not a Minari dataset id")
+    _fails(capsys, *demos, tmp_path / "a", "--task", "kelly1996-clutter", says="not yet available")
+    _fails(capsys, "demos", "--out", tmp_path / "a", "--dataset-id", "x-v0", says="add --format minari")
+    assert not (tmp_path / "a").exists()
+    assert set(TASKS) == set(ENV_IDS)
+
+
+def test_without_the_extra(monkeypatch, tmp_path):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "minari", None)
+    with pytest.raises(NfarmError, match=r"pip install 'nfarm\[minari\]'"):
+        load_data(str(tmp_path))
+    with pytest.raises(InputError):  # a native file needs no minari
+        load_data(str(tmp_path / "missing.npz"))
