@@ -120,6 +120,36 @@ def test_variants_name_their_environment_and_replay(tmp_path, monkeypatch, task)
     assert back.settings["task"] == task.name and len(back) == sum(len(t) - 1 for t in runs.thetas)
 
 
+def test_a_studio_session_saved_as_a_minari_dataset(tmp_path, monkeypatch):
+    pytest.importorskip("fastapi")
+    from fastapi.testclient import TestClient
+    from test_studio import BASE, HIT, REACH, open_session, step
+
+    from nfarm.studio.app import create_app
+
+    data = tmp_path / "data"
+    with TestClient(create_app(data), base_url=BASE, raise_server_exceptions=False) as client:
+        h = open_session(client, HIT)
+        step(client, h, [0.05, 0, 0], times=4)  # a collision: no sample unless every run is kept
+        client.post("/api/scenario/json", json={"text": json.dumps(REACH)}, headers=h)
+        step(client, h, [0.05, 0, 0], times=4)  # a success
+        body = {"name": "first.try", "format": "minari"}
+        saved = client.post("/api/save", json=body, headers=h).json()
+        assert saved == {"dataset": "nfarm/kelly1996/first-try-v0", "root": "minari", "samples": 4, "runs": 2}
+        assert client.post("/api/save", json=body, headers=h).status_code == 409
+        client.post("/api/save", json={"name": "first.try"}, headers=h)  # the native file beside it
+        every = {"name": "all", "format": "minari", "successful_only": False}
+        assert client.post("/api/save", json=every, headers=h).json()["samples"] == 8
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(data / "minari"))
+    dataset = minari.load_dataset("nfarm/kelly1996/first-try-v0")
+    assert dataset.spec.env_spec.id == "nfarm/Kelly1996-v0" and dataset.total_episodes == 1
+    native, back = Demonstrations.load(data / "first.try.npz"), load_data("nfarm/kelly1996/first-try-v0")
+    for name in ("obs", "actions", "episode"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(native, name))
+    episodes = list(minari.load_dataset("nfarm/kelly1996/all-v0").iterate_episodes())
+    assert [bool(e.terminations[-1]) for e in episodes] == [True, True] and episodes[0].rewards[-1] < -5  # collision
+
+
 # -- bad input: one line, exit 2, nothing written ------------------------------------------------------------
 
 

@@ -158,10 +158,14 @@ class Recording:
 
     def used_runs(self) -> tuple[Scenarios, Trajectories]:
         """The scenarios and runs whose moves are samples (the successful ones the protocol reached)."""
-        used = np.unique(self.demos.episode)
-        runs = self.runs
-        picked = Trajectories(runs.policy, runs.ids[used], runs.outcome[used], tuple(runs.thetas[k] for k in used))
-        return self.scenarios[used], picked
+        return used_runs(self.demos, self.scenarios, self.runs)
+
+
+def used_runs(demos: Demonstrations, scenarios: Scenarios, runs: Trajectories) -> tuple[Scenarios, Trajectories]:
+    """The scenarios and runs that samples came from, ``demos.episode`` indexing both."""
+    used = np.unique(demos.episode)
+    picked = Trajectories(runs.policy, runs.ids[used], runs.outcome[used], tuple(runs.thetas[k] for k in used))
+    return scenarios[used], picked
 
 
 def make_demos(

@@ -13,7 +13,7 @@ import secrets
 import threading
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import FastAPI, Header, Request
@@ -87,6 +87,8 @@ class Save(Body):
     name: Name
     successful_only: bool = True
     overwrite: bool = False
+    format: Literal["npz", "minari"] = "npz"
+    """npz: NAME.npz in the data folder; minari: the Minari dataset nfarm/<task>/NAME-v0 under data/minari."""
 
 
 class PolicyRun(Body):
@@ -201,10 +203,14 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         """Save the recorded runs as a dataset that ``nfarm train --data`` reads."""
         path = file_in(data, body.name)
         with sessions.lock:
-            demos = sessions.get(session_id).demonstrations(body.successful_only)
+            session = sessions.get(session_id)
+            demos = session.demonstrations(body.successful_only)
+            recorded = session.recorded()
         if not len(demos):
             what = "successful run" if body.successful_only else "finished run"
             raise NfarmError(f"nothing to save yet: no {what} recorded in this session")
+        if body.format == "minari":
+            return _save_minari(data / "minari", path.stem, demos, recorded, task)
         if path.exists() and not body.overwrite:
             raise Conflict(f"{path.name} exists already; pick another name or overwrite it")
         demos.save(path)
@@ -291,6 +297,18 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         return jobs.get(job_id).status()
 
     return app
+
+
+def _save_minari(root: Path, name: str, demos: Demonstrations, recorded: Any, task: Task) -> dict[str, Any]:
+    """The session's runs that gave samples as the Minari dataset nfarm/<task>/<name>-v0 under ``root``."""
+    from nfarm.demos import used_runs
+    from nfarm.minari_format import default_id, save_minari
+
+    dataset_id = default_id(task, name.replace(".", "-"))  # Minari names hold no dots
+    if (root / dataset_id).exists():  # Minari datasets are never overwritten: a new name or version
+        raise Conflict(f"the Minari dataset {dataset_id} exists already; pick another name")
+    save_minari(root, dataset_id, *used_runs(demos, *recorded), task, demos.settings)
+    return {"dataset": dataset_id, "root": "minari", "samples": len(demos), "runs": demos.settings["runs"]}
 
 
 class Conflict(NfarmError):

@@ -99,6 +99,20 @@ class TeleopSession:
 
     def demonstrations(self, successful_only: bool = True) -> Demonstrations:
         """Every move of the recorded runs as a sample (the seven inputs, the delta theta)."""
+        scenarios, runs = self.recorded()
+        demos = samples_from_runs(runs, scenarios, self.task, successful_only=successful_only)
+        settings = {
+            "protocol": "human",
+            "source": "nfarm studio",
+            "runs": len(self.runs),
+            "outcomes": runs.counts(),
+            "successful_only": successful_only,
+            "task": self.task.name,
+        }
+        return Demonstrations(demos.obs, demos.actions, demos.episode, settings)
+
+    def recorded(self) -> tuple[Scenarios, Trajectories]:
+        """The finished runs and their scenarios (ids 0, 1, ...), as a rollout gives them."""
         runs = Trajectories(
             "human",
             np.arange(len(self.runs)),
@@ -111,16 +125,7 @@ class TeleopSession:
             np.array([r.scenario.obstacle[0] for r in self.runs]).reshape(-1, 2),
             np.array([r.scenario.goal[0] for r in self.runs]).reshape(-1, 2),
         )
-        demos = samples_from_runs(runs, scenarios, self.task, successful_only=successful_only)
-        settings = {
-            "protocol": "human",
-            "source": "nfarm studio",
-            "runs": len(self.runs),
-            "outcomes": runs.counts(),
-            "successful_only": successful_only,
-            "task": self.task.name,
-        }
-        return Demonstrations(demos.obs, demos.actions, demos.episode, settings)
+        return scenarios, runs
 
     def state(self) -> dict[str, Any]:
         """What the page draws: the world, the arm's joints, the trail, distances, the outcome."""
