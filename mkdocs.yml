@@ -46,6 +46,7 @@ nav:
   - Studies (samples, grids, Ray): studies.md
   - The studio: studio.md
   - The ecosystem: ecosystem.md
+  - Demonstrations as Minari datasets: datasets.md
   - Performance: performance.md
   - Reliability and safety: reliability.md
   - Sensor noise and clearance: noise.md
