@@ -150,6 +150,20 @@ def test_a_studio_session_saved_as_a_minari_dataset(tmp_path, monkeypatch):
     assert [bool(e.terminations[-1]) for e in episodes] == [True, True] and episodes[0].rewards[-1] < -5  # collision
 
 
+def test_demos_in_a_variant_are_its_world(tmp_path, monkeypatch):
+    """record_demos draws the variant's scenarios (greedy stands in for the expert, which plans one still obstacle)."""
+    from nfarm.controllers import load_policy
+    from nfarm.demos import record_demos
+
+    recording = record_demos(40, rng=np.random.default_rng(0), expert=load_policy("greedy", CLUTTER), task=CLUTTER)
+    assert recording.demos.settings["protocol"] == "random" and min(recording.scenarios.obstacle_count) >= 2
+    save_minari(tmp_path, "nfarm/c-v0", *recording.used_runs(), CLUTTER, recording.demos.settings, samples=40)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    back = load_data("nfarm/c-v0")
+    np.testing.assert_array_equal(back.obs, recording.demos.obs)
+    np.testing.assert_array_equal(back.episode, recording.demos.episode)
+
+
 # -- bad input: one line, exit 2, nothing written ------------------------------------------------------------
 
 

@@ -496,7 +496,7 @@ def _demos(args: argparse.Namespace) -> int:
     from nfarm.demos import record_demos
     from nfarm.rollout import default_workers
 
-    args.policy = "expert"
+    args.policy = "expert"  # demonstrations are the expert's: _task refuses the worlds it cannot plan yet
     task = _task(args)
     if args.format == "npz" and args.dataset_id is not None:
         raise NfarmError("--dataset-id names a Minari dataset: add --format minari")

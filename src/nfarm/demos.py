@@ -27,6 +27,7 @@ from nfarm.scenarios import (
     OBSTACLE_RADII,
     START_GOAL_GAP,
     Scenarios,
+    sample_scenarios,
 )
 from nfarm.task import KELLY1996, SUCCESS, Task
 
@@ -195,7 +196,12 @@ def record_demos(
         raise InputError(f"--samples must be at least 1, got {n_samples}")
     expert = expert or Expert(task)
     pairs_per_cycle = math.prod(OBSTACLE_STRATA) * math.prod(GOAL_STRATA)
-    scenarios = paper_scenarios(1 + n_samples // (10 * pairs_per_cycle), rng=rng, task=task)
+    cycles = 1 + n_samples // (10 * pairs_per_cycle)
+    paper = not (task.several or task.moving)  # the paper places one still obstacle; a variant draws its world
+    if paper:
+        scenarios = paper_scenarios(cycles, rng=rng, task=task)
+    else:
+        scenarios = sample_scenarios(2 * pairs_per_cycle * cycles, rng=rng, task=task)
     parts, runs, total, start = [], [], 0, 0
     while total < n_samples:
         batch = math.ceil((n_samples - total) / SAMPLES_PER_RUN_GUESS)
@@ -212,7 +218,7 @@ def record_demos(
     episode = np.concatenate([p.episode for p in parts])[:n_samples]
     settings = {
         "samples": n_samples,
-        "protocol": "paper",
+        "protocol": "paper" if paper else "random",
         "expert": expert.name,
         "runs": int(len(np.unique(episode))),
         "task": task.name,
