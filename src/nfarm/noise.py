@@ -112,6 +112,8 @@ obstacle's and the goal's estimated positions (2 + 2), how many observations it 
 sum of the squared differences between the angles read and the angles predicted, and the sum of
 the obstacle's squared position readings."""
 LIMIT_SIGMAS = 4.0  # the commands keep this many standard errors of the estimate from the limits, the obstacle
+PRIOR = REFERENCE  # the noise the filter assumes at its first reading, which tells nothing of it
+SETTLE_READINGS = 8  # before this many readings, a command inside the obstacle's margin waits
 
 
 class SensorFilter:
@@ -164,28 +166,32 @@ class SensorFilter:
 
     def limit_margin(self, state: np.ndarray) -> np.ndarray:
         """How far (n, 1) [rad] the filtered commands stay from the joint limits: LIMIT_SIGMAS standard
-        errors of the angle estimate, the noise estimated from the readings' surprise (a prediction
-        after t readings is off by sigma^2 (1 + 1/t) in variance, per joint)."""
-        seen, surprise = state[:, 10:11], state[:, 11:12]
-        sigma = np.sqrt(surprise / np.maximum(3 * (seen - 1), 1) / (1 + 1 / np.maximum(seen - 1, 1)))
-        return LIMIT_SIGMAS * sigma / np.sqrt(seen)
+        errors of the angle estimate."""
+        return LIMIT_SIGMAS * _angle_sigma(state) / np.sqrt(state[:, 10:11])
 
     def keep_clear(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
         """The commands, shortened (by the layers' ``SHORTER`` fractions, then to no move) where they
         would bring a link closer than the policy's margin plus LIMIT_SIGMAS standard errors of the
-        obstacle's estimated position to its surface, unless they move away from it."""
+        obstacle's estimated position (and of the links', through the angles) to its surface, unless
+        they move away from it (after SETTLE_READINGS readings: before, too few tell away from
+        toward, and such a command waits); at the first reading, which tells nothing of the noise,
+        the noise is taken as PRIOR's."""
         seen, theta = state[:, 10:11], state[:, 0:3]
         obstacle = state[:, 6:8] / seen
         spread = (state[:, 12:13] - np.sum(state[:, 6:8] ** 2, axis=1, keepdims=True) / seen) / np.maximum(
             2 * (seen - 1), 1
         )
-        margin = (LIMIT_SIGMAS * np.sqrt(np.maximum(spread, 0.0)) / np.sqrt(seen))[:, 0]
+        # the obstacle's readings spread, and the links' positions move with the angles' error
+        variance = np.maximum(spread, 0.0) + (self.task.reach * _angle_sigma(state)) ** 2
+        variance[seen[:, 0] == 1] = PRIOR.sigma_p**2 + (self.task.reach * PRIOR.sigma_theta) ** 2
+        unsure = seen[:, 0] < SETTLE_READINGS  # too few readings to tell away from toward
+        margin = (LIMIT_SIGMAS * np.sqrt(variance / seen))[:, 0]
         radius = self.task.obstacle_radius + self.margin
         now = self.task.clearance(theta, obstacle)
         out, pending = action.copy(), np.ones(len(action), dtype=bool)
         for fraction in (1.0, *SHORTER, 0.0):  # no move always passes: it does not come closer
             after = self.task.clearance(theta + fraction * action, obstacle)
-            fine = (after >= radius + margin) | (after >= now) | (margin == 0)
+            fine = (after >= radius + margin) | ((after >= now) & ~unsure) | (margin == 0) | (fraction == 0.0)
             take = pending & fine
             out[take] = fraction * action[take]
             pending &= ~fine
@@ -203,3 +209,10 @@ class SensorFilter:
         action = self.keep_clear(state, action)
         state[:, 3:6] = action  # what the arm will do
         return action, np.concatenate([state, np.asarray(inner, dtype=float)], axis=1)
+
+
+def _angle_sigma(state: np.ndarray) -> np.ndarray:
+    """The angles' noise (n, 1) [rad] as the filter's memory estimates it from the readings' surprise
+    (a prediction after t readings is off by sigma^2 (1 + 1/t) in variance, per joint)."""
+    seen, surprise = state[:, 10:11], state[:, 11:12]
+    return np.sqrt(surprise / np.maximum(3 * (seen - 1), 1) / (1 + 1 / np.maximum(seen - 1, 1)))
