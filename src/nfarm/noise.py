@@ -172,17 +172,16 @@ class SensorFilter:
     def keep_clear(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
         """The commands, shortened (by the layers' ``SHORTER`` fractions, then to no move) where they
         would bring a link closer than the policy's margin plus LIMIT_SIGMAS standard errors of the
-        obstacle's estimated position (and of the links', through the angles) to its surface, unless
-        they move away from it (after SETTLE_READINGS readings: before, too few tell away from
-        toward, and such a command waits); at the first reading, which tells nothing of the noise,
-        the noise is taken as PRIOR's."""
+        obstacle's estimated position to its surface, unless they move away from it (after
+        SETTLE_READINGS readings: before, too few tell away from toward, and such a command waits);
+        at the first reading, which tells nothing of the noise, the noise is taken as PRIOR's (its
+        sigma_p, and its sigma_theta over the arm's reach)."""
         seen, theta = state[:, 10:11], state[:, 0:3]
         obstacle = state[:, 6:8] / seen
         spread = (state[:, 12:13] - np.sum(state[:, 6:8] ** 2, axis=1, keepdims=True) / seen) / np.maximum(
             2 * (seen - 1), 1
         )
-        # the obstacle's readings spread, and the links' positions move with the angles' error
-        variance = np.maximum(spread, 0.0) + (self.task.reach * _angle_sigma(state)) ** 2
+        variance = np.maximum(spread, 0.0)
         variance[seen[:, 0] == 1] = PRIOR.sigma_p**2 + (self.task.reach * PRIOR.sigma_theta) ** 2
         unsure = seen[:, 0] < SETTLE_READINGS  # too few readings to tell away from toward
         margin = (LIMIT_SIGMAS * np.sqrt(variance / seen))[:, 0]
