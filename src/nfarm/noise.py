@@ -186,15 +186,13 @@ class SensorFilter:
         unsure = seen[:, 0] < SETTLE_READINGS  # too few readings to tell away from toward
         margin = (LIMIT_SIGMAS * np.sqrt(variance / seen))[:, 0]
         radius = self.task.obstacle_radius + self.margin
-        now = self.task.clearance(theta, obstacle)
-        out, pending = action.copy(), np.ones(len(action), dtype=bool)
-        for fraction in (1.0, *SHORTER, 0.0):  # no move always passes: it does not come closer
-            after = self.task.clearance(theta + fraction * action, obstacle)
-            fine = (after >= radius + margin) | ((after >= now) & ~unsure) | (margin == 0) | (fraction == 0.0)
-            take = pending & fine
-            out[take] = fraction * action[take]
-            pending &= ~fine
-        return out
+        fractions = np.array([0.0, 1.0, *SHORTER, 0.0])  # now, then the command and its shorter versions
+        probes = theta[:, None, :] + fractions[None, :, None] * action[:, None, :]
+        clear = self.task.clearance(probes, obstacle[:, None, :])  # (n, 1 + tries)
+        now, after = clear[:, :1], clear[:, 1:]
+        fine = (after >= radius + margin[:, None]) | ((after >= now) & ~unsure[:, None]) | (margin[:, None] == 0)
+        fine[:, -1] = True  # no move always passes: it does not come closer
+        return fractions[1:][np.argmax(fine, axis=1)][:, None] * action
 
     def act_with_memory(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         filtered, state = self.estimate(obs, memory)
