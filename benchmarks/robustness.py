@@ -45,6 +45,7 @@ def main() -> None:
     parser.add_argument("--out", required=True, help="JSON file to write")
     parser.add_argument("--figure", help="PNG of success against noise level")
     parser.add_argument("--expert", action="store_true", help="also the planner on the noisy observation")
+    parser.add_argument("--only-expert", action="store_true", help="the planner's rows alone (with --expert)")
     parser.add_argument("--workers", type=int, default=2, help="processes for the expert's runs")
     args = parser.parse_args()
     scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
@@ -53,6 +54,8 @@ def main() -> None:
     policies += [with_heuristics(load_policy(r), HEURISTICS) for r in args.rules]
     policies += [load_policy(b) for b in args.baselines.split(",") if b]
     policies = [version for policy in policies for version in (raw(policy), filtered(policy))]
+    if args.only_expert:
+        policies = []
     if args.expert:
         policies.append(SensorFilter(Expert(world_digits=2)))
     rows = []

@@ -133,6 +133,8 @@ class SensorFilter:
     def __init__(self, policy, task: Task = KELLY1996) -> None:
         self.policy, self.task = policy, task
         self.margin = getattr(policy, "margin", MARGIN)  # the policy's own safety margin [m]
+        if hasattr(policy, "chunk_size"):  # the expert: as many runs at once as it caches worlds for
+            self.chunk_size = policy.chunk_size
         self.name = f"{policy.name}_filtered"
 
     def act(self, obs: np.ndarray) -> np.ndarray:
