@@ -247,7 +247,7 @@ def parse_scenarios(data: Any, source: str = "scenarios", task: Task = KELLY1996
         raise InputError(f"{source}: top level must be a JSON object")
     check_keys(data, ("task", "scenarios"), source)
     if data["task"] != task.name:
-        known = f" (a {data['task']} file: read it as that task)" if data["task"] in TASKS else ""
+        known = f" (a {data['task']} file: read it as that task)" if str(data["task"]) in TASKS else ""
         raise InputError(f"{source}: 'task' must be {task.name!r}, got {short(data['task'])}{known}")
     entries = data["scenarios"]
     if not isinstance(entries, list):
