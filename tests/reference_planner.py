@@ -2,7 +2,9 @@
 
 ``best_moves`` must give the same moves and costs, bit for bit. The node costs, goal
 nodes, final steps and move scores are computed as the planner did before its A* search
-(commit 7f55691); the search is a plain binary-heap Dijkstra that plans every node.
+(commit 7f55691); the search is a plain binary-heap Dijkstra that plans every node. A world
+is its obstacle centres, (K, 2) or one (2,), and its goal: a node is free when it clears every
+obstacle, and its cost factor is that of the nearest.
 """
 
 from __future__ import annotations
@@ -16,10 +18,10 @@ from nfarm.astar import factor_at
 from nfarm.planner import GOAL_SLACK, Expert, _geometry
 
 
-def reference_moves(expert: Expert, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray):
+def reference_moves(expert: Expert, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray):
     """Best moves (m, 3) and costs (m,) from states ``theta`` (m, 3) of one world (rounded as the expert keys it)."""
-    obstacle, goal = np.round(obstacle, 6), np.round(goal, 6)
-    cost, factor = whole_field(expert, obstacle, goal)
+    obstacles, goal = np.round(np.reshape(obstacles, (-1, 2)), 6), np.round(goal, 6)
+    cost, factor = whole_field(expert, obstacles, goal)
     grid, task = expert.grid, expert.task
     base = np.floor((theta - grid.low) / grid.step).astype(int)
     index = base[:, None, :] + expert._offsets[None]
@@ -34,31 +36,30 @@ def reference_moves(expert: Expert, theta: np.ndarray, obstacle: np.ndarray, goa
     score = np.where(legal, score, np.inf)
     best = np.argmin(score, axis=1)
     rows = np.arange(len(theta))
-    return expert.finish_near_goal(theta, obstacle, goal, delta[rows, best], score[rows, best])
+    return expert.finish_near_goal(theta, obstacles, goal, delta[rows, best], score[rows, best])
 
 
-def whole_field(expert: Expert, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def whole_field(expert: Expert, obstacles: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(cost-to-go, cost factor) of every grid node."""
     task, grid = expert.task, expert.grid
     g = _geometry(task, grid)
-    factor = _all_factors(
-        g.points, float(obstacle[0]), float(obstacle[1]), task.obstacle_radius, expert.margin, g.limit_term
-    )
+    obstacles = np.ascontiguousarray(np.reshape(obstacles, (-1, 2)), dtype=float)
+    factor = _all_factors(g.points, obstacles, task.obstacle_radius, expert.margin, g.limit_term)
     near = np.linalg.norm(g.end_effector - goal, axis=-1)
     source = np.full(len(factor), np.inf)
     candidates = np.flatnonzero((near <= g.reach + task.goal_tolerance) & np.isfinite(factor))
     if len(candidates):
-        source[candidates] = expert._finish(g.nodes[candidates], obstacle, goal)[1]
+        source[candidates] = expert._finish(g.nodes[candidates], obstacles, goal)[1]
         source[candidates[near[candidates] <= GOAL_SLACK * task.goal_tolerance]] = 0.0
     dist = _dijkstra(factor, source, g.offsets, g.lengths, np.array(grid.shape))
     return np.where(np.isfinite(factor), dist, np.inf), factor
 
 
 @numba.njit(cache=True)
-def _all_factors(points, ox, oy, radius, margin, limit_term):  # pragma: no cover
+def _all_factors(points, obstacles, radius, margin, limit_term):  # pragma: no cover
     out = np.empty(points.shape[0])
     for n in range(points.shape[0]):
-        out[n] = factor_at(points, n, ox, oy, radius, margin, limit_term)
+        out[n] = factor_at(points, n, obstacles, radius, margin, limit_term)
     return out
 
 

@@ -103,12 +103,14 @@ def test_goal_nodes_are_every_node_one_step_from_the_goal():
     obstacle = np.array([-1.5, -1.0])
     for goal in ([0.5, 0.5], [2.38, 0.1], [-0.3, 2.35], [0.0, 0.05], [-2.3, -0.6]):
         nodes, near, factors = astar.goal_nodes(
-            g.cells, T.goal_tolerance, *goal, g.points, g.limit_term, *obstacle, T.obstacle_radius, expert.margin
+            g.cells, T.goal_tolerance, *goal, g.points, g.limit_term, obstacle[None], T.obstacle_radius, expert.margin
         )
         d = g.end_effector - goal
         d = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
         want = np.flatnonzero(d <= g.reach + T.goal_tolerance)
-        free = [astar.factor_at(g.points, n, *obstacle, T.obstacle_radius, expert.margin, g.limit_term) for n in want]
+        free = [
+            astar.factor_at(g.points, n, obstacle[None], T.obstacle_radius, expert.margin, g.limit_term) for n in want
+        ]
         want = want[np.isfinite(free)]
         np.testing.assert_array_equal(nodes, want)
         np.testing.assert_array_equal(near, d[want])

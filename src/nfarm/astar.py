@@ -41,20 +41,22 @@ MARGIN_WEIGHT = 30.0  # cost factor added inside the safety margin: the plan pas
 
 
 @numba.njit(cache=True)
-def factor_at(points, n, ox, oy, radius, margin, limit_term):  # pragma: no cover
-    """Cost factor of entering node ``n``: its limit term plus the obstacle's soft-margin term, plus
-    MARGIN_WEIGHT inside the safety ``margin`` [m]; inf where a link is closer to the obstacle than
-    the radius plus the slack."""
+def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no cover
+    """Cost factor of entering node ``n``: its limit term plus the soft-margin term of the nearest of the
+    ``obstacles`` (K, 2), plus MARGIN_WEIGHT inside the safety ``margin`` [m]; inf where a link is closer
+    to an obstacle than the radius plus the slack."""
     best = np.inf
-    for s in range(3):
-        ax, ay = points[n, s, 0], points[n, s, 1]
-        bx, by = points[n, s + 1, 0], points[n, s + 1, 1]
-        dx, dy = bx - ax, by - ay
-        length2 = dx * dx + dy * dy
-        t = ((ox - ax) * dx + (oy - ay) * dy) / length2 if length2 > 0 else 0.0
-        t = min(max(t, 0.0), 1.0)
-        ex, ey = ax + t * dx - ox, ay + t * dy - oy
-        best = min(best, math.sqrt(ex * ex + ey * ey))
+    for o in range(obstacles.shape[0]):
+        ox, oy = obstacles[o, 0], obstacles[o, 1]
+        for s in range(3):
+            ax, ay = points[n, s, 0], points[n, s, 1]
+            bx, by = points[n, s + 1, 0], points[n, s + 1, 1]
+            dx, dy = bx - ax, by - ay
+            length2 = dx * dx + dy * dy
+            t = ((ox - ax) * dx + (oy - ay) * dy) / length2 if length2 > 0 else 0.0
+            t = min(max(t, 0.0), 1.0)
+            ex, ey = ax + t * dx - ox, ay + t * dy - oy
+            best = min(best, math.sqrt(ex * ex + ey * ey))
     surface = best - radius
     if surface < CLEARANCE_SLACK:
         return np.inf
@@ -63,7 +65,7 @@ def factor_at(points, n, ox, oy, radius, margin, limit_term):  # pragma: no cove
 
 
 @numba.njit(cache=True)
-def goal_nodes(cells, tolerance, gx, gy, points, limit_term, ox, oy, radius, margin):  # pragma: no cover
+def goal_nodes(cells, tolerance, gx, gy, points, limit_term, obstacles, radius, margin):  # pragma: no cover
     """The free nodes from which one step may reach the goal, in node order: (node indices,
     end-effector distances to the goal [m], cost factors). Only the nodes whose end-effector
     lies in the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
@@ -85,7 +87,7 @@ def goal_nodes(cells, tolerance, gx, gy, points, limit_term, ox, oy, radius, mar
     near, factors = np.empty(count), np.empty(count)
     keep = 0
     for n in found:
-        f = factor_at(points, n, ox, oy, radius, margin, limit_term)
+        f = factor_at(points, n, obstacles, radius, margin, limit_term)
         if f < np.inf:
             dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
             found[keep], near[keep], factors[keep] = n, math.sqrt(dx * dx + dy * dy), f
@@ -218,8 +220,7 @@ def search(
     cand_legal,
     points,
     limit_term,
-    ox,
-    oy,
+    obstacles,
     radius,
     margin,
     low,
@@ -234,12 +235,13 @@ def search(
 
     ``cand`` (m, 125) holds each state's neighbour nodes (padded flat indices, the 5 x 5 x 5
     block from padded index ``cand_base`` (m, 3)), ``cand_length`` the move lengths to them,
-    ``cand_legal`` which are legal moves. ``ref`` (3,) is the state the heap is keyed
-    toward; it is updated in place. A state is proven without re-keying when its best is
-    below the keys toward ``ref`` less the distance from ``ref`` (the triangle inequality);
-    the search runs SEARCH_AHEAD past each proof, so that along the best path from ``ref``
-    every later state is proven that way. Returns (DONE or NEED_SOURCES, the target
-    reached, keys, nodes, size); NEED_SOURCES when a pending goal node tops the heap.
+    ``cand_legal`` which are legal moves; ``obstacles`` (K, 2) are the world's obstacle
+    centres. ``ref`` (3,) is the state the heap is keyed toward; it is updated in place. A
+    state is proven without re-keying when its best is below the keys toward ``ref`` less the
+    distance from ``ref`` (the triangle inequality); the search runs SEARCH_AHEAD past each
+    proof, so that along the best path from ``ref`` every later state is proven that way.
+    Returns (DONE or NEED_SOURCES, the target reached, keys, nodes, size); NEED_SOURCES when
+    a pending goal node tops the heap.
     """
     plane = padded[1] * padded[2]
     for t in range(first, targets.shape[0]):
@@ -285,7 +287,7 @@ def search(
                 candidate = g + lengths[o] * f  # the arm moves v -> u, entering u
                 if state == 0:
                     vi, vj, vk = ui - 1 + offsets[o, 0], uj - 1 + offsets[o, 1], uk - 1 + offsets[o, 2]
-                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, ox, oy, radius, margin, limit_term)
+                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, obstacles, radius, margin, limit_term)
                     if fv == np.inf:
                         status[v] = BLOCKED
                         continue

@@ -1,19 +1,25 @@
 """The expert: a resolution-complete planner over a joint-space grid.
 
 For one scenario it marks the grid nodes where the arm is within its limits and
-clear of the obstacle, finds the nodes from which one legal step reaches the goal,
+clear of every obstacle, finds the nodes from which one legal step reaches the goal,
 and searches backwards from them over the 26-connected grid: exact A* toward the
 states asked about (``nfarm.astar``), resumed for each later state, so the planner
 tells the best move from *any* state (what DAgger needs), not only along its own
 path, and gives the same answer as a Dijkstra over the whole grid. Moves are legal by
 construction: grid spacing <= the step bound, every visited node is checked.
 
-Edge costs are joint-space lengths, raised near the obstacle and the joint limits
+Edge costs are joint-space lengths, raised near the nearest obstacle and the joint limits
 (a soft margin) so the teacher keeps its distance where it can, which makes it
 easier to imitate, and raised steeply inside the safety margin (``margin``, the
 clearance the safety layers keep), which the plan then enters only where no other
 way leads to the goal; the search stays complete because the margins are costs, not walls.
 Ties are broken the same way every time (fixed neighbour order).
+
+A world is its obstacles (K, 2) and its goal. ``best_moves`` rebuilds the one-obstacle world
+of the default task from the observation itself; ``best_moves_in`` and ``act_in_world`` take
+the worlds given, which is how the rollout drives the expert in the variants of TASK.md: with
+every obstacle, and in a moving world planned again at every step on the world as it stands
+when that step is judged (``nfarm.rollout``).
 """
 
 from __future__ import annotations
@@ -68,7 +74,8 @@ class Expert:
     """The planner as a policy: ``act(obs)`` gives the best legal move from any state.
 
     The world (obstacle, goal) is rebuilt from the observation itself, so the
-    expert drives any batch of runs with no binding step; cost-to-go fields are
+    expert drives any batch of runs with no binding step; in the variants the rollout
+    gives it the whole world instead (``act_in_world``). Cost-to-go fields are
     cached per world (least recently used first out).
     """
 
@@ -92,23 +99,26 @@ class Expert:
 
     # -- fields --------------------------------------------------------------
 
-    def field(self, obstacle: np.ndarray, goal: np.ndarray) -> Field:
-        """The cost-to-go for one world, cached; it is searched as far as the questions need.
+    def field(self, obstacles: np.ndarray, goal: np.ndarray) -> Field:
+        """The cost-to-go for one world (obstacle centres (K, 2) or one (2,), goal (2,)), cached; it
+        is searched as far as the questions need.
 
         A field pushed out of a full cache hands its arrays to the new one (memory already
         mapped: writing into a fresh grid's pages takes milliseconds) and is unusable after.
         """
-        key = tuple(np.round(np.concatenate([obstacle, goal]), ROUND_DIGITS).tolist())
+        key = tuple(np.round(np.concatenate([np.ravel(obstacles), goal]), ROUND_DIGITS).tolist())
         cached = self._cache.get(key)
         if cached is None:
             spare = self._cache.popitem(last=False)[1] if len(self._cache) >= self.cache_size else None
-            cached = self._cache[key] = Field(self, np.array(key[:2]), np.array(key[2:]), spare)
+            world = np.array(key[:-2]).reshape(-1, 2), np.array(key[-2:])
+            cached = self._cache[key] = Field(self, *world, spare)
         self._cache.move_to_end(key)
         return cached
 
-    def _finish(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A final step from each of (m, 3) states onto the goal; (step (m, 3), cost (m,)): its
-        length, times 1 + MARGIN_WEIGHT where it ends inside the safety margin; inf where invalid.
+    def _finish(self, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A final step from each of (m, 3) states onto the goal among the obstacles (K, 2); (step
+        (m, 3), cost (m,)): its length, times 1 + MARGIN_WEIGHT where it ends inside the safety
+        margin of the nearest obstacle; inf where invalid.
 
         Damped least squares inside the step box and the joint limits.
         """
@@ -127,7 +137,7 @@ class Expert:
             FINISH_ITERATIONS,
         )
         q = theta + step
-        surface = task.clearance(q, obstacle) - task.obstacle_radius
+        surface = task.clearance_among(q, obstacles) - task.obstacle_radius
         ok = (np.linalg.norm(task.fkine(q) - goal, axis=-1) <= GOAL_SLACK * task.goal_tolerance) & (
             surface >= CLEARANCE_SLACK
         )
@@ -138,30 +148,46 @@ class Expert:
     # -- acting --------------------------------------------------------------
 
     def best_moves(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Best next move and its cost-to-go for each of (n, 7) observations.
+        """Best next move and its cost-to-go for each of (n, 7) observations, in the one-obstacle
+        world each observation shows.
 
         Returns (dtheta (n, 3), cost (n,)); cost is inf and dtheta zero where the
         goal cannot be reached from that state.
         """
-        obs = check_obs(obs)
-        theta = obs[:, :3]
-        moves = np.zeros((len(obs), 3))
-        costs = np.full(len(obs), np.inf)
-        for rows, obstacle, goal in self._worlds(obs):
-            moves[rows], costs[rows] = self._moves_in(self.field(obstacle, goal), theta[rows], obstacle, goal)
+        theta, obstacle, goal = self.task.world_from_obs(check_obs(obs))
+        return self.best_moves_in(theta, obstacle[:, None], goal)
+
+    def best_moves_in(
+        self, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`best_moves` from the states ``theta`` (n, 3) in the worlds of ``obstacles``
+        (n, K, 2) and ``goal`` (n, 2)."""
+        moves = np.zeros((len(theta), 3))
+        costs = np.full(len(theta), np.inf)
+        for rows, world_obstacles, world_goal in self._worlds(obstacles, goal):
+            world = self.field(world_obstacles, world_goal)
+            moves[rows], costs[rows] = self._moves_in(world, theta[rows], world_obstacles, world_goal)
         return moves, costs
 
-    def _worlds(self, obs: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """(rows, obstacle, goal) of each world among (n, 7) observations, the world as it is planned."""
-        _, obstacle, goal = self.task.world_from_obs(obs)
-        keys = np.round(np.concatenate([obstacle, goal], axis=-1), ROUND_DIGITS)
+    def _worlds(self, obstacles: np.ndarray, goal: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(rows, obstacles (K, 2), goal) of each world among the worlds (n, K, 2) and (n, 2), the world as it
+        is planned."""
+        keys = np.round(np.concatenate([obstacles.reshape(len(goal), -1), goal], axis=-1), ROUND_DIGITS)
         _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
         group = group.reshape(-1)
-        return [(np.flatnonzero(group == g), keys[row, :2], keys[row, 2:]) for g, row in enumerate(first)]
+        return [
+            (np.flatnonzero(group == g), keys[row, :-2].reshape(-1, 2), keys[row, -2:]) for g, row in enumerate(first)
+        ]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
         return self.best_moves(obs)[0]
+
+    def act_in_world(self, obs: np.ndarray, obstacles: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Delta theta (n, 3) from the joint angles of observations (n, 7), in the worlds given:
+        every obstacle (n, K, 2) and the goal (n, 2). The rollout's call in the variants, with the
+        world as it stands when the move is judged (in a moving world: a new plan at every step)."""
+        return self.best_moves_in(check_obs(obs)[:, :3], np.asarray(obstacles, float), np.asarray(goal, float))[0]
 
     def smoothed_moves(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """The mean move over the expert's next ``horizon`` steps (fewer if it arrives).
@@ -172,7 +198,8 @@ class Expert:
         """
         obs = check_obs(obs)
         moves, costs = np.zeros((len(obs), 3)), np.full(len(obs), np.inf)
-        for rows, _, _ in self._worlds(obs):
+        _, obstacle, goal = self.task.world_from_obs(obs)
+        for rows, _, _ in self._worlds(obstacle[:, None], goal):
             moves[rows], costs[rows] = self._smoothed_in_world(obs[rows], horizon)
         return moves, costs
 
@@ -191,9 +218,9 @@ class Expert:
         return np.where(taken[:, None] > 0, (position - theta) / np.maximum(taken, 1)[:, None], 0.0), cost
 
     def _moves_in(
-        self, world: Field, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray
+        self, world: Field, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Best moves and costs from (m, 3) states of one world."""
+        """Best moves and costs from (m, 3) states of one world (obstacles (K, 2), goal)."""
         grid, task = self.grid, self.task
         base = np.floor((theta - grid.low) / grid.step).astype(int)
         index = base[:, None, :] + self._offsets[None]  # (m, 125, 3)
@@ -211,17 +238,17 @@ class Expert:
         score[known] = length[known] * world.factor[flat[known]].astype(np.float32) + world.dist[flat[known]]
         best = np.argmin(score, axis=1)
         rows = np.arange(len(theta))
-        return self.finish_near_goal(theta, obstacle, goal, delta[rows, best], score[rows, best])
+        return self.finish_near_goal(theta, obstacles, goal, delta[rows, best], score[rows, best])
 
     def finish_near_goal(
-        self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, moves: np.ndarray, costs: np.ndarray
+        self, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray, moves: np.ndarray, costs: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Grid moves and costs with the final step onto the goal taken where it is cheaper;
-        zero moves where the goal cannot be reached."""
+        """Grid moves and costs in one world (obstacles (K, 2), goal) with the final step onto the
+        goal taken where it is cheaper; zero moves where the goal cannot be reached."""
         task = self.task
         near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
         if np.any(near):
-            step, finish_cost = self._finish(theta[near], obstacle, goal)
+            step, finish_cost = self._finish(theta[near], obstacles, goal)
             take = finish_cost <= costs[near]
             idx = np.flatnonzero(near)[take]
             moves[idx], costs[idx] = step[take], finish_cost[take]
@@ -246,10 +273,10 @@ class Field:
     states are proven; ``dist`` then holds the exact cost-to-go of every closed node.
     """
 
-    def __init__(self, expert: Expert, obstacle: np.ndarray, goal: np.ndarray, spare: Field | None = None):
-        """``spare``: a field no longer needed, whose arrays this one takes over."""
+    def __init__(self, expert: Expert, obstacles: np.ndarray, goal: np.ndarray, spare: Field | None = None):
+        """``obstacles`` (K, 2); ``spare``: a field no longer needed, whose arrays this one takes over."""
         task, grid = expert.task, expert.grid
-        self.expert, self.obstacle, self.goal = expert, obstacle, goal
+        self.expert, self.obstacles, self.goal = expert, np.ascontiguousarray(obstacles, dtype=float), goal
         self.geometry = geometry = _geometry(task, grid)
         self.status_shape = geometry.status.shape
         if spare is None:
@@ -267,8 +294,7 @@ class Field:
             float(goal[1]),
             geometry.points,
             geometry.limit_term,
-            float(obstacle[0]),
-            float(obstacle[1]),
+            self.obstacles,
             task.obstacle_radius,
             expert.margin,
         )
@@ -311,8 +337,7 @@ class Field:
                 legal,
                 g.points,
                 g.limit_term,
-                float(self.obstacle[0]),
-                float(self.obstacle[1]),
+                self.obstacles,
                 self.expert.task.obstacle_radius,
                 self.expert.margin,
                 grid.low,
@@ -333,7 +358,7 @@ class Field:
         bound = (1 - astar.HEURISTIC_SLACK) * np.linalg.norm(g.nodes[self._pending_nodes] - self.ref, axis=-1)
         take = (bound <= self.keys[0] + SOURCE_BATCH) | (self._pending == -self.nodes[0] - 1)
         padded, bound = self._pending[take], bound[take]
-        _, cost = self.expert._finish(g.nodes[self._pending_nodes[take]], self.obstacle, self.goal)
+        _, cost = self.expert._finish(g.nodes[self._pending_nodes[take]], self.obstacles, self.goal)
         self.status[padded] &= ~np.uint8(astar.PENDING)
         ok = np.isfinite(cost)
         cost, padded, bound = cost[ok], padded[ok], bound[ok]

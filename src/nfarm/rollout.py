@@ -9,7 +9,10 @@ the rollout carries from step to step in place of ``act``.
 
 In the variants of TASK.md the policy sees, as its one obstacle, the one nearest to the arm,
 and the world as it stands at the step it decides on; each step is judged against all obstacles
-as they stand after it (:meth:`nfarm.scenarios.Scenarios.world`).
+as they stand after it (:meth:`nfarm.scenarios.Scenarios.world`). A policy that plans in the
+whole world (the expert) has ``act_in_world(obs, obstacles (n, K, 2), goal (n, 2))`` as well: in
+the variants the rollout calls it instead of ``act`` with the world its move will be judged in
+(step t + 1), so that it can plan again as the world moves.
 
 With ``noise`` (:class:`nfarm.noise.Noise`) the policy sees noisy observations, from one
 seeded stream per scenario (``noise_seed`` and the scenario's position), while the runs are
@@ -167,13 +170,16 @@ def rollout_chunk(
     active = np.arange(n)
     theta = scenarios.theta0.copy()
     memory = policy.start_runs(n) if hasattr(policy, "start_runs") else None
+    sees_world = (task.several or task.moving) and hasattr(policy, "act_in_world")
     for t in range(task.max_steps):
         if len(active) == 0:
             break
         obs = scenarios.observe(task, theta, t, active)
         if sensor is not None:
             obs = sensor.read(obs, active, t)
-        if memory is None:
+        if sees_world:
+            action = np.asarray(policy.act_in_world(obs, *scenarios.world(t + 1, active)), dtype=float)
+        elif memory is None:
             action = np.asarray(policy.act(obs), dtype=float)
         else:
             action, memory = policy.act_with_memory(obs, memory)
