@@ -249,10 +249,9 @@ def test_cli_samples_rolls_out_evaluates_and_checks_each_variant(tmp_path, capsy
         judge_file(json.loads(s.read_text()), json.loads(r.read_text()), task.name)
         assert main(["check", "--scenarios", str(s), "--trajectories", str(r), "--task", task.name]) == 0
         assert main(["evaluate", *argv, "--json", str(e)]) == 0
-        assert json.loads(e.read_text())["task"] == task.name and json.loads(e.read_text())["n_solvable"] is None
+        assert json.loads(e.read_text())["task"] == task.name and json.loads(e.read_text())["n_solvable"] == 5
         assert main(["check", "--scenarios", str(s), "--trajectories", str(r)]) == 2  # read as the default task
-        assert main(["rollout", *argv[:1], "expert", *argv[2:], "--out", str(tmp_path / "x.json")]) == 2
         assert main(["rollout", *argv, "--filter", "--out", str(tmp_path / "x.json")]) == 2
     err = capsys.readouterr().err
-    assert "not yet available in kelly1996-moving" in err and "--filter averages one still obstacle" in err
+    assert "--filter averages one still obstacle" in err
     assert not (tmp_path / "x.json").exists()

@@ -142,6 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=_positive, required=True, help="number of scenarios")
     p.add_argument("--seed", type=_seed, required=True, help="random seed")
     p.add_argument("--out", required=True, help="scenario file to write (JSON)")
+    p.add_argument(
+        "--verdicts",
+        help="also write the planner's verdict on each scenario to this JSON file: solvable or not, the best path"
+        " cost, the expert's path lengths",
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
     _add_task(p)
 
     p = command("demos", "Record expert demonstrations under the paper's protocol.")
@@ -469,7 +475,16 @@ def _scenarios(args: argparse.Namespace) -> int:
     from nfarm.task import task_named
 
     task = task_named(args.task)
-    save_scenarios(args.out, sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task), task)
+    scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
+    if args.verdicts:
+        from nfarm.evaluate import planner_verdicts
+        from nfarm.files import write_json
+
+        verdicts = planner_verdicts(scenarios, task=task, workers=args.workers, progress=not args.quiet)
+        write_json(args.verdicts, verdicts)
+        solved = sum(v["solvable"] for v in verdicts["verdicts"])
+        _say(args, f"the planner solves {solved} of {args.n} scenarios; wrote {args.verdicts}")
+    save_scenarios(args.out, scenarios, task)
     _say(args, f"wrote {args.n} scenarios to {args.out}")
     return 0
 
@@ -571,12 +586,10 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _task(args: argparse.Namespace):
-    """The ``--task`` of a command; the expert and the sensor filter know the default world only, so far."""
+    """The ``--task`` of a command; the sensor filter knows the default world only, so far."""
     from nfarm.task import KELLY1996, task_named
 
     task = task_named(args.task)
-    if task is not KELLY1996 and getattr(args, "policy", None) == "expert":
-        raise NfarmError(f"the expert plans one still obstacle: not yet available in {task.name} (issue 21)")
     if task is not KELLY1996 and getattr(args, "filter", False):
         raise NfarmError(f"--filter averages one still obstacle over the run: not available in {task.name}")
     return task
@@ -622,9 +635,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         scenarios = load_scenarios(args.scenarios, task)
     else:
         scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
-    solvable, expert = None, None  # the expert gives verdicts in the default world only, so far
-    if task is KELLY1996:
-        solvable, expert = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
+    solvable, expert = expert_verdicts(scenarios, task=task, workers=args.workers, progress=not args.quiet)
     result, _ = evaluate(
         policy,
         scenarios,

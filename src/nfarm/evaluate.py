@@ -2,7 +2,10 @@
 
 A scenario counts as solvable when the expert (the complete planner) reaches its
 goal. The expert's verdicts on a scenario set are cached on disk, keyed by the
-scenarios' content, because planning 1000 worlds takes minutes.
+scenarios' content, because planning 1000 worlds takes minutes. In a moving world the
+expert plans again at every step (``nfarm.planner``), and its verdict is whether that
+reaches the goal: a lower bound on what can be solved, as it does not plan through time.
+A verdict file (:func:`planner_verdicts`) ships the verdicts with a scenario file.
 
 Given the expert's runs, an evaluation also reports how close the arm came to the
 obstacle (each run's clearance, TASK.md) and how long its paths were beside the
@@ -25,7 +28,7 @@ import numpy as np
 from nfarm.errors import NfarmError
 from nfarm.noise import Noise
 from nfarm.planner import Expert
-from nfarm.rollout import Policy, Trajectories, default_workers, rollout
+from nfarm.rollout import Policy, Trajectories, default_workers, rollout, sees_world
 from nfarm.scenarios import Scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 
@@ -307,6 +310,44 @@ def _digest(scenarios: Scenarios, task: Task) -> str:
             )
         ).encode()
     )
-    for array in (scenarios.theta0, scenarios.obstacle, scenarios.goal):
+    arrays = [scenarios.theta0, scenarios.obstacle, scenarios.goal]
+    arrays += [scenarios.obstacles, scenarios.obstacle_count] if task.several else []
+    arrays += [scenarios.obstacle_velocity, scenarios.goal_velocity] if task.moving else []
+    for array in arrays:
         h.update(np.ascontiguousarray(array, dtype=float).tobytes())
     return h.hexdigest()[:32]
+
+
+def start_costs(scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
+    """The planner's cost-to-go from each theta(0) (n,), inf where the goal cannot be reached: the
+    first decision of its rollout (in a moving world, the plan on the world of step 1)."""
+    expert = Expert(task, cache_size=1)  # one world after another
+    obs = scenarios.observe(task, scenarios.theta0, 0)
+    if sees_world(expert, task):
+        return expert.best_moves_in(scenarios.theta0, *scenarios.world(1))[1]
+    return expert.best_moves(obs)[1]
+
+
+def planner_verdicts(
+    scenarios: Scenarios, *, task: Task = KELLY1996, workers: int | None = None, progress: bool = False
+) -> dict[str, Any]:
+    """A verdict file's content: per scenario, in order, whether the expert solves it, the planner's
+    cost-to-go from theta(0) (:func:`start_costs`; null where unreachable), and of the expert's run
+    where it succeeds its steps, joint-space length [rad] and end-effector path length [m]."""
+    solvable, runs = expert_verdicts(scenarios, task=task, workers=workers, progress=progress)
+    cost = start_costs(scenarios, task)
+    joint, end_effector = path_lengths(runs, task)
+    entries = []
+    for k, sid in enumerate(scenarios.ids.tolist()):
+        ok = bool(solvable[k])
+        entries.append(
+            {
+                "id": sid,
+                "solvable": ok,
+                "cost": float(cost[k]) if np.isfinite(cost[k]) else None,
+                "steps": len(runs.thetas[k]) - 1 if ok else None,
+                "joint_length": float(joint[k]) if ok else None,
+                "end_effector_length": float(end_effector[k]) if ok else None,
+            }
+        )
+    return {"task": task.name, "planner": Expert.name, "version": CACHE_VERSION, "verdicts": entries}

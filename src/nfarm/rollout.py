@@ -170,14 +170,14 @@ def rollout_chunk(
     active = np.arange(n)
     theta = scenarios.theta0.copy()
     memory = policy.start_runs(n) if hasattr(policy, "start_runs") else None
-    sees_world = (task.several or task.moving) and hasattr(policy, "act_in_world")
+    whole_world = sees_world(policy, task)
     for t in range(task.max_steps):
         if len(active) == 0:
             break
         obs = scenarios.observe(task, theta, t, active)
         if sensor is not None:
             obs = sensor.read(obs, active, t)
-        if sees_world:
+        if whole_world:
             action = np.asarray(policy.act_in_world(obs, *scenarios.world(t + 1, active)), dtype=float)
         elif memory is None:
             action = np.asarray(policy.act(obs), dtype=float)
@@ -201,6 +201,12 @@ def rollout_chunk(
             memory = memory[~ended]
     thetas = tuple(path[i, : steps[i] + 1].copy() for i in range(n))
     return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas, noise)
+
+
+def sees_world(policy: Policy, task: Task) -> bool:
+    """True where the rollout gives ``policy`` the whole world (``act_in_world``): in a variant, to a
+    policy that plans in it."""
+    return (task.several or task.moving) and hasattr(policy, "act_in_world")
 
 
 def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:
