@@ -27,6 +27,7 @@ import numpy as np
 
 from nfarm.errors import NfarmError
 from nfarm.noise import Noise
+from nfarm.parallel import process_map
 from nfarm.planner import Expert
 from nfarm.rollout import Policy, Trajectories, default_workers, rollout, sees_world
 from nfarm.scenarios import Scenarios
@@ -318,9 +319,13 @@ def _digest(scenarios: Scenarios, task: Task) -> str:
     return h.hexdigest()[:32]
 
 
-def start_costs(scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
+def start_costs(scenarios: Scenarios, task: Task = KELLY1996, workers: int = 1) -> np.ndarray:
     """The planner's cost-to-go from each theta(0) (n,), inf where the goal cannot be reached: the
     first decision of its rollout (in a moving world, the plan on the world of step 1)."""
+    if workers > 1 and len(scenarios) > 1:
+        size = -(-len(scenarios) // workers)
+        parts = [scenarios[i : i + size] for i in range(0, len(scenarios), size)]
+        return np.concatenate(list(process_map(start_costs, parts, [task] * len(parts), workers=workers)))
     expert = Expert(task, cache_size=1)  # one world after another
     obs = scenarios.observe(task, scenarios.theta0, 0)
     if sees_world(expert, task):
@@ -334,8 +339,9 @@ def planner_verdicts(
     """A verdict file's content: per scenario, in order, whether the expert solves it, the planner's
     cost-to-go from theta(0) (:func:`start_costs`; null where unreachable), and of the expert's run
     where it succeeds its steps, joint-space length [rad] and end-effector path length [m]."""
+    workers = workers or default_workers()
     solvable, runs = expert_verdicts(scenarios, task=task, workers=workers, progress=progress)
-    cost = start_costs(scenarios, task)
+    cost = start_costs(scenarios, task, workers)
     joint, end_effector = path_lengths(runs, task)
     entries = []
     for k, sid in enumerate(scenarios.ids.tolist()):
