@@ -327,10 +327,9 @@ def start_costs(scenarios: Scenarios, task: Task = KELLY1996, workers: int = 1) 
         parts = [scenarios[i : i + size] for i in range(0, len(scenarios), size)]
         return np.concatenate(list(process_map(start_costs, parts, [task] * len(parts), workers=workers)))
     expert = Expert(task, cache_size=1)  # one world after another
-    obs = scenarios.observe(task, scenarios.theta0, 0)
-    if sees_world(expert, task):
+    if sees_world(expert, task):  # as the rollout asks it
         return expert.best_moves_in(scenarios.theta0, *scenarios.world(1))[1]
-    return expert.best_moves(obs)[1]
+    return expert.best_moves(scenarios.observe(task, scenarios.theta0, 0))[1]
 
 
 def planner_verdicts(
