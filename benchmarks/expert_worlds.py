@@ -7,8 +7,8 @@ For each task named (all three by default): the expert's rollout of ``--n`` scen
 outcomes: the planner's verdicts, ``nfarm.evaluate.expert_verdicts``, in a fresh cache), timed, and
 the planner's cost-to-go from every theta(0) (``start_costs``), timed; the figures are added
 to ``--out`` under the task's name. ``--verdicts DIR`` also writes each task's verdict file
-there, as ``nfarm scenarios --verdicts`` does. ``--hold K`` measures instead, in the moving world,
-an expert that plans again only every K steps (``held_plans``): what planning every step buys.
+there, as ``nfarm scenarios --verdicts`` does. ``--replan-every K`` measures instead the moving
+world's expert planning again every K steps (``Expert(replan_every=K)``; default 10).
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ import numpy as np
 from nfarm.evaluate import expert_verdicts, planner_verdicts, start_costs
 from nfarm.files import write_json
 from nfarm.planner import Expert
-from nfarm.rollout import legal_step
+from nfarm.rollout import rollout
 from nfarm.scenarios import sample_scenarios
-from nfarm.task import MOVING, OUTCOMES, RUNNING, TASKS, TIMEOUT
+from nfarm.task import MOVING, TASKS
 
 
 def measure(task_name: str, n: int, seed: int, workers: int, verdicts: Path | None) -> dict:
@@ -54,34 +54,22 @@ def measure(task_name: str, n: int, seed: int, workers: int, verdicts: Path | No
     }
 
 
-def held_plans(n: int, seed: int, every: int) -> dict:
-    """The moving world's expert planning on the world of step t0 + 1 and holding that plan until
-    step t0 + ``every``, its moves judged as a rollout judges them (``rollout_chunk``, in chunks of
-    ``Expert.chunk_size`` runs)."""
-    task = MOVING
-    scenarios = sample_scenarios(n, rng=np.random.default_rng(seed), task=task)
-    outcome, steps = np.full(n, TIMEOUT), np.zeros(n, dtype=np.int64)
+def replanning(n: int, seed: int, workers: int, every: int) -> dict:
+    """The moving world's expert holding its plans ``every`` steps (``Expert(replan_every=)``)."""
+    scenarios = sample_scenarios(n, rng=np.random.default_rng(seed), task=MOVING)
     start = time.perf_counter()
-    for first in range(0, n, Expert.chunk_size):
-        chunk = scenarios[first : first + Expert.chunk_size]
-        expert = Expert(task, cache_size=2 * len(chunk))  # every run keeps its held plan
-        theta, active = chunk.theta0.copy(), np.arange(len(chunk))
-        held_obstacles, held_goal = chunk.world(1)
-        for t in range(task.max_steps):
-            if len(active) == 0:
-                break
-            if t % every == 0:
-                held_obstacles[active], held_goal[active] = chunk.world(t + 1, active)
-            move = expert.best_moves_in(theta, held_obstacles[active], held_goal[active])[0]
-            theta = legal_step(theta, move, task.max_step)
-            steps[first + active] = t + 1
-            code = task.judge_among(theta, *chunk.world(t + 1, active))
-            ended = code != RUNNING
-            outcome[first + active[ended]] = code[ended]
-            active, theta = active[~ended], theta[~ended]
-    counts = {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES)}
+    runs = rollout(Expert(MOVING, replan_every=every), scenarios, task=MOVING, workers=workers)
     seconds = round(time.perf_counter() - start, 1)
-    return {"n": n, "seed": seed, "every": every, "counts": counts, "steps": int(steps.sum()), "seconds": seconds}
+    steps = int(sum(len(t) - 1 for t in runs.thetas))
+    return {
+        "n": n,
+        "seed": seed,
+        "workers": workers,
+        "every": every,
+        "counts": runs.counts(),
+        "steps": steps,
+        "seconds": seconds,
+    }
 
 
 def main() -> None:
@@ -92,15 +80,17 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True, help="JSON file the figures are added to")
     parser.add_argument("--verdicts", type=Path, help="also write each task's verdict file into this folder")
-    parser.add_argument("--hold", type=int, action="append", help="measure the moving world's held plans instead")
+    parser.add_argument(
+        "--replan-every", type=int, action="append", help="measure the moving world's expert planning every K steps"
+    )
     args = parser.parse_args()
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
-    for every in args.hold or ():
-        held = results.setdefault("kelly1996-moving, held plans", [])
-        held.append(held_plans(args.n, args.seed, every))
+    for every in args.replan_every or ():
+        held = results.setdefault("kelly1996-moving, replanning", [])
+        held.append(replanning(args.n, args.seed, args.workers, every))
         print(json.dumps(held[-1]), flush=True)
         write_json(args.out, results, indent=2)
-    if args.hold:
+    if args.replan_every:
         return
     with tempfile.TemporaryDirectory() as cache:
         os.environ["NFARM_CACHE"] = cache  # the rollout is timed, never read from an earlier cache

@@ -23,9 +23,9 @@ class Spy(Expert):
         super().__init__(task)
         self.worlds = []
 
-    def act_in_world(self, obs, obstacles, goal):
-        self.worlds.append((np.array(obstacles), np.array(goal)))
-        return super().act_in_world(obs, obstacles, goal)
+    def act_in_world(self, obs, world, t):
+        self.worlds.append(world(t + 1))
+        return super().act_in_world(obs, world, t)
 
 
 def test_a_node_among_obstacles_costs_what_the_nearest_alone_makes_it_cost(rng):
@@ -66,17 +66,39 @@ def test_the_expert_passes_every_obstacle_in_clutter():
     assert spy.worlds[0][0].shape == (10, 3, 2)  # every obstacle, not the nearest alone
 
 
-def test_in_a_moving_world_the_expert_plans_each_step_on_the_world_that_judges_it():
+def test_in_a_moving_world_the_rollout_shows_the_expert_the_world_at_any_step():
     sc = sample_scenarios(6, rng=np.random.default_rng(7), task=MOVING)
     spy = Spy(MOVING)
     runs = rollout(spy, sc, task=MOVING)
     judge_file(sc.to_json(MOVING), runs.to_json(MOVING), MOVING.name)
     assert np.all(runs.outcome == SUCCESS)
-    obstacles, goal = spy.worlds[5]  # the decision at step 5, of the runs going then
+    obstacles, goal = spy.worlds[5]  # the world judging the decision at step 5, of the runs going then
     going = np.flatnonzero([len(t) > 6 for t in runs.thetas])
     want = sc.world(6, going)
     np.testing.assert_array_equal(obstacles, want[0])
     np.testing.assert_array_equal(goal, want[1])
+
+
+def test_a_held_plan_is_made_again_where_the_world_moved_onto_its_move():
+    expert = Expert(MOVING, replan_every=10)
+    theta = np.array([[1.2, 0.4, 0.3]])
+    goal = np.array([[-1.2, 1.0]])
+    far = np.array([[[2.0, -1.5]]])  # the obstacle where the plan of step 1 saw it
+    held = expert.best_moves_in(theta, far, goal)[0]
+    e0, e1 = MOVING.fkine(theta[0]), MOVING.fkine(theta[0] + held[0])
+    onto = e1 + 0.199 * (e1 - e0) / np.linalg.norm(e1 - e0)  # where it stands at step 4: the held move touches it
+    assert MOVING.touches(theta[0] + held[0], onto) and not MOVING.touches(theta[0], onto)
+
+    def world(step):
+        return (far if step == 1 else onto[None, None]), goal
+
+    obs = MOVING.observe(theta, far[:, 0], goal)
+    np.testing.assert_array_equal(expert.act_in_world(obs, world, 0), held)  # planned at step 0, for step 1
+    moves = expert.act_in_world(obs, world, 3)  # held from step 0, but judged in world(4)
+    np.testing.assert_array_equal(moves, expert.best_moves_in(theta, onto[None, None], goal)[0])
+    assert not MOVING.touches(theta[0] + moves[0], onto)
+    with pytest.raises(ValueError, match="replan_every"):
+        Expert(MOVING, replan_every=0)
 
 
 def test_the_default_task_keeps_the_observation_path():

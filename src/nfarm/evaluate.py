@@ -3,8 +3,8 @@
 A scenario counts as solvable when the expert (the complete planner) reaches its
 goal. The expert's verdicts on a scenario set are cached on disk, keyed by the
 scenarios' content, because planning 1000 worlds takes minutes. In a moving world the
-expert plans again at every step (``nfarm.planner``), and its verdict is whether that
-reaches the goal: a lower bound on what can be solved, as it does not plan through time.
+expert plans again as the world moves (``Expert.act_in_world``), and its verdict is whether
+that reaches the goal: a lower bound on what can be solved, as it does not plan through time.
 A verdict file (:func:`planner_verdicts`) ships the verdicts with a scenario file.
 
 Given the expert's runs, an evaluation also reports how close the arm came to the
@@ -28,7 +28,7 @@ import numpy as np
 from nfarm.errors import NfarmError
 from nfarm.noise import Noise
 from nfarm.parallel import process_map
-from nfarm.planner import Expert
+from nfarm.planner import REPLAN_EVERY, Expert
 from nfarm.rollout import Policy, Trajectories, default_workers, rollout, sees_world
 from nfarm.scenarios import Scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
@@ -316,6 +316,8 @@ def _digest(scenarios: Scenarios, task: Task) -> str:
     arrays += [scenarios.obstacle_velocity, scenarios.goal_velocity] if task.moving else []
     for array in arrays:
         h.update(np.ascontiguousarray(array, dtype=float).tobytes())
+    if task.moving:
+        h.update(f"planned every {REPLAN_EVERY} steps".encode())
     return h.hexdigest()[:32]
 
 
@@ -328,7 +330,7 @@ def start_costs(scenarios: Scenarios, task: Task = KELLY1996, workers: int = 1) 
         return np.concatenate(list(process_map(start_costs, parts, [task] * len(parts), workers=workers)))
     expert = Expert(task, cache_size=1)  # one world after another
     if sees_world(expert, task):  # as the rollout asks it
-        return expert.best_moves_in(scenarios.theta0, *scenarios.world(1))[1]
+        return expert.best_moves_in(scenarios.theta0, *scenarios.world(1))[1]  # the plan of step 0
     return expert.best_moves(scenarios.observe(task, scenarios.theta0, 0))[1]
 
 

@@ -18,14 +18,14 @@ Ties are broken the same way every time (fixed neighbour order).
 A world is its obstacles (K, 2) and its goal. ``best_moves`` rebuilds the one-obstacle world
 of the default task from the observation itself; ``best_moves_in`` and ``act_in_world`` take
 the worlds given, which is how the rollout drives the expert in the variants of TASK.md: with
-every obstacle, and in a moving world planned again at every step on the world as it stands
-when that step is judged (``nfarm.rollout``).
+every obstacle, and in a moving world planned again every few steps (``act_in_world``).
 """
 
 from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -45,6 +45,7 @@ FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step
 ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m], by default
 SOURCE_BATCH = 0.5  # [rad] goal nodes get their final step evaluated in shells this deep
 BUCKET = 0.05  # [m] side of the squares the nodes are sorted into by end-effector position
+REPLAN_EVERY = 10  # steps a moving world's plan is held (a move it makes that the world then blocks: planned again)
 
 
 @dataclass(frozen=True)
@@ -90,10 +91,16 @@ class Expert:
         cache_size: int = 64,
         margin: float = MARGIN,
         world_digits: int = ROUND_DIGITS,
+        replan_every: int = REPLAN_EVERY,
     ):
         """``world_digits``: the decimals [m] the obstacle and the goal are rounded to before planning; a
-        coarser world (2: a centimetre) plans again only when a (filtered) noisy estimate moves that much."""
+        coarser world (2: a centimetre) plans again only when a (filtered) noisy estimate moves that much.
+        ``replan_every``: the steps a plan of a moving world is held (``act_in_world``); 1: a new plan
+        at every step."""
         self.task, self.margin, self.world_digits = task, check_margin(margin), int(world_digits)
+        if replan_every < 1:
+            raise ValueError("replan_every must be >= 1")
+        self.replan_every = int(replan_every)
         self.grid = Grid.for_task(task, spacing)
         if np.any(self.grid.step > task.max_step):
             raise ValueError("grid spacing must not exceed the step bound")
@@ -191,11 +198,27 @@ class Expert:
         """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
         return self.best_moves(obs)[0]
 
-    def act_in_world(self, obs: np.ndarray, obstacles: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Delta theta (n, 3) from the joint angles of observations (n, 7), in the worlds given:
-        every obstacle (n, K, 2) and the goal (n, 2). The rollout's call in the variants, with the
-        world as it stands when the move is judged (in a moving world: a new plan at every step)."""
-        return self.best_moves_in(check_obs(obs)[:, :3], np.asarray(obstacles, float), np.asarray(goal, float))[0]
+    def act_in_world(
+        self, obs: np.ndarray, world: Callable[[int], tuple[np.ndarray, np.ndarray]], t: int
+    ) -> np.ndarray:
+        """Delta theta (n, 3) at step ``t`` from the joint angles of observations (n, 7), in the world
+        ``world(step)`` gives: every obstacle (n, K, 2) and the goal (n, 2) at any step (the rollout's
+        call in the variants; the move is judged in ``world(t + 1)``).
+
+        The plan is made on the world of the step after t0, the last multiple of ``replan_every``, and
+        held until the next: a moving world is planned again every ``replan_every`` steps. A held move
+        whose configuration the world has moved onto (closer to an obstacle than the radius plus the
+        slack) is planned again at once on the world that judges it, so every move is legal there."""
+        theta = check_obs(obs)[:, :3]
+        moves = self.best_moves_in(theta, *world(t - t % self.replan_every + 1))[0]
+        if t % self.replan_every == 0:
+            return moves  # planned on the world that judges it
+        obstacles, goal = world(t + 1)
+        surface = self.task.clearance_among(theta + moves, obstacles) - self.task.obstacle_radius
+        blocked = np.flatnonzero(surface < CLEARANCE_SLACK)
+        if len(blocked):
+            moves[blocked] = self.best_moves_in(theta[blocked], obstacles[blocked], goal[blocked])[0]
+        return moves
 
     def smoothed_moves(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """The mean move over the expert's next ``horizon`` steps (fewer if it arrives).

@@ -10,9 +10,10 @@ the rollout carries from step to step in place of ``act``.
 In the variants of TASK.md the policy sees, as its one obstacle, the one nearest to the arm,
 and the world as it stands at the step it decides on; each step is judged against all obstacles
 as they stand after it (:meth:`nfarm.scenarios.Scenarios.world`). A policy that plans in the
-whole world (the expert) has ``act_in_world(obs, obstacles (n, K, 2), goal (n, 2))`` as well: in
-the variants the rollout calls it instead of ``act`` with the world its move will be judged in
-(step t + 1), so that it can plan again as the world moves.
+whole world (the expert) has ``act_in_world(obs, world, t)`` as well: in the variants the
+rollout calls it instead of ``act``, with ``world(step)`` giving every obstacle (n, K, 2) and the
+goal (n, 2) of the runs going at any step (its move is judged in ``world(t + 1)``), so that it
+can plan again as the world moves.
 
 With ``noise`` (:class:`nfarm.noise.Noise`) the policy sees noisy observations, from one
 seeded stream per scenario (``noise_seed`` and the scenario's position), while the runs are
@@ -25,6 +26,7 @@ import json
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 import numpy as np
@@ -178,7 +180,8 @@ def rollout_chunk(
         if sensor is not None:
             obs = sensor.read(obs, active, t)
         if whole_world:
-            action = np.asarray(policy.act_in_world(obs, *scenarios.world(t + 1, active)), dtype=float)
+            world = partial(scenarios.world, rows=active)
+            action = np.asarray(policy.act_in_world(obs, world, t), dtype=float)
         elif memory is None:
             action = np.asarray(policy.act(obs), dtype=float)
         else:
