@@ -151,6 +151,7 @@ def test_cli_ships_verdicts_and_evaluates_against_the_planner(task, tmp_path, ca
     assert main(["scenarios", *argv, "--out", str(s), "--verdicts", str(v)]) == 0
     verdicts = json.loads(v.read_text())
     assert verdicts["task"] == task.name and len(verdicts["verdicts"]) == 3
+    assert verdicts.get("replan_every") == (10 if task.moving else None)
     assert main(["evaluate", "--policy", "expert", "--scenarios", str(s), *argv[4:], "--json", str(e)]) == 0
     result = json.loads(e.read_text())
     assert result["n_solvable"] == sum(x["solvable"] for x in verdicts["verdicts"])

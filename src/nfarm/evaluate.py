@@ -357,4 +357,7 @@ def planner_verdicts(
                 "end_effector_length": float(end_effector[k]) if ok else None,
             }
         )
-    return {"task": task.name, "planner": Expert.name, "version": CACHE_VERSION, "verdicts": entries}
+    header = {"task": task.name, "planner": Expert.name, "version": CACHE_VERSION}
+    if task.moving:
+        header["replan_every"] = REPLAN_EVERY
+    return {**header, "verdicts": entries}
