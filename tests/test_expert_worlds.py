@@ -158,3 +158,31 @@ def test_cli_ships_verdicts_and_evaluates_against_the_planner(task, tmp_path, ca
     assert result["solvable_counts"]["success"] == result["n_solvable"]
     assert result["path_length_ratio"]["joint"]["median"] == 1.0
     assert f"{result['n_solvable']} solvable by the expert" in capsys.readouterr().out
+    # the shipped verdicts stand in for planning, and give the same evaluation
+    shipped = tmp_path / "shipped.json"
+    assert main(["evaluate", "--policy", "greedy", "--scenarios", str(s), *argv[4:], "--json", str(e)]) == 0
+    argv_shipped = ["--verdicts", str(v), "--json", str(shipped)]
+    assert main(["evaluate", "--policy", "greedy", "--scenarios", str(s), *argv[4:], *argv_shipped]) == 0
+    assert json.loads(shipped.read_text()) == json.loads(e.read_text())
+
+
+def test_a_verdict_file_of_other_scenarios_or_malformed_is_refused_in_one_line(tmp_path, capsys):
+    s, other, v = (tmp_path / f"{x}.json" for x in ("s", "other", "v"))
+    argv = ["--n", "2", "--task", CLUTTER.name, "--quiet", "--workers", "1"]
+    assert main(["scenarios", *argv, "--seed", "4", "--out", str(s), "--verdicts", str(v)]) == 0
+    assert main(["scenarios", *argv, "--seed", "5", "--out", str(other)]) == 0
+    good = json.loads(v.read_text())
+    bad = json.loads(v.read_text())
+    bad["verdicts"][1]["solvable"] = "yes"
+    capsys.readouterr()
+    for scenarios, data, message in (
+        (other, good, "verdicts on other scenarios"),
+        (s, bad, "verdict 1: 'solvable' must be true or false"),
+        (s, {**good, "verdicts": good["verdicts"][:1]}, "one verdict per scenario (2)"),
+    ):
+        v.write_text(json.dumps(data))
+        out = tmp_path / "e.json"
+        evaluate = ["evaluate", "--policy", "greedy", "--scenarios", str(scenarios), "--verdicts", str(v)]
+        assert main([*evaluate, "--task", CLUTTER.name, "--quiet", "--json", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1 and not out.exists()

@@ -256,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
     p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
     p.add_argument("--json", help="also write the rates to this JSON file")
+    p.add_argument(
+        "--verdicts", help="the planner's verdicts on --scenarios (nfarm scenarios --verdicts), instead of planning"
+    )
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
     p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
     p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
@@ -676,7 +679,7 @@ def _filtered(args: argparse.Namespace, policy, task):
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.evaluate import evaluate, expert_verdicts
+    from nfarm.evaluate import evaluate, expert_verdicts, read_verdicts
     from nfarm.files import write_json
     from nfarm.network import NeuroFuzzyController
     from nfarm.scenarios import load_scenarios, sample_scenarios
@@ -698,7 +701,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         scenarios = load_scenarios(args.scenarios, task)
     else:
         scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
-    solvable, expert = expert_verdicts(scenarios, task=task, workers=args.workers, progress=not args.quiet)
+    if args.verdicts:
+        solvable, expert = read_verdicts(args.verdicts, scenarios, task)
+    else:
+        solvable, expert = expert_verdicts(scenarios, task=task, workers=args.workers, progress=not args.quiet)
     result, _ = evaluate(
         policy,
         scenarios,

@@ -25,12 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.errors import NfarmError
+from nfarm.errors import InputError, NfarmError
+from nfarm.files import read_json, short
 from nfarm.noise import Noise
 from nfarm.parallel import process_map
 from nfarm.planner import REPLAN_EVERY, Expert
 from nfarm.rollout import Policy, Trajectories, default_workers, rollout, sees_world
-from nfarm.scenarios import Scenarios
+from nfarm.scenarios import Scenarios, check_keys, number_list
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 
 Z95 = 1.959963984540054
@@ -175,7 +176,7 @@ def evaluate(
     task: Task = KELLY1996,
     workers: int = 1,
     progress: bool = False,
-    expert: Trajectories | None = None,
+    expert: Trajectories | tuple[np.ndarray, np.ndarray] | None = None,
     noise: Noise | None = None,
     noise_seed: int = 0,
     clearance: bool = False,
@@ -183,7 +184,8 @@ def evaluate(
     """Roll ``policy`` out on every scenario and count outcomes (over the ``solvable`` ones too,
     unless None: a world without the expert's verdicts).
 
-    With the ``expert``'s runs on the same scenarios (:func:`expert_verdicts`), the result
+    With the ``expert``'s runs on the same scenarios (:func:`expert_verdicts`), or its path lengths
+    (:func:`read_verdicts`), the result
     also holds each run's clearance and the path-length ratios to the expert; with
     ``clearance``, the clearances without the expert. With ``noise`` the policy sees noisy
     observations (seeded by ``noise_seed``)."""
@@ -224,16 +226,20 @@ def path_lengths(runs: Trajectories, task: Task = KELLY1996) -> tuple[np.ndarray
 
 
 def path_length_ratios(
-    runs: Trajectories, expert: Trajectories, task: Task = KELLY1996
+    runs: Trajectories, expert: Trajectories | tuple[np.ndarray, np.ndarray], task: Task = KELLY1996
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint-space and end-effector path length of ``runs`` over the ``expert``'s, on the scenarios
     both solve (in scenario order; the expert's paths are never of length 0 there, as a run starts
-    at least 0.3 m from its goal)."""
-    if len(runs) != len(expert) or not np.array_equal(runs.ids, expert.ids):
-        raise NfarmError("the expert's runs are not of the same scenarios")
-    both = (runs.outcome == SUCCESS) & (expert.outcome == SUCCESS)
+    at least 0.3 m from its goal). ``expert``: its runs, or the lengths of its paths (joint, end-effector),
+    NaN where it fails, as a verdict file gives them (:func:`read_verdicts`)."""
+    if isinstance(expert, Trajectories):
+        if len(runs) != len(expert) or not np.array_equal(runs.ids, expert.ids):
+            raise NfarmError("the expert's runs are not of the same scenarios")
+        failed = expert.outcome != SUCCESS
+        expert = tuple(np.where(failed, np.nan, length) for length in path_lengths(expert, task))
+    expert_joint, expert_end_effector = expert
+    both = (runs.outcome == SUCCESS) & np.isfinite(expert_joint)
     joint, end_effector = path_lengths(runs, task)
-    expert_joint, expert_end_effector = path_lengths(expert, task)
     return joint[both] / expert_joint[both], end_effector[both] / expert_end_effector[both]
 
 
@@ -339,7 +345,8 @@ def planner_verdicts(
 ) -> dict[str, Any]:
     """A verdict file's content: per scenario, in order, whether the expert solves it, the planner's
     cost-to-go from theta(0) (:func:`start_costs`; null where unreachable), and of the expert's run
-    where it succeeds its steps, joint-space length [rad] and end-effector path length [m]."""
+    where it succeeds its steps, joint-space length [rad] and end-effector path length [m]; its
+    ``digest`` names the scenarios and the planner's version (as the verdict cache does)."""
     workers = workers or default_workers()
     solvable, runs = expert_verdicts(scenarios, task=task, workers=workers, progress=progress)
     cost = start_costs(scenarios, task, workers)
@@ -357,7 +364,43 @@ def planner_verdicts(
                 "end_effector_length": float(end_effector[k]) if ok else None,
             }
         )
-    header = {"task": task.name, "planner": Expert.name, "version": CACHE_VERSION}
+    header = {"task": task.name, "planner": Expert.name, "version": CACHE_VERSION, "digest": _digest(scenarios, task)}
     if task.moving:
         header["replan_every"] = REPLAN_EVERY
     return {**header, "verdicts": entries}
+
+
+def read_verdicts(
+    path: str | os.PathLike, scenarios: Scenarios, task: Task = KELLY1996
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """A verdict file's (:func:`planner_verdicts`) solvable flags (n,) and the expert's path lengths,
+    joint-space and end-effector (n,) each, NaN where it fails; the file must judge ``scenarios``, in order."""
+    data, where = read_json(path), str(path)
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: top level must be a JSON object")
+    keys = ("task", "planner", "version", "digest", *(("replan_every",) if task.moving else ()), "verdicts")
+    check_keys(data, keys, where)
+    if data["task"] != task.name:
+        raise InputError(f"{where}: 'task' must be {task.name!r}, got {short(data['task'])}")
+    if data["digest"] != _digest(scenarios, task):
+        raise InputError(f"{where}: verdicts on other scenarios, or by another version of the planner")
+    entries = data["verdicts"]
+    if not isinstance(entries, list) or len(entries) != len(scenarios):
+        raise InputError(f"{where}: 'verdicts' must be a list of one verdict per scenario ({len(scenarios)})")
+    solvable, lengths = np.zeros(len(scenarios), dtype=bool), np.full((2, len(scenarios)), np.nan)
+    for k, (entry, sid) in enumerate(zip(entries, scenarios.ids.tolist(), strict=True)):
+        at = f"{where}: verdict {k}"
+        if not isinstance(entry, dict):
+            raise InputError(f"{at}: must be a JSON object")
+        check_keys(entry, ("id", "solvable", "cost", "steps", "joint_length", "end_effector_length"), at)
+        if entry["id"] != sid or isinstance(entry["id"], bool):
+            raise InputError(f"{at}: 'id' {short(entry['id'])} where the scenarios have {sid}")
+        if not isinstance(entry["solvable"], bool):
+            raise InputError(f"{at}: 'solvable' must be true or false")
+        solvable[k] = entry["solvable"]
+        if solvable[k]:
+            pair = [entry["joint_length"], entry["end_effector_length"]]
+            lengths[:, k] = number_list(pair, 2, f"{at}: 'joint_length' and 'end_effector_length'")
+            if np.any(lengths[:, k] <= 0):
+                raise InputError(f"{at}: a solved scenario's path lengths must be > 0")
+    return solvable, (lengths[0], lengths[1])
