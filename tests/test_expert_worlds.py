@@ -186,3 +186,13 @@ def test_a_verdict_file_of_other_scenarios_or_malformed_is_refused_in_one_line(t
         assert main([*evaluate, "--task", CLUTTER.name, "--quiet", "--json", str(out)]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+@pytest.mark.parametrize("task", (CLUTTER, MOVING), ids=lambda t: t.name)
+def test_demos_in_a_variant_are_the_experts_runs_in_that_world(task, tmp_path):
+    from nfarm.demos import Demonstrations
+
+    out = tmp_path / "demos.npz"
+    assert main(["demos", "--task", task.name, "--samples", "5", "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    demos = Demonstrations.load(out)
+    assert demos.settings["task"] == task.name and demos.settings["expert"] == "expert" and len(demos) >= 5
