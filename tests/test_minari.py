@@ -100,7 +100,7 @@ def test_train_on_a_minari_dataset(made, root, capsys):
 
 @pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
 def test_variants_name_their_environment_and_replay(tmp_path, monkeypatch, task):
-    """Runs in a variant's world (greedy's: the expert plans one still obstacle, so far) as a dataset of its env."""
+    """Runs in a variant's world (greedy's, a quicker stand-in for the expert) as a dataset of its env."""
     gym = pytest.importorskip("gymnasium")
     from nfarm.controllers import load_policy
     from nfarm.rollout import rollout
@@ -151,7 +151,7 @@ def test_a_studio_session_saved_as_a_minari_dataset(tmp_path, monkeypatch):
 
 
 def test_demos_in_a_variant_are_its_world(tmp_path, monkeypatch):
-    """record_demos draws the variant's scenarios (greedy stands in for the expert, which plans one still obstacle)."""
+    """record_demos draws the variant's scenarios (greedy stands in for the expert, quicker)."""
     from nfarm.controllers import load_policy
     from nfarm.demos import record_demos
 
@@ -239,7 +239,6 @@ def test_demos_refuses_before_writing(made, tmp_path, capsys):
     assert sorted(p.relative_to(made) for p in (made / "root").rglob("*")) == before
     _fails(capsys, *demos, tmp_path / "a", "--dataset-id", "../up-v0", says="not a Minari dataset id")
     _fails(capsys, *demos, tmp_path / "a", "--dataset-id", "nfarm/no-version", says="not a Minari dataset id")
-    _fails(capsys, *demos, tmp_path / "a", "--task", "kelly1996-clutter", says="not yet available")
     _fails(capsys, "demos", "--out", tmp_path / "a", "--dataset-id", "x-v0", says="add --format minari")
     assert not (tmp_path / "a").exists()
     assert set(TASKS) == set(ENV_IDS)

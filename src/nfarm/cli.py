@@ -161,6 +161,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=_positive, required=True, help="number of scenarios")
     p.add_argument("--seed", type=_seed, required=True, help="random seed")
     p.add_argument("--out", required=True, help="scenario file to write (JSON)")
+    p.add_argument(
+        "--verdicts",
+        help="also write the planner's verdict on each scenario to this JSON file: solvable or not, the best path"
+        " cost, the expert's path lengths",
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
     _add_task(p)
 
     p = command("demos", "Record expert demonstrations under the paper's protocol.")
@@ -266,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
     p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
     p.add_argument("--json", help="also write the rates to this JSON file")
+    p.add_argument(
+        "--verdicts", help="the planner's verdicts on --scenarios (nfarm scenarios --verdicts), instead of planning"
+    )
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
     p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
     p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
@@ -527,7 +536,16 @@ def _scenarios(args: argparse.Namespace) -> int:
     from nfarm.task import task_named
 
     task = task_named(args.task)
-    save_scenarios(args.out, sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task), task)
+    scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
+    if args.verdicts:
+        from nfarm.evaluate import planner_verdicts
+        from nfarm.files import write_json
+
+        verdicts = planner_verdicts(scenarios, task=task, workers=args.workers, progress=not args.quiet)
+        write_json(args.verdicts, verdicts)
+        solved = sum(v["solvable"] for v in verdicts["verdicts"])
+        _say(args, f"the planner solves {solved} of {args.n} scenarios; wrote {args.verdicts}")
+    save_scenarios(args.out, scenarios, task)
     _say(args, f"wrote {args.n} scenarios to {args.out}")
     return 0
 
@@ -538,7 +556,7 @@ def _demos(args: argparse.Namespace) -> int:
     from nfarm.demos import record_demos
     from nfarm.rollout import default_workers
 
-    args.policy = "expert"  # demonstrations are the expert's: _task refuses the worlds it cannot plan yet
+    args.policy = "expert"  # demonstrations are the expert's (for _task's checks)
     task = _task(args)
     if args.format == "npz" and args.dataset_id is not None:
         raise NfarmError("--dataset-id names a Minari dataset: add --format minari")
@@ -651,12 +669,10 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _task(args: argparse.Namespace):
-    """The ``--task`` of a command; the expert and the sensor filter know the default world only, so far."""
+    """The ``--task`` of a command; the sensor filter knows the default world only, so far."""
     from nfarm.task import KELLY1996, task_named
 
     task = task_named(args.task)
-    if task is not KELLY1996 and getattr(args, "policy", None) == "expert":
-        raise NfarmError(f"the expert plans one still obstacle: not yet available in {task.name} (issue 21)")
     if task is not KELLY1996 and getattr(args, "filter", False):
         raise NfarmError(f"--filter averages one still obstacle over the run: not available in {task.name}")
     return task
@@ -670,7 +686,8 @@ def _policy(args: argparse.Namespace, task=None):
     from nfarm.task import KELLY1996
 
     task = task or KELLY1996
-    policy = load_policy(args.policy)  # a model or rule base of the default world sees the nearest obstacle
+    # the expert plans in the command's world; a model or rule base of the default world sees the nearest obstacle
+    policy = load_policy(args.policy, task) if args.policy == "expert" else load_policy(args.policy)
     margin = getattr(args, "margin", None)
     if isinstance(policy, Expert) and margin is not None:
         policy = Expert(policy.task, margin=margin)
@@ -697,7 +714,7 @@ def _filtered(args: argparse.Namespace, policy, task):
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.evaluate import evaluate, expert_verdicts
+    from nfarm.evaluate import evaluate, expert_verdicts, read_verdicts
     from nfarm.files import write_json
     from nfarm.network import NeuroFuzzyController
     from nfarm.scenarios import load_scenarios, sample_scenarios
@@ -719,9 +736,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         scenarios = load_scenarios(args.scenarios, task)
     else:
         scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
-    solvable, expert = None, None  # the expert gives verdicts in the default world only, so far
-    if task is KELLY1996:
-        solvable, expert = expert_verdicts(scenarios, workers=args.workers, progress=not args.quiet)
+    if args.verdicts:
+        solvable, expert = read_verdicts(args.verdicts, scenarios, task)
+    else:
+        solvable, expert = expert_verdicts(scenarios, task=task, workers=args.workers, progress=not args.quiet)
     result, _ = evaluate(
         policy,
         scenarios,

@@ -2,7 +2,10 @@
 
 A scenario counts as solvable when the expert (the complete planner) reaches its
 goal. The expert's verdicts on a scenario set are cached on disk, keyed by the
-scenarios' content, because planning 1000 worlds takes minutes.
+scenarios' content, because planning 1000 worlds takes minutes. In a moving world the
+expert plans again as the world moves (``Expert.act_in_world``), and its verdict is whether
+that reaches the goal: a lower bound on what can be solved, as it does not plan through time.
+A verdict file (:func:`planner_verdicts`) ships the verdicts with a scenario file.
 
 Given the expert's runs, an evaluation also reports how close the arm came to the
 obstacle (each run's clearance, TASK.md) and how long its paths were beside the
@@ -22,11 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.errors import NfarmError
+from nfarm.errors import InputError, NfarmError
+from nfarm.files import read_json, short
 from nfarm.noise import Noise
-from nfarm.planner import Expert
-from nfarm.rollout import Policy, Trajectories, default_workers, rollout
-from nfarm.scenarios import Scenarios
+from nfarm.parallel import process_map
+from nfarm.planner import REPLAN_EVERY, Expert
+from nfarm.rollout import Policy, Trajectories, default_workers, rollout, sees_world
+from nfarm.scenarios import Scenarios, check_keys, number_list
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 
 Z95 = 1.959963984540054
@@ -171,7 +176,7 @@ def evaluate(
     task: Task = KELLY1996,
     workers: int = 1,
     progress: bool = False,
-    expert: Trajectories | None = None,
+    expert: Trajectories | tuple[np.ndarray, np.ndarray] | None = None,
     noise: Noise | None = None,
     noise_seed: int = 0,
     clearance: bool = False,
@@ -179,7 +184,8 @@ def evaluate(
     """Roll ``policy`` out on every scenario and count outcomes (over the ``solvable`` ones too,
     unless None: a world without the expert's verdicts).
 
-    With the ``expert``'s runs on the same scenarios (:func:`expert_verdicts`), the result
+    With the ``expert``'s runs on the same scenarios (:func:`expert_verdicts`), or its path lengths
+    (:func:`read_verdicts`), the result
     also holds each run's clearance and the path-length ratios to the expert; with
     ``clearance``, the clearances without the expert. With ``noise`` the policy sees noisy
     observations (seeded by ``noise_seed``)."""
@@ -220,16 +226,20 @@ def path_lengths(runs: Trajectories, task: Task = KELLY1996) -> tuple[np.ndarray
 
 
 def path_length_ratios(
-    runs: Trajectories, expert: Trajectories, task: Task = KELLY1996
+    runs: Trajectories, expert: Trajectories | tuple[np.ndarray, np.ndarray], task: Task = KELLY1996
 ) -> tuple[np.ndarray, np.ndarray]:
     """Joint-space and end-effector path length of ``runs`` over the ``expert``'s, on the scenarios
     both solve (in scenario order; the expert's paths are never of length 0 there, as a run starts
-    at least 0.3 m from its goal)."""
-    if len(runs) != len(expert) or not np.array_equal(runs.ids, expert.ids):
-        raise NfarmError("the expert's runs are not of the same scenarios")
-    both = (runs.outcome == SUCCESS) & (expert.outcome == SUCCESS)
+    at least 0.3 m from its goal). ``expert``: its runs, or the lengths of its paths (joint, end-effector),
+    NaN where it fails, as a verdict file gives them (:func:`read_verdicts`)."""
+    if isinstance(expert, Trajectories):
+        if len(runs) != len(expert) or not np.array_equal(runs.ids, expert.ids):
+            raise NfarmError("the expert's runs are not of the same scenarios")
+        failed = expert.outcome != SUCCESS
+        expert = tuple(np.where(failed, np.nan, length) for length in path_lengths(expert, task))
+    expert_joint, expert_end_effector = expert
+    both = (runs.outcome == SUCCESS) & np.isfinite(expert_joint)
     joint, end_effector = path_lengths(runs, task)
-    expert_joint, expert_end_effector = path_lengths(expert, task)
     return joint[both] / expert_joint[both], end_effector[both] / expert_end_effector[both]
 
 
@@ -307,6 +317,90 @@ def _digest(scenarios: Scenarios, task: Task) -> str:
             )
         ).encode()
     )
-    for array in (scenarios.theta0, scenarios.obstacle, scenarios.goal):
+    arrays = [scenarios.theta0, scenarios.obstacle, scenarios.goal]
+    arrays += [scenarios.obstacles, scenarios.obstacle_count] if task.several else []
+    arrays += [scenarios.obstacle_velocity, scenarios.goal_velocity] if task.moving else []
+    for array in arrays:
         h.update(np.ascontiguousarray(array, dtype=float).tobytes())
+    if task.moving:
+        h.update(f"planned every {REPLAN_EVERY} steps".encode())
     return h.hexdigest()[:32]
+
+
+def start_costs(scenarios: Scenarios, task: Task = KELLY1996, workers: int = 1) -> np.ndarray:
+    """The planner's cost-to-go from each theta(0) (n,), inf where the goal cannot be reached: the
+    first decision of its rollout (in a moving world, the plan on the world of step 1)."""
+    if workers > 1 and len(scenarios) > 1:
+        size = -(-len(scenarios) // workers)
+        parts = [scenarios[i : i + size] for i in range(0, len(scenarios), size)]
+        return np.concatenate(list(process_map(start_costs, parts, [task] * len(parts), workers=workers)))
+    expert = Expert(task, cache_size=1)  # one world after another
+    if sees_world(expert, task):  # as the rollout asks it
+        return expert.best_moves_in(scenarios.theta0, *scenarios.world(1))[1]  # the plan of step 0
+    return expert.best_moves(scenarios.observe(task, scenarios.theta0, 0))[1]
+
+
+def planner_verdicts(
+    scenarios: Scenarios, *, task: Task = KELLY1996, workers: int | None = None, progress: bool = False
+) -> dict[str, Any]:
+    """A verdict file's content: per scenario, in order, whether the expert solves it, the planner's
+    cost-to-go from theta(0) (:func:`start_costs`; null where unreachable), and of the expert's run
+    where it succeeds its steps, joint-space length [rad] and end-effector path length [m]; its
+    ``digest`` names the scenarios and the planner's version (as the verdict cache does)."""
+    workers = workers or default_workers()
+    solvable, runs = expert_verdicts(scenarios, task=task, workers=workers, progress=progress)
+    cost = start_costs(scenarios, task, workers)
+    joint, end_effector = path_lengths(runs, task)
+    entries = []
+    for k, sid in enumerate(scenarios.ids.tolist()):
+        ok = bool(solvable[k])
+        entries.append(
+            {
+                "id": sid,
+                "solvable": ok,
+                "cost": float(cost[k]) if np.isfinite(cost[k]) else None,
+                "steps": len(runs.thetas[k]) - 1 if ok else None,
+                "joint_length": float(joint[k]) if ok else None,
+                "end_effector_length": float(end_effector[k]) if ok else None,
+            }
+        )
+    header = {"task": task.name, "planner": Expert.name, "version": CACHE_VERSION, "digest": _digest(scenarios, task)}
+    if task.moving:
+        header["replan_every"] = REPLAN_EVERY
+    return {**header, "verdicts": entries}
+
+
+def read_verdicts(
+    path: str | os.PathLike, scenarios: Scenarios, task: Task = KELLY1996
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """A verdict file's (:func:`planner_verdicts`) solvable flags (n,) and the expert's path lengths,
+    joint-space and end-effector (n,) each, NaN where it fails; the file must judge ``scenarios``, in order."""
+    data, where = read_json(path), str(path)
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: top level must be a JSON object")
+    keys = ("task", "planner", "version", "digest", *(("replan_every",) if task.moving else ()), "verdicts")
+    check_keys(data, keys, where)
+    if data["task"] != task.name:
+        raise InputError(f"{where}: 'task' must be {task.name!r}, got {short(data['task'])}")
+    if data["digest"] != _digest(scenarios, task):
+        raise InputError(f"{where}: verdicts on other scenarios, or by another version of the planner")
+    entries = data["verdicts"]
+    if not isinstance(entries, list) or len(entries) != len(scenarios):
+        raise InputError(f"{where}: 'verdicts' must be a list of one verdict per scenario ({len(scenarios)})")
+    solvable, lengths = np.zeros(len(scenarios), dtype=bool), np.full((2, len(scenarios)), np.nan)
+    for k, (entry, sid) in enumerate(zip(entries, scenarios.ids.tolist(), strict=True)):
+        at = f"{where}: verdict {k}"
+        if not isinstance(entry, dict):
+            raise InputError(f"{at}: must be a JSON object")
+        check_keys(entry, ("id", "solvable", "cost", "steps", "joint_length", "end_effector_length"), at)
+        if entry["id"] != sid or isinstance(entry["id"], bool):
+            raise InputError(f"{at}: 'id' {short(entry['id'])} where the scenarios have {sid}")
+        if not isinstance(entry["solvable"], bool):
+            raise InputError(f"{at}: 'solvable' must be true or false")
+        solvable[k] = entry["solvable"]
+        if solvable[k]:
+            pair = [entry["joint_length"], entry["end_effector_length"]]
+            lengths[:, k] = number_list(pair, 2, f"{at}: 'joint_length' and 'end_effector_length'")
+            if np.any(lengths[:, k] <= 0):
+                raise InputError(f"{at}: a solved scenario's path lengths must be > 0")
+    return solvable, (lengths[0], lengths[1])

@@ -9,7 +9,11 @@ the rollout carries from step to step in place of ``act``.
 
 In the variants of TASK.md the policy sees, as its one obstacle, the one nearest to the arm,
 and the world as it stands at the step it decides on; each step is judged against all obstacles
-as they stand after it (:meth:`nfarm.scenarios.Scenarios.world`).
+as they stand after it (:meth:`nfarm.scenarios.Scenarios.world`). A policy that plans in the
+whole world (the expert) has ``act_in_world(obs, world, t)`` as well: in the variants the
+rollout calls it instead of ``act``, with ``world(step)`` giving every obstacle (n, K, 2) and the
+goal (n, 2) of the runs going at any step (its move is judged in ``world(t + 1)``), so that it
+can plan again as the world moves.
 
 With ``noise`` (:class:`nfarm.noise.Noise`) the policy sees noisy observations, from one
 seeded stream per scenario (``noise_seed`` and the scenario's position), while the runs are
@@ -22,6 +26,7 @@ import json
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 import numpy as np
@@ -167,13 +172,17 @@ def rollout_chunk(
     active = np.arange(n)
     theta = scenarios.theta0.copy()
     memory = policy.start_runs(n) if hasattr(policy, "start_runs") else None
+    whole_world = sees_world(policy, task)
     for t in range(task.max_steps):
         if len(active) == 0:
             break
         obs = scenarios.observe(task, theta, t, active)
         if sensor is not None:
             obs = sensor.read(obs, active, t)
-        if memory is None:
+        if whole_world:
+            world = partial(scenarios.world, rows=active)
+            action = np.asarray(policy.act_in_world(obs, world, t), dtype=float)
+        elif memory is None:
             action = np.asarray(policy.act(obs), dtype=float)
         else:
             action, memory = policy.act_with_memory(obs, memory)
@@ -195,6 +204,12 @@ def rollout_chunk(
             memory = memory[~ended]
     thetas = tuple(path[i, : steps[i] + 1].copy() for i in range(n))
     return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas, noise)
+
+
+def sees_world(policy: Policy, task: Task) -> bool:
+    """True where the rollout gives ``policy`` the whole world (``act_in_world``): in a variant, to a
+    policy that plans in it."""
+    return (task.several or task.moving) and hasattr(policy, "act_in_world")
 
 
 def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:
