@@ -10,8 +10,8 @@ import dataclasses
 import os
 import signal
 import sys
-from collections.abc import Sequence
-from typing import NoReturn
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
 
 from nfarm import __version__
 from nfarm.errors import NfarmError, Terminated
@@ -72,22 +72,28 @@ def _count(text: str) -> int:
     return value
 
 
+def _parsed_by(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """An argparse type from a parser that raises ValueError (InputError is one) on bad text."""
+
+    def convert(text: str) -> Any:
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return convert
+
+
 def _heuristics(text: str) -> tuple[str, ...]:
     from nfarm.heuristics import parse_heuristics
 
-    try:
-        return parse_heuristics(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return _parsed_by(parse_heuristics)(text)
 
 
 def _noise(text: str):
     from nfarm.noise import parse_noise
 
-    try:
-        return parse_noise(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return _parsed_by(parse_noise)(text)
 
 
 NOISE_HELP = (
@@ -119,10 +125,7 @@ def _add_noise(p: argparse.ArgumentParser) -> None:
 def _margin(text: str) -> float:
     from nfarm.heuristics import check_margin
 
-    try:
-        return check_margin(float(text))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return _parsed_by(lambda t: check_margin(float(t)))(text)
 
 
 TASK_HELP = (
