@@ -237,40 +237,41 @@ def controller_module(model: NeuroFuzzyController) -> Any:
                 step = torch.where(reverses[:, None], escape, step)
             if "limits" in self.heuristics:
                 step = self.within_limits(theta, step)
+            now = self.clearance(theta, obstacle)  # theta's own clearance, for every layer below
             if "approach" in self.heuristics:
-                step = self.approach(theta, step, obstacle, goal)
+                step = self.approach(theta, step, obstacle, goal, now)
             if "slide" in self.heuristics:
-                step = self.slide(theta, step, obstacle, goal)
+                step = self.slide(theta, step, obstacle, goal, now)
             if "collisions" in self.heuristics:
-                step = self.avoid_contact(theta, step, obstacle)
+                step = self.avoid_contact(theta, step, obstacle, now)
             return step
 
-        def safe(self, theta: Any, step: Any, obstacle: Any) -> Any:
-            """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer."""
-            probes = torch.stack([theta + step, theta], dim=1)
-            after, now = self.clearance(probes, obstacle[:, None, :]).unbind(-1)
+        def safe(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
+            """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer
+            than ``now``, theta's own clearance."""
+            after = self.clearance(theta + step, obstacle)
             return (after >= self.keep) | (after >= now)
 
-        def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any) -> Any:
+        def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
             distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
             direct = self.step_onto_goal(theta, goal, APPROACH_ITERATIONS)
             after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
             closer = (distance < APPROACH_RADIUS) & (after < distance - APPROACH_GAIN)
-            take = closer & self.safe(theta, direct, obstacle)
+            take = closer & self.safe(theta, direct, obstacle, now)
             return torch.where(take[:, None], direct, step)
 
-        def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any) -> Any:
+        def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
             goalward = self.step_onto_goal(theta, goal, SLIDE_ITERATIONS)
             normal = self.clearance_gradient(theta, obstacle)
             unit = normal / torch.clamp(torch.sum(normal * normal, -1, keepdim=True), min=1e-12)
             into = torch.clamp(torch.sum(goalward * normal, -1, keepdim=True), max=0.0)
-            deficit = self.keep + SLIDE_CLEARANCE - self.clearance(theta, obstacle)
+            deficit = self.keep + SLIDE_CLEARANCE - now
             slide = goalward - into * unit + torch.clamp(deficit, min=0.0)[:, None] * unit
             largest = torch.amax(torch.abs(slide), dim=-1, keepdim=True)
             slide = slide * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
             if "limits" in self.heuristics:
                 slide = self.within_limits(theta, slide)
-            take = ~self.safe(theta, step, obstacle) & self.safe(theta, slide, obstacle)
+            take = ~self.safe(theta, step, obstacle, now) & self.safe(theta, slide, obstacle, now)
             return torch.where(take[:, None], slide, step)
 
         def clearance_gradient(self, theta: Any, obstacle: Any) -> Any:
@@ -284,20 +285,19 @@ def controller_module(model: NeuroFuzzyController) -> Any:
             floor, ceiling = torch.minimum(low, theta), torch.maximum(high, theta)
             return torch.minimum(torch.maximum(theta + step, floor), ceiling) - theta
 
-        def avoid_contact(self, theta: Any, step: Any, obstacle: Any) -> Any:
+        def avoid_contact(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
             # every candidate of the NumPy cascade is judged at once: the command, its shorter
             # versions, and the step away from the obstacle
             fractions = (1.0, *SHORTER)
-            probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in (*fractions, 0.0)], dim=1)
+            probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in fractions], dim=1)
             clear = self.clearance(probes, obstacle[:, None, :])
-            now = clear[:, -1:]
             grad = self.clearance_gradient(theta, obstacle)
             largest = torch.amax(torch.abs(grad), dim=-1, keepdim=True)
             away = self.max_step * grad / torch.clamp(largest, min=1e-12)
             if "limits" in self.heuristics:
                 away = self.within_limits(theta, away)
-            safe = (clear[:, :-1] >= self.keep) | (clear[:, :-1] >= now)
-            away_safe = self.safe(theta, away, obstacle)
+            safe = (clear >= self.keep) | (clear >= now[:, None])
+            away_safe = self.safe(theta, away, obstacle, now)
             chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
             for k in reversed(range(len(fractions))):
                 chosen = torch.where(safe[:, k, None], step * fractions[k], chosen)

@@ -94,7 +94,8 @@ def guard(
     if not names:
         return step
     theta, obstacle, goal = task.world_from_obs(obs)
-    world = (obstacle, task, task.obstacle_radius + margin)
+    now = task.clearance(theta, obstacle) if {"approach", "slide", "collisions"} & set(names) else None
+    world = (obstacle, task, task.obstacle_radius + margin, now)
     if "oscillation" in names:
         step = _avoid_reversal(policy, step, theta, obstacle, goal, task)
     if "limits" in names:
@@ -174,15 +175,15 @@ def within_limits(
 
 
 def _safe(theta: np.ndarray, step: np.ndarray, world: tuple) -> np.ndarray:
-    """Where theta + step keeps the margin (``world``: obstacle, task, radius + margin), or,
-    from inside it, comes no closer to the obstacle."""
-    obstacle, task, keep = world
+    """Where theta + step keeps the margin (``world``: obstacle, task, radius + margin, theta's own
+    clearance), or, from inside it, comes no closer to the obstacle."""
+    obstacle, task, keep, now = world
     after = task.clearance(theta + step, obstacle)
-    return (after >= keep) | (after >= task.clearance(theta, obstacle))
+    return (after >= keep) | (after >= now)
 
 
 def _avoid_contact(theta: np.ndarray, step: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
-    obstacle, task, _ = world
+    obstacle, task = world[:2]
     step = step.copy()
     bad = ~_safe(theta, step, world)
     for fraction in SHORTER:
@@ -204,8 +205,8 @@ def _avoid_contact(theta: np.ndarray, step: np.ndarray, world: tuple, keep_limit
 
 
 def _rows(world: tuple, rows: np.ndarray) -> tuple:
-    obstacle, task, keep = world
-    return obstacle[rows], task, keep
+    obstacle, task, keep, now = world
+    return obstacle[rows], task, keep, now[rows]
 
 
 def _clearance_gradient(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
@@ -240,13 +241,13 @@ def _slide(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple, 
     bad = np.flatnonzero(~_safe(theta, step, world))
     if not len(bad):
         return step
-    obstacle, task, keep = _rows(world, bad)
+    obstacle, task, keep, now = _rows(world, bad)
     theta_b = theta[bad]
     goalward = step_onto_goal(theta_b, goal[bad], SLIDE_ITERATIONS, task)
     normal = _clearance_gradient(theta_b, obstacle, task)
     unit = normal / np.maximum(np.sum(normal * normal, axis=-1, keepdims=True), 1e-12)  # normal / |normal|^2
     into = np.minimum(np.sum(goalward * normal, axis=-1, keepdims=True), 0.0)
-    deficit = keep + SLIDE_CLEARANCE - task.clearance(theta_b, obstacle)
+    deficit = keep + SLIDE_CLEARANCE - now
     slide = goalward - into * unit + np.maximum(deficit, 0.0)[:, None] * unit
     largest = np.max(np.abs(slide), axis=-1, keepdims=True)
     slide = slide * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))

@@ -404,11 +404,12 @@ def _clearance(theta, ox, oy, lengths):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _safe(theta, step, ox, oy, world):  # pragma: no cover
-    """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer."""
+def _safe(theta, step, ox, oy, world, now):  # pragma: no cover
+    """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer than
+    ``now``, theta's own clearance."""
     lengths, _, radius, _, tuning = world
     after = _clearance(theta + step, ox, oy, lengths)
-    return after >= radius + tuning[MARGIN] or after >= _clearance(theta, ox, oy, lengths)
+    return after >= radius + tuning[MARGIN] or after >= now
 
 
 @numba.njit(cache=True)
@@ -503,7 +504,7 @@ def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _approach(theta, step, e, ox, oy, gx, gy, world):  # pragma: no cover
+def _approach(theta, step, e, ox, oy, gx, gy, world, now):  # pragma: no cover
     lengths, tuning = world[0], world[4]
     distance = math.sqrt((e[0] - gx) ** 2 + (e[1] - gy) ** 2)
     if distance >= tuning[APPROACH_RADIUS]:
@@ -511,22 +512,22 @@ def _approach(theta, step, e, ox, oy, gx, gy, world):  # pragma: no cover
     direct = _step_onto_goal(theta, gx, gy, int(tuning[APPROACH_ITERATIONS]), world)
     e2 = _points(theta + direct, lengths)[3]
     after = math.sqrt((e2[0] - gx) ** 2 + (e2[1] - gy) ** 2)
-    if after < distance - tuning[APPROACH_GAIN] and _safe(theta, direct, ox, oy, world):
+    if after < distance - tuning[APPROACH_GAIN] and _safe(theta, direct, ox, oy, world, now):
         return direct
     return step
 
 
 @numba.njit(cache=True)
-def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
-    lengths, qlim, radius, max_step, tuning = world
-    if _safe(theta, step, ox, oy, world):
+def _slide(theta, step, ox, oy, gx, gy, world, limits, now):  # pragma: no cover
+    _, qlim, radius, max_step, tuning = world
+    if _safe(theta, step, ox, oy, world, now):
         return step
     goalward = _step_onto_goal(theta, gx, gy, int(tuning[SLIDE_ITERATIONS]), world)
     normal = _clearance_gradient(theta, ox, oy, world)
     scale = max(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2], 1e-12)
     into = min(goalward[0] * normal[0] + goalward[1] * normal[1] + goalward[2] * normal[2], 0.0)
     margin = tuning[MARGIN] + tuning[SLIDE_CLEARANCE]
-    deficit = max(radius + margin - _clearance(theta, ox, oy, lengths), 0.0)
+    deficit = max(radius + margin - now, 0.0)
     slide = np.empty(3)
     for i in range(3):
         unit = normal[i] / scale
@@ -535,7 +536,7 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits):  # pragma: no cover
     slide = slide * min(1.0, max_step / max(largest, 1e-12))
     if limits:
         slide = _within_limits(theta, slide, qlim, tuning[LIMIT_MARGIN])
-    return slide if _safe(theta, slide, ox, oy, world) else step
+    return slide if _safe(theta, slide, ox, oy, world, now) else step
 
 
 # -- one guarded decision, and batches of them ----------------------------------
@@ -580,20 +581,21 @@ def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cove
             step = _reactive_step(theta, ox, oy, gx, gy, world)
     if limits:
         step = _within_limits(theta, step, qlim, tuning[LIMIT_MARGIN])
+    now = _clearance(theta, ox, oy, lengths) if approach or slide or collisions else 0.0
     if approach:
-        step = _approach(theta, step, e, ox, oy, gx, gy, world)
+        step = _approach(theta, step, e, ox, oy, gx, gy, world, now)
     if slide:
-        step = _slide(theta, step, ox, oy, gx, gy, world, limits)
-    if collisions and not _safe(theta, step, ox, oy, world):
+        step = _slide(theta, step, ox, oy, gx, gy, world, limits, now)
+    if collisions and not _safe(theta, step, ox, oy, world, now):
         for fraction in tuning[SHORTER:]:
             trial = step * fraction
-            if _safe(theta, trial, ox, oy, world):
+            if _safe(theta, trial, ox, oy, world, now):
                 out[:] = trial
                 return
         away = _away_from_obstacle(theta, ox, oy, world)
         if limits:
             away = _within_limits(theta, away, qlim, tuning[LIMIT_MARGIN])
-        step = away if _safe(theta, away, ox, oy, world) else np.zeros(3)
+        step = away if _safe(theta, away, ox, oy, world, now) else np.zeros(3)
     out[:] = step
 
 
