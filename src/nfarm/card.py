@@ -8,7 +8,7 @@ from typing import Any
 
 from nfarm.evaluate import EvalResult
 from nfarm.network import NeuroFuzzyController
-from nfarm.task import OUTCOMES
+from nfarm.task import OUTCOMES, TASKS
 
 
 def with_evaluation(model: NeuroFuzzyController, result: EvalResult, scenarios: dict[str, Any]) -> NeuroFuzzyController:
@@ -32,7 +32,7 @@ def card_text(model: NeuroFuzzyController, source: str = "") -> str:
         f"  preset: {card.get('preset', spec.name)}: {network}",
         "  input sets: " + ("learned" if model.input_centres is not None else "the preset's"),
         f"  heuristics: {', '.join(model.heuristics) or 'none'}",
-        f"  task: {model.task.name}",
+        f"  task: {_task_line(model)}",
         "training",
     ]
     lines += _training(card) or ["  (not recorded)"]
@@ -40,6 +40,12 @@ def card_text(model: NeuroFuzzyController, source: str = "") -> str:
     lines.append("versions: " + (", ".join(f"{k} {v}" for k, v in versions.items()) if versions else "(not recorded)"))
     lines += _evaluation(card.get("evaluation"))
     return "\n".join(lines)
+
+
+def _task_line(model: NeuroFuzzyController) -> str:
+    """The task the model was made for, and the others it runs in (the same arm and inputs)."""
+    others = [name for name, task in TASKS.items() if name != model.task.name and task.same_arm(model.task)]
+    return model.task.name + (f" (trained there; runs in {', '.join(others)} too)" if others else "")
 
 
 def _training(card: dict[str, Any]) -> list[str]:

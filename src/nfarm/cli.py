@@ -248,8 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--filter",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="the flagship filters its sensors over each run (default), or not (--no-filter)",
+        default=None,
+        help="the flagship filters its sensors over each run (default on the default task), or not (--no-filter;"
+        " the default in the variants, where the filter is not available)",
     )
     p.add_argument(
         "--learner-noise",
@@ -259,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="sensor noise of the learner's DAgger runs ('reference' or two numbers); the expert labels the true"
         " states (default: exact sensors)",
     )
+    _add_task(p)
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
@@ -618,6 +620,7 @@ def _fit(args: argparse.Namespace) -> int:
     from nfarm.dagger import DaggerSettings, train_flagship
     from nfarm.rollout import default_workers
 
+    task = _task(args)  # an explicit --filter outside the default task is refused there
     defaults = DaggerSettings()
     heuristics = defaults.heuristics if args.heuristics is None else args.heuristics
     shape = {k: getattr(args, k) for k in ("hidden", "layers", "members") if getattr(args, k) is not None}
@@ -632,18 +635,19 @@ def _fit(args: argparse.Namespace) -> int:
             round_samples=defaults.round_samples if args.round_samples is None else args.round_samples,
             heuristics=heuristics,
             margin=defaults.margin if args.margin is None else args.margin,
-            sensor_filter=args.filter,
+            sensor_filter=not (task.several or task.moving) if args.filter is None else args.filter,
             learner_noise=None if args.learner_noise is None else tuple(args.learner_noise.to_json()),
             seed=args.seed,
             workers=args.workers or default_workers(),
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None
-    model, report = train_flagship(settings, progress=not args.quiet)
+    model, report = train_flagship(settings, task=task, progress=not args.quiet)
     model.save(args.out)
     _say(
         args,
-        f"trained the flagship in {report.seconds:.0f} s with {report.expert_labels} expert labels; wrote {args.out}",
+        f"trained the flagship for {task.name} in {report.seconds:.0f} s with {report.expert_labels} expert labels;"
+        f" wrote {args.out}",
     )
     return 0
 
@@ -685,12 +689,15 @@ def _policy(args: argparse.Namespace, task=None):
     """The ``--policy`` of a command in its world, with its ``--heuristics``, ``--margin`` and
     ``--filter`` where they were given."""
     from nfarm.controllers import load_policy, with_heuristics
+    from nfarm.network import NeuroFuzzyController
     from nfarm.planner import Expert
     from nfarm.task import KELLY1996
 
     task = task or KELLY1996
     # the expert plans in the command's world; a model or rule base of the default world sees the nearest obstacle
     policy = load_policy(args.policy, task) if args.policy == "expert" else load_policy(args.policy)
+    if isinstance(policy, NeuroFuzzyController) and policy.task.name != task.name:  # same arm, another world
+        _say(args, f"note: {args.policy} was trained for {policy.task.name}; it runs in {task.name} on the same inputs")
     margin = getattr(args, "margin", None)
     if isinstance(policy, Expert) and margin is not None:
         policy = Expert(policy.task, margin=margin)

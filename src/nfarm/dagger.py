@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from nfarm.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
 from nfarm.network import NeuroFuzzyController, committee
 from nfarm.noise import Noise, SensorFilter
 from nfarm.parallel import background_pool, process_map, submit
-from nfarm.planner import Expert
+from nfarm.planner import REPLAN_EVERY, Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
 from nfarm.task import KELLY1996, SUCCESS, Task, check_obs
@@ -65,7 +65,9 @@ class DaggerSettings:
     margin: float = MARGIN
     """The safety margin [m]: the clearance the expert plans with and the controller's layers keep."""
     sensor_filter: bool = True
-    """The deployed controller filters its sensors over each run (nfarm.noise.SensorFilter)."""
+    """The deployed controller filters its sensors over each run (nfarm.noise.SensorFilter). The filter
+    averages one still obstacle: in a variant of the task (``train_flagship``'s ``task``) it needs to be
+    off where the learner runs with noise (``learner_noise``)."""
     learner_noise: tuple[float, float] | None = None
     """Sensor noise (sigma_theta [rad], sigma_p [m]) of the learner's DAgger runs; the expert labels
     the true states they visited. None: exact sensors."""
@@ -128,7 +130,17 @@ class DaggerReport:
 def train_flagship(
     settings: DaggerSettings = DaggerSettings(), *, task: Task = KELLY1996, progress: bool = False
 ) -> tuple[NeuroFuzzyController, DaggerReport]:
-    """Demonstrations, then DAgger rounds; returns the deployed controller and a report."""
+    """Demonstrations, then DAgger rounds; returns the deployed controller and a report.
+
+    ``task``: the world it is trained for (:data:`nfarm.task.TASKS`). In a variant the expert plans
+    in the true world of every state (all obstacles, as they stand at that step), while the data
+    keeps what the controller sees there (the nearest obstacle): its own runs (``expert_scenarios``,
+    the demonstrations) are read off its paths in those worlds, and DAgger's labels are planned in
+    them (:func:`states_to_label`). The model records its task (``model.task``, the file's ``task``).
+    """
+    variant = task.several or task.moving
+    if variant and settings.sensor_filter and settings.learner_noise is not None:
+        raise ValueError(f"the sensor filter averages one still obstacle: sensor_filter=False in {task.name}")
     if settings.learn_centres and settings.spec.members > 1:  # checked here: a study may set the spec later
         raise ValueError("learned input centres need a single rule base (a spec with members=1)")
     start = time.perf_counter()
@@ -146,7 +158,7 @@ def train_flagship(
     if settings.expert_scenarios:  # the expert's own runs from random starts widen the first data set
         scenarios = sample_scenarios(settings.expert_scenarios, rng=np.random.default_rng(seeds[-1]), task=task)
         runs = rollout(expert, scenarios, task=task, workers=settings.workers, progress=progress)
-        more = samples_from_runs(runs, scenarios, task, horizon=LABEL_HORIZON)
+        more = samples_from_runs(runs, scenarios, task, horizon=LABEL_HORIZON)  # its moves in the true world
         more_obs, more_actions = more.obs, more.actions
         labels += len(more_obs)
         demos = Demonstrations(
@@ -209,7 +221,7 @@ def train_flagship(
                 tried = rollout(learner, candidates, task=task, noise=noise, noise_seed=round_index)
                 pick = failures_first(tried, settings.scenarios_per_iteration)
                 thetas = [tried.thetas[i] for i in pick]
-                chunks = visited_states(thetas, candidates[pick], task=task, every=settings.label_every)
+                chunks = states_to_label(thetas, candidates[pick], task=task, every=settings.label_every)
                 n = len(chunks)
                 started = submit(pool, _label_chunk, chunks, [task] * n, [settings.margin] * n), tried, len(pick)
                 if pending is not None:  # retrain on the previous round's labels while this round's are made
@@ -239,6 +251,7 @@ def train_flagship(
         **model.card,
         "preset": settings.spec.name,
         "recipe": "dagger",
+        "task": task.name,
         "dagger": {**asdict(settings), "spec": asdict(settings.spec), "heuristics": list(settings.heuristics)},
         "expert_labels": labels,
         "rounds": rounds,
@@ -292,9 +305,10 @@ def label_visited(
     """The expert's (smoothed) best move at the states the runs visited before they ended.
 
     States from which the goal cannot be reached are left out. Returns obs (m, 7)
-    and actions (m, 3).
+    and actions (m, 3): what the controller saw at each state, and the expert's move
+    planned in the true world of that state (:func:`states_to_label`).
     """
-    chunks = visited_states(runs.thetas, scenarios, task=task)
+    chunks = states_to_label(runs.thetas, scenarios, task=task)
     if workers > 1 and len(chunks) > 1:
         n = len(chunks)
         answers = list(process_map(_label_chunk, chunks, [task] * n, [margin] * n, workers=workers))
@@ -308,18 +322,66 @@ def visited_states(
 ) -> list[np.ndarray]:
     """The observations of the states each run (its path ``thetas[k]`` in ``scenarios[k]``) visited
     before it ended, every ``every``-th of its first ``STATES_PER_RUN``, in chunks of
-    ``Expert.chunk_size`` runs."""
-    states = [
-        task.observe(t[:-1][:STATES_PER_RUN:every], scenarios.obstacle[k], scenarios.goal[k])
-        for k, t in enumerate(thetas)
-    ]
+    ``Expert.chunk_size`` runs: what the controller saw there (in a variant, the obstacle nearest
+    the arm and the goal, at that step)."""
+    return [chunk.obs for chunk in states_to_label(thetas, scenarios, task=task, every=every)]
+
+
+class Visited(NamedTuple):
+    """Visited states to label: what the controller saw, and the world the label is planned in."""
+
+    obs: np.ndarray
+    """The observations (m, 7) at the states."""
+    obstacles: np.ndarray | None = None
+    """Every obstacle (m, K, 2) of the world each label is planned in; None: the one-obstacle world
+    the observation shows (the default task's)."""
+    goal: np.ndarray | None = None
+    """The goal (m, 2) of that world; None with ``obstacles``."""
+
+
+def states_to_label(
+    thetas: Sequence[np.ndarray],
+    scenarios: Scenarios,
+    *,
+    task: Task = KELLY1996,
+    every: int = 1,
+    replan_every: int = REPLAN_EVERY,
+) -> list[Visited]:
+    """:func:`visited_states` with the world the expert labels each state in, in chunks of
+    ``Expert.chunk_size`` runs.
+
+    In the default task the observation shows the whole world, so it is labelled as it stands.
+    In a variant the label is planned in the true world: every obstacle, and in a moving world
+    the world the expert itself plans a move of step t on (``Expert.act_in_world``): the world of
+    step t0 + 1, t0 = t - t % ``replan_every`` (the last step it planned afresh), held still over the
+    label's ``LABEL_HORIZON`` steps. So a label is the (smoothed) move the expert would make at that
+    state; it plans on the world that judges the move (t + 1) at every replan step, and at every
+    step with ``replan_every=1``, which plans a world per state, not one per ten (5 to 7 times the
+    labelling time, docs/worlds.md). A held plan lags the world by 9 steps at most (0.018 m of motion)."""
+    variant = task.several or task.moving
+    parts = []
+    for k, t in enumerate(thetas):
+        before = t[:-1][:STATES_PER_RUN:every]
+        if not variant:
+            parts.append(Visited(task.observe(before, scenarios.obstacle[k], scenarios.goal[k])))
+            continue
+        steps, rows = np.arange(len(t) - 1)[:STATES_PER_RUN:every], np.full(len(before), k)
+        planned = steps - steps % replan_every + 1
+        parts.append(Visited(scenarios.observe(task, before, steps, rows), *scenarios.world(planned, rows)))
     size = Expert.chunk_size
-    return [np.concatenate(states[i : i + size]) for i in range(0, len(states), size)]
+    chunks = [parts[i : i + size] for i in range(0, len(parts), size)]
+    if not variant:
+        return [Visited(np.concatenate([p.obs for p in chunk])) for chunk in chunks]
+    return [Visited(*(np.concatenate(part) for part in zip(*chunk, strict=True))) for chunk in chunks]
 
 
-def _label_chunk(obs: np.ndarray, task: Task, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    moves, cost = Expert(task, cache_size=1, margin=margin).smoothed_moves(obs, LABEL_HORIZON)  # world by world
-    return obs, moves, cost
+def _label_chunk(chunk: Visited, task: Task, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    expert = Expert(task, cache_size=1, margin=margin)  # world by world
+    if chunk.obstacles is None:
+        moves, cost = expert.smoothed_moves(chunk.obs, LABEL_HORIZON)
+    else:
+        moves, cost = expert.smoothed_moves_in(chunk.obs[:, :3], chunk.obstacles, chunk.goal, LABEL_HORIZON)
+    return chunk.obs, moves, cost
 
 
 def _reachable(answers: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:

@@ -25,7 +25,7 @@ from nfarm.files import read_npz, short, write_npz
 from nfarm.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
 from nfarm.heuristics import MARGIN, check_heuristics, check_margin, guard, start_runs
 from nfarm.realtime import CompiledController, compile_controller
-from nfarm.task import KELLY1996, Task, check_obs
+from nfarm.task import KELLY1996, TASKS, Task, check_obs
 
 FORMAT = "nfarm-model-1"
 WEIGHTS = ("w1", "b1", "w2", "b2")
@@ -238,14 +238,19 @@ class NeuroFuzzyController:
 
     @classmethod
     def load(cls, path: str | os.PathLike, task: Task = KELLY1996) -> NeuroFuzzyController:
-        """Read a model file; never unpickles; every defect is an InputError."""
+        """Read a model file; never unpickles; every defect is an InputError.
+
+        A model runs in ``task`` or in any task of :data:`nfarm.task.TASKS` with the same arm (the
+        default task and its variants: the same inputs, the nearest obstacle standing for all); it
+        keeps the task it was made for (``model.task``, saved again as it was)."""
         arrays, meta = read_npz(path, "model", frozenset((*WEIGHTS, *DEEP_WEIGHTS, "input_centres")))
         missing = [k for k in WEIGHTS if k not in arrays]
         if missing:
             raise InputError(f"{path}: model file lacks {missing}")
         if meta.get("format") != FORMAT:
             raise InputError(f"{path}: unknown model format {short(meta.get('format'))}")
-        if meta.get("task") != task.name:
+        trained = _trained_task(meta.get("task"), task)
+        if trained is None:
             raise InputError(f"{path}: model is for task {short(meta.get('task'))}, not {task.name!r}")
         spec = _spec_from_meta(meta.get("spec"), path)
         heuristics, card = meta.get("heuristics", []), meta.get("card", {})
@@ -257,7 +262,7 @@ class NeuroFuzzyController:
             model = cls(
                 spec,
                 *(np.asarray(arrays[k], dtype=float) for k in WEIGHTS),
-                task=task,
+                task=trained,
                 card=card,
                 heuristics=tuple(heuristics),
                 margin=meta.get("margin", MARGIN),
@@ -378,6 +383,15 @@ SPEC_FIELDS = {
 }
 OPTIONAL_SPEC = {"defuzzifier": "centroid", "members": 1, "layers": 1}  # fields older model files lack
 MAX_SETS, MAX_HIDDEN, MAX_MEMBERS, MAX_LAYERS = 1000, 100_000, 64, 16
+
+
+def _trained_task(name: Any, task: Task) -> Task | None:
+    """The task a model file names, where a model of it runs in ``task`` (the same arm); else None."""
+    if name == task.name:
+        return task
+    if isinstance(name, str) and name in TASKS and TASKS[name].same_arm(task):
+        return TASKS[name]
+    return None
 
 
 def _spec_from_meta(s: Any, path: str | os.PathLike) -> FuzzySpec:

@@ -221,7 +221,8 @@ class Expert:
         return moves
 
     def smoothed_moves(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        """The mean move over the expert's next ``horizon`` steps (fewer if it arrives).
+        """The mean move over the expert's next ``horizon`` steps (fewer if it arrives), in the
+        one-obstacle world each observation shows.
 
         A smoother label than the single grid move, whose zig-zag between
         neighbouring directions a network would have to average anyway. The worlds are
@@ -234,17 +235,59 @@ class Expert:
             moves[rows], costs[rows] = self._smoothed_in_world(obs[rows], horizon)
         return moves, costs
 
+    def smoothed_moves_in(
+        self, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray, horizon: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`smoothed_moves` from the states ``theta`` (n, 3) in the worlds of ``obstacles``
+        (n, K, 2) and ``goal`` (n, 2), as :meth:`best_moves_in` plans: every obstacle counts. Each
+        world stands still over the ``horizon`` steps (a moving world's label is planned on the
+        world it is given); ``horizon=1`` gives :meth:`best_moves_in`'s moves."""
+        moves, costs = np.zeros((len(theta), 3)), np.full(len(theta), np.inf)
+        for rows, world_obstacles, world_goal in self._worlds(obstacles, goal):
+            moves[rows], costs[rows] = self._smoothed_among(
+                theta[rows], goal[rows], world_obstacles, world_goal, horizon
+            )
+        return moves, costs
+
+    def _smoothed_among(
+        self, theta: np.ndarray, goal: np.ndarray, world_obstacles: np.ndarray, world_goal: np.ndarray, horizon: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`smoothed_moves_in` from (m, 3) states of one world, as planned (``_worlds``: obstacles
+        (K, 2), goal); ``goal`` (m, 2): the goals their arrival is judged at, as :meth:`smoothed_moves` does."""
+        world = self.field(world_obstacles, world_goal)
+
+        def best(position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return self._moves_in(world, position, world_obstacles, world_goal)
+
+        return self._smoothed(theta, goal, best(theta), horizon, lambda position, _: best(position)[0])
+
     def _smoothed_in_world(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         theta, obstacle, goal = self.task.world_from_obs(obs)
-        first, cost = self.best_moves(obs)
-        position, moving = theta + first, np.isfinite(cost)
+
+        def step(position: np.ndarray, moving: np.ndarray) -> np.ndarray:
+            return self.best_moves(self.task.observe(position, obstacle[moving], goal[moving]))[0]
+
+        return self._smoothed(theta, goal, self.best_moves(obs), horizon, step)
+
+    def _smoothed(
+        self,
+        theta: np.ndarray,
+        goal: np.ndarray,
+        first: tuple[np.ndarray, np.ndarray],
+        horizon: int,
+        step: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The mean of the first moves (moves, costs) from ``theta`` (m, 3) and the next ``horizon - 1``
+        that ``step(positions, moving)`` gives from the positions of the rows still ``moving`` toward
+        ``goal`` (m, 2); (mean move (m, 3), the first move's cost (m,))."""
+        moves, cost = first
+        position, moving = theta + moves, np.isfinite(cost)
         taken = moving.astype(float)
         for _ in range(horizon - 1):
             moving &= ~self.task.at_goal(position, goal)
             if not moving.any():
                 break
-            step, _ = self.best_moves(self.task.observe(position[moving], obstacle[moving], goal[moving]))
-            position[moving] += step
+            position[moving] += step(position[moving], moving)
             taken += moving
         return np.where(taken[:, None] > 0, (position - theta) / np.maximum(taken, 1)[:, None], 0.0), cost
 

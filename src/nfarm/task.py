@@ -68,6 +68,13 @@ class Task:
         """True where obstacle and goal move with the step count."""
         return self.max_speed > 0
 
+    def same_arm(self, other: Task) -> bool:
+        """True where ``other`` has this task's arm, limits, step bound, obstacle radius, goal tolerance
+        and step count: the same controller inputs and outputs and rules, so that a controller made for
+        one (its normalisers, its safety layers) runs in the other; the worlds may differ."""
+        keys = ("link_lengths", "obstacle_radius", "goal_tolerance", "max_step", "max_steps")
+        return all(getattr(self, k) == getattr(other, k) for k in keys) and np.array_equal(self.qlim, other.qlim)
+
     @property
     def reach(self) -> float:
         """Largest distance of the end-effector from the base [m]."""
