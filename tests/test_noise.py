@@ -302,6 +302,74 @@ def test_filter_keeps_baselines_safe_under_noise():
     assert kept.counts["success"] >= raw.counts["success"] + 15
 
 
+@pytest.mark.parametrize("noise", [REFERENCE, Noise(0.04, 0.06)])
+def test_the_compiled_filter_runs_as_the_numpy_filter(tiny_model, noise):
+    """Noisy runs behind the filter, of a controller with every heuristic (filter and controller
+    one kernel) and of the field baseline (the filter's kernels around a Python policy): the same
+    runs as the filter written in NumPy (tests/reference_filter.py), to the bit."""
+    from reference_filter import NumpyFilter
+
+    from nfarm.noise import SensorFilter
+
+    scenarios = sample_scenarios(200, rng=np.random.default_rng(21))
+    for policy, plain in ((tiny_model.with_(sensor_filter=True), tiny_model), (None, PotentialField())):
+        compiled = rollout(policy or SensorFilter(plain), scenarios, noise=noise, noise_seed=6)
+        reference = rollout(NumpyFilter(plain), scenarios, noise=noise, noise_seed=6)
+        assert np.array_equal(compiled.outcome, reference.outcome)
+        assert all(np.array_equal(a, b) for a, b in zip(compiled.thetas, reference.thetas, strict=True))
+
+
+def test_the_filter_decides_alike_at_every_batch_size(tiny_model):
+    """Step by step over noisy runs, each run alone (batch 1), all together, and as many as the
+    kernels spread over the cores: the NumPy filter's commands and memories, to the bit."""
+    from reference_filter import NumpyFilter
+
+    from nfarm.noise import NoisySensor
+    from nfarm.realtime import PARALLEL_ROWS
+
+    model, reference = tiny_model.with_(sensor_filter=True), NumpyFilter(tiny_model)
+    scenarios = sample_scenarios(40, rng=np.random.default_rng(4))
+    sensor = NoisySensor(Noise(0.03, 0.05), 3, np.arange(len(scenarios)))
+    theta, memory = scenarios.theta0.copy(), model.start_runs(len(scenarios))
+    for t in range(30):
+        obs = sensor.read(KELLY1996.observe(theta, scenarios.obstacle, scenarios.goal), np.arange(len(theta)), t)
+        action, after = reference.act_with_memory(obs, memory)
+        alone = [model.act_with_memory(obs[i], memory[i : i + 1]) for i in range(len(obs))]
+        assert np.array_equal(np.concatenate([a for a, _ in alone]), action)
+        assert np.array_equal(np.concatenate([m for _, m in alone]), after)
+        together = model.act_with_memory(obs, memory)
+        assert np.array_equal(together[0], action) and np.array_equal(together[1], after)
+        theta, memory = theta + action, after
+    many = -(-PARALLEL_ROWS // len(obs))  # repeats of the batch: the controller on all cores
+    wide = model.act_with_memory(np.tile(obs, (many, 1)), np.tile(memory, (many, 1)))
+    expected = reference.act_with_memory(np.tile(obs, (many, 1)), np.tile(memory, (many, 1)))
+    assert np.array_equal(wide[0], expected[0]) and np.array_equal(wide[1], expected[1])
+
+
+def test_a_filtered_model_that_has_decided_still_goes_to_worker_processes(tiny_model):
+    model = tiny_model.with_(sensor_filter=True)
+    scenarios = sample_scenarios(8, rng=np.random.default_rng(2))
+    alone = rollout(model, scenarios, noise=REFERENCE, noise_seed=2)  # the filter now holds its kernels' inputs
+    assert same(rollout(model, scenarios, noise=REFERENCE, noise_seed=2, chunk_size=4, workers=2), alone)
+
+
+def test_the_filter_refuses_a_memory_that_is_not_its_own(tiny_model):
+    model = tiny_model.with_(sensor_filter=True)
+    obs = KELLY1996.observe(np.array([[1.0, 0.5, -0.4]] * 2), np.array([[1.2, 1.5]] * 2), np.array([[-1.0, 1.0]] * 2))
+    memory = model.start_runs(2)
+    for bad, says in (
+        (memory[:, :10], "filter's memory must be"),
+        (memory[:1], "filter's memory must be"),
+        (np.where(np.arange(16) == 11, np.nan, memory), "finite numbers"),
+        (memory[:, :14], "memory must be a"),  # escape's memory cut short
+        (np.where(np.arange(16) == 15, 7.0, memory), "driver column"),  # no such driver
+    ):
+        with pytest.raises(ValueError, match=says):
+            model.act_with_memory(obs, bad)
+    with pytest.raises(InputError):
+        model.act_with_memory(np.full((2, 7), np.nan), memory)
+
+
 def test_filter_cli(tmp_path, scenarios):
     from nfarm.scenarios import save_scenarios
 

@@ -107,9 +107,9 @@ class NeuroFuzzyController:
         """One decision of each run with the memory of the run so far (the sensor filter's, the
         ``escape`` heuristic's): ``action, memory = act_with_memory(obs, memory)``, starting from
         ``start_runs(n)``."""
-        obs = check_obs(obs)
         if self.sensor_filter:
-            return self._filtered.act_with_memory(obs, memory)
+            return self._filtered.act_with_memory(obs, memory)  # which checks obs
+        obs = check_obs(obs)
         if "escape" not in self.heuristics:
             return self.act(obs), memory
         return self.compiled.act_with_memory(obs, memory)  # heuristics.drive over self.drivers, compiled

@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from nfarm.errors import InputError
 from nfarm.files import short
-from nfarm.heuristics import MARGIN, SHORTER, within_limits
+from nfarm.heuristics import MARGIN
+from nfarm.heuristics import MEMORY as ESCAPE_MEMORY
 from nfarm.task import KELLY1996, Task, check_obs
 
 MAX_SIGMA_THETA = 1.0  # [rad] a larger sigma is not a sensor, it is a mistake
@@ -110,7 +112,7 @@ FILTER_COLUMNS = 13
 """The filter's memory per run: its estimate of theta (3), the last command (3), the sums of the
 obstacle's and the goal's estimated positions (2 + 2), how many observations it has seen, and the
 sum of the squared differences between the angles read and the angles predicted, and the sum of
-the obstacle's squared position readings."""
+the obstacle's squared position readings (the layout of nfarm.realtime's filter kernels)."""
 LIMIT_SIGMAS = 4.0  # the commands keep this many standard errors of the estimate from the limits, the obstacle
 PRIOR = REFERENCE  # the noise the filter assumes at its first reading, which tells nothing of it
 SETTLE_READINGS = 8  # before this many readings, a command inside the obstacle's margin waits
@@ -127,8 +129,17 @@ class SensorFilter:
     so its error shrinks as 1 / sqrt(t + 1) and its safety layers work from it. The filter also
     estimates the noise from the readings and keeps the commands ``LIMIT_SIGMAS`` standard errors of
     its estimate from the joint limits (without noise: stopped at them) and from the obstacle's
-    surface (:meth:`keep_clear`; without noise: not at all). A single decision (``act``) has seen
-    one reading and passes it on unchanged."""
+    surface (without noise: not at all): the commands, shortened (by the layers' ``SHORTER``
+    fractions, then to no move) where they would bring a link closer than the policy's margin plus
+    LIMIT_SIGMAS standard errors of the obstacle's estimated position to its surface, unless they
+    move away from it (after SETTLE_READINGS readings: before, too few tell away from toward, and
+    such a command waits); at the first reading, which tells nothing of the noise, the noise is
+    taken as PRIOR's (its sigma_p, and its sigma_theta over the arm's reach). A single decision
+    (``act``) has seen one reading and passes it on unchanged.
+
+    The arithmetic is compiled (:mod:`nfarm.realtime`'s filter kernels, on its geometry); behind
+    a neuro-fuzzy controller, filter and controller are one kernel call below ``PARALLEL_ROWS``
+    runs."""
 
     def __init__(self, policy, task: Task = KELLY1996) -> None:
         self.policy, self.task = policy, task
@@ -145,73 +156,69 @@ class SensorFilter:
         return np.concatenate([np.zeros((n, FILTER_COLUMNS)), inner], axis=1)
 
     def estimate(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The filtered observations (n, 7) and the filter's memory after this reading."""
-        obs, memory = check_obs(obs), np.asarray(memory, dtype=float)
-        if memory.ndim != 2 or memory.shape[0] != len(obs) or memory.shape[1] < FILTER_COLUMNS:
-            raise ValueError(f"the filter's memory must be ({len(obs)}, {FILTER_COLUMNS} or more)")
-        count = memory[:, 10:11]
-        predicted = memory[:, 0:3] + memory[:, 3:6]
-        surprise = memory[:, 11:12] + np.where(
-            count > 0, np.sum((obs[:, :3] - predicted) ** 2, axis=1, keepdims=True), 0
-        )
-        theta = np.where(count > 0, predicted + (obs[:, :3] - predicted) / (count + 1), obs[:, :3])
-        theta = np.clip(theta, self.task.qlim[:, 0], self.task.qlim[:, 1])
-        end = self.task.fkine(theta)
-        obstacle_sum = memory[:, 6:8] + obs[:, 3:5] + end
-        goal_sum = memory[:, 8:10] + obs[:, 5:7] + end
-        seen = count + 1
-        filtered = self.task.observe(theta, obstacle_sum / seen, goal_sum / seen)
-        reading = obs[:, 3:5] + end
-        squares = memory[:, 12:13] + np.sum(reading**2, axis=1, keepdims=True)
-        after = np.concatenate([theta, np.zeros_like(theta), obstacle_sum, goal_sum, seen, surprise, squares], axis=1)
-        return filtered, after
-
-    def limit_margin(self, state: np.ndarray) -> np.ndarray:
-        """How far (n, 1) [rad] the filtered commands stay from the joint limits: LIMIT_SIGMAS standard
-        errors of the angle estimate."""
-        return LIMIT_SIGMAS * _angle_sigma(state) / np.sqrt(state[:, 10:11])
-
-    def keep_clear(self, state: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """The commands, shortened (by the layers' ``SHORTER`` fractions, then to no move) where they
-        would bring a link closer than the policy's margin plus LIMIT_SIGMAS standard errors of the
-        obstacle's estimated position to its surface, unless they move away from it (after
-        SETTLE_READINGS readings: before, too few tell away from toward, and such a command waits);
-        at the first reading, which tells nothing of the noise, the noise is taken as PRIOR's (its
-        sigma_p, and its sigma_theta over the arm's reach)."""
-        seen, theta = state[:, 10:11], state[:, 0:3]
-        obstacle = state[:, 6:8] / seen
-        spread = (state[:, 12:13] - np.sum(state[:, 6:8] ** 2, axis=1, keepdims=True) / seen) / np.maximum(
-            2 * (seen - 1), 1
-        )
-        variance = np.maximum(spread, 0.0)
-        variance[seen[:, 0] == 1] = PRIOR.sigma_p**2 + (self.task.reach * PRIOR.sigma_theta) ** 2
-        unsure = seen[:, 0] < SETTLE_READINGS  # too few readings to tell away from toward
-        margin = (LIMIT_SIGMAS * np.sqrt(variance / seen))[:, 0]
-        radius = self.task.obstacle_radius + self.margin
-        fractions = np.array([0.0, 1.0, *SHORTER, 0.0])  # now, then the command and its shorter versions
-        probes = theta[:, None, :] + fractions[None, :, None] * action[:, None, :]
-        clear = self.task.clearance(probes, obstacle[:, None, :])  # (n, 1 + tries)
-        now, after = clear[:, :1], clear[:, 1:]
-        fine = (after >= radius + margin[:, None]) | ((after >= now) & ~unsure[:, None]) | (margin[:, None] == 0)
-        fine[:, -1] = True  # no move always passes: it does not come closer
-        return fractions[1:][np.argmax(fine, axis=1)][:, None] * action
+        """The filtered observations (n, 7) and the filter's memory (n, FILTER_COLUMNS) after this reading."""
+        obs = check_obs(obs)
+        return self._estimate(obs, self._memory(memory, len(obs)))
 
     def act_with_memory(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        filtered, state = self.estimate(obs, memory)
-        inner = np.asarray(memory, dtype=float)[:, FILTER_COLUMNS:]
+        obs = check_obs(obs)
+        memory = self._memory(memory, len(obs))
+        kernels, controller = _realtime(), self._controller
+        if controller is not None and len(obs) < kernels.PARALLEL_ROWS:
+            compiled, escape = controller
+            if not escape or memory.shape[1] == FILTER_COLUMNS + len(ESCAPE_MEMORY):
+                done = compiled.act_filtered(obs, memory, self.settings, escape=escape)
+                if done is not None:
+                    return done
+        filtered, state = self._estimate(obs, memory)  # (and below, the reason a fused call failed)
+        inner = memory[:, FILTER_COLUMNS:]
         if hasattr(self.policy, "act_with_memory"):
-            action, inner = self.policy.act_with_memory(filtered, inner)
+            command, inner = self.policy.act_with_memory(filtered, inner)
         else:
-            action = self.policy.act(filtered)
-        action = np.clip(np.asarray(action, dtype=float), -self.task.max_step, self.task.max_step)
-        action = within_limits(state[:, 0:3], action, self.task, margin=self.limit_margin(state))
-        action = self.keep_clear(state, action)
-        state[:, 3:6] = action  # what the arm will do
+            command = self.policy.act(filtered)
+        command = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (len(obs), 3)))
+        action = np.empty((len(obs), 3))
+        kernels._filter_settle(state, command, self.settings, action)  # also state's last command
         return action, np.concatenate([state, np.asarray(inner, dtype=float)], axis=1)
 
+    @cached_property
+    def settings(self) -> np.ndarray:
+        """The filter's numbers for its kernels (nfarm.realtime.filter_settings)."""
+        return _realtime().filter_settings(
+            self.task,
+            columns=FILTER_COLUMNS,
+            keep=self.task.obstacle_radius + self.margin,
+            limit_sigmas=LIMIT_SIGMAS,
+            prior_variance=PRIOR.sigma_p**2 + (self.task.reach * PRIOR.sigma_theta) ** 2,
+            settle_readings=SETTLE_READINGS,
+        )
 
-def _angle_sigma(state: np.ndarray) -> np.ndarray:
-    """The angles' noise (n, 1) [rad] as the filter's memory estimates it from the readings' surprise
-    (a prediction after t readings is off by sigma^2 (1 + 1/t) in variance, per joint)."""
-    seen, surprise = state[:, 10:11], state[:, 11:12]
-    return np.sqrt(surprise / np.maximum(3 * (seen - 1), 1) / (1 + 1 / np.maximum(seen - 1, 1)))
+    @cached_property
+    def _controller(self) -> tuple[Any, bool] | None:
+        """A neuro-fuzzy policy's compiled form and whether it keeps escape's memory (filter and
+        policy then run as one kernel), or None."""
+        from nfarm.network import NeuroFuzzyController
+
+        policy = self.policy
+        if isinstance(policy, NeuroFuzzyController) and not policy.sensor_filter and policy.task is self.task:
+            return policy.compiled, "escape" in policy.heuristics
+        return None
+
+    def _memory(self, memory: np.ndarray, n: int) -> np.ndarray:
+        memory = np.ascontiguousarray(memory, dtype=float)
+        if memory.ndim != 2 or memory.shape[0] != n or memory.shape[1] < FILTER_COLUMNS:
+            raise ValueError(f"the filter's memory must be ({n}, {FILTER_COLUMNS} or more)")
+        return memory
+
+    def _estimate(self, obs: np.ndarray, memory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        filtered, state = np.empty((len(obs), 7)), np.empty((len(obs), FILTER_COLUMNS))
+        if not _realtime()._filter_estimate(np.ascontiguousarray(obs), memory, self.settings, filtered, state):
+            raise ValueError(f"the filter's memory must hold finite numbers in its first {FILTER_COLUMNS} columns")
+        return filtered, state
+
+
+def _realtime() -> Any:
+    """nfarm.realtime, the filter's kernels, imported on first use (numba is slow to import)."""
+    from nfarm import realtime
+
+    return realtime

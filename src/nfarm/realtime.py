@@ -12,7 +12,10 @@ spread over the cores (``prange``). (Float32 matrix products through NumPy's BLA
 in their place and were not faster on the 2-core machine: docs/performance.md.) Kernels are
 cached on disk (``cache=True``): only the very first run compiles. The heuristics' constants
 travel in the parameter vector, not as globals, so that a cached kernel never keeps a constant
-that has since changed (numba's cache freezes the globals it read).
+that has since changed (numba's cache freezes the globals it read). The sensor filter
+(:class:`nfarm.noise.SensorFilter`) has its kernels here too, on the same geometry, its
+constants in a vector of their own (:func:`filter_settings`); behind a controller, filter and
+controller are one call (:meth:`CompiledController.act_filtered`).
 """
 
 from __future__ import annotations
@@ -119,6 +122,19 @@ class CompiledController:
         if after.shape != (len(obs), 3) or not _remember(obs, after, self.params, self.layout, which):
             check_memory(after, len(obs), self.drivers)  # says what is wrong
         return self._act(obs, which, True, all_cores), after
+
+    def act_filtered(
+        self, obs: np.ndarray, memory: np.ndarray, settings: np.ndarray, *, escape: bool
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """noise.SensorFilter over this controller, one call: its ``act_with_memory`` of obs (n, 7)
+        checked and memory (n, noise.FILTER_COLUMNS + m) float64, the filter's (``settings``:
+        :func:`filter_settings`) then the controller's (escape's where ``escape``), on one core;
+        None where the memory is not such (the filter's own path says what is wrong)."""
+        obs, memory = np.ascontiguousarray(obs), np.ascontiguousarray(memory)
+        action, after = np.empty((len(obs), 3)), np.empty(memory.shape)
+        if _filtered_act(obs, memory, settings, escape, self.params, self.weights, self.layout, action, after):
+            return action, after
+        return None
 
     def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
@@ -404,12 +420,19 @@ def _clearance(theta, ox, oy, lengths):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _clears(theta, step, ox, oy, lengths, keep, now, settled):  # pragma: no cover
+    """theta + step keeps ``keep`` [m] between the obstacle's centre and every link or, from inside
+    it and where ``settled``, comes no closer than ``now``, theta's own clearance."""
+    after = _clearance(theta + step, ox, oy, lengths)
+    return after >= keep or (settled and after >= now)
+
+
+@numba.njit(cache=True)
 def _safe(theta, step, ox, oy, world, now):  # pragma: no cover
     """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer than
     ``now``, theta's own clearance."""
     lengths, _, radius, _, tuning = world
-    after = _clearance(theta + step, ox, oy, lengths)
-    return after >= radius + tuning[MARGIN] or after >= now
+    return _clears(theta, step, ox, oy, lengths, radius + tuning[MARGIN], now, True)
 
 
 @numba.njit(cache=True)
@@ -551,13 +574,18 @@ def _world(obs, lengths):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _observe(theta, ox, oy, gx, gy, lengths, out):  # pragma: no cover
+    """task.observe of one configuration, the obstacle and the goal: into out (7,)."""
+    e = _points(theta, lengths)[3]
+    out[:3] = theta
+    out[3], out[4], out[5], out[6] = ox - e[0], oy - e[1], gx - e[0], gy - e[1]
+
+
+@numba.njit(cache=True)
 def _ahead(obs, step, lengths, out):  # pragma: no cover
     """The observation (7,) after ``step``: the oscillation layer's look-ahead, into out."""
     theta, _, ox, oy, gx, gy = _world(obs, lengths)
-    moved = theta + step
-    e2 = _points(moved, lengths)[3]
-    out[:3] = moved
-    out[3], out[4], out[5], out[6] = ox - e2[0], oy - e2[1], gx - e2[0], gy - e2[1]
+    _observe(theta + step, ox, oy, gx, gy, lengths, out)
 
 
 @numba.njit(cache=True)
@@ -665,4 +693,148 @@ def _remember(obs, memory, params, layout, which):  # pragma: no cover
             driver, since = (driver + 1) % drivers, 0.0
         memory[n, 0], memory[n, 1], memory[n, 2] = best, since, driver
         which[n] = REACTIVE if driver == drivers - 1 else int(driver)
+    return True
+
+
+# -- the sensor filter (nfarm.noise.SensorFilter) ---------------------------------
+
+
+def filter_settings(
+    task: Task, *, columns: int, keep: float, limit_sigmas: float, prior_variance: float, settle_readings: int
+) -> np.ndarray:
+    """The sensor filter's numbers for its kernels, in one float64 vector: link lengths (3), qlim
+    (6), the step bound, ``columns`` (of its memory, noise.FILTER_COLUMNS: the layout of
+    :func:`_estimate`'s), ``keep`` (the obstacle's radius plus the policy's margin [m]),
+    ``limit_sigmas``, ``prior_variance`` (of an obstacle reading, at the first one [m^2]),
+    ``settle_readings``, then heuristics.SHORTER (as it is now: never a cache's)."""
+    numbers = [task.max_step, columns, keep, limit_sigmas, prior_variance, settle_readings]
+    parts = (task.link_lengths, task.qlim, numbers, constants()["SHORTER"])
+    return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
+
+
+@numba.njit(cache=True)
+def _unpack_filter(settings):  # pragma: no cover
+    """filter_settings' vector: lengths, qlim, max step, columns, keep, limit sigmas, prior
+    variance, settle readings, the shorter fractions."""
+    return (
+        settings[0:3],
+        settings[3:9].reshape(3, 2),
+        settings[9],
+        int(settings[10]),
+        settings[11],
+        settings[12],
+        settings[13],
+        settings[14],
+        settings[15:],
+    )
+
+
+@numba.njit(cache=True)
+def _estimate(obs, memory, lengths, qlim, filtered, state):  # pragma: no cover
+    """SensorFilter.estimate of one run: its reading obs (7,) and the filter's memory (13,) before
+    it -> the filtered observation into filtered (7,), the memory after it into state (13,).
+
+    theta is the last estimate plus the last command, corrected by 1 / (t + 1) of what the reading
+    says, clipped to the joint limits; the obstacle's and the goal's sums gain their readings
+    placed at the estimated end-effector; the surprise gains the squared miss of the prediction."""
+    count = memory[10]
+    seen = count + 1
+    theta, miss2 = np.empty(3), 0.0
+    for i in range(3):
+        predicted = memory[i] + memory[3 + i]
+        miss = obs[i] - predicted
+        miss2 += miss * miss
+        theta[i] = min(max(predicted + miss / seen if count > 0 else obs[i], qlim[i, 0]), qlim[i, 1])
+    end = _points(theta, lengths)[3]
+    squares = 0.0
+    for k in range(2):
+        state[6 + k] = memory[6 + k] + obs[3 + k] + end[k]
+        state[8 + k] = memory[8 + k] + obs[5 + k] + end[k]
+        reading = obs[3 + k] + end[k]
+        squares += reading * reading
+    state[:3] = theta
+    state[3:6] = 0.0
+    state[10], state[11], state[12] = seen, memory[11] + (miss2 if count > 0 else 0.0), memory[12] + squares
+    _observe(theta, state[6] / seen, state[7] / seen, state[8] / seen, state[9] / seen, lengths, filtered)
+
+
+@numba.njit(cache=True)
+def _settle(state, command, settings, out):  # pragma: no cover
+    """The filter's own layers over one run's command (3,), with its memory after this reading
+    state (13,): the command clipped to the step bound, kept ``limit sigmas`` standard errors of the
+    angle estimate from the joint limits, then kept clear of the obstacle; into out (3,) and
+    state[3:6] (what the arm will do). A NaN stays NaN (0 in the other joints).
+
+    keep_clear: the command, then its shorter versions, then no move, the first that keeps
+    ``keep`` plus ``limit sigmas`` standard errors of the obstacle's estimated position from its
+    surface or, once ``settle readings`` are in, comes no closer to it; the obstacle's variance is
+    estimated from its readings, and taken as ``prior variance`` at the first one; with no
+    noise (no standard error) the command passes."""
+    lengths, qlim, max_step, _, keep, sigmas, prior, settle, fractions = _unpack_filter(settings)
+    theta, seen = state[0:3], state[10]
+    if np.isnan(command).any():
+        out[:] = 0.0 * command
+        state[3:6] = out
+        return
+    step = np.empty(3)
+    for i in range(3):
+        step[i] = min(max(command[i], -max_step), max_step)
+    angle_sigma = math.sqrt(state[11] / max(3 * (seen - 1), 1.0) / (1 + 1 / max(seen - 1, 1.0)))
+    step = _within_limits(theta, step, qlim, sigmas * angle_sigma / math.sqrt(seen))
+    spread = (state[12] - (state[6] * state[6] + state[7] * state[7]) / seen) / max(2 * (seen - 1), 1.0)
+    variance = prior if seen == 1 else max(spread, 0.0)
+    margin = sigmas * math.sqrt(variance / seen)
+    fraction = 1.0
+    if margin != 0:
+        ox, oy = state[6] / seen, state[7] / seen
+        now = _clearance(theta, ox, oy, lengths)
+        fraction = 0.0  # no move: it does not come closer
+        for k in range(len(fractions) + 1):
+            trial = 1.0 if k == 0 else fractions[k - 1]
+            if _clears(theta, trial * step, ox, oy, lengths, keep + margin, now, seen >= settle):
+                fraction = trial
+                break
+    for i in range(3):
+        out[i] = fraction * step[i]
+    state[3:6] = out
+
+
+@numba.njit(cache=True)
+def _filter_estimate(obs, memory, settings, filtered, state):  # pragma: no cover
+    """_estimate of each run: obs (n, 7), memory (n, columns or more), into filtered (n, 7) and
+    state's first columns; False where some run's filter memory is not finite."""
+    lengths, qlim, _, columns = _unpack_filter(settings)[:4]
+    for r in range(obs.shape[0]):
+        for k in range(columns):
+            if not math.isfinite(memory[r, k]):
+                return False
+        _estimate(obs[r], memory[r], lengths, qlim, filtered[r], state[r])
+    return True
+
+
+@numba.njit(cache=True)
+def _filter_settle(state, command, settings, out):  # pragma: no cover
+    """_settle of each run: state (n, columns or more), command (n, 3), into out (n, 3)."""
+    for r in range(command.shape[0]):
+        _settle(state[r], command[r], settings, out[r])
+
+
+@numba.njit(cache=True)
+def _filtered_act(obs, memory, settings, escape, params, weights, layout, action, after):  # pragma: no cover
+    """SensorFilter(controller).act_with_memory in one call, serial: memory (n, columns + m) the
+    filter's, then the controller's (escape's where ``escape``), into action (n, 3) and after (as
+    memory); False where the memory is not such (nothing is then to be read from the outputs)."""
+    n = obs.shape[0]
+    filtered = np.empty((n, 7))
+    if not _filter_estimate(obs, memory, settings, filtered, after):
+        return False
+    columns = _unpack_filter(settings)[3]
+    inner = after[:, columns:]
+    inner[:] = memory[:, columns:]
+    which = np.zeros(n, np.int64)
+    if escape and not _remember(filtered, inner, params, layout, which):
+        return False
+    command = np.empty((n, 3))
+    _act_serial(filtered, which, params, weights, layout, True, command)
+    _filter_settle(after, command, settings, action)
     return True
