@@ -429,6 +429,14 @@ def _add_rules_distill(subcommand) -> None:
         default=d.labelled,
         help=f"of those runs, how many (at most) the teacher labels, failures first (default {d.labelled})",
     )
+    p.add_argument(
+        "--tune",
+        type=_count,
+        default=d.tune,
+        metavar="EPOCHS",
+        help="then tune the terms' centres and the consequents by gradient descent for EPOCHS passes over "
+        f"the data (ANFIS's recipe; order 1; default {d.tune}: none)",
+    )
     p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
 
 
@@ -1033,6 +1041,7 @@ def _rules_distill(args: argparse.Namespace) -> int:
             rounds=args.rounds,
             scenarios=args.scenarios,
             labelled=args.labelled,
+            tune=args.tune,
             seed=args.seed,
         )
     except ValueError as exc:

@@ -62,6 +62,9 @@ class DistillSettings:
     """Share of each round's runs made with the six safety layers (the rest without any)."""
     labelled: int = 400
     """Of those runs, how many (at most) the teacher labels: the failed ones first, then successes."""
+    tune: int = 0
+    """Epochs of gradient tuning of the terms' centres and the consequents on all the data after the
+    last round (:mod:`nfarm.rules.tune`, the ANFIS recipe; order 1 only); 0: none."""
     seed: int = 0
 
     @property
@@ -82,6 +85,8 @@ class DistillSettings:
             raise ValueError(f"linear_inputs must name inputs among {', '.join(INPUTS)}")
         if self.rounds < 0 or self.scenarios < 1 or self.labelled < 1:
             raise ValueError("rounds must be >= 0, scenarios and labelled >= 1")
+        if self.tune < 0 or (self.tune and self.order != 1):
+            raise ValueError("tune must be >= 0 epochs, and needs linear consequents (order 1)")
 
 
 def variables(settings: DistillSettings, task: Task = KELLY1996) -> tuple[tuple, tuple]:
@@ -171,12 +176,12 @@ def grow(
         return RuleBase(name, inputs, outputs, antecedents, consequents, task=task)
     coefficients = np.zeros((len(rules), len(INPUTS) + 1, len(OUTPUTS)))
     coefficients[:, [*linear, len(INPUTS)]] = values
-    own = tuple(_linear_terms(out, coefficients[:, :, j]) for j, out in enumerate(outputs))
+    own = tuple(linear_terms(out, coefficients[:, :, j]) for j, out in enumerate(outputs))
     consequents = np.tile(np.arange(len(rules))[:, None], (1, len(OUTPUTS)))
     return RuleBase(name, inputs, own, antecedents, consequents, task=task)
 
 
-def _linear_terms(output: OutputVariable, coefficients: np.ndarray) -> OutputVariable:
+def linear_terms(output: OutputVariable, coefficients: np.ndarray) -> OutputVariable:
     """One linear term per rule (R1, R2, ...), its coefficients (p=8) kept to 6 significant digits."""
     rounded = np.array([[float(f"{c:.6g}") for c in row] for row in coefficients])
     names = tuple(f"R{k + 1}" for k in range(len(rounded)))
@@ -405,6 +410,12 @@ def distill(
                 f"{len(rules)} rules",
                 flush=True,
             )
+    if settings.tune:
+        from nfarm.rules.tune import tune
+
+        rules = tune(rules, obs, labels, epochs=settings.tune, seed=int(streams[-1].generate_state(1)[0]))
+        if progress:
+            print(f"distill: tuned the terms and consequents for {settings.tune} epochs", flush=True)
     notes = (
         f"nfarm {__version__}: {len(rules)} rules distilled from {teacher.name}",
         f"settings {', '.join(f'{k}={v}' for k, v in asdict(settings).items())}",
