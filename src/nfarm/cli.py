@@ -307,6 +307,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
     p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
     p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
+    from nfarm.teachers import DEFAULT_TEACHER, TEACHERS
+
+    p.add_argument(
+        "--teacher",
+        choices=TEACHERS,
+        default=DEFAULT_TEACHER,
+        help="whose runs are the demonstrations: the planner (expert, default), key presses of its intent"
+        " (keyboard), the reactive field, or a hesitant variant (pauses, repeated keys, jitter; seeded)",
+    )
 
     p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
     p.add_argument("--out", default="results/samples", help="folder to write (default results/samples)")
@@ -808,6 +817,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             rules=args.rules,
             noise=None if args.noise is None else tuple(args.noise.to_json()),
             noise_seed=args.noise_seed,
+            teacher=args.teacher,
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None

@@ -18,7 +18,7 @@ import numpy as np
 from nfarm import heuristics
 from nfarm.card import with_evaluation
 from nfarm.controllers import Greedy, PotentialField
-from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos
+from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos, record_demos
 from nfarm.errors import InputError
 from nfarm.evaluate import EvalResult, evaluate, expert_verdicts, heuristics_ablation
 from nfarm.files import atomic_write, read_json, write_json
@@ -29,6 +29,7 @@ from nfarm.parallel import process_map
 from nfarm.rollout import default_workers, load_trajectories, save_trajectories
 from nfarm.scenarios import Scenarios, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
+from nfarm.teachers import DEFAULT_TEACHER, check_teacher, make_teacher
 from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit, versions
 
 PAPER_PRESETS = tuple(PRESETS)  # fnn1 .. fnn7, mlp
@@ -58,12 +59,18 @@ class ReproduceSettings:
     baselines and the flagship (not of the expert's verdicts, the ablation or the rules study);
     None: exact sensors."""
     noise_seed: int = 0
+    teacher: str = DEFAULT_TEACHER
+    """Whose runs under the paper's protocol are the demonstrations (:data:`nfarm.teachers.TEACHERS`):
+    the planner (default), the keyboard-like, the reactive one, or a hesitant variant (seeded with
+    ``demo_seed``). Only the default's files and report are those of a run before teachers existed:
+    another teacher is recorded in the settings, the demonstrations, the summary and the report."""
 
     def __post_init__(self) -> None:
         if not self.seeds:
             raise ValueError("at least one training seed is needed")
         for name in self.presets:
             preset(name)
+        check_teacher(self.teacher)
 
 
 def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task, dict]) -> dict[str, Any]:
@@ -114,10 +121,21 @@ def reproduce(
 
     t = time.perf_counter()
     checkpoints = Checkpoints(out / "checkpoints")
-    demos_key = fingerprint(samples=settings.samples, seed=settings.demo_seed, task=task.name)
+    taught = settings.teacher != DEFAULT_TEACHER  # the default's key, files and report are as before teachers
+    demos_key = fingerprint(
+        samples=settings.samples,
+        seed=settings.demo_seed,
+        task=task.name,
+        **({"teacher": settings.teacher} if taught else {}),
+    )
     if checkpoints.get("demos", demos_key) is not None and (out / "demos.npz").exists():
         log("reusing the demonstrations of an earlier run with the same settings")
         demos = Demonstrations.load(out / "demos.npz")
+    elif taught:
+        log(f"recording {settings.samples} demonstration samples from the teacher {settings.teacher}")
+        demos = teacher_demos(settings, task, progress)
+        demos.save(out / "demos.npz")
+        checkpoints.put("demos", demos_key, {})
     else:
         log(f"recording {settings.samples} demonstration samples")
         demos = make_demos(
@@ -189,6 +207,15 @@ def reproduce(
     for policy in (Greedy(task), PotentialField(task)):
         baselines[policy.name], runs = evaluate(policy, scenarios, solvable, task=task, **sensors)
         save_trajectories(out / "trajectories" / f"{policy.name}.json", runs, task)
+    if taught and settings.teacher not in baselines:  # the teacher's own success on the same scenarios
+        log(f"evaluating the teacher {settings.teacher}")
+        t = time.perf_counter()
+        teacher = make_teacher(settings.teacher, task, seed=settings.demo_seed)
+        baselines[teacher.name], runs = evaluate(
+            teacher, scenarios, solvable, task=task, workers=settings.workers, **sensors
+        )
+        save_trajectories(out / "trajectories" / f"{teacher.name}.json", runs, task)
+        timings["teacher"] = time.perf_counter() - t
     flagship_card = None
     if settings.flagship:
         from nfarm.dagger import DaggerSettings, train_flagship
@@ -221,6 +248,8 @@ def reproduce(
         baselines = {"flagship": result, **baselines}
 
     summary = _summary(settings, results, rms, train_seconds, baselines, demos, solvable)
+    if taught:
+        summary["teacher"] = _teacher_record(settings.teacher, demos, baselines[settings.teacher])
     if flagship_card is not None:
         summary["flagship"] = flagship_card
     if settings.rules:
@@ -234,6 +263,42 @@ def reproduce(
     atomic_write(out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
     log(f"done: {out}/REPORT.md")
     return summary
+
+
+def teacher_demos(settings: ReproduceSettings, task: Task, progress: bool) -> Demonstrations:
+    """The demonstrations of ``settings.teacher``, drawn as the expert's are (the paper's protocol,
+    ``settings.samples`` moves, ``demo_seed``): every move of its successful runs, as a person's
+    recording holds the runs they brought to the goal (the studio's default). The settings record the
+    teacher and the outcomes of every protocol run it made, the failed ones too."""
+    teacher = make_teacher(settings.teacher, task, seed=settings.demo_seed)
+    recording = record_demos(
+        settings.samples,
+        rng=np.random.default_rng(settings.demo_seed),
+        expert=teacher,
+        task=task,
+        workers=settings.workers,
+        progress=progress,
+    )
+    demos = recording.demos
+    record = {**demos.settings, "teacher": teacher.name, "teacher_outcomes": recording.runs.counts()}
+    return Demonstrations(demos.obs, demos.actions, demos.episode, record)
+
+
+def _teacher_record(name: str, demos: Demonstrations, result: EvalResult) -> dict[str, Any]:
+    """The teacher's own success: over its runs under the paper's protocol and on the evaluation scenarios."""
+    outcomes = demos.settings.get("teacher_outcomes", {})
+    tried = sum(outcomes.values())
+    evaluation = result.to_json()
+    return {
+        "name": name,
+        "protocol": {
+            "runs": tried,
+            "outcomes": outcomes,
+            "success": outcomes.get("success", 0) / tried if tried else None,
+            "used_runs": demos.settings.get("runs"),
+        },
+        "evaluation": {"success": evaluation["rates"]["success"], "n": evaluation["n"]},
+    }
 
 
 class Checkpoints:
@@ -384,7 +449,7 @@ def _summary(
         }
     return {
         "task": KELLY1996.name,
-        "settings": {**asdict(settings), "seeds": list(settings.seeds), "presets": list(settings.presets)},
+        "settings": _settings_record(settings),
         "versions": {**versions(), "python": platform.python_version()},
         "scenarios": {"n": int(len(solvable)), "solvable": int(solvable.sum())},
         "demos": {"samples": len(demos), **demos.settings},
@@ -392,6 +457,14 @@ def _summary(
         "baselines": {name: r.to_json() for name, r in baselines.items()},
         "claims": _claims(controllers),
     }
+
+
+def _settings_record(settings: ReproduceSettings) -> dict[str, Any]:
+    """The settings as summary.json records them; the default teacher is left out, as before teachers."""
+    record = {**asdict(settings), "seeds": list(settings.seeds), "presets": list(settings.presets)}
+    if record["teacher"] == DEFAULT_TEACHER:
+        del record["teacher"]
+    return record
 
 
 def _claims(c: dict[str, Any]) -> dict[str, Any]:
@@ -535,12 +608,16 @@ def report_markdown(summary: dict[str, Any]) -> str:
     """REPORT.md: tables of every controller and the paper's claims checked."""
     c, b, s = summary["controllers"], summary["baselines"], summary["scenarios"]
     seeds = summary["settings"]["seeds"]
+    teacher = summary.get("teacher")
+    runs = f"{summary['demos'].get('runs', '?')} expert runs"
+    if teacher is not None:
+        runs = f"{summary['demos'].get('runs', '?')} successful runs of the teacher {teacher['name']}"
     lines = [
         "# nfarm reproduce: Kelly, Challoo et al. (1996) on the TASK.md task",
         "",
         f"{s['n']} random scenarios (seed {summary['settings']['scenario_seed']}); the expert solves "
         f"{s['solvable']} of them. {summary['demos']['samples']} demonstration samples from "
-        f"{summary['demos'].get('runs', '?')} expert runs under the paper's protocol. Training seeds {seeds}; "
+        f"{runs} under the paper's protocol. Training seeds {seeds}; "
         "rates are mean ± std over seeds, in percent of all scenarios."
         + _noise_sentence(summary["settings"].get("noise"), summary["settings"].get("noise_seed")),
         "",
@@ -562,14 +639,16 @@ def report_markdown(summary: dict[str, Any]) -> str:
             + " | ".join(f"{100 * r[o]['rate']:.1f}" for o in OUTCOMES)
             + f" | {100 * rs['success']['rate']:.1f} |"
         )
-    lines += ["", "## The paper's findings, checked", ""]
+    if teacher is not None:
+        lines += ["", *_teacher_lines(teacher)]
+    lines += ["", "## The paper's findings, checked" + (f" (teacher: {teacher['name']})" if teacher else ""), ""]
     claims = summary["claims"]
     if "best_controller" in claims:
         x = claims["best_controller"]
         lines.append(
             f"- **Best controller collides in 17% of runs (paper).** Our best FNN by success is "
             f"{x['name']}: {100 * x['success']:.1f}% success, {100 * x['collision']:.1f}% collisions. "
-            + ("Comparable." if abs(x["collision"] - 0.17) < 0.07 else "Not the same figure.")
+            + ("Comparable." if collision_comparable(x) else "Not the same figure.")
             + " The rest of its runs end at a joint limit or stall, as the paper reports for its failures."
         )
     if "more_sets_lower_rms" in claims:
@@ -633,6 +712,7 @@ def report_markdown(summary: dict[str, Any]) -> str:
         "",
         f"expert on all scenarios {t['expert']:.1f} s, demonstrations {t['demos']:.1f} s, "
         f"training and evaluating every controller {t['controllers']:.1f} s"
+        + (f", the teacher on all scenarios {t['teacher']:.1f} s" if "teacher" in t else "")
         + (f", the flagship {t['flagship']:.1f} s" if "flagship" in t else "")
         + f", total {t['total']:.1f} s.",
         "",
@@ -641,6 +721,48 @@ def report_markdown(summary: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _teacher_lines(teacher: dict[str, Any]) -> list[str]:
+    """REPORT.md's section on a teacher other than the planner: what it is and its own success."""
+    from nfarm.teachers import describe
+
+    p, e = teacher["protocol"], teacher["evaluation"]["success"]
+    low, high = e["ci95"]
+    counts = ", ".join(f"{k} {p['outcomes'][k]}" for k in OUTCOMES if k in p["outcomes"])
+    own = (
+        f"{100 * p['success']:.1f}% of its {p['runs']} runs under the paper's protocol ({counts})"
+        if p["runs"]
+        else "no protocol runs recorded"
+    )
+    return [
+        f"## The teacher: {teacher['name']}",
+        "",
+        f"{describe(teacher['name'])} Its own success: {own}; only its successful runs are samples "
+        f"(the first {p['used_runs']} of them fill the sample budget). On the evaluation scenarios it succeeds in "
+        f"{100 * e['rate']:.1f}% [{100 * low:.1f}, {100 * high:.1f}] (its row above).",
+    ]
+
+
+COLLISION_TOLERANCE = 0.07  # the best FNN's collision rate within this of the paper's 17% is "comparable"
+
+
+def collision_comparable(best: dict[str, Any]) -> bool:
+    """The claims' ``best_controller`` record: does it collide about as often as the paper's (17%)?"""
+    return abs(best["collision"] - best["paper_collision"]) < COLLISION_TOLERANCE
+
+
+def claim_verdicts(claims: dict[str, Any]) -> dict[str, bool | None]:
+    """Each of the paper's four findings, as REPORT.md judges it: True, False, or None where this run's
+    presets cannot test it."""
+    return {
+        "more_sets_lower_rms": claims.get("more_sets_lower_rms", {}).get("holds"),
+        "concentrated_sets_gain": claims.get("concentrated_sets_gain", {}).get("holds"),
+        "fuzzification_helps": claims.get("fuzzification_helps", {}).get("holds"),
+        "best_collides_like_paper": collision_comparable(claims["best_controller"])
+        if "best_controller" in claims
+        else None,
+    }
 
 
 def _pm(rate: dict[str, float]) -> str:
