@@ -62,17 +62,15 @@ def tune(
     def predict(rows):
         firing = torch.ones(len(rows), len(antecedents), dtype=torch.float64)
         for i in range(len(INPUTS)):
-            used = antecedents[:, i] >= 0
-            if not used.any():
+            if not (antecedents[:, i] >= 0).any():
                 continue
             c = centres(i)
             k = torch.clamp(torch.searchsorted(c.detach(), u[rows, i].contiguous(), right=True) - 1, 0, len(c) - 2)
             t = torch.clamp((u[rows, i] - c[k]) / (c[k + 1] - c[k]), 0.0, 1.0)
-            mu = torch.zeros(len(rows), len(c), dtype=torch.float64)
+            mu = torch.zeros(len(rows), len(c) + 1, dtype=torch.float64)
+            mu[:, -1] = 1.0  # term -1: the rule does not look at this input
             mu = mu.scatter(1, k[:, None], (1 - t)[:, None]).scatter_add(1, (k + 1)[:, None], t[:, None])
-            factor = torch.ones_like(firing)
-            factor[:, used] = mu[:, antecedents[used, i]]
-            firing = firing * factor
+            firing = firing * mu[:, antecedents[:, i]]
         weights = firing / firing.sum(dim=1, keepdim=True).clamp_min(1e-300)
         return torch.einsum("nl,np,lpj->nj", weights, features[rows], consequents)
 
