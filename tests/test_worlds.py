@@ -11,10 +11,10 @@ from contract import judge_file, world_at
 
 from nfarm.check import check_runs
 from nfarm.cli import main
-from nfarm.controllers import Greedy, PotentialField
+from nfarm.controllers import Greedy, PotentialField, with_heuristics
 from nfarm.errors import InputError
 from nfarm.evaluate import evaluate, run_clearances
-from nfarm.rollout import load_trajectories, rollout, save_trajectories
+from nfarm.rollout import load_trajectories, mind_every_obstacle, rollout, save_trajectories
 from nfarm.scenarios import Scenarios, load_scenarios, parse_scenarios, sample_scenarios, save_scenarios
 from nfarm.task import CLUTTER, COLLISION, KELLY1996, MOVING, SUCCESS, TASKS, TIMEOUT, task_named
 
@@ -199,6 +199,54 @@ def test_policies_see_the_obstacle_nearest_to_the_arm():
     assert runs.outcome[0] == TIMEOUT
     e = KELLY1996.fkine(np.array(theta0))
     np.testing.assert_allclose(still.seen[0][0, 3:5] + e, near)
+
+
+class Lean:
+    """Turns joint 1 by +0.05 rad (toward x < 0), or by -0.01 where ``yields`` and the obstacle it is
+    shown lies on that side; ``layered``: it claims the collisions layer, as a guarded policy does."""
+
+    name = "lean"
+    margin = 0.02
+
+    def __init__(self, yields: bool, layered: bool = True):
+        self.yields, self.seen = yields, []
+        self.heuristics = ("collisions",) if layered else ()
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        shown = obs[:, 3:5] + CLUTTER.fkine(obs[:, :3])
+        step = np.zeros((len(obs), 3))
+        step[:, 0] = np.where(self.yields & (shown[:, 0] < 0), -0.01, 0.05)
+        return step
+
+
+# the arm straight up; A (clearance 0.05, the nearest) to its right, B (0.10) to its left, in reach of
+# a turn of joint 1 by 0.05 rad
+UPRIGHT, A, B = [np.pi / 2, 0.0, 0.0], [0.25, 1.0], [-0.3, 2.2]
+
+
+def test_a_command_toward_an_obstacle_not_shown_is_asked_again_showing_it():
+    theta, obstacles = np.array([UPRIGHT]), np.array([[A, B]])
+    obs = CLUTTER.observe(theta, CLUTTER.nearest_obstacle(theta, obstacles), np.array([[-1.0, 1.0]]))
+    np.testing.assert_allclose(obs[0, 3:5] + CLUTTER.fkine(theta[0]), A)  # shown: A
+    lean = Lean(yields=True)
+    action, _ = mind_every_obstacle(lean, obs, None, lean.act(obs), None, obstacles, theta, CLUTTER)
+    np.testing.assert_allclose(lean.seen[-1][0, 3:5] + CLUTTER.fkine(theta[0]), B)  # then shown B
+    np.testing.assert_array_equal(action, [[-0.01, 0.0, 0.0]])
+    stubborn = Lean(yields=False)
+    action, _ = mind_every_obstacle(stubborn, obs, None, stubborn.act(obs), None, obstacles, theta, CLUTTER)
+    np.testing.assert_array_equal(action, np.zeros((1, 3)))  # still unsafe: no move
+
+
+def test_in_clutter_the_collisions_layer_keeps_every_obstacle_at_the_margin():
+    scenario = _scenario(UPRIGHT, [A, B], [-1.0, 1.0])
+    assert rollout(Lean(yields=False, layered=False), scenario, task=CLUTTER).outcome[0] == COLLISION
+    runs = rollout(Lean(yields=False), scenario, task=CLUTTER)
+    assert runs.outcome[0] == TIMEOUT and len(runs.thetas[0]) == CLUTTER.max_steps + 1
+    sc = sample_scenarios(60, rng=np.random.default_rng(3), task=CLUTTER)
+    runs = rollout(with_heuristics(Greedy(CLUTTER), ("collisions",)), sc, task=CLUTTER)
+    clearance = run_clearances(runs, sc, CLUTTER)
+    assert COLLISION not in runs.outcome and clearance.min() >= 0.02 - 1e-9
 
 
 def test_a_still_arm_is_judged_against_the_world_moving_with_the_step_count():

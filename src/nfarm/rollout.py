@@ -33,6 +33,7 @@ import numpy as np
 
 from nfarm.errors import InputError, NfarmError
 from nfarm.files import atomic_write, read_json, short
+from nfarm.heuristics import MARGIN
 from nfarm.noise import Noise, NoisySensor
 from nfarm.parallel import process_map
 from nfarm.scenarios import Scenarios, check_keys, number_list
@@ -173,6 +174,7 @@ def rollout_chunk(
     theta = scenarios.theta0.copy()
     memory = policy.start_runs(n) if hasattr(policy, "start_runs") else None
     whole_world = sees_world(policy, task)
+    every_obstacle = task.several and "collisions" in getattr(policy, "heuristics", ())
     for t in range(task.max_steps):
         if len(active) == 0:
             break
@@ -182,11 +184,12 @@ def rollout_chunk(
         if whole_world:
             world = partial(scenarios.world, rows=active)
             action = np.asarray(policy.act_in_world(obs, world, t), dtype=float)
-        elif memory is None:
-            action = np.asarray(policy.act(obs), dtype=float)
         else:
-            action, memory = policy.act_with_memory(obs, memory)
-            action = np.asarray(action, dtype=float)
+            action, after = decide(policy, obs, memory)
+            if every_obstacle:
+                obstacles, _ = scenarios.world(t, active)
+                action, after = mind_every_obstacle(policy, obs, memory, action, after, obstacles, theta, task)
+            memory = after
         if action.shape != (len(active), 3) or not np.all(np.isfinite(action)):
             raise NfarmError(
                 f"policy {policy.name!r} returned an invalid action "
@@ -204,6 +207,55 @@ def rollout_chunk(
             memory = memory[~ended]
     thetas = tuple(path[i, : steps[i] + 1].copy() for i in range(n))
     return Trajectories(policy.name, scenarios.ids.copy(), outcome, thetas, noise)
+
+
+def decide(policy: Policy, obs: np.ndarray, memory: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """The policy's commands at ``obs`` and its memory after them (None: a policy without memory)."""
+    if memory is None:
+        return np.asarray(policy.act(obs), dtype=float), None
+    action, memory = policy.act_with_memory(obs, memory)
+    return np.asarray(action, dtype=float), memory
+
+
+def mind_every_obstacle(
+    policy: Policy,
+    obs: np.ndarray,
+    memory: np.ndarray | None,
+    action: np.ndarray,
+    after: np.ndarray | None,
+    obstacles: np.ndarray,
+    theta: np.ndarray,
+    task: Task,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Among several obstacles, the ``collisions`` layer's rule for every one of them, not only the
+    one the policy was shown: where a command would take the arm within the policy's margin of
+    another obstacle (and closer to it than now), the policy is shown that obstacle and asked again
+    (from the memory it had before), up to once per obstacle; a command still unsafe then is no
+    move. Worked in the policy's own (sensed) frame: each obstacle is read with the sensor error of
+    the one shown. ``obstacles`` (n, K, 2) and ``theta`` (n, 3) are the true world and state."""
+    sensed_theta = obs[:, :3]
+    e = task.fkine(sensed_theta)
+    error = obs[:, 3:5] + e - task.nearest_obstacle(theta, obstacles)
+    sensed = obstacles + error[:, None, :]
+    reach = task.obstacle_radius + getattr(policy, "margin", MARGIN)
+    now = task.clearance(sensed_theta[:, None, :], sensed)
+    action = action.copy()
+    for _ in range(obstacles.shape[1]):
+        step = np.clip(action, -task.max_step, task.max_step)
+        later = task.clearance(legal_step(sensed_theta, step, task.max_step)[:, None, :], sensed)
+        threat = np.where((later < reach) & (later < now), later, np.inf)
+        rows = np.flatnonzero(np.isfinite(threat).any(axis=1))
+        if len(rows) == 0:
+            return action, after
+        shown = obs[rows].copy()
+        shown[:, 3:5] = sensed[rows, threat[rows].argmin(axis=1)] - e[rows]
+        action[rows], again = decide(policy, shown, None if memory is None else memory[rows])
+        if after is not None:
+            after[rows] = again
+    step = np.clip(action, -task.max_step, task.max_step)
+    later = task.clearance(legal_step(sensed_theta, step, task.max_step)[:, None, :], sensed)
+    action[((later < reach) & (later < now)).any(axis=1)] = 0.0
+    return action, after
 
 
 def sees_world(policy: Policy, task: Task) -> bool:
