@@ -303,3 +303,52 @@ def test_cli_samples_rolls_out_evaluates_and_checks_each_variant(tmp_path, capsy
     err = capsys.readouterr().err
     assert "--filter averages one still obstacle" in err
     assert not (tmp_path / "x.json").exists()
+
+
+@pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
+def test_animate_draws_every_obstacle_where_it_stands(tmp_path, task):
+    from PIL import Image
+
+    from nfarm.plots import RunCanvas, animate_run
+
+    out = tmp_path / "run.gif"
+    assert (
+        main(
+            [
+                "animate",
+                "--policy",
+                "field",
+                "--task",
+                task.name,
+                "--seed",
+                "3",
+                "--frames",
+                "4",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert Image.open(out).n_frames >= 2
+    sc = sample_scenarios(1, rng=np.random.default_rng(3), task=task)
+    asked = []
+
+    def world(t):
+        asked.append(t)
+        obstacles, goal = sc.world(t, 0)
+        return obstacles[: sc.obstacle_count[0]], goal
+
+    animate_run(np.repeat(sc.theta0, 11, axis=0), world, "timeout", tmp_path / "still.gif", task=task, max_frames=3)
+    assert {0, 5, 10} <= set(asked)  # every frame's world is asked for, at its own step
+    canvas = RunCanvas(task)
+    obstacles, goal = world(10)
+    path = np.array([world(t)[0][0] for t in range(11)])
+    canvas.frame(np.repeat(sc.theta0, 11, axis=0), obstacles, goal, trails=(path, path))
+    drawn = [canvas.obstacle, *canvas.more_obstacles][: len(obstacles)]
+    np.testing.assert_allclose([d.center for d in drawn], obstacles)
+    assert all(d.get_visible() for d in drawn) and not any(
+        d.get_visible() for d in canvas.more_obstacles[len(obstacles) - 1 :]
+    )
+    np.testing.assert_allclose(np.c_[canvas.obstacle_trail.get_data()], path)

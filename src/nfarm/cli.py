@@ -366,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=_positive, default=100, help="most frames to draw (default 100)")
     p.add_argument("--fps", type=_positive, default=15, help="frames per second (default 15)")
     _add_noise(p)
+    _add_task(p)
 
     p = command("info", "Show a model's card: preset, training data, seed, versions and evaluation figures.")
     p.add_argument("model", help="model file (.npz)")
@@ -974,26 +975,32 @@ def _animate(args: argparse.Namespace) -> int:
     from nfarm.scenarios import load_scenarios, sample_scenarios
     from nfarm.task import OUTCOMES
 
-    policy = _policy(args)
+    task = _task(args)
+    policy = _policy(args, task)
     if args.scenario:
-        scenarios = load_scenarios(args.scenario)
+        scenarios = load_scenarios(args.scenario, task)
         if args.index >= len(scenarios):
             raise InputError(f"{args.scenario}: --index {args.index} is out of range ({len(scenarios)} scenarios)")
         scenario, start = scenarios[args.index], args.index
     else:
-        scenario, start = sample_scenarios(1, rng=np.random.default_rng(args.seed)), 0
-    runs = rollout(policy, scenario, noise=args.noise, noise_seed=args.noise_seed, start=start)
+        scenario, start = sample_scenarios(1, rng=np.random.default_rng(args.seed), task=task), 0
+    runs = rollout(policy, scenario, task=task, noise=args.noise, noise_seed=args.noise_seed, start=start)
     outcome = OUTCOMES[int(runs.outcome[0])]
     title = f"{policy.name}, scenario {int(scenario.ids[0])}"
     if args.noise is not None:
         title += f", sensor noise {args.noise.sigma_theta:g} rad, {args.noise.sigma_p:g} m"
+
+    def world(t: int) -> tuple:
+        obstacles, goal = scenario.world(t, 0)
+        return obstacles[: scenario.obstacle_count[0]], goal
+
     frames = animate_run(
         runs.thetas[0],
-        scenario.obstacle[0],
-        scenario.goal[0],
+        world,
         outcome,
         args.out,
         title=title,
+        task=task,
         max_frames=args.frames,
         fps=args.fps,
         progress=not args.quiet,

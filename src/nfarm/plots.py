@@ -4,7 +4,7 @@ runs (Fig. 11) and outcome rates (Fig. 12). matplotlib is imported only here."""
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -215,6 +215,8 @@ class RunCanvas:
             ax.add_patch(Circle((0, 0), visible=False, **disk)) for _ in range(max(task.obstacle_counts) - 1)
         ]  # the variants' further obstacles
         self.goal = ax.add_patch(Circle((0, 0), task.goal_tolerance, color=COLOURS["success"], alpha=0.9))
+        (self.obstacle_trail,) = ax.plot([], [], color=COLOURS["collision"], lw=1, ls=":")  # a moving world's
+        (self.goal_trail,) = ax.plot([], [], color=COLOURS["success"], lw=1, ls=":")
         (self.start,) = ax.plot([], [], "-o", color="#bbbbbb", ms=3, lw=2)
         (self.trail,) = ax.plot([], [], color="#1d3557", lw=1.2, ls="--")
         (self.arm,) = ax.plot([], [], "-o", color="#333333", ms=4, lw=3)
@@ -233,11 +235,23 @@ class RunCanvas:
         self.figure.tight_layout()
 
     def frame(
-        self, thetas: np.ndarray, obstacle: np.ndarray, goal: np.ndarray, caption: str = "", outcome: str | None = None
+        self,
+        thetas: np.ndarray,
+        obstacle: np.ndarray,
+        goal: np.ndarray,
+        caption: str = "",
+        outcome: str | None = None,
+        trails: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """The picture after the configurations ``thetas`` (steps + 1, 3), the last one shown as the arm,
-        with the obstacle (2,), or the obstacles (k, 2) of a variant; an ``outcome`` colours the caption."""
+        with the obstacle (2,), or the obstacles (k, 2) of a variant, where they stand now; an ``outcome``
+        colours the caption. ``trails``: in a moving world, where the obstacle and the goal have been
+        so far, (m, 2) each, drawn dotted."""
         from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        empty = np.empty((0, 2))
+        for line, trail in zip((self.obstacle_trail, self.goal_trail), trails or (empty, empty), strict=True):
+            line.set_data(trail[:, 0], trail[:, 1])
 
         points = self.task.fkine_all(np.asarray(thetas, dtype=float).reshape(-1, 3))
         centres = np.asarray(obstacle, dtype=float).reshape(-1, 2)
@@ -258,8 +272,7 @@ class RunCanvas:
 
 def animate_run(
     thetas: np.ndarray,
-    obstacle: np.ndarray,
-    goal: np.ndarray,
+    world: Callable[[int], tuple[np.ndarray, np.ndarray]],
     outcome: str,
     path: str | os.PathLike,
     *,
@@ -269,18 +282,25 @@ def animate_run(
     fps: int = 15,
     progress: bool = False,
 ) -> int:
-    """An animated GIF of one run, ending on its outcome; returns the number of frames."""
+    """An animated GIF of one run, ending on its outcome; returns the number of frames. ``world(t)``
+    gives the obstacles (k, 2) and the goal (2,) as they stand at step t (in a moving world they move,
+    and each frame shows the way they came)."""
     from PIL import Image
     from tqdm import tqdm
 
     steps = len(thetas) - 1
     shown = np.unique(np.linspace(0, steps, min(max_frames, steps + 1)).round().astype(int))
     canvas = RunCanvas(task)
+    if task.moving:
+        obstacle_path = np.array([world(t)[0][0] for t in range(steps + 1)])
+        goal_path = np.array([world(t)[1] for t in range(steps + 1)])
     frames = []
     for k in tqdm(shown, desc="animate", unit="frame", leave=False, disable=not progress):
         ended = k == steps
         caption = f"{title}: {outcome.replace('_', ' ')} after {steps} steps" if ended else f"{title}: step {k}"
-        picture = canvas.frame(thetas[: k + 1], obstacle, goal, caption, outcome if ended else None)
+        obstacles, goal = world(k)
+        trails = (obstacle_path[: k + 1], goal_path[: k + 1]) if task.moving else None
+        picture = canvas.frame(thetas[: k + 1], obstacles, goal, caption, outcome if ended else None, trails)
         frames.append(Image.fromarray(picture).quantize(colors=64))
     durations = [round(1000 / fps)] * len(frames)
     durations[-1] = 2000  # hold the outcome
