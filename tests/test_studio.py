@@ -23,13 +23,27 @@ from nfarm.demos import Demonstrations, paper_scenarios  # noqa: E402
 from nfarm.rollout import rollout  # noqa: E402
 from nfarm.scenarios import Scenarios, sample_scenarios  # noqa: E402
 from nfarm.studio.app import create_app  # noqa: E402
-from nfarm.task import KELLY1996  # noqa: E402
+from nfarm.task import CLUTTER, KELLY1996, MOVING, RUNNING  # noqa: E402
 
 BASE = "http://127.0.0.1:8765"
 # From the stretched-out start theta = 0, four +0.05 steps of theta1 reach this goal.
 REACH = {"theta0": [0.0, 0.0, 0.0], "obstacle": [-1.5, 1.0], "goal": [2.4 * np.cos(0.2), 2.4 * np.sin(0.2)]}
 # ... and the fourth step of theta1 puts link 1 into this obstacle (1.5 m out at 0.3 rad).
 HIT = {"theta0": [0.0, 0.0, 0.0], "obstacle": [1.5 * np.cos(0.3), 1.5 * np.sin(0.3)], "goal": [0.0, 1.8]}
+
+
+# Clutter: theta1 + 0.05 from the stretched-out start puts link 3 into the second obstacle, while the
+# first stays the nearest before the move and clear after it.
+CLUTTER_HIT = {"theta0": [0.0, 0.0, 0.0], "obstacles": [[1.0, -0.25], [2.0, 0.29]], "goal": [-1.0, 1.0]}
+CLUTTER_REACH = {"theta0": [0.0, 0.0, 0.0], "obstacles": [[-1.5, 1.0], [-0.5, 2.0], [0.5, 2.1]], "goal": REACH["goal"]}
+# Moving: the obstacle drifts down onto the still arm, 1 mm clear at step 0 and 1 mm inside at step 1.
+DRIFT = {
+    "theta0": [0.0, 0.0, 0.0],
+    "obstacle": [2.0, 0.201],
+    "goal": [0.0, 1.8],
+    "obstacle_velocity": [0.0, -0.002],
+    "goal_velocity": [0.001, 0.0],
+}
 
 
 @pytest.fixture
@@ -352,3 +366,116 @@ def test_cli_refuses_a_busy_port(tmp_path, capsys):
         s.listen()
         code = main(["studio", "--port", str(s.getsockname()[1]), "--no-browser", "--data", str(tmp_path)])
     assert code == 2 and "cannot listen" in capsys.readouterr().err
+
+
+def variant_client(data, task):
+    return TestClient(create_app(data, task=task), base_url=BASE, raise_server_exceptions=False)
+
+
+def test_the_default_task_sends_no_variant_fields(client):
+    state = client.post("/api/session", json={}).json()
+    assert "world" not in state and "variant" not in state["task"]
+    assert set(state["scenario"]) == {"theta0", "obstacle", "goal", "source"}
+
+
+def test_a_clutter_session_lists_every_obstacle_and_collides_with_any(data):
+    with variant_client(data, CLUTTER) as client:
+        state = client.post("/api/session", json={"seed": 3}).json()
+        drawn = sample_scenarios(1, rng=np.random.default_rng(3), task=CLUTTER)
+        count = int(drawn.obstacle_count[0])
+        assert state["task"]["variant"] == {"obstacle_counts": [2, 3], "max_speed": 0.0}
+        assert (
+            state["scenario"]["obstacles"] == drawn.obstacles[0, :count].tolist()
+            and "obstacle" not in state["scenario"]
+        )
+        assert state["world"]["obstacles"] == drawn.obstacles[0, :count].tolist()
+        gap = CLUTTER.clearance_among(drawn.theta0[0], drawn.obstacles[0]) - CLUTTER.obstacle_radius
+        assert state["obstacle_gap"] == pytest.approx(gap)
+
+        h = open_session(client, CLUTTER_HIT)
+        state = client.get("/api/state", headers=h).json()
+        assert state["world"]["obstacles"] == CLUTTER_HIT["obstacles"]  # two, though the task pads to three
+        first, second = np.array(CLUTTER_HIT["obstacles"])
+        assert CLUTTER.nearest_obstacle(np.zeros(3), np.array([first, second])) == pytest.approx(first)
+        state = step(client, h, [0.05, 0, 0]).json()
+        assert state["outcome"] == "collision" and state["obstacle_gap"] < 0
+        assert CLUTTER.judge(np.array([0.05, 0, 0]), first, CLUTTER_HIT["goal"]) == RUNNING  # not the first one
+        inside = client.post(
+            "/api/scenario/json", json={"text": json.dumps({**CLUTTER_HIT, "theta0": [0.1, 0, 0]})}, headers=h
+        )
+        assert inside.status_code == 400 and "touches an obstacle" in inside.json()["error"]
+        one = client.post("/api/scenario/json", json={"text": json.dumps(REACH)}, headers=h)
+        assert one.status_code == 400 and "'obstacle' is a field of task 'kelly1996'" in one.json()["error"]
+        paper = client.post("/api/scenario/paper", json={"seed": 0}, headers=h)
+        assert paper.status_code == 400 and "one still obstacle" in paper.json()["error"]
+
+
+def test_a_moving_session_moves_the_world_with_the_step_and_judges_at_t_plus_1(data):
+    with variant_client(data, MOVING) as client:
+        state = client.post("/api/session", json={"seed": 1}).json()
+        h = {"X-Nfarm-Session": state["session"]}
+        drawn = sample_scenarios(1, rng=np.random.default_rng(1), task=MOVING)
+        assert state["scenario"]["obstacle_velocity"] == drawn.obstacle_velocity[0].tolist()
+        for t in (1, 2, 3):
+            state = step(client, h, [0.01, 0, 0]).json()
+            obstacles, goal = drawn.world(t, 0)
+            assert state["steps"] == t and np.array(state["world"]["obstacles"]) == pytest.approx(obstacles)
+            assert state["world"]["goal"] == pytest.approx(goal)
+            theta = np.array(state["theta"])
+            assert state["goal_distance"] == pytest.approx(np.linalg.norm(MOVING.fkine(theta) - goal))
+            assert state["obstacle_gap"] == pytest.approx(MOVING.clearance_among(theta, obstacles) - 0.2)
+        run = client.post("/api/run", json={"policy": "greedy"}, headers=h).json()
+        expected = rollout(Greedy(MOVING), drawn, task=MOVING)
+        assert run["thetas"] == expected.thetas[0].tolist()
+        frames = len(run["thetas"])
+        obstacles, goals = drawn.world(np.arange(frames), 0)
+        assert np.array(run["world"]["obstacles"]) == pytest.approx(obstacles)
+        assert np.array(run["world"]["goals"]) == pytest.approx(goals)
+
+        h = open_session(client, DRIFT)
+        state = step(client, h, [0, 0, 0]).json()  # the arm stays; the obstacle reaches it at step 1
+        assert state["outcome"] == "collision"
+        assert np.array(state["world"]["obstacles"]) == pytest.approx(np.array([[2.0, 0.199]]))
+        assert state["world"]["goal"] == pytest.approx([0.001, 1.8])
+
+
+def test_a_variant_recording_names_its_world_and_trains_only_there(data):
+    with variant_client(data, CLUTTER) as client:
+        h = open_session(client, CLUTTER_REACH)
+        step(client, h, [0.05, 0, 0], times=4)
+        assert client.post("/api/save", json={"name": "clutter"}, headers=h).json()["samples"] == 4
+        demos = Demonstrations.load(data / "clutter.npz")
+        assert demos.settings["task"] == "kelly1996-clutter"
+        thetas = np.array([[0.05 * k, 0, 0] for k in range(4)])
+        nearest = CLUTTER.nearest_obstacle(thetas, np.array([CLUTTER_REACH["obstacles"]] * 4))
+        assert demos.obs == pytest.approx(CLUTTER.observe(thetas, nearest, CLUTTER_REACH["goal"]))
+        r = client.post("/api/train", json={"sessions": ["clutter"], "epochs": 5, "eval_scenarios": 0, "name": "mc"})
+        assert r.status_code == 202, r.text
+        for _ in range(300):
+            status = client.get(f"/api/train/{r.json()['id']}").json()
+            if status["state"] != "running":
+                break
+            time.sleep(0.1)
+        assert status["state"] == "done", status
+    from nfarm.network import NeuroFuzzyController
+
+    assert NeuroFuzzyController.load(data / "models" / "mc.npz", CLUTTER).task is CLUTTER
+    with TestClient(create_app(data), base_url=BASE, raise_server_exceptions=False) as client:
+        listed = client.get("/api/sessions").json()
+        assert listed == [{"name": "clutter", "file": "clutter.npz", "error": "recorded in kelly1996-clutter"}]
+        r = client.post("/api/train", json={"sessions": ["clutter"]})
+        assert r.status_code == 400
+        assert r.json()["error"] == (
+            "clutter.npz was recorded in kelly1996-clutter, not kelly1996: train on it in nfarm studio --task"
+            " kelly1996-clutter"
+        )
+
+
+def test_cli_studio_takes_a_task(monkeypatch, tmp_path):
+    import nfarm.studio
+
+    served = {}
+    monkeypatch.setattr(nfarm.studio, "serve", lambda data, **kwargs: served.update(kwargs))
+    assert main(["studio", "--task", "kelly1996-moving", "--no-browser", "--data", str(tmp_path)]) == 0
+    assert served["task"] is MOVING
+    assert main(["studio", "--no-browser", "--data", str(tmp_path)]) == 0 and served["task"] is KELLY1996

@@ -19,6 +19,7 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright pac
 from nfarm.cli import main  # noqa: E402
 from nfarm.demos import Demonstrations  # noqa: E402
 from nfarm.studio.app import create_app  # noqa: E402
+from nfarm.task import CLUTTER, MOVING  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
@@ -50,12 +51,29 @@ def data(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def url(data):
+    yield from served(create_app(data))
+
+
+@pytest.fixture(scope="module")
+def variant_urls(data):
+    """A studio in each variant of the task, by name."""
+    clutter, moving = (
+        served(create_app(data / "clutter", task=CLUTTER)),
+        served(create_app(data / "moving", task=MOVING)),
+    )
+    yield {CLUTTER.name: next(clutter), MOVING.name: next(moving)}
+    for server in (clutter, moving):
+        next(server, None)
+
+
+def served(app):
+    """Serve ``app`` on a free loopback port in a thread: yields its URL, then stops it."""
     import uvicorn
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(create_app(data), host="127.0.0.1", port=port, log_level="warning"))
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     for _ in range(200):
@@ -233,3 +251,52 @@ def test_two_tabs_have_their_own_sessions(browser, url):
     assert second.evaluate("current.steps") == 0
     first.close()
     second.close()
+
+
+def open_page(browser, url):
+    page = browser.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(url)
+    page.wait_for_selector("body[data-ready='1']")
+    return page
+
+
+def colours_at(page, canvas, points):
+    """The RGB of ``canvas``'s pixels at the world points [m]."""
+    script = """([id, points]) => {
+        const canvas = document.getElementById(id);
+        const t = toCanvas(canvas);
+        const g = canvas.getContext('2d');
+        return points.map(([x, y]) => Array.from(g.getImageData(Math.round(t.x(x)), Math.round(t.y(y)), 1, 1).data));
+    }"""
+    return [rgba[:3] for rgba in page.evaluate(script, [canvas, points])]
+
+
+def is_obstacle(rgb):
+    r, g, b = rgb
+    return r > 180 and g < 130 and b < 120  # the obstacle's fill, not the faint red of its path
+
+
+def test_a_clutter_world_draws_every_obstacle(browser, variant_urls):
+    page = open_page(browser, variant_urls[CLUTTER.name])
+    assert page.text_content("#world-name") == "kelly1996-clutter" and page.is_disabled("#paper")
+    assert "obstacles" in json.loads(page.input_value("#scenario-text"))  # the variant's entry, to edit
+    three = {"theta0": [0.0, 0.0, 0.0], "obstacles": [[-1.5, 1.0], [-0.5, 2.0], [0.6, 1.9]], "goal": REACH["goal"]}
+    use_scenario(page, three)
+    for canvas in ("person", "policy"):
+        assert page.get_attribute(f"#{canvas}", "data-obstacles") == "3"
+        assert all(map(is_obstacle, colours_at(page, canvas, three["obstacles"])))
+    page.close()
+
+
+def test_a_moving_world_draws_the_obstacle_where_it_stands(browser, variant_urls):
+    page = open_page(browser, variant_urls[MOVING.name])
+    fast = {**FREE, "obstacle_velocity": [0.1, 0.0], "goal_velocity": [0.0, 0.0]}  # 10 cm a step, to see it
+    use_scenario(page, fast)
+    page.click("h1")
+    press(page, ["q", "q", "q"])
+    start, now = fast["obstacle"], [fast["obstacle"][0] + 0.3, fast["obstacle"][1]]
+    assert page.evaluate("current.world.obstacles") == [pytest.approx(now)]
+    then, there = colours_at(page, "person", [start, now])
+    assert is_obstacle(there) and not is_obstacle(then) and then != [255, 255, 255]  # its path from step 0, faint
+    page.close()

@@ -341,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this machine only)")
     p.add_argument("--data", default="studio", help="folder for saved sessions and models (default ./studio)")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    _add_task(p)
 
     p = command(
         "export",
@@ -897,7 +898,8 @@ def _plot_mf(args: argparse.Namespace) -> int:
 def _studio(args: argparse.Namespace) -> int:
     from nfarm.studio import serve
 
-    serve(args.data, host=args.host, port=args.port, open_browser=not args.no_browser, quiet=args.quiet)
+    task = _task(args)
+    serve(args.data, host=args.host, port=args.port, open_browser=not args.no_browser, quiet=args.quiet, task=task)
     return 0
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from nfarm.errors import NfarmError
+from nfarm.task import KELLY1996, Task
 
 
 def serve(
@@ -18,8 +19,9 @@ def serve(
     port: int = 8765,
     open_browser: bool = True,
     quiet: bool = False,
+    task: Task = KELLY1996,
 ) -> None:
-    """Serve the studio on ``host:port`` until interrupted; prints the URL first."""
+    """Serve the studio on ``host:port`` in ``task``'s world until interrupted; prints the URL first."""
     try:
         import uvicorn
 
@@ -34,7 +36,7 @@ def serve(
         raise NfarmError(f"--port must be 0..65535, got {port}")
     data = Path(data_dir)
     data.mkdir(parents=True, exist_ok=True)
-    app = create_app(data, host=host)
+    app = create_app(data, host=host, task=task)
     try:  # bind first, so a busy port is one clear line and the URL printed is the one served
         sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -43,7 +45,8 @@ def serve(
         raise NfarmError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
     bound = sock.getsockname()[1]
     url = f"http://{'[' + host + ']' if ':' in host else host}:{bound}/"
-    print(f"nfarm studio: {url} (data in {data.resolve()}; Ctrl+C stops)", flush=True)
+    world = "" if task is KELLY1996 else f", task {task.name}"
+    print(f"nfarm studio: {url} (data in {data.resolve()}{world}; Ctrl+C stops)", flush=True)
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"nfarm studio: warning: {host} is reachable from other machines and the studio has no login", flush=True)
     if open_browser:

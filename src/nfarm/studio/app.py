@@ -1,9 +1,12 @@
 """The studio's web server (FastAPI): the page, and a JSON API over the task, the recorder and the trainer.
 
 The server holds all the rules; the page only draws what it is sent and sends
-keys. Guards: only loopback (or the bound) host names are served (no DNS
-rebinding), state-changing requests from another origin get 403, bodies over
-``MAX_BODY`` get 413, and bad input of every kind gets a 4xx with one line.
+keys. ``create_app(task=...)`` serves a variant of the task (TASK.md, "Worlds beyond
+the paper"): sessions are judged among every obstacle of the world as it stands at
+each step, and controllers run in it. Guards: only loopback (or the bound) host
+names are served (no DNS rebinding), state-changing requests from another origin
+get 403, bodies over ``MAX_BODY`` get 413, and bad input of every kind gets a 4xx
+with one line.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException
 
 from nfarm.demos import Demonstrations, paper_scenarios
-from nfarm.errors import NfarmError
+from nfarm.errors import InputError, NfarmError
 from nfarm.scenarios import sample_scenarios
 from nfarm.studio.jobs import Busy, JobBoard, TrainJob, TrainJobSettings
 from nfarm.studio.session import (
@@ -32,6 +35,7 @@ from nfarm.studio.session import (
     RunEnded,
     SessionStore,
     file_in,
+    is_variant,
     parse_scenario_text,
     task_json,
 )
@@ -192,6 +196,8 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
     @app.post("/api/scenario/paper")
     def paper_scenario(body: PaperScenario, session_id: SessionId = None) -> dict[str, Any]:
         """The paper's protocol: obstacle and goal cells in a seeded order, from both extremes."""
+        if is_variant(task):
+            raise InputError(f"the paper's protocol places one still obstacle: not in {task.name} (draw or type one)")
         scenarios = protocol(body.seed)
         index = body.index % len(scenarios)
         source = f"paper protocol, seed {body.seed}: {index + 1} of {len(scenarios)}"
@@ -219,7 +225,7 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
     @app.get("/api/sessions")
     def list_sessions() -> list[dict[str, Any]]:
         """Saved session files in the data folder, newest first."""
-        return [_describe_dataset(p) for p in _newest_first(data)]
+        return [_describe_dataset(p, task) for p in _newest_first(data)]
 
     @app.get("/api/models")
     def list_models() -> dict[str, Any]:
@@ -268,6 +274,9 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             "thetas": thetas.tolist(),
             "arms": task.fkine_all(thetas).tolist(),
         }
+        if task.moving:  # where the obstacle and the goal stand at each frame
+            obstacles, goals = scenario.world(np.arange(len(thetas)), 0)
+            reply["world"] = {"obstacles": obstacles[:, : scenario.obstacle_count[0]].tolist(), "goals": goals.tolist()}
         return reply | _fired_rules(policy, runs, scenario, body.top_rules, task)
 
     @app.post("/api/train", status_code=202)
@@ -279,6 +288,12 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             if not path.is_file():
                 raise NotFound(f"no saved session {name!r} in the data folder")
             parts.append(Demonstrations.load(path))
+            recorded_in = _recorded_task(parts[-1])
+            if recorded_in != task.name:
+                raise InputError(
+                    f"{path.name} was recorded in {recorded_in}, not {task.name}: train on it in nfarm studio --task"
+                    f" {recorded_in}"
+                )
         if not parts and not body.expert_samples:
             raise NfarmError("pick at least one saved session or some expert samples to train on")
         settings = TrainJobSettings(
@@ -339,15 +354,29 @@ def _fired_rules(policy: Any, runs: Any, scenario: Any, top: int, task: Task) ->
         return {}
     from nfarm.rules.reading import decisions, fired_rules
 
-    fired, texts = fired_rules(policy, decisions(runs, scenario, task), top)
+    if is_variant(task):  # what the rule base saw: the nearest obstacle and the goal at each step
+        steps = np.arange(len(runs.thetas[0]) - 1)
+        seen = scenario.observe(task, runs.thetas[0][:-1], steps, np.zeros_like(steps))
+    else:
+        seen = decisions(runs, scenario, task)
+    fired, texts = fired_rules(policy, seen, top)
     return {"fired": fired, "rule_texts": texts}
 
 
-def _describe_dataset(path: Path) -> dict[str, Any]:
+def _recorded_task(demos: Demonstrations) -> str:
+    """The task a dataset was recorded in (its settings say; older files: the default task)."""
+    name = demos.settings.get("task", KELLY1996.name)
+    return name if isinstance(name, str) else repr(name)[:40]
+
+
+def _describe_dataset(path: Path, task: Task) -> dict[str, Any]:
     try:
         demos = Demonstrations.load(path)
     except NfarmError as exc:
         return {"name": path.stem, "file": path.name, "error": str(exc).removeprefix(f"{path}: ")}
+    recorded_in = _recorded_task(demos)
+    if recorded_in != task.name:  # listed, not offered for training here
+        return {"name": path.stem, "file": path.name, "error": f"recorded in {recorded_in}"}
     return {
         "name": path.stem,
         "file": path.name,

@@ -1,8 +1,9 @@
 """Training a controller from recorded sessions in a background thread, with progress to poll.
 
 Recorded sessions (optionally merged with expert demonstrations under the
-paper's protocol) train a preset with ``nfarm.train.fit``; the model is saved
-into the data folder and evaluated with ``nfarm.evaluate`` on seeded scenarios.
+paper's protocol; in a variant of the task, on its random scenarios) train a preset
+with ``nfarm.train.fit``; the model is saved into the data folder and evaluated with
+``nfarm.evaluate`` on seeded scenarios of the task.
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ class TrainJob:
         }
         if s.eval_scenarios:
             self._update(phase=f"evaluating on {s.eval_scenarios} scenarios (seed {s.seed})", done=0, total=1)
-            scenarios = sample_scenarios(s.eval_scenarios, rng=np.random.default_rng(s.seed))
+            scenarios = sample_scenarios(s.eval_scenarios, rng=np.random.default_rng(s.seed), task=self.task)
             solvable, _ = expert_verdicts(scenarios, task=self.task, workers=1)
             evaluation, _ = evaluate(model, scenarios, solvable, task=self.task)
             result["evaluation"] = evaluation.to_json()

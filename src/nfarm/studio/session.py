@@ -2,11 +2,15 @@
 
 Every move is judged by the task's own rules (``nfarm.task``) with the rollout's
 step rule, and the recorded runs become a dataset through the same
-``samples_from_runs`` that turns the expert's runs into demonstrations.
+``samples_from_runs`` that turns the expert's runs into demonstrations. In a variant
+of the task (TASK.md, "Worlds beyond the paper") a move is judged among every obstacle
+of the world as it stands after the move (``Scenarios.world``), and the samples hold
+what a controller sees there (``Scenarios.observe``); the dataset names its task.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import secrets
@@ -81,12 +85,18 @@ class TeleopSession:
         theta = self.thetas[-1]
         new = legal_step(theta, np.clip(np.asarray(dtheta, dtype=float), -task.max_step, task.max_step), task.max_step)
         self.thetas.append(new)
-        code = int(task.judge(new, self.scenario.obstacle[0], self.scenario.goal[0]))
+        code = int(task.judge_among(new, *self.world()))
         if code == RUNNING and len(self.thetas) - 1 >= task.max_steps:
             code = TIMEOUT
         if code != RUNNING:
             self.outcome = code
             self._archive(code)
+
+    def world(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every obstacle centre (K, 2) and the goal (2,) at the current step (TASK.md: a moving
+        world's obstacle at o + t v_o, its goal at g + t v_g; theta(t) is judged against them)."""
+        obstacles, goal = self.scenario.world(len(self.thetas) - 1, 0)
+        return obstacles[: self.scenario.obstacle_count[0]], goal
 
     def _archive_unfinished(self) -> None:
         # TASK.md: a run the controller stops early is a timeout.
@@ -119,39 +129,52 @@ class TeleopSession:
             np.array([r.outcome for r in self.runs], dtype=np.int8),
             tuple(r.thetas for r in self.runs),
         )
-        scenarios = Scenarios(
-            np.arange(len(self.runs)),
-            np.array([r.scenario.theta0[0] for r in self.runs]).reshape(-1, 3),
-            np.array([r.scenario.obstacle[0] for r in self.runs]).reshape(-1, 2),
-            np.array([r.scenario.goal[0] for r in self.runs]).reshape(-1, 2),
-        )
-        return scenarios, runs
+        if not self.runs:
+            return Scenarios(np.arange(0), np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2))), runs
+        scenarios = Scenarios.concatenate([r.scenario for r in self.runs])  # every obstacle, any velocities
+        return dataclasses.replace(scenarios, ids=np.arange(len(self.runs))), runs
 
     def state(self) -> dict[str, Any]:
-        """What the page draws: the world, the arm's joints, the trail, distances, the outcome."""
+        """What the page draws: the world, the arm's joints, the trail, distances, the outcome.
+
+        In a variant, ``world`` adds every obstacle and the goal where they stand at this step."""
         task, scenario = self.task, self.scenario
         theta = self.thetas[-1]
         path = np.array(self.thetas)
         outcomes = [r.outcome for r in self.runs]
-        return {
+        obstacles, goal = self.world()
+        state = {
             "session": self.id,
-            "scenario": scenario_json(scenario, self.source),
+            "scenario": scenario_json(scenario, self.source, task),
             "theta": theta.tolist(),
             "steps": len(self.thetas) - 1,
             "outcome": None if self.outcome == RUNNING else OUTCOMES[self.outcome],
             "arm": task.fkine_all(theta).tolist(),
             "trail": task.fkine(path).tolist(),
-            "goal_distance": float(np.linalg.norm(task.fkine(theta) - scenario.goal[0])),
-            "obstacle_gap": float(task.clearance(theta, scenario.obstacle[0]) - task.obstacle_radius),
+            "goal_distance": float(np.linalg.norm(task.fkine(theta) - goal)),
+            "obstacle_gap": float(task.clearance_among(theta, obstacles) - task.obstacle_radius),
             "recorded": {
                 "runs": len(self.runs),
                 "outcomes": {name: outcomes.count(code) for code, name in enumerate(OUTCOMES)},
                 "samples": int(sum(len(r.thetas) - 1 for r in self.runs if r.outcome == 0)),
             },
         }
+        if is_variant(task):
+            state["world"] = {"obstacles": obstacles.tolist(), "goal": goal.tolist()}
+        return state
 
 
-def scenario_json(scenario: Scenarios, source: str) -> dict[str, Any]:
+def is_variant(task: Task) -> bool:
+    """True for a world beyond the paper's (several obstacles, or a moving world)."""
+    return task.several or task.moving
+
+
+def scenario_json(scenario: Scenarios, source: str, task: Task = KELLY1996) -> dict[str, Any]:
+    """The scenario as the page shows it; in a variant, its file entry (TASK.md) without the id."""
+    if is_variant(task):
+        entry = scenario.to_json(task)["scenarios"][0]
+        del entry["id"]
+        return {**entry, "source": source}
     return {
         "theta0": scenario.theta0[0].tolist(),
         "obstacle": scenario.obstacle[0].tolist(),
@@ -161,8 +184,8 @@ def scenario_json(scenario: Scenarios, source: str) -> dict[str, Any]:
 
 
 def task_json(task: Task = KELLY1996) -> dict[str, Any]:
-    """The task's constants, so the page can draw to scale and label the limits."""
-    return {
+    """The task's constants, so the page can draw to scale and label the limits; in a variant, its world."""
+    constants = {
         "name": task.name,
         "link_lengths": list(task.link_lengths),
         "qlim": task.qlim.tolist(),
@@ -172,6 +195,9 @@ def task_json(task: Task = KELLY1996) -> dict[str, Any]:
         "max_steps": task.max_steps,
         "reach": task.reach,
     }
+    if is_variant(task):  # the page draws every obstacle, and offers no paper protocol (one still obstacle)
+        constants["variant"] = {"obstacle_counts": list(task.obstacle_counts), "max_speed": task.max_speed}
+    return constants
 
 
 class SessionStore:
@@ -201,7 +227,7 @@ class SessionStore:
 def parse_scenario_text(text: str, index: int = 0, task: Task = KELLY1996) -> Scenarios:
     """One scenario from typed or uploaded JSON: a scenario file (TASK.md), or one entry without its id.
 
-    The start must be a legal one: clear of the obstacle and not already at the goal.
+    The start must be a legal one: clear of every obstacle and not already at the goal.
     """
     try:
         data = json.loads(text, parse_constant=_reject_constant)
@@ -217,9 +243,11 @@ def parse_scenario_text(text: str, index: int = 0, task: Task = KELLY1996) -> Sc
     if index >= len(scenarios):
         raise InputError(f"scenario: index {index} is past the last of {len(scenarios)} scenarios")
     scenario = scenarios[index]
-    if task.touches(scenario.theta0[0], scenario.obstacle[0]):
-        raise InputError(f"scenario {index}: the arm touches the obstacle at theta0")
-    if task.at_goal(scenario.theta0[0], scenario.goal[0]):
+    obstacles, goal = scenario.world(0, 0)
+    if task.clearance_among(scenario.theta0[0], obstacles) < task.obstacle_radius:
+        which = "an obstacle" if task.several else "the obstacle"
+        raise InputError(f"scenario {index}: the arm touches {which} at theta0")
+    if task.at_goal(scenario.theta0[0], goal):
         raise InputError(f"scenario {index}: the arm starts at the goal")
     return scenario
 

@@ -42,7 +42,12 @@ function toCanvas(canvas) {
   return { scale, x: (x) => (x - VIEW.xmin) * scale, y: (y) => canvas.height - (y - VIEW.ymin) * scale };
 }
 
-function drawWorld(canvas, scenario) {
+// Every obstacle and the goal where they stand at this step: a variant's state lists them.
+function worldOf(state) {
+  return state.world || { obstacles: [state.scenario.obstacle], goal: state.scenario.goal };
+}
+
+function drawWorld(canvas, scenario, world) {
   const g = canvas.getContext("2d");
   const t = toCanvas(canvas);
   g.clearRect(0, 0, canvas.width, canvas.height);
@@ -56,12 +61,15 @@ function drawWorld(canvas, scenario) {
   g.arc(t.x(0), t.y(0), task.reach * t.scale, 0, 2 * Math.PI);
   g.stroke();
   g.setLineDash([]);
-  const [ox, oy] = scenario.obstacle;
+  if (scenario.obstacle_velocity) drawMotion(g, t, scenario, world);
   g.fillStyle = "rgba(192, 57, 43, 0.75)";
-  g.beginPath();
-  g.arc(t.x(ox), t.y(oy), task.obstacle_radius * t.scale, 0, 2 * Math.PI);
-  g.fill();
-  const [gx, gy] = scenario.goal;
+  for (const [ox, oy] of world.obstacles) {
+    g.beginPath();
+    g.arc(t.x(ox), t.y(oy), task.obstacle_radius * t.scale, 0, 2 * Math.PI);
+    g.fill();
+  }
+  canvas.dataset.obstacles = world.obstacles.length;
+  const [gx, gy] = world.goal;
   g.strokeStyle = "#2e8b57";
   g.lineWidth = 2;
   g.beginPath();
@@ -75,6 +83,22 @@ function drawWorld(canvas, scenario) {
   g.fillStyle = "#333";
   g.font = "12px system-ui";
   g.fillText("1 m", t.x(VIEW.xmin + 0.5), t.y(VIEW.ymin + 0.22));
+}
+
+// A moving world: the obstacle's and the goal's way from step 0 to now (faint), and on to the last step (dashed).
+function drawMotion(g, t, scenario, world) {
+  const paths = [
+    [scenario.obstacle, world.obstacles[0], scenario.obstacle_velocity, "rgba(192, 57, 43, 0.35)"],
+    [scenario.goal, world.goal, scenario.goal_velocity, "rgba(46, 139, 87, 0.45)"],
+  ];
+  g.lineWidth = 2;
+  for (const [start, now, [vx, vy], colour] of paths) {
+    g.strokeStyle = colour;
+    line(g, t, start, now);
+    g.setLineDash([3, 4]);
+    line(g, t, now, [start[0] + task.max_steps * vx, start[1] + task.max_steps * vy]);
+    g.setLineDash([]);
+  }
 }
 
 function line(g, t, a, b) {
@@ -123,7 +147,7 @@ function showOutcome(element, outcome) {
 function render(state) {
   current = state;
   const canvas = $("person");
-  drawWorld(canvas, state.scenario);
+  drawWorld(canvas, state.scenario, worldOf(state));
   drawTrail(canvas, state.trail, "#2d6cdf");
   drawArm(canvas, state.arm, "#34495e");
   if (!animation) drawPolicyIdle();
@@ -146,7 +170,9 @@ function render(state) {
 
 function drawPolicy(run, frame) {
   const canvas = $("policy");
-  drawWorld(canvas, current.scenario);
+  const moving = run && run.world; // a moving world's run: where obstacle and goal stand at this frame
+  const world = moving ? { obstacles: moving.obstacles[frame], goal: moving.goals[frame] } : worldOf(current);
+  drawWorld(canvas, current.scenario, world);
   drawTrail(canvas, current.trail, "rgba(45, 108, 223, 0.35)");
   showRules(run, frame);
   if (!run) return;
@@ -362,9 +388,19 @@ async function start() {
   session = state.session;
   task = state.task;
   $("limits").textContent = `limits: θ1 [0, π], θ2, θ3 [−5π/6, 5π/6]; step ≤ ${task.max_step} rad`;
+  if (task.variant) showVariant(state.scenario);
   render(state);
   await refreshLists();
   document.body.dataset.ready = "1";
+}
+
+// A world beyond the paper's: named in the header, its scenario entry to edit; no paper protocol (one still obstacle).
+function showVariant(scenario) {
+  $("world").hidden = false;
+  $("world-name").textContent = task.name;
+  const { source, ...entry } = scenario;
+  $("scenario-text").value = JSON.stringify(entry);
+  for (const id of ["paper", "paper-next", "paper-seed"]) $(id).disabled = true;
 }
 
 document.addEventListener("keydown", onKey);
