@@ -12,7 +12,8 @@ from __future__ import annotations
 import argparse
 
 from nfarm.peers import BUDGETS
-from nfarm.peers.run import DEFAULT_SEED, exit_status, run_peers
+from nfarm.peers.run import exit_status, run_peers
+from nfarm.scenarios import EVALUATION_SEED
 
 LABELS = 96_038  # what nfarm-dagger used at this budget (4 rounds, seed 2026), measured
 MODERATE = {
@@ -43,7 +44,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True)
     parser.add_argument("--n", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    parser.add_argument("--seed", type=int, default=EVALUATION_SEED)
     parser.add_argument("--only", default=None)
     args = parser.parse_args()
     BUDGETS["moderate"] = MODERATE

@@ -28,15 +28,16 @@ from typing import Any
 
 import numpy as np
 
+from nfarm.demos import DEFAULT_SAMPLES, make_demos
 from nfarm.fuzzy import preset
 from nfarm.heuristics import HEURISTICS, LAYERS, start_runs
 from nfarm.network import NeuroFuzzyController, encode_inputs
-from nfarm.scenarios import sample_scenarios, save_scenarios
+from nfarm.scenarios import EVALUATION_SEED, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996
+from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit
 
 PEER_SETS = 3  # triangular terms per variable of the scikit-fuzzy and simpful peers
 PEER_RULES = 27
-SCENARIO_SEED = 2026  # the scenarios of the README's evaluations
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,7 @@ class BenchSettings:
     seed: int = 0
     rollout_scenarios: int = 1000
     expert_scenarios: int = 20
-    train_epochs: int = 2000
+    train_epochs: int = DEFAULT_EPOCHS
     repeats: int = 5
     """Timed repeats of each loop; the median is reported."""
     min_seconds: float = 0.2
@@ -326,15 +327,15 @@ def _observations(n: int, rng: np.random.Generator) -> np.ndarray:
 def _train_row(
     result: BenchResult, settings: BenchSettings, rng: np.random.Generator, say: Callable[[str], None]
 ) -> NeuroFuzzyController:
-    from nfarm.demos import make_demos
-    from nfarm.train import TrainSettings, fit
-
-    say("recording 2150 demonstration samples")
-    demos = make_demos(2150, rng=rng)
+    say(f"recording {DEFAULT_SAMPLES} demonstration samples")
+    demos = make_demos(DEFAULT_SAMPLES, rng=rng)
     say(f"training fnn7 for {settings.train_epochs} epochs")
     model, report = fit(preset("fnn7"), demos, TrainSettings(epochs=settings.train_epochs, seed=settings.seed))
-    note = "full-batch Adam, float32" + ("" if settings.train_epochs == 2000 else " (quick: not the 2000 epochs)")
-    result.rows.append(Row(f"training fnn7, 2150 samples, {settings.train_epochs} epochs", report.seconds, "s", note))
+    note = "full-batch Adam, float32"
+    if settings.train_epochs != DEFAULT_EPOCHS:
+        note += f" (quick: not the {DEFAULT_EPOCHS} epochs)"
+    row = f"training fnn7, {DEFAULT_SAMPLES} samples, {settings.train_epochs} epochs"
+    result.rows.append(Row(row, report.seconds, "s", note))
     return model
 
 
@@ -529,7 +530,7 @@ def _simpful_decide(fs: Any, kind: str, x: np.ndarray) -> dict:
 def _rollout_rows(result: BenchResult, model: NeuroFuzzyController, settings: BenchSettings) -> None:
     from nfarm.rollout import rollout
 
-    scenarios = sample_scenarios(settings.rollout_scenarios, rng=np.random.default_rng(SCENARIO_SEED))
+    scenarios = sample_scenarios(settings.rollout_scenarios, rng=np.random.default_rng(EVALUATION_SEED))
     start = time.perf_counter()
     rollout(model, scenarios)
     n = settings.rollout_scenarios
@@ -555,7 +556,7 @@ def _rollout_rows(result: BenchResult, model: NeuroFuzzyController, settings: Be
 def _expert_row(result: BenchResult, settings: BenchSettings) -> None:
     from nfarm.planner import Expert
 
-    scenarios = sample_scenarios(settings.expert_scenarios + 1, rng=np.random.default_rng(SCENARIO_SEED))
+    scenarios = sample_scenarios(settings.expert_scenarios + 1, rng=np.random.default_rng(EVALUATION_SEED))
     obs = KELLY1996.observe(scenarios.theta0, scenarios.obstacle, scenarios.goal)
     expert = Expert()
     expert.best_moves(obs[:1])  # load the kernels

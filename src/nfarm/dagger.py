@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from nfarm.demos import Demonstrations, make_demos, samples_from_runs
+from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
 from nfarm.network import NeuroFuzzyController, committee
@@ -47,7 +47,7 @@ class DaggerSettings:
     """How the flagship is trained; the defaults are ``nfarm fit``'s."""
 
     spec: FuzzySpec = FLAGSHIP
-    initial_samples: int = 2150
+    initial_samples: int = DEFAULT_SAMPLES
     """Paper-protocol demonstrations the first model is trained on."""
     iterations: int = 26
     """DAgger rounds; 0 is plain imitation of the demonstrations."""

@@ -33,6 +33,7 @@ from nfarm.errors import InputError, NfarmError
 from nfarm.files import atomic_write, read_json, write_json
 from nfarm.fuzzy import PRESETS, FuzzySpec, preset
 from nfarm.parallel import process_map_unordered
+from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
 from nfarm.task import OUTCOMES
 
 RECIPES = ("plain", "heuristics", "learned", "dagger")
@@ -82,8 +83,8 @@ class StudySpec:
     """TrainSettings fields (epochs, lr, batch_size) for every recipe but dagger."""
     dagger: dict[str, Any] = field(default_factory=dict)
     """DaggerSettings fields (iterations, scenarios_per_iteration, ...) for the dagger recipe."""
-    n_scenarios: int = 1000
-    scenario_seed: int = 2026
+    n_scenarios: int = EVALUATION_SCENARIOS
+    scenario_seed: int = EVALUATION_SEED
     figures: tuple[Figure, ...] = ()
     description: str = ""
 
@@ -184,8 +185,8 @@ def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: s
 
     evaluation = _table(data, "evaluation", fail)
     _known(evaluation, {"scenarios", "scenario_seed"}, "[evaluation]", fail)
-    n_scenarios = evaluation.get("scenarios", 1000)
-    scenario_seed = evaluation.get("scenario_seed", 2026)
+    n_scenarios = evaluation.get("scenarios", EVALUATION_SCENARIOS)
+    scenario_seed = evaluation.get("scenario_seed", EVALUATION_SEED)
     if not _is(n_scenarios, int) or n_scenarios < 1:
         raise fail("[evaluation] scenarios", f"must be a positive integer, got {n_scenarios!r}")
     if not _is(scenario_seed, int):

@@ -27,7 +27,7 @@ from nfarm.network import NeuroFuzzyController
 from nfarm.noise import Noise
 from nfarm.parallel import process_map
 from nfarm.rollout import default_workers, load_trajectories, save_trajectories
-from nfarm.scenarios import Scenarios, sample_scenarios, save_scenarios
+from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED, Scenarios, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 from nfarm.teachers import DEFAULT_TEACHER, check_teacher, make_teacher
 from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit, versions
@@ -41,9 +41,9 @@ class ReproduceSettings:
 
     seeds: tuple[int, ...] = (0, 1, 2)
     """Training seeds (network initialisation) per controller."""
-    n_scenarios: int = 1000
+    n_scenarios: int = EVALUATION_SCENARIOS
     """Random evaluation scenarios, shared by every controller."""
-    scenario_seed: int = 2026
+    scenario_seed: int = EVALUATION_SEED
     samples: int = DEFAULT_SAMPLES
     demo_seed: int = 0
     epochs: int = DEFAULT_EPOCHS

@@ -25,6 +25,8 @@ START_GOAL_GAP = 0.3  # [m] |e(0) - g| >= this
 MAX_SCENARIOS = 1_000_000  # a scenario file holds at most this many
 MAX_COORDINATE = 1000.0  # [m] obstacle and goal coordinates (and velocities [m per step]) in a file lie within +-this
 VELOCITY_KEYS = ("obstacle_velocity", "goal_velocity")  # a moving world's scenario fields
+EVALUATION_SCENARIOS = 1000  # the README's results are measured on this many random scenarios ...
+EVALUATION_SEED = 2026  # ... drawn with this seed (nfarm reproduce, study and peers; bench times runs on them)
 
 
 @dataclass(frozen=True)

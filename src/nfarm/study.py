@@ -14,7 +14,8 @@ from typing import Any
 
 from nfarm.files import atomic_write, write_json
 from nfarm.grid import Figure, StudySpec, run_study
-from nfarm.train import versions
+from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
+from nfarm.train import DEFAULT_EPOCHS, versions
 
 QUICK_SIZES = (250, 500, 1000, 2150, 5000)
 FULL_SIZES = (250, 500, 1000, 2150, 5000, 10000, 20000)
@@ -27,12 +28,12 @@ class SampleStudySettings:
     """A uniform and a concentrated partition of the same size (15 sets, 100 hidden)."""
     seeds: tuple[int, ...] = (0, 1, 2)
     n_scenarios: int = 300
-    scenario_seed: int = 2026
-    epochs: int = 2000
+    scenario_seed: int = EVALUATION_SEED
+    epochs: int = DEFAULT_EPOCHS
 
     @classmethod
     def full(cls) -> SampleStudySettings:
-        return cls(sizes=FULL_SIZES, seeds=(0, 1, 2, 3, 4), n_scenarios=1000)
+        return cls(sizes=FULL_SIZES, seeds=(0, 1, 2, 3, 4), n_scenarios=EVALUATION_SCENARIOS)
 
     def to_spec(self) -> StudySpec:
         """The study as a grid (``studies/samples.toml`` is the same grid): each seed's demonstrations are nested."""

@@ -22,8 +22,8 @@ import numpy as np
 import nfarm
 from nfarm.errors import InputError
 from nfarm.peers import BUDGETS, PEERS, Peer
+from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
 
-DEFAULT_SEED = 2026  # the scenarios of the README's results (nfarm reproduce)
 RESULTS_VERSION = 1
 SOURCE = Path(nfarm.__file__).resolve().parents[1]  # the folder holding the nfarm package
 ROOT = SOURCE.parent  # the repository, for an editable install
@@ -50,8 +50,8 @@ def run_peers(
     out: str | os.PathLike,
     budget: str,
     *,
-    n: int = 1000,
-    seed: int = DEFAULT_SEED,
+    n: int = EVALUATION_SCENARIOS,
+    seed: int = EVALUATION_SEED,
     only: tuple[str, ...] | None = None,
     imitation: str | None = None,
     quiet: bool = False,

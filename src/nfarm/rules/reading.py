@@ -24,6 +24,9 @@ from nfarm.task import KELLY1996, OUTCOMES, Task
 
 UNITS = {name: "rad" for name in (*INPUTS[:3], *OUTPUTS)} | {name: "m" for name in INPUTS[3:]}
 CHUNK_ROWS = 20_000  # decisions whose firing is summed at once (memory: rows x rules floats)
+EXPLAIN_TOP = 10  # fired rules, or output sets per joint, an explanation shows
+SURFACE_POINTS = 41  # grid points per axis of a control surface
+SURFACE_RUNS = 200  # seeded runs whose visited states give a surface's observed range
 PAPER_LABELS = {
     3: ("NEG", "ZERO", "POS"),
     7: ("NL", "NM", "NS", "ZERO", "PS", "PM", "PL"),
@@ -186,7 +189,7 @@ def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[li
     ]
 
 
-def explain(policy: Any, seed: int, step: int, top: int = 10, task: Task = KELLY1996) -> dict[str, Any]:
+def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Task = KELLY1996) -> dict[str, Any]:
     """Decision ``step`` of ``policy``'s run on the seeded scenario ``seed``, as a JSON-ready dict."""
     from nfarm.network import NeuroFuzzyController, decode_outputs
 
@@ -360,7 +363,7 @@ def control_surface(
     state: np.ndarray,
     x_range: tuple[float, float],
     y_range: tuple[float, float],
-    points: int = 41,
+    points: int = SURFACE_POINTS,
 ) -> Surface:
     """``output`` of ``policy.act`` over a ``points`` x ``points`` grid of inputs ``x`` and ``y``, the
     other inputs held at ``state`` (7,)."""
@@ -388,8 +391,8 @@ def seeded_surface(
     step: int = 0,
     *,
     observed: bool = True,
-    n: int = 200,
-    points: int = 41,
+    n: int = SURFACE_RUNS,
+    points: int = SURFACE_POINTS,
     task: Task = KELLY1996,
 ) -> Surface:
     """:func:`control_surface` with the other inputs held at decision ``step`` of the seeded run ``seed``;
