@@ -96,15 +96,26 @@ def _noise(text: str):
     return _parsed_by(parse_noise)(text)
 
 
-NOISE_HELP = (
-    "the policy sees noisy sensors: SIGMA_THETA,SIGMA_P (rad per joint, m per relative coordinate) or"
-    " 'reference' (0.01,0.02); outcomes are judged on the true state (default: no noise)"
-)
+def _add_sensor_noise(p: argparse.ArgumentParser) -> None:
+    from nfarm.noise import REFERENCE
+
+    p.add_argument(
+        "--noise",
+        type=_noise,
+        default=None,
+        metavar="SIGMA_THETA,SIGMA_P",
+        help="the policy sees noisy sensors: SIGMA_THETA,SIGMA_P (rad per joint, m per relative coordinate) or"
+        f" 'reference' ({REFERENCE.sigma_theta:g},{REFERENCE.sigma_p:g}); outcomes are judged on the true state"
+        " (default: no noise)",
+    )
+    # None, so that main can refuse --noise-seed without --noise; main then makes it 0
+    p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
 
 
 def _add_noise(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
-    p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
+    from nfarm.heuristics import MARGIN
+
+    _add_sensor_noise(p)
     p.add_argument(
         "--filter",
         action=argparse.BooleanOptionalAction,
@@ -118,7 +129,7 @@ def _add_noise(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="METRES",
         help="the safety margin: the clearance the expert plans with and the safety layers keep (default: a"
-        " model's own, else 0.02)",
+        f" model's own, else {MARGIN:g})",
     )
 
 
@@ -135,9 +146,9 @@ TASK_HELP = (
 
 
 def _add_task(p: argparse.ArgumentParser) -> None:
-    from nfarm.task import TASKS
+    from nfarm.task import KELLY1996, TASKS
 
-    p.add_argument("--task", choices=tuple(TASKS), default="kelly1996", help=TASK_HELP)
+    p.add_argument("--task", choices=tuple(TASKS), default=KELLY1996.name, help=TASK_HELP)
 
 
 HEURISTICS_HELP = (
@@ -147,6 +158,10 @@ HEURISTICS_HELP = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from nfarm.bench import BenchSettings
+    from nfarm.demos import DEFAULT_SAMPLES
+    from nfarm.train import TrainSettings
+
     parser = _Parser(
         prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
     )
@@ -176,7 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out", required=True, help="dataset file to write (.npz); with --format minari, the Minari datasets root"
     )
-    p.add_argument("--samples", type=_positive, default=2150, help="number of samples (default 2150)")
+    p.add_argument(
+        "--samples", type=_positive, default=DEFAULT_SAMPLES, help=f"number of samples (default {DEFAULT_SAMPLES})"
+    )
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
     p.add_argument(
@@ -198,69 +215,11 @@ def build_parser() -> argparse.ArgumentParser:
         " (default: make the default demonstrations)",
     )
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    p.add_argument("--seed", type=_seed, default=0, help="training seed (default 0)")
-    p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
+    t = TrainSettings()
+    p.add_argument("--seed", type=_seed, default=t.seed, help=f"training seed (default {t.seed})")
+    p.add_argument("--epochs", type=_positive, default=t.epochs, help=f"training epochs (default {t.epochs})")
 
-    p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
-    p.add_argument("--out", required=True, help="model file to write (.npz)")
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--iterations", type=_count, default=None, help="DAgger rounds (default 26; 0 = plain imitation)")
-    p.add_argument(
-        "--scenarios", type=_positive, default=None, help="learner runs the expert labels per round (default 150)"
-    )
-    p.add_argument(
-        "--candidates",
-        type=_positive,
-        default=None,
-        help="fresh scenarios the learner runs per round, failures labelled first (default 1000)",
-    )
-    p.add_argument(
-        "--round-samples",
-        type=_count,
-        default=None,
-        help="most samples a round retrains on, its new labels included (default 80000; 0 = all)",
-    )
-    p.add_argument("--samples", type=_positive, default=2150, help="initial demonstration samples (default 2150)")
-    p.add_argument(
-        "--expert-scenarios",
-        type=_count,
-        default=None,
-        help="random scenarios whose expert runs join the first data set (default 300)",
-    )
-    p.add_argument(
-        "--heuristics",
-        type=_heuristics,
-        default=None,
-        help="comma-separated heuristics, 'all' or 'none' (default: all six: limits, collisions, oscillation,"
-        " approach, slide, escape)",
-    )
-    p.add_argument("--hidden", type=_positive, default=None, help="nodes per hidden layer of a rule base (default 256)")
-    p.add_argument("--layers", type=_positive, default=None, help="hidden layers of a rule base (default 2)")
-    p.add_argument("--members", type=_positive, default=None, help="rule bases in the committee (default 2)")
-    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
-    p.add_argument(
-        "--margin",
-        type=_margin,
-        default=None,
-        metavar="METRES",
-        help="the safety margin the expert plans with and the flagship's layers keep (default 0.02)",
-    )
-    p.add_argument(
-        "--filter",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="the flagship filters its sensors over each run (default on the default task), or not (--no-filter;"
-        " the default in the variants, where the filter is not available)",
-    )
-    p.add_argument(
-        "--learner-noise",
-        type=_noise,
-        default=None,
-        metavar="SIGMA_THETA,SIGMA_P",
-        help="sensor noise of the learner's DAgger runs ('reference' or two numbers); the expert labels the true"
-        " states (default: exact sensors)",
-    )
-    _add_task(p)
+    _add_fit(command)
 
     p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
     p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
@@ -291,39 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectories", required=True, help="trajectory file (JSON)")
     _add_task(p)
 
-    p = command("reproduce", "Regenerate the paper's experiment: models, report and figures.")
-    p.add_argument("--out", default="results", help="results folder (default results/)")
-    p.add_argument("--seeds", type=_positive, default=3, help="training seeds per controller (default 3)")
-    p.add_argument("--n", type=_positive, default=1000, help="evaluation scenarios (default 1000)")
-    p.add_argument("--samples", type=_positive, default=2150, help="demonstration samples (default 2150)")
-    p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
-    p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
-    p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 11 min more)")
-    p.add_argument(
-        "--rules",
-        action="store_true",
-        help="also distil fnn7 (and the flagship) into rule bases of 32 to 512 rules and measure them",
-    )
-    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
-    p.add_argument("--noise", type=_noise, default=None, metavar="SIGMA_THETA,SIGMA_P", help=NOISE_HELP)
-    p.add_argument("--noise-seed", type=_seed, default=None, help="seed of the sensor noise (default 0; needs --noise)")
-    from nfarm.teachers import DEFAULT_TEACHER, TEACHERS
-
-    p.add_argument(
-        "--teacher",
-        choices=TEACHERS,
-        default=DEFAULT_TEACHER,
-        help="whose runs are the demonstrations: the planner (expert, default), key presses of its intent"
-        " (keyboard), the reactive field, or a hesitant variant (pauses, repeated keys, jitter; seeded)",
-    )
-
-    p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
-    p.add_argument("--out", default="results/samples", help="folder to write (default results/samples)")
-    p.add_argument("--full", action="store_true", help="the full grid: up to 20000 samples, 5 seeds, 1000 scenarios")
-    p.add_argument("--sizes", default=None, help="comma-separated sample counts (overrides the grid's)")
-    p.add_argument("--seeds", type=_positive, default=None, help="seeds (default 3, or 5 with --full)")
-    p.add_argument("--n", type=_positive, default=None, help="evaluation scenarios (default 300, or 1000 with --full)")
-    p.add_argument("--epochs", type=_positive, default=None, help="training epochs (default 2000)")
+    _add_reproduce(command)
+    _add_study_samples(command)
 
     p = command("study", "Run an experiment grid from a TOML spec, on local processes or on Ray; resumable.")
     p.add_argument("spec", help="study spec (TOML), e.g. studies/smoke.toml")
@@ -375,17 +303,177 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("bench", "Measure speed side by side: our controller, torch, NumPy, scikit-fuzzy, simpful, and more.")
     p.add_argument("--out", help="JSON file to write the measurements to")
-    p.add_argument("--quick", action="store_true", help="fewer repeats, 200 training epochs, 5 expert scenarios")
+    full, quick = BenchSettings(), BenchSettings.make(quick=True)
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"fewer repeats, {quick.train_epochs} training epochs, {quick.expert_scenarios} expert scenarios",
+    )
     p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
     p.add_argument("--policy", help="a rule base (.fll) to bench beside the model")
     p.add_argument("--flagship", help="nfarm fit's model file: its rows with memory, ONNX Runtime and its rollout")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=full.seed, help=f"random seed (default {full.seed})")
 
     _add_rules(sub)
     _add_explain(command)
     _add_plot_surface(command)
     _add_peers(command)
     return parser
+
+
+def _add_fit(command) -> None:
+    from nfarm.dagger import DaggerSettings
+
+    d = DaggerSettings()
+    p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
+    p.add_argument("--out", required=True, help="model file to write (.npz)")
+    p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
+    p.add_argument(
+        "--iterations",
+        type=_count,
+        default=d.iterations,
+        help=f"DAgger rounds (default {d.iterations}; 0 = plain imitation)",
+    )
+    p.add_argument(
+        "--scenarios",
+        type=_positive,
+        default=d.scenarios_per_iteration,
+        help=f"learner runs the expert labels per round (default {d.scenarios_per_iteration})",
+    )
+    p.add_argument(
+        "--candidates",
+        type=_positive,
+        default=None,  # None: the settings' own, raised to --scenarios where that is more
+        help="fresh scenarios the learner runs per round, failures labelled first (default"
+        f" {d.candidates_per_iteration})",
+    )
+    p.add_argument(
+        "--round-samples",
+        type=_count,
+        default=d.round_samples,
+        help=f"most samples a round retrains on, its new labels included (default {d.round_samples}; 0 = all)",
+    )
+    p.add_argument(
+        "--samples",
+        type=_positive,
+        default=d.initial_samples,
+        help=f"initial demonstration samples (default {d.initial_samples})",
+    )
+    p.add_argument(
+        "--expert-scenarios",
+        type=_count,
+        default=d.expert_scenarios,
+        help=f"random scenarios whose expert runs join the first data set (default {d.expert_scenarios})",
+    )
+    p.add_argument(
+        "--heuristics",
+        type=_heuristics,
+        default=d.heuristics,
+        help=f"comma-separated heuristics, 'all' or 'none' (default: all six: {', '.join(d.heuristics)})",
+    )
+    p.add_argument(
+        "--hidden",
+        type=_positive,
+        default=d.spec.hidden,
+        help=f"nodes per hidden layer of a rule base (default {d.spec.hidden})",
+    )
+    p.add_argument(
+        "--layers",
+        type=_positive,
+        default=d.spec.layers,
+        help=f"hidden layers of a rule base (default {d.spec.layers})",
+    )
+    p.add_argument(
+        "--members",
+        type=_positive,
+        default=d.spec.members,
+        help=f"rule bases in the committee (default {d.spec.members})",
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
+    p.add_argument(
+        "--margin",
+        type=_margin,
+        default=d.margin,
+        metavar="METRES",
+        help=f"the safety margin the expert plans with and the flagship's layers keep (default {d.margin:g})",
+    )
+    p.add_argument(
+        "--filter",
+        action=argparse.BooleanOptionalAction,
+        default=None,  # None: on in the default task, as DaggerSettings; off in the variants (_fit)
+        help="the flagship filters its sensors over each run (default on the default task), or not (--no-filter;"
+        " the default in the variants, where the filter is not available)",
+    )
+    p.add_argument(
+        "--learner-noise",
+        type=_noise,
+        default=None,
+        metavar="SIGMA_THETA,SIGMA_P",
+        help="sensor noise of the learner's DAgger runs ('reference' or two numbers); the expert labels the true"
+        " states (default: exact sensors)",
+    )
+    _add_task(p)
+
+
+def _add_reproduce(command) -> None:
+    from nfarm.reproduce import ReproduceSettings
+    from nfarm.rules.study import BUDGETS
+    from nfarm.teachers import TEACHERS
+
+    r = ReproduceSettings()
+    p = command("reproduce", "Regenerate the paper's experiment: models, report and figures.")
+    p.add_argument("--out", default="results", help="results folder (default results/)")
+    p.add_argument(
+        "--seeds", type=_positive, default=len(r.seeds), help=f"training seeds per controller (default {len(r.seeds)})"
+    )
+    p.add_argument("--n", type=_positive, default=r.n_scenarios, help=f"evaluation scenarios (default {r.n_scenarios})")
+    p.add_argument("--samples", type=_positive, default=r.samples, help=f"demonstration samples (default {r.samples})")
+    p.add_argument("--epochs", type=_positive, default=r.epochs, help=f"training epochs (default {r.epochs})")
+    p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
+    p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 11 min more)")
+    p.add_argument(
+        "--rules",
+        action="store_true",
+        help=f"also distil fnn7 (and the flagship) into rule bases of {BUDGETS[0]} to {BUDGETS[-1]} rules and"
+        " measure them",
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
+    _add_sensor_noise(p)
+    p.add_argument(
+        "--teacher",
+        choices=TEACHERS,
+        default=r.teacher,
+        help="whose runs are the demonstrations: the planner (expert, default), key presses of its intent"
+        " (keyboard), the reactive field, or a hesitant variant (pauses, repeated keys, jitter; seeded)",
+    )
+
+
+def _add_study_samples(command) -> None:
+    from nfarm.study import SampleStudySettings
+
+    quick, full = SampleStudySettings(), SampleStudySettings.full()
+    p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
+    p.add_argument("--out", default="results/samples", help="folder to write (default results/samples)")
+    p.add_argument(
+        "--full",
+        action="store_true",
+        help=f"the full grid: up to {max(full.sizes)} samples, {len(full.seeds)} seeds, {full.n_scenarios} scenarios",
+    )
+    p.add_argument("--sizes", default=None, help="comma-separated sample counts (overrides the grid's)")
+    # None: the grid's own (--full changes them)
+    p.add_argument(
+        "--seeds",
+        type=_positive,
+        default=None,
+        help=f"seeds (default {len(quick.seeds)}, or {len(full.seeds)} with --full)",
+    )
+    p.add_argument(
+        "--n",
+        type=_positive,
+        default=None,
+        help=f"evaluation scenarios (default {quick.n_scenarios}, or {full.n_scenarios} with --full)",
+    )
+    p.add_argument("--epochs", type=_positive, default=None, help=f"training epochs (default {quick.epochs})")
 
 
 def _add_rules(sub: argparse._SubParsersAction) -> None:
@@ -462,17 +550,24 @@ def _add_rules_show(subcommand) -> None:
 
 
 def _add_explain(command) -> None:
+    from nfarm.rules.reading import EXPLAIN_TOP
+
     p = command("explain", "Explain one decision of a run: inputs and their terms, the rules that fired, the output.")
     p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), expert, greedy or field")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the scenario (as nfarm animate --seed; default 0)")
     p.add_argument("--step", type=_count, default=0, help="the decision to explain, from 0 (default 0)")
     p.add_argument(
-        "--top", type=_positive, default=10, help="fired rules, or output sets per joint, to show (default 10)"
+        "--top",
+        type=_positive,
+        default=EXPLAIN_TOP,
+        help=f"fired rules, or output sets per joint, to show (default {EXPLAIN_TOP})",
     )
     p.add_argument("--json", help="also write the explanation to this JSON file")
 
 
 def _add_plot_surface(command) -> None:
+    from nfarm.rules.reading import SURFACE_POINTS, SURFACE_RUNS
+
     p = command("plot-surface", "Draw a control surface: one output over two inputs, the others held at a run's state.")
     p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), greedy or field")
     p.add_argument(
@@ -491,16 +586,35 @@ def _add_plot_surface(command) -> None:
         default="observed",
         help="x and y over what the policy's runs visit (default) or over the inputs' whole ranges",
     )
-    p.add_argument("--n", type=_positive, default=200, help="seeded runs whose visited states give the range (200)")
-    p.add_argument("--points", type=_positive, default=41, help="grid points per axis (default 41)")
+    p.add_argument(
+        "--n",
+        type=_positive,
+        default=SURFACE_RUNS,
+        help=f"seeded runs whose visited states give the range ({SURFACE_RUNS})",
+    )
+    p.add_argument(
+        "--points", type=_positive, default=SURFACE_POINTS, help=f"grid points per axis (default {SURFACE_POINTS})"
+    )
     p.add_argument("--style", choices=("heatmap", "3d"), default="heatmap", help="heat map (default) or 3-D surface")
 
 
 def _add_peers(command) -> None:
+    from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
+
     p = command("peers", "Run what users would pick instead (RL, imitation, OMPL) through nfarm's evaluation.")
     p.add_argument("--budget", required=True, choices=("tiny", "default"), help="tiny (CI, minutes) or default")
-    p.add_argument("--n", type=_positive, default=1000, help="evaluation scenarios (default 1000)")
-    p.add_argument("--seed", type=_seed, default=2026, help="scenario seed, and the peers' first seed (default 2026)")
+    p.add_argument(
+        "--n",
+        type=_positive,
+        default=EVALUATION_SCENARIOS,
+        help=f"evaluation scenarios (default {EVALUATION_SCENARIOS})",
+    )
+    p.add_argument(
+        "--seed",
+        type=_seed,
+        default=EVALUATION_SEED,
+        help=f"scenario seed, and the peers' first seed (default {EVALUATION_SEED})",
+    )
     p.add_argument("--only", default=None, help="comma-separated peers (default: all; see docs/peers.md)")
     p.add_argument("--imitation-python", default=None, help="the imitation environment's Python (docs/peers.md)")
     p.add_argument("--out", required=True, help="folder for the run (resumed when it holds the same run)")
@@ -616,16 +730,14 @@ def _train(args: argparse.Namespace) -> int:
     from nfarm.demos import load_data, make_demos
     from nfarm.fuzzy import preset
     from nfarm.rollout import default_workers
-    from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit
+    from nfarm.train import TrainSettings, fit
 
     spec = preset(args.preset)
     if args.data:
         demos = load_data(args.data)
     else:
         demos = make_demos(rng=np.random.default_rng(0), workers=default_workers(), progress=not args.quiet)
-    model, report = fit(
-        spec, demos, TrainSettings(epochs=args.epochs or DEFAULT_EPOCHS, seed=args.seed), progress=not args.quiet
-    )
+    model, report = fit(spec, demos, TrainSettings(epochs=args.epochs, seed=args.seed), progress=not args.quiet)
     model.save(args.out)
     _say(
         args,
@@ -636,24 +748,22 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from nfarm.dagger import DaggerSettings, train_flagship
+    from nfarm.dagger import FLAGSHIP, DaggerSettings, train_flagship
     from nfarm.rollout import default_workers
 
     task = _task(args)  # an explicit --filter outside the default task is refused there
-    defaults = DaggerSettings()
-    heuristics = defaults.heuristics if args.heuristics is None else args.heuristics
-    shape = {k: getattr(args, k) for k in ("hidden", "layers", "members") if getattr(args, k) is not None}
+    candidates = args.candidates or max(DaggerSettings().candidates_per_iteration, args.scenarios)
     try:
         settings = DaggerSettings(
-            spec=dataclasses.replace(defaults.spec, **shape),
+            spec=dataclasses.replace(FLAGSHIP, hidden=args.hidden, layers=args.layers, members=args.members),
             initial_samples=args.samples,
-            iterations=defaults.iterations if args.iterations is None else args.iterations,
-            scenarios_per_iteration=args.scenarios or defaults.scenarios_per_iteration,
-            candidates_per_iteration=args.candidates or max(defaults.candidates_per_iteration, args.scenarios or 0),
-            expert_scenarios=defaults.expert_scenarios if args.expert_scenarios is None else args.expert_scenarios,
-            round_samples=defaults.round_samples if args.round_samples is None else args.round_samples,
-            heuristics=heuristics,
-            margin=defaults.margin if args.margin is None else args.margin,
+            iterations=args.iterations,
+            scenarios_per_iteration=args.scenarios,
+            candidates_per_iteration=candidates,
+            expert_scenarios=args.expert_scenarios,
+            round_samples=args.round_samples,
+            heuristics=args.heuristics,
+            margin=args.margin,
             sensor_filter=not (task.several or task.moving) if args.filter is None else args.filter,
             learner_noise=None if args.learner_noise is None else tuple(args.learner_noise.to_json()),
             seed=args.seed,
@@ -812,7 +922,6 @@ def _check(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace) -> int:
     from nfarm.reproduce import PAPER_PRESETS, ReproduceSettings, reproduce
     from nfarm.rollout import default_workers
-    from nfarm.train import DEFAULT_EPOCHS
 
     presets = tuple(p.strip() for p in args.presets.split(",")) if args.presets else PAPER_PRESETS
     try:
@@ -820,7 +929,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             seeds=tuple(range(args.seeds)),
             n_scenarios=args.n,
             samples=args.samples,
-            epochs=args.epochs or DEFAULT_EPOCHS,
+            epochs=args.epochs,
             presets=presets,
             workers=args.workers or default_workers(),
             flagship=args.flagship,
