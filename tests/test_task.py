@@ -51,6 +51,26 @@ def test_segment_distance_cases():
     assert segment_distance(np.array([-0.3, 0.4]), a, b) == pytest.approx(0.5)  # behind the base
 
 
+def test_one_segment_geometry_for_numpy_torch_and_the_kernels():
+    """task.nearest_on_segment is the one array copy (NumPy, and torch for the ONNX graph); the
+    kernels' scalar copy gives the same numbers bit for bit, torch's to its square root's rounding."""
+    import torch
+
+    from nfarm.geometry_kernels import nearest_on_segment as scalar
+    from nfarm.task import nearest_on_segment
+
+    rng = np.random.default_rng(0)
+    p, a, b = rng.normal(size=(3, 500, 2))
+    b[:5] = a[:5]  # degenerate segments: the distance to the point a
+    nearest, distance = nearest_on_segment(p, a, b)
+    np.testing.assert_array_equal(distance[:5], np.linalg.norm(p[:5] - a[:5], axis=-1))
+    kernel = np.array([scalar(*p[k], *a[k], *b[k]) for k in range(len(p))])
+    np.testing.assert_array_equal(kernel, np.column_stack([nearest, distance]))
+    near_t, dist_t = nearest_on_segment(*(torch.from_numpy(x) for x in (p, a, b)), xp=torch)
+    np.testing.assert_array_equal(near_t.numpy(), nearest)
+    np.testing.assert_allclose(dist_t.numpy(), distance, rtol=1e-15, atol=0)
+
+
 def test_contact_touching_missing_and_tip_inside():
     theta = np.zeros(3)  # arm along the x axis up to (2.4, 0)
     assert T.touches(theta, np.array([1.5, 0.19]))  # link 2 passes within 0.19 < r

@@ -25,6 +25,8 @@ import math
 import numba
 import numpy as np
 
+from nfarm.geometry_kernels import nearest_on_segment
+
 OPEN, CLOSED, BLOCKED = 1, 2, 3  # node states (0: not touched yet)
 STATE = 3  # the bits holding the state
 PENDING = 4  # a goal-reaching node whose final step is not evaluated yet
@@ -49,14 +51,8 @@ def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no c
     for o in range(obstacles.shape[0]):
         ox, oy = obstacles[o, 0], obstacles[o, 1]
         for s in range(3):
-            ax, ay = points[n, s, 0], points[n, s, 1]
-            bx, by = points[n, s + 1, 0], points[n, s + 1, 1]
-            dx, dy = bx - ax, by - ay
-            length2 = dx * dx + dy * dy
-            t = ((ox - ax) * dx + (oy - ay) * dy) / length2 if length2 > 0 else 0.0
-            t = min(max(t, 0.0), 1.0)
-            ex, ey = ax + t * dx - ox, ay + t * dy - oy
-            best = min(best, math.sqrt(ex * ex + ey * ey))
+            ax, ay, bx, by = points[n, s, 0], points[n, s, 1], points[n, s + 1, 0], points[n, s + 1, 1]
+            best = min(best, nearest_on_segment(ox, oy, ax, ay, bx, by)[2])
     surface = best - radius
     if surface < CLEARANCE_SLACK:
         return np.inf

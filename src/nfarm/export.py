@@ -46,7 +46,7 @@ from nfarm.heuristics import (
 from nfarm.network import NeuroFuzzyController
 from nfarm.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
 from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996, Task
+from nfarm.task import KELLY1996, Task, nearest_on_segment, segment_distance
 
 OPSET = 18
 INPUT, OUTPUT = "obs", "dtheta"
@@ -337,12 +337,8 @@ def controller_module(model: NeuroFuzzyController) -> Any:
         def repulsion(self, points: Any, theta: Any, obstacle: Any) -> Any:
             push = [torch.zeros_like(theta[:, 0]) for _ in range(3)]
             for link in range(3):
-                a, b = points[:, link], points[:, link + 1]
-                ab = b - a
-                t = torch.clamp(torch.sum((obstacle - a) * ab, -1) / torch.sum(ab * ab, -1), 0.0, 1.0)
-                nearest = a + t[:, None] * ab
+                nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1], torch)
                 away = nearest - obstacle
-                distance = torch.linalg.vector_norm(away, dim=-1)
                 surface = torch.clamp(distance - self.radius, min=1e-3)
                 gain = torch.where(
                     surface < REPULSION_RANGE,
@@ -375,12 +371,8 @@ def controller_module(model: NeuroFuzzyController) -> Any:
         def clearance(self, theta: Any, obstacle: Any) -> Any:
             """Distance from the obstacle to the nearest link; theta (..., 3), obstacle (..., 2)."""
             points = self.fkine_all(theta)
-            a, b = points[..., :3, :], points[..., 1:, :]
-            p = obstacle[..., None, :]
-            ab = b - a
-            length2 = torch.sum(ab * ab, -1)
-            t = torch.clamp(torch.sum((p - a) * ab, -1) / length2, 0.0, 1.0)
-            return torch.amin(torch.linalg.vector_norm(p - (a + t[..., None] * ab), dim=-1), dim=-1)
+            links = segment_distance(obstacle[..., None, :], points[..., :3, :], points[..., 1:, :], torch)
+            return torch.amin(links, dim=-1)
 
     return Controller().eval()
 

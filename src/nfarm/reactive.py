@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nfarm.task import KELLY1996, Task
+from nfarm.task import KELLY1996, Task, nearest_on_segment
 
 DAMPING = 0.05  # [m] damped least squares: J^T (J J^T + DAMPING^2 I)^-1
 REPULSION_RANGE = 0.25  # [m] links closer than this to the obstacle surface are pushed away
@@ -29,12 +29,8 @@ def repulsion(theta: np.ndarray, obstacle: np.ndarray, task: Task = KELLY1996) -
     points = task.fkine_all(theta)  # (n, 4, 2)
     push = np.zeros_like(theta)
     for link in range(3):
-        a, b = points[:, link], points[:, link + 1]
-        ab = b - a
-        t = np.clip(np.sum((obstacle - a) * ab, -1) / np.sum(ab * ab, -1), 0.0, 1.0)
-        nearest = a + t[:, None] * ab
+        nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1])
         away = nearest - obstacle
-        distance = np.linalg.norm(away, axis=-1)
         surface = np.maximum(distance - task.obstacle_radius, 1e-3)
         gain = np.where(surface < REPULSION_RANGE, REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE), 0.0)
         direction = away / np.maximum(distance, 1e-9)[:, None]

@@ -10,9 +10,11 @@ blocks, and a row whose driver is one rule base alone (escape) runs that one onl
 numba kernel, row by row, escape's memory included; batches from ``PARALLEL_ROWS`` rows up are
 spread over the cores (``prange``). (Float32 matrix products through NumPy's BLAS were measured
 in their place and were not faster on the 2-core machine: docs/performance.md.) Kernels are
-cached on disk (``cache=True``): only the very first run compiles. The heuristics' constants
-travel in the parameter vector, not as globals, so that a cached kernel never keeps a constant
-that has since changed (numba's cache freezes the globals it read). The sensor filter
+cached on disk (``cache=True``): only the very first run compiles. Their point-to-segment
+distance is :mod:`nfarm.geometry_kernels`' (shared with the planner's), whose edits their cache
+does not see (see there). The heuristics' constants travel in the parameter vector, not as
+globals, so that a cached kernel never keeps a constant that has since changed (numba's cache
+freezes the globals it read). The sensor filter
 (:class:`nfarm.noise.SensorFilter`) has its kernels here too, on the same geometry, its
 constants in a vector of their own (:func:`filter_settings`); behind a controller, filter and
 controller are one call (:meth:`CompiledController.act_filtered`).
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from nfarm.geometry_kernels import nearest_on_segment
 from nfarm.heuristics import MARGIN as DEFAULT_MARGIN
 from nfarm.heuristics import check_memory, constants
 from nfarm.task import KELLY1996, Task
@@ -407,15 +410,11 @@ def _points(theta, lengths):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _clearance(theta, ox, oy, lengths):  # pragma: no cover
+    """task.clearance of one configuration: the obstacle centre's distance to the nearest link."""
     p = _points(theta, lengths)
     best = np.inf
     for s in range(3):
-        abx, aby = p[s + 1, 0] - p[s, 0], p[s + 1, 1] - p[s, 1]
-        apx, apy = ox - p[s, 0], oy - p[s, 1]
-        length2 = abx * abx + aby * aby
-        t = min(max((apx * abx + apy * aby) / (length2 if length2 > 0 else 1.0), 0.0), 1.0)
-        dx, dy = ox - (p[s, 0] + t * abx), oy - (p[s, 1] + t * aby)
-        best = min(best, math.sqrt(dx * dx + dy * dy))
+        best = min(best, nearest_on_segment(ox, oy, p[s, 0], p[s, 1], p[s + 1, 0], p[s + 1, 1])[2])
     return best
 
 
@@ -470,12 +469,8 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
     p = _points(theta, lengths)
     step = _damped_step(p, gx, gy, tuning[DAMPING])
     for link in range(3):
-        abx, aby = p[link + 1, 0] - p[link, 0], p[link + 1, 1] - p[link, 1]
-        t = ((ox - p[link, 0]) * abx + (oy - p[link, 1]) * aby) / (abx * abx + aby * aby)
-        t = min(max(t, 0.0), 1.0)
-        nx, ny = p[link, 0] + t * abx, p[link, 1] + t * aby
+        nx, ny, distance = nearest_on_segment(ox, oy, p[link, 0], p[link, 1], p[link + 1, 0], p[link + 1, 1])
         awx, awy = nx - ox, ny - oy
-        distance = math.sqrt(awx * awx + awy * awy)
         surface = max(distance - radius, 1e-3)
         reach = tuning[REPULSION_RANGE]
         gain = tuning[REPULSION_GAIN] * (1 / surface - 1 / reach) if surface < reach else 0.0

@@ -9,6 +9,7 @@ the same arm and rules, with several obstacles or a moving world.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -195,14 +196,29 @@ def check_obs(obs: object) -> np.ndarray:
     return obs
 
 
-def segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from ``point`` to the segment a-b; all (..., 2), broadcast; result (...)."""
+def nearest_on_segment(point: Any, a: Any, b: Any, xp: Any = np) -> tuple[Any, Any]:
+    """The point of the segment a-b nearest to ``point`` (..., 2) and its distance (...); all
+    (..., 2), broadcast.
+
+    The one array copy of this geometry, written in what NumPy and PyTorch share (``xp``: the
+    ``numpy`` or ``torch`` module; arrays' ``sum``, ``clip``, ``xp.where``, ``xp.sqrt``): NumPy
+    here, in :func:`segment_distance` and in :func:`nfarm.reactive.repulsion`, torch in the ONNX
+    graph (:func:`nfarm.export.controller_module`). The compiled kernels' copy is the scalar
+    :func:`nfarm.geometry_kernels.nearest_on_segment` (numba compiles scalar loops; the same
+    arithmetic, so the same numbers, as the tests hold).
+    """
     ab = b - a
-    ap = point - a
-    length2 = np.sum(ab * ab, axis=-1)
-    t = np.clip(np.sum(ap * ab, axis=-1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    nearest = a + t[..., None] * ab
-    return np.linalg.norm(point - nearest, axis=-1)
+    length2 = (ab * ab).sum(-1)
+    t = ((point - a) * ab).sum(-1) / xp.where(length2 > 0, length2, 1.0)
+    nearest = a + t.clip(0.0, 1.0)[..., None] * ab
+    offset = nearest - point
+    return nearest, xp.sqrt((offset * offset).sum(-1))
+
+
+def segment_distance(point: Any, a: Any, b: Any, xp: Any = np) -> Any:
+    """Distance from ``point`` to the segment a-b; all (..., 2), broadcast; result (...)
+    (:func:`nearest_on_segment`'s)."""
+    return nearest_on_segment(point, a, b, xp)[1]
 
 
 KELLY1996 = Task()
