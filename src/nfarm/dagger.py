@@ -275,11 +275,6 @@ class _OnAllCores:
     def margin(self) -> float:
         return self.model.margin
 
-    @property
-    def heuristics(self) -> tuple[str, ...]:
-        """The learner's layers, so that its runs in clutter mind every obstacle as the deployed one's do."""
-        return self.model.heuristics
-
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.model.compiled.act(check_obs(obs), all_cores=True)
 
