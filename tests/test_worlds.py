@@ -352,3 +352,23 @@ def test_animate_draws_every_obstacle_where_it_stands(tmp_path, task):
         d.get_visible() for d in canvas.more_obstacles[len(obstacles) - 1 :]
     )
     np.testing.assert_allclose(np.c_[canvas.obstacle_trail.get_data()], path)
+
+
+def test_train_on_a_variant_dataset_makes_a_model_of_that_world(tmp_path):
+    from nfarm.demos import Demonstrations
+    from nfarm.network import NeuroFuzzyController
+
+    data, model = tmp_path / "clutter.npz", tmp_path / "m.npz"
+    assert main(["demos", "--task", CLUTTER.name, "--samples", "60", "--out", str(data), "--quiet"]) == 0
+    assert (
+        main(["train", "--data", str(data), "--preset", "fnn1", "--epochs", "1", "--out", str(model), "--quiet"]) == 0
+    )
+    assert NeuroFuzzyController.load(model).task is CLUTTER
+    demos = Demonstrations.load(data)
+    Demonstrations(demos.obs, demos.actions, demos.episode, {**demos.settings, "task": "mars"}).save(
+        tmp_path / "bad.npz"
+    )
+    argv = ["train", "--data", tmp_path / "bad.npz", "--preset", "fnn1", "--out", tmp_path / "x.npz", "--quiet"]
+    proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *map(str, argv)], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.startswith("nfarm: error:") and "unknown task 'mars'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.npz").exists()

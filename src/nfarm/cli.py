@@ -730,6 +730,7 @@ def _train(args: argparse.Namespace) -> int:
     from nfarm.demos import load_data, make_demos
     from nfarm.fuzzy import preset
     from nfarm.rollout import default_workers
+    from nfarm.task import KELLY1996, task_named
     from nfarm.train import TrainSettings, fit
 
     spec = preset(args.preset)
@@ -737,7 +738,9 @@ def _train(args: argparse.Namespace) -> int:
         demos = load_data(args.data)
     else:
         demos = make_demos(rng=np.random.default_rng(0), workers=default_workers(), progress=not args.quiet)
-    model, report = fit(spec, demos, TrainSettings(epochs=args.epochs, seed=args.seed), progress=not args.quiet)
+    task = task_named(str(demos.settings.get("task", KELLY1996.name)))  # the world the data were recorded in
+    settings = TrainSettings(epochs=args.epochs, seed=args.seed)
+    model, report = fit(spec, demos, settings, task=task, progress=not args.quiet)
     model.save(args.out)
     _say(
         args,
