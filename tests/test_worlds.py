@@ -230,11 +230,11 @@ def test_a_command_toward_an_obstacle_not_shown_is_asked_again_showing_it():
     obs = CLUTTER.observe(theta, CLUTTER.nearest_obstacle(theta, obstacles), np.array([[-1.0, 1.0]]))
     np.testing.assert_allclose(obs[0, 3:5] + CLUTTER.fkine(theta[0]), A)  # shown: A
     lean = Lean(yields=True)
-    action, _ = mind_every_obstacle(lean, obs, None, lean.act(obs), None, obstacles, theta, CLUTTER)
+    action, _ = mind_every_obstacle(lean, obs, None, lean.act(obs), None, obstacles, obstacles[:, 0], CLUTTER)
     np.testing.assert_allclose(lean.seen[-1][0, 3:5] + CLUTTER.fkine(theta[0]), B)  # then shown B
     np.testing.assert_array_equal(action, [[-0.01, 0.0, 0.0]])
     stubborn = Lean(yields=False)
-    action, _ = mind_every_obstacle(stubborn, obs, None, stubborn.act(obs), None, obstacles, theta, CLUTTER)
+    action, _ = mind_every_obstacle(stubborn, obs, None, stubborn.act(obs), None, obstacles, obstacles[:, 0], CLUTTER)
     np.testing.assert_array_equal(action, np.zeros((1, 3)))  # still unsafe: no move
 
 

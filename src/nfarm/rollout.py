@@ -178,7 +178,7 @@ def rollout_chunk(
     for t in range(task.max_steps):
         if len(active) == 0:
             break
-        obs = scenarios.observe(task, theta, t, active)
+        obs, obstacles, shown = scenarios.observe_among(task, theta, t, active)
         if sensor is not None:
             obs = sensor.read(obs, active, t)
         if whole_world:
@@ -187,8 +187,7 @@ def rollout_chunk(
         else:
             action, after = decide(policy, obs, memory)
             if every_obstacle:
-                obstacles, _ = scenarios.world(t, active)
-                action, after = mind_every_obstacle(policy, obs, memory, action, after, obstacles, theta, task)
+                action, after = mind_every_obstacle(policy, obs, memory, action, after, obstacles, shown, task)
             memory = after
         if action.shape != (len(active), 3) or not np.all(np.isfinite(action)):
             raise NfarmError(
@@ -224,7 +223,7 @@ def mind_every_obstacle(
     action: np.ndarray,
     after: np.ndarray | None,
     obstacles: np.ndarray,
-    theta: np.ndarray,
+    shown: np.ndarray,
     task: Task,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Among several obstacles, the ``collisions`` layer's rule for every one of them, not only the
@@ -232,29 +231,28 @@ def mind_every_obstacle(
     another obstacle (and closer to it than now), the policy is shown that obstacle and asked again
     (from the memory it had before), up to once per obstacle; a command still unsafe then is no
     move. Worked in the policy's own (sensed) frame: each obstacle is read with the sensor error of
-    the one shown. ``obstacles`` (n, K, 2) and ``theta`` (n, 3) are the true world and state."""
+    the one shown. ``obstacles`` (n, K, 2) and ``shown`` (n, 2) are where they truly stand."""
     sensed_theta = obs[:, :3]
     e = task.fkine(sensed_theta)
-    error = obs[:, 3:5] + e - task.nearest_obstacle(theta, obstacles)
-    sensed = obstacles + error[:, None, :]
+    sensed = obstacles + (obs[:, 3:5] + e - shown)[:, None, :]
     reach = task.obstacle_radius + getattr(policy, "margin", MARGIN)
     now = task.clearance(sensed_theta[:, None, :], sensed)
     action = action.copy()
-    for _ in range(obstacles.shape[1]):
+    for attempt in range(obstacles.shape[1] + 1):
         step = np.clip(action, -task.max_step, task.max_step)
         later = task.clearance(legal_step(sensed_theta, step, task.max_step)[:, None, :], sensed)
         threat = np.where((later < reach) & (later < now), later, np.inf)
         rows = np.flatnonzero(np.isfinite(threat).any(axis=1))
         if len(rows) == 0:
-            return action, after
-        shown = obs[rows].copy()
-        shown[:, 3:5] = sensed[rows, threat[rows].argmin(axis=1)] - e[rows]
-        action[rows], again = decide(policy, shown, None if memory is None else memory[rows])
+            break
+        if attempt == obstacles.shape[1]:
+            action[rows] = 0.0
+            break
+        again = obs[rows].copy()
+        again[:, 3:5] = sensed[rows, threat[rows].argmin(axis=1)] - e[rows]
+        action[rows], remembered = decide(policy, again, None if memory is None else memory[rows])
         if after is not None:
-            after[rows] = again
-    step = np.clip(action, -task.max_step, task.max_step)
-    later = task.clearance(legal_step(sensed_theta, step, task.max_step)[:, None, :], sensed)
-    action[((later < reach) & (later < now)).any(axis=1)] = 0.0
+            after[rows] = remembered
     return action, after
 
 

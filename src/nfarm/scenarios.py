@@ -102,8 +102,15 @@ class Scenarios:
     def observe(self, task: Task, theta: np.ndarray, t: int | np.ndarray, rows: Any = slice(None)) -> np.ndarray:
         """The controller's inputs (Table 1) at step ``t`` (as :meth:`world`): the obstacle nearest
         to the arm stands for all, and the goal is where it is at ``t``."""
+        return self.observe_among(task, theta, t, rows)[0]
+
+    def observe_among(
+        self, task: Task, theta: np.ndarray, t: int | np.ndarray, rows: Any = slice(None)
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`observe`'s inputs, with every obstacle (..., K, 2) at step ``t`` and the one shown (..., 2)."""
         obstacles, goal = self.world(t, rows)
-        return task.observe(theta, task.nearest_obstacle(theta, obstacles), goal)
+        shown = task.nearest_obstacle(theta, obstacles)
+        return task.observe(theta, shown, goal), obstacles, shown
 
     @staticmethod
     def concatenate(parts: list[Scenarios]) -> Scenarios:
