@@ -72,6 +72,16 @@ def step(client, headers, dtheta, times=1):
     return r
 
 
+def finished(client, job):
+    """The training job's status once it has stopped running (or after 30 s)."""
+    for _ in range(300):
+        status = client.get(f"/api/train/{job}").json()
+        if status["state"] != "running":
+            break
+        time.sleep(0.1)
+    return status
+
+
 def test_moves_are_judged_by_the_task(client):
     h = open_session(client, REACH)
     states = [step(client, h, [0.05, 0, 0]).json() for _ in range(4)]
@@ -221,11 +231,7 @@ def test_training_from_sessions_in_the_background(client, data):
     client.post("/api/save", json={"name": "s1"}, headers=h)
     r = client.post("/api/train", json={"sessions": ["s1"], "epochs": 15, "eval_scenarios": 0, "name": "m1"})
     assert r.status_code == 202
-    for _ in range(300):
-        status = client.get(f"/api/train/{r.json()['id']}").json()
-        if status["state"] != "running":
-            break
-        time.sleep(0.1)
+    status = finished(client, r.json()["id"])
     assert status["state"] == "done", status
     assert status["done"] == status["total"] == 15 and status["result"]["samples"] == 4
     assert (data / "models" / "m1.npz").is_file()
@@ -451,11 +457,7 @@ def test_a_variant_recording_names_its_world_and_trains_only_there(data):
         assert demos.obs == pytest.approx(CLUTTER.observe(thetas, nearest, CLUTTER_REACH["goal"]))
         r = client.post("/api/train", json={"sessions": ["clutter"], "epochs": 5, "eval_scenarios": 0, "name": "mc"})
         assert r.status_code == 202, r.text
-        for _ in range(300):
-            status = client.get(f"/api/train/{r.json()['id']}").json()
-            if status["state"] != "running":
-                break
-            time.sleep(0.1)
+        status = finished(client, r.json()["id"])
         assert status["state"] == "done", status
     from nfarm.network import NeuroFuzzyController
 

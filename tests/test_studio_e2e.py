@@ -102,10 +102,7 @@ def browser(tmp_path_factory):
 
 @pytest.fixture
 def page(browser, url):
-    page = browser.new_page()
-    page.set_default_timeout(TIMEOUT_MS)
-    page.goto(url)
-    page.wait_for_selector("body[data-ready='1']")
+    page = open_page(browser, url)
     yield page
     page.close()
 
