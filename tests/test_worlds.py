@@ -337,8 +337,7 @@ def test_animate_draws_every_obstacle_where_it_stands(tmp_path, task):
 
     def world(t):
         asked.append(t)
-        obstacles, goal = sc.world(t, 0)
-        return obstacles[: sc.obstacle_count[0]], goal
+        return sc.world_of(0, t)
 
     animate_run(np.repeat(sc.theta0, 11, axis=0), world, "timeout", tmp_path / "still.gif", task=task, max_frames=3)
     assert {0, 5, 10} <= set(asked)  # every frame's world is asked for, at its own step

@@ -767,7 +767,7 @@ def _fit(args: argparse.Namespace) -> int:
             round_samples=args.round_samples,
             heuristics=args.heuristics,
             margin=args.margin,
-            sensor_filter=not (task.several or task.moving) if args.filter is None else args.filter,
+            sensor_filter=not task.variant if args.filter is None else args.filter,
             learner_noise=None if args.learner_noise is None else tuple(args.learner_noise.to_json()),
             seed=args.seed,
             workers=args.workers or default_workers(),
@@ -1081,6 +1081,8 @@ def _export_rules(args: argparse.Namespace) -> int:
 
 
 def _animate(args: argparse.Namespace) -> int:
+    from functools import partial
+
     import numpy as np
 
     from nfarm.errors import InputError
@@ -1104,13 +1106,9 @@ def _animate(args: argparse.Namespace) -> int:
     if args.noise is not None:
         title += f", sensor noise {args.noise.sigma_theta:g} rad, {args.noise.sigma_p:g} m"
 
-    def world(t: int) -> tuple:
-        obstacles, goal = scenario.world(t, 0)
-        return obstacles[: scenario.obstacle_count[0]], goal
-
     frames = animate_run(
         runs.thetas[0],
-        world,
+        partial(scenario.world_of, 0),
         outcome,
         args.out,
         title=title,

@@ -138,8 +138,7 @@ def train_flagship(
     the demonstrations) are read off its paths in those worlds, and DAgger's labels are planned in
     them (:func:`states_to_label`). The model records its task (``model.task``, the file's ``task``).
     """
-    variant = task.several or task.moving
-    if variant and settings.sensor_filter and settings.learner_noise is not None:
+    if task.variant and settings.sensor_filter and settings.learner_noise is not None:
         raise ValueError(f"the sensor filter averages one still obstacle: sensor_filter=False in {task.name}")
     if settings.learn_centres and settings.spec.members > 1:  # checked here: a study may set the spec later
         raise ValueError("learned input centres need a single rule base (a spec with members=1)")
@@ -358,11 +357,10 @@ def states_to_label(
     state; it plans on the world that judges the move (t + 1) at every replan step, and at every
     step with ``replan_every=1``, which plans a world per state, not one per ten (5 to 7 times the
     labelling time, docs/worlds.md). A held plan lags the world by 9 steps at most (0.018 m of motion)."""
-    variant = task.several or task.moving
     parts = []
     for k, t in enumerate(thetas):
         before = t[:-1][:STATES_PER_RUN:every]
-        if not variant:
+        if not task.variant:
             parts.append(Visited(task.observe(before, scenarios.obstacle[k], scenarios.goal[k])))
             continue
         steps, rows = np.arange(len(t) - 1)[:STATES_PER_RUN:every], np.full(len(before), k)
@@ -370,7 +368,7 @@ def states_to_label(
         parts.append(Visited(scenarios.observe(task, before, steps, rows), *scenarios.world(planned, rows)))
     size = Expert.chunk_size
     chunks = [parts[i : i + size] for i in range(0, len(parts), size)]
-    if not variant:
+    if not task.variant:
         return [Visited(np.concatenate([p.obs for p in chunk])) for chunk in chunks]
     return [Visited(*(np.concatenate(part) for part in zip(*chunk, strict=True))) for chunk in chunks]
 

@@ -197,7 +197,7 @@ def record_demos(
     expert = expert or Expert(task)
     pairs_per_cycle = math.prod(OBSTACLE_STRATA) * math.prod(GOAL_STRATA)
     cycles = 1 + n_samples // (10 * pairs_per_cycle)
-    paper = not (task.several or task.moving)  # the paper places one still obstacle; a variant draws its world
+    paper = not task.variant  # the paper places one still obstacle; a variant draws its world
     if paper:
         scenarios = paper_scenarios(cycles, rng=rng, task=task)
     else:

@@ -259,7 +259,7 @@ def mind_every_obstacle(
 def sees_world(policy: Policy, task: Task) -> bool:
     """True where the rollout gives ``policy`` the whole world (``act_in_world``): in a variant, to a
     policy that plans in it."""
-    return (task.several or task.moving) and hasattr(policy, "act_in_world")
+    return task.variant and hasattr(policy, "act_in_world")
 
 
 def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:

@@ -99,6 +99,12 @@ class Scenarios:
         t = np.asarray(t, dtype=float)[..., None]
         return obstacles + (t * self.obstacle_velocity[rows])[..., None, :], goal + t * self.goal_velocity[rows]
 
+    def world_of(self, k: int, t: int | np.ndarray = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Scenario ``k``'s own obstacles (its count of them, without the batch's padding) and goal at
+        step ``t`` (an int: (K_k, 2) and (2,); in a moving world, steps (T,): (T, K_k, 2) and (T, 2))."""
+        obstacles, goal = self.world(t, k)
+        return obstacles[..., : self.obstacle_count[k], :], goal
+
     def observe(self, task: Task, theta: np.ndarray, t: int | np.ndarray, rows: Any = slice(None)) -> np.ndarray:
         """The controller's inputs (Table 1) at step ``t`` (as :meth:`world`): the obstacle nearest
         to the arm stands for all, and the goal is where it is at ``t``."""

@@ -69,6 +69,11 @@ class Task:
         """True where obstacle and goal move with the step count."""
         return self.max_speed > 0
 
+    @property
+    def variant(self) -> bool:
+        """True for a world beyond the paper's one still obstacle (several obstacles, or a moving world)."""
+        return self.several or self.moving
+
     def same_arm(self, other: Task) -> bool:
         """True where ``other`` has this task's arm, limits, step bound, obstacle radius, goal tolerance
         and step count: the same controller inputs and outputs and rules, so that a controller made for

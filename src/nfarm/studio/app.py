@@ -35,7 +35,6 @@ from nfarm.studio.session import (
     RunEnded,
     SessionStore,
     file_in,
-    is_variant,
     parse_scenario_text,
     task_json,
 )
@@ -196,7 +195,7 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
     @app.post("/api/scenario/paper")
     def paper_scenario(body: PaperScenario, session_id: SessionId = None) -> dict[str, Any]:
         """The paper's protocol: obstacle and goal cells in a seeded order, from both extremes."""
-        if is_variant(task):
+        if task.variant:
             raise InputError(f"the paper's protocol places one still obstacle: not in {task.name} (draw or type one)")
         scenarios = protocol(body.seed)
         index = body.index % len(scenarios)
@@ -275,8 +274,8 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             "arms": task.fkine_all(thetas).tolist(),
         }
         if task.moving:  # where the obstacle and the goal stand at each frame
-            obstacles, goals = scenario.world(np.arange(len(thetas)), 0)
-            reply["world"] = {"obstacles": obstacles[:, : scenario.obstacle_count[0]].tolist(), "goals": goals.tolist()}
+            obstacles, goals = scenario.world_of(0, np.arange(len(thetas)))
+            reply["world"] = {"obstacles": obstacles.tolist(), "goals": goals.tolist()}
         return reply | _fired_rules(policy, runs, scenario, body.top_rules, task)
 
     @app.post("/api/train", status_code=202)
@@ -354,7 +353,7 @@ def _fired_rules(policy: Any, runs: Any, scenario: Any, top: int, task: Task) ->
         return {}
     from nfarm.rules.reading import decisions, fired_rules
 
-    if is_variant(task):  # what the rule base saw: the nearest obstacle and the goal at each step
+    if task.variant:  # what the rule base saw: the nearest obstacle and the goal at each step
         steps = np.arange(len(runs.thetas[0]) - 1)
         seen = scenario.observe(task, runs.thetas[0][:-1], steps, np.zeros_like(steps))
     else:

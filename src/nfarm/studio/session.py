@@ -95,8 +95,7 @@ class TeleopSession:
     def world(self) -> tuple[np.ndarray, np.ndarray]:
         """Every obstacle centre (K, 2) and the goal (2,) at the current step (TASK.md: a moving
         world's obstacle at o + t v_o, its goal at g + t v_g; theta(t) is judged against them)."""
-        obstacles, goal = self.scenario.world(len(self.thetas) - 1, 0)
-        return obstacles[: self.scenario.obstacle_count[0]], goal
+        return self.scenario.world_of(0, len(self.thetas) - 1)
 
     def _archive_unfinished(self) -> None:
         # TASK.md: a run the controller stops early is a timeout.
@@ -159,19 +158,14 @@ class TeleopSession:
                 "samples": int(sum(len(r.thetas) - 1 for r in self.runs if r.outcome == 0)),
             },
         }
-        if is_variant(task):
+        if task.variant:
             state["world"] = {"obstacles": obstacles.tolist(), "goal": goal.tolist()}
         return state
 
 
-def is_variant(task: Task) -> bool:
-    """True for a world beyond the paper's (several obstacles, or a moving world)."""
-    return task.several or task.moving
-
-
 def scenario_json(scenario: Scenarios, source: str, task: Task = KELLY1996) -> dict[str, Any]:
     """The scenario as the page shows it; in a variant, its file entry (TASK.md) without the id."""
-    if is_variant(task):
+    if task.variant:
         entry = scenario.to_json(task)["scenarios"][0]
         del entry["id"]
         return {**entry, "source": source}
@@ -195,7 +189,7 @@ def task_json(task: Task = KELLY1996) -> dict[str, Any]:
         "max_steps": task.max_steps,
         "reach": task.reach,
     }
-    if is_variant(task):  # the page draws every obstacle, and offers no paper protocol (one still obstacle)
+    if task.variant:  # the page draws every obstacle, and offers no paper protocol (one still obstacle)
         constants["variant"] = {"obstacle_counts": list(task.obstacle_counts), "max_speed": task.max_speed}
     return constants
 
