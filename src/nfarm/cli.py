@@ -145,10 +145,20 @@ TASK_HELP = (
 )
 
 
-def _add_task(p: argparse.ArgumentParser) -> None:
+OWN_TASK_HELP = (
+    "the world (TASK.md): kelly1996 (the paper's), kelly1996-clutter (2-3 obstacles) or kelly1996-moving (a moving"
+    " obstacle and goal); default: the one a model file records (nfarm info), else kelly1996"
+)
+
+
+def _add_task(p: argparse.ArgumentParser, *, own: bool = False) -> None:
+    """``--task``; with ``own``, left out it is the world of the command's model file (:func:`_own_task`)."""
     from nfarm.task import KELLY1996, TASKS
 
-    p.add_argument("--task", choices=tuple(TASKS), default=KELLY1996.name, help=TASK_HELP)
+    if own:
+        p.add_argument("--task", choices=tuple(TASKS), default=None, help=OWN_TASK_HELP)
+    else:
+        p.add_argument("--task", choices=tuple(TASKS), default=KELLY1996.name, help=TASK_HELP)
 
 
 HEURISTICS_HELP = (
@@ -537,6 +547,7 @@ def _add_rules_distill(subcommand) -> None:
         f"the data (ANFIS's recipe; order 1; default {d.tune}: none)",
     )
     p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
+    _add_task(p, own=True)
 
 
 def _add_rules_show(subcommand) -> None:
@@ -547,6 +558,7 @@ def _add_rules_show(subcommand) -> None:
     p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
     p.add_argument("--policy", help="run this policy instead of the rule base (expert, greedy, field, a model file)")
     p.add_argument("--json", help="also write every rule's firing and share to this JSON file")
+    _add_task(p)
 
 
 def _add_explain(command) -> None:
@@ -554,7 +566,9 @@ def _add_explain(command) -> None:
 
     p = command("explain", "Explain one decision of a run: inputs and their terms, the rules that fired, the output.")
     p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), expert, greedy or field")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the scenario (as nfarm animate --seed; default 0)")
+    p.add_argument(
+        "--seed", type=_seed, default=0, help="seed of the scenario (as nfarm animate --seed, same --task; default 0)"
+    )
     p.add_argument("--step", type=_count, default=0, help="the decision to explain, from 0 (default 0)")
     p.add_argument(
         "--top",
@@ -563,6 +577,7 @@ def _add_explain(command) -> None:
         help=f"fired rules, or output sets per joint, to show (default {EXPLAIN_TOP})",
     )
     p.add_argument("--json", help="also write the explanation to this JSON file")
+    _add_task(p)
 
 
 def _add_plot_surface(command) -> None:
@@ -596,6 +611,7 @@ def _add_plot_surface(command) -> None:
         "--points", type=_positive, default=SURFACE_POINTS, help=f"grid points per axis (default {SURFACE_POINTS})"
     )
     p.add_argument("--style", choices=("heatmap", "3d"), default="heatmap", help="heat map (default) or 3-D surface")
+    _add_task(p)
 
 
 def _add_peers(command) -> None:
@@ -840,6 +856,17 @@ def _policy(args: argparse.Namespace, task=None):
     return _filtered(args, policy, task)
 
 
+def _own_task(policy: str) -> str:
+    """The world a policy names as its own: a model file's (the task it was trained for), else the
+    default task (a rule base file and the baselines record none)."""
+    from nfarm.controllers import BASELINES, load_policy
+    from nfarm.network import NeuroFuzzyController
+    from nfarm.task import KELLY1996
+
+    loaded = None if policy in BASELINES or policy.lower().endswith(".fll") else load_policy(policy)
+    return loaded.task.name if isinstance(loaded, NeuroFuzzyController) else KELLY1996.name
+
+
 def _filtered(args: argparse.Namespace, policy, task):
     """The policy with its sensor filter as ``--filter`` / ``--no-filter`` say (default: its own); a
     model's own filter averages one still obstacle, so it is off in the other worlds."""
@@ -848,9 +875,9 @@ def _filtered(args: argparse.Namespace, policy, task):
     from nfarm.task import KELLY1996
 
     if isinstance(policy, NeuroFuzzyController):
-        wanted = policy.sensor_filter if args.filter is None else args.filter
+        wanted = policy.sensor_filter if getattr(args, "filter", None) is None else args.filter
         return policy.with_(sensor_filter=wanted and task is KELLY1996)
-    return SensorFilter(policy) if args.filter else policy
+    return SensorFilter(policy) if getattr(args, "filter", None) else policy
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -1157,11 +1184,12 @@ def _rules(args: argparse.Namespace) -> int:
 
 
 def _rules_distill(args: argparse.Namespace) -> int:
-    from nfarm.controllers import load_policy
     from nfarm.rules.distill import DistillSettings, distill
     from nfarm.rules.fll import save_fll
 
-    teacher = load_policy(args.policy)
+    args.task = args.task or _own_task(args.policy)  # a model is distilled in its own world by default
+    task = _task(args)
+    teacher = _policy(args, task)
     try:
         settings = DistillSettings(
             max_rules=args.max_rules,
@@ -1175,12 +1203,13 @@ def _rules_distill(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None
-    rules, report = distill(teacher, settings, progress=not args.quiet)
+    rules, report = distill(teacher, settings, task=task, progress=not args.quiet)
     save_fll(args.out, rules)
+    world = f" in {task.name}" if task.variant else ""
     _say(
         args,
         f"distilled {teacher.name} into {len(rules)} rules ({rules.mean_antecedents():.2f} antecedents per rule) "
-        f"from {report.samples} labelled states in {report.seconds:.0f} s; wrote {args.out}",
+        f"from {report.samples} labelled states{world} in {report.seconds:.0f} s; wrote {args.out}",
     )
     return 0
 
@@ -1188,16 +1217,16 @@ def _rules_distill(args: argparse.Namespace) -> int:
 def _rules_show(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.controllers import load_policy
     from nfarm.files import write_json
     from nfarm.rules.fll import load_fll
     from nfarm.rules.reading import rule_usage, usage_json, usage_lines
     from nfarm.scenarios import sample_scenarios
 
-    rules = load_fll(args.rules)
-    policy = load_policy(args.policy) if args.policy else None
-    scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed))
-    usage = rule_usage(rules, scenarios, policy, progress=not args.quiet)
+    task = _task(args)
+    rules = load_fll(args.rules, task)
+    policy = _policy(args, task) if args.policy else None
+    scenarios = sample_scenarios(args.n, rng=np.random.default_rng(args.seed), task=task)
+    usage = rule_usage(rules, scenarios, policy, task=task, progress=not args.quiet)
     print("\n".join(usage_lines(rules, usage, args.top)))
     if args.json:
         write_json(args.json, {**usage_json(rules, usage), "seed": args.seed}, indent=1)
@@ -1205,11 +1234,11 @@ def _rules_show(args: argparse.Namespace) -> int:
 
 
 def _explain(args: argparse.Namespace) -> int:
-    from nfarm.controllers import load_policy
     from nfarm.files import write_json
     from nfarm.rules.reading import explain, explain_lines
 
-    report = explain(load_policy(args.policy), args.seed, args.step, top=args.top)
+    task = _task(args)
+    report = explain(_policy(args, task), args.seed, args.step, top=args.top, task=task)
     print("\n".join(explain_lines(report)))
     if args.json:
         write_json(args.json, report, indent=1)
@@ -1217,17 +1246,17 @@ def _explain(args: argparse.Namespace) -> int:
 
 
 def _plot_surface(args: argparse.Namespace) -> int:
-    from nfarm.controllers import load_policy
     from nfarm.plots import plot_surface
     from nfarm.rules.reading import check_variables, seeded_surface
 
     check_variables(args.x, args.y, args.output)
+    task = _task(args)
     if args.policy == "expert":
         raise NfarmError(
             "the expert plans a whole path for every decision, too slow for a grid: choose a rule base,"
             " a model, greedy or field"
         )
-    policy = load_policy(args.policy)
+    policy = _policy(args, task)
     surface = seeded_surface(
         policy,
         args.x,
@@ -1238,8 +1267,11 @@ def _plot_surface(args: argparse.Namespace) -> int:
         observed=args.range == "observed",
         n=args.n,
         points=args.points,
+        task=task,
     )
-    plot_surface(surface, args.out, style=args.style, title_extra=f"state: seed {args.seed}, step {args.step}")
+    world = f", {task.name}" if task.variant else ""
+    title = f"state: seed {args.seed}, step {args.step}{world}"
+    plot_surface(surface, args.out, style=args.style, title_extra=title)
     _say(args, f"wrote {args.out}: {args.output} of {policy.name} over {args.x} x {args.y} ({args.range} range)")
     return 0
 

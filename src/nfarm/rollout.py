@@ -174,7 +174,7 @@ def rollout_chunk(
     theta = scenarios.theta0.copy()
     memory = policy.start_runs(n) if hasattr(policy, "start_runs") else None
     whole_world = sees_world(policy, task)
-    every_obstacle = task.several and "collisions" in getattr(policy, "heuristics", ())
+    every_obstacle = minds_every_obstacle(policy, task)
     for t in range(task.max_steps):
         if len(active) == 0:
             break
@@ -260,6 +260,12 @@ def sees_world(policy: Policy, task: Task) -> bool:
     """True where the rollout gives ``policy`` the whole world (``act_in_world``): in a variant, to a
     policy that plans in it."""
     return task.variant and hasattr(policy, "act_in_world")
+
+
+def minds_every_obstacle(policy: Policy, task: Task) -> bool:
+    """True where the rollout checks ``policy``'s commands against every obstacle
+    (:func:`mind_every_obstacle`): among several obstacles, for a policy with the ``collisions`` layer."""
+    return task.several and "collisions" in getattr(policy, "heuristics", ())
 
 
 def legal_step(theta: np.ndarray, action: np.ndarray, bound: float) -> np.ndarray:

@@ -323,19 +323,35 @@ def _snap(rules: list[_Leaf], values: np.ndarray, targets: np.ndarray, outputs: 
 # -- the teacher and the rounds -------------------------------------------------
 
 
-def teacher_labels(teacher: Any, obs: np.ndarray, task: Task = KELLY1996) -> tuple[np.ndarray, np.ndarray]:
+def teacher_labels(
+    teacher: Any, obs: np.ndarray, task: Task = KELLY1996, world: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The teacher's commands at ``obs``: the expert's smoothed best move (the states it cannot solve
     left out), any other policy's single decision ``act`` (a model's own stateless safety layers
-    included, so the rules learn the guarded command). Returns the kept observations and their labels."""
+    included, so the rules learn the guarded command). Returns the kept observations and their labels.
+
+    ``world``: every obstacle (m, K, 2) and the goal (m, 2) of each state's true world, in a variant
+    (:func:`nfarm.dagger.states_to_label`); the expert plans its labels there, and among several
+    obstacles the command of a teacher with the ``collisions`` layer is checked against every one
+    of them, as its own runs check it (:func:`nfarm.rollout.mind_every_obstacle`). None: the world
+    each observation shows."""
     from nfarm.planner import Expert
+    from nfarm.rollout import mind_every_obstacle, minds_every_obstacle
 
     if isinstance(teacher, Expert):
         from nfarm.dagger import LABEL_HORIZON
 
-        moves, cost = teacher.smoothed_moves(obs, LABEL_HORIZON)
+        if world is None:
+            moves, cost = teacher.smoothed_moves(obs, LABEL_HORIZON)
+        else:
+            moves, cost = teacher.smoothed_moves_in(obs[:, :3], *world, LABEL_HORIZON)
         keep = np.isfinite(cost)
         return obs[keep], moves[keep]
-    return obs, np.asarray(teacher.act(obs), dtype=float)
+    action = np.asarray(teacher.act(obs), dtype=float)
+    if world is not None and minds_every_obstacle(teacher, task):
+        shown = task.world_from_obs(obs)[1]  # exact sensors: the obstacle the observation shows
+        action, _ = mind_every_obstacle(teacher, obs, None, action, None, world[0], shown, task)
+    return obs, action
 
 
 @dataclass(frozen=True)
@@ -349,9 +365,12 @@ class DistillReport:
 def distill(
     teacher: Any, settings: DistillSettings = DistillSettings(), *, task: Task = KELLY1996, progress: bool = False
 ) -> tuple[RuleBase, DistillReport]:
-    """Distil ``teacher`` (any policy) into a rule base; seeded, so the same settings give the same rules."""
+    """Distil ``teacher`` (any policy) into a rule base; seeded, so the same settings give the same rules.
+
+    ``task``: the world the scenarios are drawn in, the teacher and the rules run in and the teacher
+    labels in (:func:`teacher_labels`, each state in its true world)."""
     from nfarm.controllers import with_heuristics
-    from nfarm.dagger import failures_first, visited_states
+    from nfarm.dagger import failures_first, states_to_label
     from nfarm.rollout import rollout
 
     start = time.perf_counter()
@@ -378,8 +397,9 @@ def distill(
             pick = failures_first(
                 runs, max(1, len(part) * min(settings.labelled, settings.scenarios) // settings.scenarios)
             )
-            for chunk in visited_states([runs.thetas[i] for i in pick], part[pick], task=task):
-                kept, labels = teacher_labels(teacher, chunk, task)
+            for chunk in states_to_label([runs.thetas[i] for i in pick], part[pick], task=task):
+                world = None if chunk.obstacles is None else (chunk.obstacles, chunk.goal)
+                kept, labels = teacher_labels(teacher, chunk.obs, task, world)
                 obs_parts.append(kept)
                 label_parts.append(labels)
         obs, labels = np.concatenate(obs_parts), np.concatenate(label_parts)
@@ -419,6 +439,7 @@ def distill(
     notes = (
         f"nfarm {__version__}: {len(rules)} rules distilled from {teacher.name}",
         f"settings {', '.join(f'{k}={v}' for k, v in asdict(settings).items())}",
+        *((f"task {task.name}: scenarios, runs and labels in that world",) if task.variant else ()),
     )
     description = f"{teacher.name} distilled into {len(rules)} Takagi-Sugeno rules by nfarm"
     rules = replace(rules, description=description, notes=notes)

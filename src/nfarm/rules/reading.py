@@ -6,13 +6,16 @@
 - :func:`control_surface`: one output over a grid of two inputs, the others held at a state
   (MATLAB's ``gensurf``).
 
-The seeded scenario of ``seed`` is ``sample_scenarios(1, rng=np.random.default_rng(seed))``, the
-one ``nfarm animate --seed`` runs.
+The seeded scenario of ``seed`` is ``sample_scenarios(1, rng=np.random.default_rng(seed), task=task)``,
+the one ``nfarm animate --seed --task`` runs. In every world a decision's observation is what the
+policy was shown there (:meth:`nfarm.scenarios.Scenarios.observe`): among several obstacles the one
+nearest the arm, in a moving world the obstacle and the goal where they stand at that step.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -20,7 +23,7 @@ import numpy as np
 from nfarm.errors import InputError
 from nfarm.rules.base import INPUTS, OUTPUTS, RuleBase, labels
 from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import KELLY1996, OUTCOMES, Task
+from nfarm.task import KELLY1996, OUTCOMES, TASKS, Task
 
 UNITS = {name: "rad" for name in (*INPUTS[:3], *OUTPUTS)} | {name: "m" for name in INPUTS[3:]}
 CHUNK_ROWS = 20_000  # decisions whose firing is summed at once (memory: rows x rules floats)
@@ -42,9 +45,12 @@ def seeded_scenario(seed: int, task: Task = KELLY1996) -> Scenarios:
 
 
 def decisions(runs: Any, scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
-    """The observation (m, 7) of every decision the runs took: each run's states but its last."""
+    """The observation (m, 7) of every decision the runs took (each run's states but its last), as the
+    policy was shown it at that step."""
     parts = [
-        task.observe(t[:-1], scenarios.obstacle[i], scenarios.goal[i]) for i, t in enumerate(runs.thetas) if len(t) > 1
+        scenarios.observe(task, t[:-1], np.arange(len(t) - 1), np.full(len(t) - 1, i))
+        for i, t in enumerate(runs.thetas)
+        if len(t) > 1
     ]
     return np.concatenate(parts) if parts else np.zeros((0, len(INPUTS)))
 
@@ -64,6 +70,8 @@ class RuleUsage:
     share: np.ndarray
     """firing / firing.sum() (zeros where nothing fired), of shape (n_rules,)."""
     outcomes: dict[str, int] = field(default_factory=dict)
+    task: str = KELLY1996.name
+    """The world the runs were made in."""
 
     def order(self) -> np.ndarray:
         """Rule indices, most fired first (ties: lower index first)."""
@@ -91,7 +99,7 @@ def rule_usage(
     whole = total.sum()
     share = total / whole if whole > 0 else np.zeros_like(total)
     n_decisions = sum(len(t) - 1 for t in runs.thetas)
-    return RuleUsage(policy.name, len(scenarios), n_decisions, total, share, runs.counts())
+    return RuleUsage(policy.name, len(scenarios), n_decisions, total, share, runs.counts(), task.name)
 
 
 def summary_line(rules: RuleBase) -> str:
@@ -109,7 +117,8 @@ def usage_lines(rules: RuleBase, usage: RuleUsage, top: int) -> list[str]:
     never = int(np.sum(usage.firing == 0))
     lines = [
         summary_line(rules),
-        f"firing over {usage.decisions} decisions of {usage.runs} runs of {usage.policy} ({outcomes}); "
+        f"firing over {usage.decisions} decisions of {usage.runs} runs of {usage.policy}{_in_world(usage.task)}"
+        f" ({outcomes}); "
         f"{never} rule(s) never fired; the {min(top, len(rules))} most fired:",
         f"{'rank':>4} {'rule':>5} {'share':>7}  sentence",
     ]
@@ -118,10 +127,16 @@ def usage_lines(rules: RuleBase, usage: RuleUsage, top: int) -> list[str]:
     return lines
 
 
+def _in_world(task: str) -> str:
+    """' in TASK' for a variant, nothing for the default task."""
+    return "" if task == KELLY1996.name else f" in {task}"
+
+
 def usage_json(rules: RuleBase, usage: RuleUsage) -> dict[str, Any]:
     return {
         **rules.summary(),
         "policy": usage.policy,
+        **({} if usage.task == KELLY1996.name else {"task": usage.task}),
         "runs": usage.runs,
         "decisions": usage.decisions,
         "outcomes": usage.outcomes,
@@ -155,8 +170,7 @@ def run_to_step(policy: Any, scenario: Scenarios, step: int, task: Task = KELLY1
             f"the run of {policy.name} ended ({outcome}) after {taken} steps, so it took no decision at step {step}"
             f" (steps 0 .. {taken - 1})"
         )
-    obs = task.observe(thetas[step], scenario.obstacle[0], scenario.goal[0])
-    return obs, runs
+    return scenario.observe(task, thetas[step], step, 0), runs
 
 
 def network_labels(n: int) -> tuple[str, ...]:
@@ -190,8 +204,10 @@ def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[li
 
 
 def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Task = KELLY1996) -> dict[str, Any]:
-    """Decision ``step`` of ``policy``'s run on the seeded scenario ``seed``, as a JSON-ready dict."""
+    """Decision ``step`` of ``policy``'s run on the seeded scenario ``seed`` of ``task``, as a JSON-ready
+    dict (naming the task where it is a variant)."""
     from nfarm.network import NeuroFuzzyController, decode_outputs
+    from nfarm.rollout import sees_world
 
     scenario = seeded_scenario(seed, task)
     obs, runs = run_to_step(policy, scenario, step, task)
@@ -199,6 +215,7 @@ def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Tas
     terms = input_terms(policy, obs, task)
     report: dict[str, Any] = {
         "policy": policy.name,
+        **({"task": task.name} if task.variant else {}),
         "seed": int(seed),
         "step": int(step),
         "run": {"outcome": OUTCOMES[int(runs.outcome[0])], "steps": len(thetas) - 1},
@@ -249,7 +266,11 @@ def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Tas
         report["heuristics"] = list(policy.heuristics)
     else:
         report["kind"] = "policy"
-        report["output"] = np.asarray(policy.act(x), dtype=float)[0].tolist()
+        if sees_world(policy, task):  # the expert plans in the scenario's whole world, as in the run
+            world = partial(scenario.world, rows=np.zeros(1, dtype=np.int64))
+            report["output"] = np.asarray(policy.act_in_world(x, world, step), dtype=float)[0].tolist()
+        else:
+            report["output"] = np.asarray(policy.act(x), dtype=float)[0].tolist()
     return report
 
 
@@ -260,9 +281,10 @@ def _terms_text(terms: list[dict[str, Any]]) -> str:
 def explain_lines(report: dict[str, Any]) -> list[str]:
     """The report of :func:`explain` as text."""
     run = report["run"]
+    world = _in_world(report.get("task", KELLY1996.name))
     lines = [
-        f"{report['policy']} ({report['kind']}), scenario of seed {report['seed']}, decision at step {report['step']}"
-        f" of {run['steps']} (the run: {run['outcome']})",
+        f"{report['policy']} ({report['kind']}), scenario of seed {report['seed']}{world}, decision at step"
+        f" {report['step']} of {run['steps']} (the run: {run['outcome']})",
         "inputs:",
     ]
     for v in report["inputs"]:
@@ -284,9 +306,12 @@ def explain_lines(report: dict[str, Any]) -> list[str]:
     lines.append(f"output: {_vector(report['output'])} rad")
     lines.append(f"applied in the run: {_vector(report['applied'])} rad")
     if not np.allclose(report["applied"], report["output"], rtol=0, atol=1e-12):
+        among = "task" in report and TASKS[report["task"]].several
         lines.append(
             "(the run applied another command: a policy with memory, such as the escape heuristic, handed this step"
-            " to another driver)"
+            " to another driver"
+            + (", or the collisions layer asked again showing another of the obstacles" if among else "")
+            + ")"
         )
     return lines
 

@@ -353,12 +353,7 @@ def _fired_rules(policy: Any, runs: Any, scenario: Any, top: int, task: Task) ->
         return {}
     from nfarm.rules.reading import decisions, fired_rules
 
-    if task.variant:  # what the rule base saw: the nearest obstacle and the goal at each step
-        steps = np.arange(len(runs.thetas[0]) - 1)
-        seen = scenario.observe(task, runs.thetas[0][:-1], steps, np.zeros_like(steps))
-    else:
-        seen = decisions(runs, scenario, task)
-    fired, texts = fired_rules(policy, seen, top)
+    fired, texts = fired_rules(policy, decisions(runs, scenario, task), top)  # what it saw at each step
     return {"fired": fired, "rule_texts": texts}
 
 
