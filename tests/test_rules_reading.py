@@ -13,7 +13,7 @@ from nfarm.rules.base import INPUTS
 from nfarm.rules.distill import DistillSettings, distill
 from nfarm.rules.fll import save_fll
 from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996
+from nfarm.task import CLUTTER, KELLY1996, MOVING
 
 
 @pytest.fixture(scope="module")
@@ -187,6 +187,10 @@ def test_plot_surface_writes_a_png(fll, tmp_path):
         ["rules", "show", "missing.fll"],
         ["rules", "show", "FLL", "--top", "0"],
         ["rules"],
+        ["explain", "--policy", "FLL", "--task", "kelly1997"],  # an unknown world
+        ["plot-surface", "--policy", "FLL", "--out", "OUT", "--task", "clutter"],
+        ["rules", "show", "FLL", "--task", "kelly1996-crowd"],
+        ["rules", "distill", "greedy", "--out", "OUT", "--task", "moving"],
     ],
 )
 def test_bad_input_exits_2_with_one_line(fll, tmp_path, capsys, argv):
@@ -206,3 +210,89 @@ def test_a_step_past_the_end_of_the_run_says_when_it_ended(fll, rules, capsys):
     assert run("explain", "--policy", fll, "--seed", 3, "--step", steps) == 2
     err = capsys.readouterr().err
     assert err.startswith("nfarm: error:") and f"after {steps} steps" in err and f"0 .. {steps - 1}" in err
+
+
+# -- in the variants ----------------------------------------------------------------
+
+
+class Shown:
+    """The rule base, recording the observations (n, 7) it was shown at each step of a rollout."""
+
+    def __init__(self, policy):
+        self.policy, self.name, self.seen = policy, policy.name, []
+
+    def act(self, obs):
+        self.seen.append(np.array(obs))
+        return self.policy.act(obs)
+
+
+def shown_per_run(seen, runs):
+    """The recorded observations regrouped run by run, in step order: (decisions, 7)."""
+    steps = [len(t) - 1 for t in runs.thetas]
+    rows = [[i for i, n in enumerate(steps) if n > t] for t in range(max(steps))]  # runs going at step t
+    return np.concatenate([np.stack([seen[t][rows[t].index(i)] for t in range(n)]) for i, n in enumerate(steps)])
+
+
+def a_step_the_old_formula_missed(rules, task):
+    """(seed, step, what the policy was shown there) of the first seeded run where the shown observation
+    is not the first obstacle and the goal of step 0 (what a still, one-obstacle reading would give)."""
+    for seed in range(20):
+        scenario, shown = reading.seeded_scenario(seed, task), Shown(rules)
+        thetas = rollout(shown, scenario, task=task).thetas[0]
+        for t in range(len(thetas) - 1):
+            still = task.observe(thetas[t], scenario.obstacle[0], scenario.goal[0])
+            if np.abs(still - shown.seen[t][0]).max() > 1e-3:
+                return seed, t, shown.seen[t][0]
+    raise AssertionError("no seeded run shows another obstacle or a moved world")
+
+
+@pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
+def test_explain_in_a_variant_is_the_decision_the_run_took_there(fll, rules, tmp_path, capsys, task):
+    seed, step, seen = a_step_the_old_formula_missed(rules, task)
+    argv = ["explain", "--policy", fll, "--seed", seed, "--step", step, "--task", task.name]
+    assert run(*argv, "--json", tmp_path / "e.json") == 0
+    text = capsys.readouterr().out
+    report = json.loads((tmp_path / "e.json").read_text())
+    assert report["task"] == task.name and f"scenario of seed {seed} in {task.name}, decision" in text
+    # the inputs are what the rollout showed the rule base at that step (in clutter the nearest
+    # obstacle, in the moving world the obstacle and goal where they stand then), to the last bit
+    np.testing.assert_array_equal([v["value"] for v in report["inputs"]], seen)
+    assert report["output"] == pytest.approx(rules.act(seen[None])[0], abs=1e-15)
+    assert report["applied"] == pytest.approx(report["output"], abs=1e-15)  # so the run applied its command
+    assert report["fired"] == int(np.sum(rules.firing(seen[None])[0] > 0))
+    default = tmp_path / "default.json"  # the default world's report names no task
+    assert run("explain", "--policy", fll, "--seed", seed, "--json", default) == 0
+    assert "task" not in json.loads(default.read_text()) and " in " not in capsys.readouterr().out.splitlines()[0]
+
+
+@pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
+def test_decisions_and_rule_usage_in_a_variant_are_over_what_the_runs_were_shown(fll, rules, tmp_path, task):
+    scenarios, shown = sample_scenarios(8, rng=np.random.default_rng(4), task=task), Shown(rules)
+    runs = rollout(shown, scenarios, task=task)
+    obs = reading.decisions(runs, scenarios, task)
+    np.testing.assert_array_equal(obs, shown_per_run(shown.seen, runs))
+    usage = reading.rule_usage(rules, scenarios, task=task)
+    assert usage.task == task.name and usage.firing == pytest.approx(rules.firing(obs).sum(axis=0))
+    out = tmp_path / "u.json"
+    assert run("rules", "show", fll, "--n", 8, "--seed", 4, "--task", task.name, "--json", out, "--quiet") == 0
+    saved = json.loads(out.read_text())
+    assert saved["task"] == task.name and saved["decisions"] == len(obs)
+    assert {u["rule"]: u["firing"] for u in saved["usage"]} == pytest.approx(dict(enumerate(usage.firing)))
+    assert reading.usage_lines(rules, usage, 3)[1].startswith(f"firing over {len(obs)} decisions of 8 runs of ")
+    assert f"runs of {rules.name} in {task.name} (" in reading.usage_lines(rules, usage, 3)[1]
+
+
+@pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
+def test_a_surface_in_a_variant_holds_the_state_the_run_was_shown(fll, rules, tmp_path, task):
+    seed, step, seen = a_step_the_old_formula_missed(rules, task)
+    surface = reading.seeded_surface(rules, "goal_dx", "goal_dy", "dtheta1", seed, step, n=6, points=5, task=task)
+    np.testing.assert_array_equal(surface.state, seen)
+    scenarios = sample_scenarios(6, rng=np.random.default_rng(seed), task=task)
+    seen_range = reading.observed_ranges(rules, scenarios, task)
+    shown = Shown(rules)
+    rollout(shown, scenarios, task=task)
+    every = np.concatenate(shown.seen)
+    np.testing.assert_array_equal(seen_range, np.stack([every.min(axis=0), every.max(axis=0)], axis=1))
+    out = tmp_path / "s.png"
+    argv = ["plot-surface", "--policy", fll, "--out", out, "--seed", seed, "--step", step, "--task", task.name]
+    assert run(*argv, "--n", 6, "--points", 5, "--quiet") == 0 and out.read_bytes()[:4] == b"\x89PNG"

@@ -371,3 +371,89 @@ def test_train_on_a_variant_dataset_makes_a_model_of_that_world(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *map(str, argv)], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.startswith("nfarm: error:") and "unknown task 'mars'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.npz").exists()
+
+
+# -- distillation in a variant ------------------------------------------------------
+
+
+def test_a_teachers_label_in_clutter_is_the_command_its_own_runs_apply():
+    from nfarm.rules.distill import teacher_labels
+
+    theta, obstacles, goal = np.array([UPRIGHT]), np.array([[A, B]]), np.array([[-1.0, 1.0]])
+    obs = CLUTTER.observe(theta, CLUTTER.nearest_obstacle(theta, obstacles), goal)
+    lean = Lean(yields=True)  # shown A, it turns toward B; shown B, it yields
+    _, alone = teacher_labels(lean, obs, CLUTTER)  # the one-obstacle world the observation shows
+    _, among = teacher_labels(lean, obs, CLUTTER, (obstacles, goal))
+    np.testing.assert_array_equal(alone, [[0.05, 0.0, 0.0]])
+    np.testing.assert_array_equal(among, [[-0.01, 0.0, 0.0]])
+    first = rollout(Lean(True), _scenario(UPRIGHT, [A, B], goal[0]), task=CLUTTER).thetas[0][:2]
+    np.testing.assert_allclose(among, np.diff(first, axis=0), rtol=0, atol=1e-15)  # what its run applied
+
+    _, bare = teacher_labels(Lean(yields=True, layered=False), obs, CLUTTER, (obstacles, goal))
+    np.testing.assert_array_equal(bare, [[0.05, 0.0, 0.0]])  # no collisions layer: its command as it is
+
+
+def test_the_experts_labels_in_clutter_are_planned_as_daggers_in_each_states_true_world():
+    from nfarm.dagger import label_visited, states_to_label
+    from nfarm.planner import Expert
+    from nfarm.rules.distill import teacher_labels
+
+    sc = sample_scenarios(1, rng=np.random.default_rng(0), task=CLUTTER)
+    runs = rollout(Greedy(CLUTTER), sc, task=CLUTTER)  # a collision within a step or two
+    (chunk,) = states_to_label(runs.thetas, sc, task=CLUTTER)
+    kept, labels = teacher_labels(Expert(CLUTTER), chunk.obs, CLUTTER, (chunk.obstacles, chunk.goal))
+    dagger_obs, dagger_labels = label_visited(runs, sc, task=CLUTTER)
+    np.testing.assert_array_equal(kept, dagger_obs)
+    np.testing.assert_allclose(labels, dagger_labels, rtol=0, atol=1e-15)
+    _, shown_only = teacher_labels(Expert(CLUTTER), chunk.obs, CLUTTER)  # planned past the obstacle shown alone
+    assert runs.outcome[0] == COLLISION and np.abs(shown_only - labels).max() > 0.005
+
+
+def test_distill_in_clutter_is_seeded_and_runs_and_labels_there(tmp_path, monkeypatch):
+    import nfarm.rollout
+    import nfarm.rules.distill as distilling
+
+    worlds, labelled = [], []
+    run, label = nfarm.rollout.rollout, distilling.teacher_labels
+
+    def spy_run(policy, scenarios, **kw):
+        worlds.append((kw["task"], scenarios))
+        return run(policy, scenarios, **kw)
+
+    def spy_label(teacher, obs, task, world=None):
+        labelled.append((task, obs, world))
+        return label(teacher, obs, task, world)
+
+    monkeypatch.setattr(nfarm.rollout, "rollout", spy_run)
+    monkeypatch.setattr(distilling, "teacher_labels", spy_label)
+    argv = ["rules", "distill", "greedy", "--rounds", "1", "--scenarios", "10", "--labelled", "4", "--max-rules", "12"]
+    argv += ["--task", CLUTTER.name, "--quiet"]
+    for name in ("a", "b"):
+        assert main([*argv, "--out", str(tmp_path / f"{name}.fll")]) == 0
+    assert (tmp_path / "a.fll").read_bytes() == (tmp_path / "b.fll").read_bytes()
+    assert "# task kelly1996-clutter: scenarios, runs and labels in that world" in (tmp_path / "a.fll").read_text()
+    assert len(worlds) == 8 and all(task is CLUTTER for task, _ in worlds)  # 2 rounds x 2 halves, twice
+    assert all(set(sc.obstacle_count) <= {2, 3} and sc.obstacles.shape[1] == 3 for _, sc in worlds)
+    assert labelled and all(task is CLUTTER and world[0].shape == (len(obs), 3, 2) for task, obs, world in labelled)
+    for _, obs, (obstacles, goal) in labelled:  # each state's label world is the one it was shown from
+        np.testing.assert_allclose(
+            obs[:, 3:5] + CLUTTER.fkine(obs[:, :3]), CLUTTER.nearest_obstacle(obs[:, :3], obstacles), atol=1e-12
+        )
+        np.testing.assert_allclose(obs[:, 5:7] + CLUTTER.fkine(obs[:, :3]), goal, atol=1e-12)
+    assert main([*argv[:-3], "--quiet", "--out", str(tmp_path / "default.fll")]) == 0
+    assert "# task" not in (tmp_path / "default.fll").read_text()
+
+
+def test_a_model_is_distilled_in_its_own_world_unless_told_otherwise(tiny_model, tmp_path, capsys):
+    model = tmp_path / "clutter.npz"
+    tiny_model.with_(task=CLUTTER).save(model)
+    argv = ["rules", "distill", str(model), "--rounds", "0", "--scenarios", "6", "--labelled", "3", "--max-rules", "8"]
+    assert main([*argv, "--out", str(tmp_path / "own.fll")]) == 0
+    assert "labelled states in kelly1996-clutter" in capsys.readouterr().out
+    assert "# task kelly1996-clutter" in (tmp_path / "own.fll").read_text()
+    assert main([*argv, "--task", CLUTTER.name, "--quiet", "--out", str(tmp_path / "said.fll")]) == 0
+    assert (tmp_path / "said.fll").read_bytes() == (tmp_path / "own.fll").read_bytes()
+    assert main([*argv, "--task", KELLY1996.name, "--out", str(tmp_path / "default.fll")]) == 0
+    out = capsys.readouterr().out  # as nfarm evaluate: a note, then the world asked for
+    assert f"note: {model} was trained for kelly1996-clutter; it runs in kelly1996 on the same inputs" in out
+    assert "# task" not in (tmp_path / "default.fll").read_text()
