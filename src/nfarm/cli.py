@@ -412,6 +412,25 @@ def _add_fit(command) -> None:
         help="sensor noise of the learner's DAgger runs ('reference' or two numbers); the expert labels the true"
         " states (default: exact sensors)",
     )
+    p.add_argument(
+        "--save-data",
+        default=None,
+        metavar="PATH",
+        help="also write the data set DAgger trained on (demonstrations, the expert's runs, the learner's labelled"
+        " states) as a dataset file (.npz, as nfarm demos writes); with --data-format minari, the Minari datasets"
+        " root",
+    )
+    p.add_argument(
+        "--data-format",
+        choices=("npz", "minari"),
+        default=None,
+        help="npz (nfarm's dataset file, default) or minari (a Minari dataset under --save-data; needs nfarm[minari])",
+    )
+    p.add_argument(
+        "--dataset-id",
+        default=None,
+        help="the Minari dataset id (default nfarm/<task>/dagger-v0; --data-format minari)",
+    )
     _add_task(p)
 
 
@@ -774,14 +793,51 @@ def _fit(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise NfarmError(str(exc)) from None
-    model, report = train_flagship(settings, task=task, progress=not args.quiet)
+    _check_save_data(args, task)  # before the training: a target refused later would waste it
+    keep = args.save_data is not None
+    model, report = train_flagship(settings, task=task, progress=not args.quiet, keep_data=keep)
     model.save(args.out)
+    wrote = args.out
+    if keep:
+        data = report.data
+        if args.data_format == "minari":
+            from nfarm.minari_format import save_dagger_minari
+
+            save_dagger_minari(args.save_data, args.dataset_id, data, task)
+            where = f"the Minari dataset {args.dataset_id} under {args.save_data}"
+        else:
+            data.samples.save(args.save_data)
+            where = args.save_data
+        wrote += f"; wrote its {len(data.samples)} samples from {len(data.runs)} runs to {where}"
     _say(
         args,
         f"trained the flagship for {task.name} in {report.seconds:.0f} s with {report.expert_labels} expert labels;"
-        f" wrote {args.out}",
+        f" wrote {wrote}",
     )
     return 0
+
+
+def _check_save_data(args: argparse.Namespace, task) -> None:
+    """``nfarm fit``'s --save-data, --data-format and --dataset-id: refused in one line, before any work."""
+    from pathlib import Path
+
+    if args.save_data is None:
+        if args.data_format is not None or args.dataset_id is not None:
+            raise NfarmError("--data-format and --dataset-id say how to write --save-data: add --save-data PATH")
+        return
+    args.data_format = args.data_format or "npz"
+    if args.data_format == "npz":
+        if args.dataset_id is not None:
+            raise NfarmError("--dataset-id names a Minari dataset: add --data-format minari")
+        if Path(args.save_data).is_dir():
+            raise NfarmError(f"{args.save_data}: is a directory, not a dataset file (--save-data)")
+        if Path(args.save_data).resolve() == Path(args.out).resolve():
+            raise NfarmError(f"{args.save_data}: --save-data and --out name the same file")
+        return
+    from nfarm.minari_format import check_target, default_id
+
+    args.dataset_id = args.dataset_id or default_id(task, "dagger")
+    check_target(args.save_data, args.dataset_id)
 
 
 def _rollout(args: argparse.Namespace) -> int:

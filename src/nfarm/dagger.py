@@ -17,6 +17,7 @@ samples, the newest always among them, so a round's cost does not grow with the 
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Sequence
 from contextlib import nullcontext
@@ -25,7 +26,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos, samples_from_runs
+from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, record_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
 from nfarm.network import NeuroFuzzyController, committee
@@ -34,7 +35,7 @@ from nfarm.parallel import background_pool, process_map, submit
 from nfarm.planner import REPLAN_EVERY, Expert
 from nfarm.rollout import Trajectories, default_workers, rollout
 from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import KELLY1996, SUCCESS, Task, check_obs
+from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task, check_obs
 from nfarm.train import TrainSettings, fit, versions
 
 FLAGSHIP = FuzzySpec("flagship", n_sets=15, hidden=256, concentrated=True, defuzzifier="local", members=2, layers=2)
@@ -125,12 +126,57 @@ class DaggerReport:
     """Per round: labels added, data size, the learner's success on that round's scenarios."""
     expert_labels: int
     seconds: float
+    data: DaggerData | None = None
+    """The aggregated data set with the runs it came from (``train_flagship(keep_data=True)``)."""
+
+
+@dataclass(frozen=True)
+class LabelledRun:
+    """One run some of whose states DAgger trained on, with the labels it trained on there."""
+
+    source: str
+    """``demonstration`` (the paper's protocol), ``expert`` (its runs from random starts) or ``learner``
+    (a DAgger round's run of the learner, labelled by the expert)."""
+    round: int
+    """The DAgger round that labelled it; 0 for the first data set."""
+    policy: str
+    """Whose run it is (the expert's, or the learner's)."""
+    scenario: Scenarios
+    """The run's scenario (one)."""
+    thetas: np.ndarray
+    """Every configuration the run visited, theta(0) first, (T + 1, 3)."""
+    outcome: int
+    steps: np.ndarray
+    """The steps (indices into ``thetas[:-1]``, increasing) whose states are training samples."""
+    labels: np.ndarray
+    """The action trained on at each of those states, (len(steps), 3): the move made in a demonstration, the
+    mean of the expert's next ``LABEL_HORIZON`` moves in its own run, the expert's label in a learner's run."""
+
+    @property
+    def outcome_name(self) -> str:
+        return OUTCOMES[self.outcome]
+
+
+@dataclass(frozen=True)
+class DaggerData:
+    """The data DAgger trained on (its final aggregated set, in order) and the runs it came from."""
+
+    samples: Demonstrations
+    """The samples; ``samples.episode`` indexes ``runs``."""
+    runs: tuple[LabelledRun, ...]
 
 
 def train_flagship(
-    settings: DaggerSettings = DaggerSettings(), *, task: Task = KELLY1996, progress: bool = False
+    settings: DaggerSettings = DaggerSettings(),
+    *,
+    task: Task = KELLY1996,
+    progress: bool = False,
+    keep_data: bool = False,
 ) -> tuple[NeuroFuzzyController, DaggerReport]:
     """Demonstrations, then DAgger rounds; returns the deployed controller and a report.
+
+    ``keep_data``: the report also holds the aggregated data set and the runs it came from
+    (:class:`DaggerData`, which ``nfarm fit --save-data`` writes); the model is the same either way.
 
     ``task``: the world it is trained for (:data:`nfarm.task.TASKS`). In a variant the expert plans
     in the true world of every state (all obstacles, as they stand at that step), while the data
@@ -145,7 +191,7 @@ def train_flagship(
     start = time.perf_counter()
     seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 3)
     expert = Expert(task, margin=settings.margin)
-    demos = make_demos(
+    recording = record_demos(
         settings.initial_samples,
         rng=np.random.default_rng(seeds[0]),
         expert=expert,
@@ -153,11 +199,17 @@ def train_flagship(
         workers=settings.workers,
         progress=progress,
     )
+    demos = recording.demos
+    kept: list[LabelledRun] = []  # with keep_data: the runs the samples come from, in the samples' order
+    if keep_data:
+        kept += _labelled_runs("demonstration", 0, demos, recording.scenarios, recording.runs)
     labels = 0
     if settings.expert_scenarios:  # the expert's own runs from random starts widen the first data set
         scenarios = sample_scenarios(settings.expert_scenarios, rng=np.random.default_rng(seeds[-1]), task=task)
         runs = rollout(expert, scenarios, task=task, workers=settings.workers, progress=progress)
         more = samples_from_runs(runs, scenarios, task, horizon=LABEL_HORIZON)  # its moves in the true world
+        if keep_data:
+            kept += _labelled_runs("expert", 0, more, scenarios, runs)
         more_obs, more_actions = more.obs, more.actions
         labels += len(more_obs)
         demos = Demonstrations(
@@ -175,10 +227,14 @@ def train_flagship(
     rounds: list[dict[str, Any]] = []
     data = Demonstrations(demos.obs, demos.actions, np.zeros(len(demos), np.int64))
 
-    def retrain(labelled: list[tuple[np.ndarray, ...]], tried: Trajectories, picked: int) -> None:
+    def retrain(
+        labelled: list[tuple[np.ndarray, ...]], tried: Trajectories, pick: np.ndarray, candidates: Scenarios
+    ) -> None:
         """Add one round's labels and retrain the model on a draw of the data."""
         nonlocal model, data, labels
         new_obs, new_actions = _reachable(labelled)
+        if keep_data:
+            kept.extend(_learner_runs(len(rounds) + 1, labelled, tried, pick, candidates, settings.label_every))
         obs.append(new_obs)
         actions.append(new_actions)
         labels += len(new_obs)
@@ -200,7 +256,7 @@ def train_flagship(
             r = rounds[-1]
             print(
                 f"DAgger round {r['round']}: learner success {100 * r['learner_success']:.1f}% on "
-                f"{len(tried)} scenarios, +{r['labels_added']} expert labels from {picked} of its runs, "
+                f"{len(tried)} scenarios, +{r['labels_added']} expert labels from {len(pick)} of its runs, "
                 f"{r['samples']} samples",
                 flush=True,
             )
@@ -222,7 +278,7 @@ def train_flagship(
                 thetas = [tried.thetas[i] for i in pick]
                 chunks = states_to_label(thetas, candidates[pick], task=task, every=settings.label_every)
                 n = len(chunks)
-                started = submit(pool, _label_chunk, chunks, [task] * n, [settings.margin] * n), tried, len(pick)
+                started = submit(pool, _label_chunk, chunks, [task] * n, [settings.margin] * n), tried, pick, candidates
                 if pending is not None:  # retrain on the previous round's labels while this round's are made
                     retrain(pending[0].get(), *pending[1:])
                 pending = started
@@ -256,7 +312,96 @@ def train_flagship(
         "rounds": rounds,
         "versions": versions(),
     }
-    return model.with_(card=card), DaggerReport(rounds, labels, seconds)
+    kept_data = _dagger_data(data, kept, card, recording.demos.settings) if keep_data else None
+    return model.with_(card=card), DaggerReport(rounds, labels, seconds, kept_data)
+
+
+def _labelled_runs(
+    source: str, round_index: int, samples: Demonstrations, scenarios: Scenarios, runs: Trajectories
+) -> list[LabelledRun]:
+    """The runs ``samples.episode`` names, in order, each with its samples (a prefix of its moves)."""
+    out = []
+    for k in np.unique(samples.episode):
+        rows = np.flatnonzero(samples.episode == k)
+        k = int(k)
+        thetas = runs.thetas[k]
+        out.append(
+            LabelledRun(
+                source,
+                round_index,
+                runs.policy,
+                scenarios[k],
+                thetas,
+                int(runs.outcome[k]),
+                np.arange(len(rows)),
+                samples.actions[rows],
+            )
+        )
+    return out
+
+
+def _learner_runs(
+    round_index: int,
+    answers: list[tuple[np.ndarray, ...]],
+    tried: Trajectories,
+    pick: np.ndarray,
+    candidates: Scenarios,
+    every: int,
+) -> list[LabelledRun]:
+    """A round's labelled runs (``pick`` of ``tried``), each with the states :func:`_reachable` keeps and
+    their labels, as :func:`states_to_label` listed them (a run's first ``STATES_PER_RUN``, every ``every``-th)."""
+    if answers:
+        _, moves, cost = (np.concatenate(part) for part in zip(*answers, strict=True))
+    else:
+        moves, cost = np.zeros((0, 3)), np.zeros(0)
+    out, start = [], 0
+    for i in pick:
+        thetas = tried.thetas[i]
+        steps = np.arange(len(thetas) - 1)[:STATES_PER_RUN:every]
+        stop = start + len(steps)
+        reachable = np.isfinite(cost[start:stop])
+        scenario, outcome = candidates[int(i)], int(tried.outcome[i])
+        out.append(
+            LabelledRun(
+                "learner",
+                round_index,
+                tried.policy,
+                scenario,
+                thetas,
+                outcome,
+                steps[reachable],
+                moves[start:stop][reachable],
+            )
+        )
+        start = stop
+    if start != len(cost):
+        raise RuntimeError("the labelled states do not match the runs they came from")
+    return out
+
+
+def _dagger_data(
+    data: Demonstrations, runs: list[LabelledRun], card: dict[str, Any], demos_settings: dict[str, Any]
+) -> DaggerData:
+    """The aggregated data with each sample's run (``episode``) and the settings that made it."""
+    episode = np.concatenate([np.full(len(run.steps), i, np.int64) for i, run in enumerate(runs)] or [[]])
+    labels = np.concatenate([run.labels for run in runs] or [np.zeros((0, 3))])
+    if len(episode) != len(data) or not np.array_equal(labels, data.actions):
+        raise RuntimeError("the kept runs do not give the data DAgger trained on")
+    recipe = {key: value for key, value in card["dagger"].items() if key != "workers"}
+    sources = {name: sum(run.source == name for run in runs) for name in ("demonstration", "expert", "learner")}
+    settings = {
+        "samples": len(data),
+        "protocol": "dagger",
+        "actions": "expert labels",
+        "expert": demos_settings.get("expert", Expert.name),
+        "runs": len(runs),
+        "sources": sources,
+        "task": card["task"],
+        "demonstrations": demos_settings,
+        "dagger": recipe,
+    }
+    settings = json.loads(json.dumps(settings))  # as the files hold it (lists, not tuples)
+    return DaggerData(Demonstrations(data.obs, data.actions, episode.astype(np.int64), settings), tuple(runs))
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,11 @@
 (``nfarm.ENV_IDS``) would have produced it: the observations it gives, the move taken, its
 reward, and the run's end (``terminations`` on success, collision or joint_limit,
 ``truncations`` on a timeout). Each episode's ``options`` hold its scenario, so
-``env.reset(options=episode_options)`` starts it again. :func:`load_minari` reads one back
-as :class:`~nfarm.demos.Demonstrations`, the samples the native dataset file holds.
+``env.reset(options=episode_options)`` starts it again. :func:`save_dagger_minari` writes the
+data set ``nfarm fit`` trained on (DAgger's): one episode per run it took samples from, whose
+actions are the labels it trained on, ``infos["trained"]`` marking the steps that are samples.
+:func:`load_minari` reads either back as :class:`~nfarm.demos.Demonstrations`, the samples the
+native dataset file holds.
 
 Needs ``pip install 'nfarm[minari]'``; minari is imported only here, when called.
 """
@@ -20,7 +23,7 @@ import tempfile
 import threading
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,6 +34,9 @@ from nfarm.files import read_json, short
 from nfarm.rollout import Trajectories
 from nfarm.scenarios import Scenarios
 from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT, Task, task_named
+
+if TYPE_CHECKING:
+    from nfarm.dagger import DaggerData
 
 ENTRY_POINT = "nfarm.env:ArmEnv"  # what nfarm registers for every id of ENV_IDS
 DATA_FORMAT = "arrow"  # Minari's Arrow storage: pyarrow, which nfarm[parquet] uses already
@@ -96,14 +102,77 @@ def save_minari(
     native file, which cuts the last run short); the episodes themselves stay whole. The
     dataset appears complete or not at all; one already there is an InputError.
     """
+    episodes = [_episode(scenarios[k], runs.thetas[k], int(runs.outcome[k]), task) for k in range(len(runs))]
+    return _create(
+        root,
+        dataset_id,
+        episodes,
+        task,
+        algorithm_name=f"nfarm {runs.policy}",
+        description=f"nfarm demonstrations: {runs.policy} runs in {task.name} (TASK.md)",
+        nfarm={"settings": settings, "samples": samples},
+    )
+
+
+def save_dagger_minari(root: str | os.PathLike, dataset_id: str, data: DaggerData, task: Task) -> Path:
+    """Write the data set DAgger trained on (``train_flagship(keep_data=True)``) as ``dataset_id`` under ``root``.
+
+    One episode per run of ``data.runs``, in order: its observations, rewards and end as the environment
+    gives them, and as its actions the labels DAgger trained on at the steps ``infos["trained"]`` marks
+    (the moves the run made at the others). A demonstration's labels are its moves, so it replays; the
+    expert's own runs are labelled with the mean of its next moves, and a learner's run with the expert's
+    labels, so those do not: the moves made are the differences of the observations' angles.
+    Read back (:func:`load_minari`), the marked steps are ``data.samples``, ``episode`` the episode ids.
+    """
+    episodes = [_episode(r.scenario, r.thetas, r.outcome, task, trained=(r.steps, r.labels)) for r in data.runs]
+    meta = [
+        {"nfarm": {"source": r.source, "round": r.round, "policy": r.policy, "outcome": r.outcome_name}}
+        for r in data.runs
+    ]
+    nfarm = {
+        "settings": data.samples.settings,
+        "samples": len(data.samples),
+        "protocol": "dagger",
+        "actions": "expert labels",
+        "trained": "infos",  # the steps that are samples: each episode's infos["trained"]
+        "episode_ids": "minari",  # a sample's episode is its Minari episode's id
+    }
+    description = (
+        f"nfarm DAgger data set in {task.name} (TASK.md): the expert's demonstrations and runs, and the learner's runs"
+        " with the expert's labels as actions (infos['trained']: the steps trained on)"
+    )
+    return _create(
+        root,
+        dataset_id,
+        episodes,
+        task,
+        algorithm_name="nfarm DAgger",
+        description=description,
+        nfarm=nfarm,
+        episode_metadata=meta,
+    )
+
+
+def _create(
+    root: str | os.PathLike,
+    dataset_id: str,
+    episodes: list[Any],
+    task: Task,
+    *,
+    algorithm_name: str,
+    description: str,
+    nfarm: dict[str, Any],
+    episode_metadata: list[dict[str, Any]] | None = None,
+) -> Path:
+    """Build the dataset in a scratch root inside ``root``, then move it into place."""
     minari = require_minari()
     target = check_target(root, dataset_id)
     root = Path(root)
-    episodes = [_episode(scenarios[k], runs.thetas[k], int(runs.outcome[k]), task) for k in range(len(runs))]
     if not episodes:
         raise InputError("no runs to write as a Minari dataset")
     root.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".nfarm-minari-", dir=root) as scratch, _ROOT_LOCK:
+    # an absolute scratch root: minari 0.5.4's dataset size (get_size) joins a relative data path to itself
+    with tempfile.TemporaryDirectory(prefix=".nfarm-minari-", dir=root.absolute()) as scratch, _ROOT_LOCK:
         previous = os.environ.get("MINARI_DATASETS_PATH")
         os.environ["MINARI_DATASETS_PATH"] = scratch
         try:
@@ -113,11 +182,13 @@ def save_minari(
                     dataset_id,
                     episodes,
                     env=ENV_IDS[task.name],
-                    algorithm_name=f"nfarm {runs.policy}",
-                    description=f"nfarm demonstrations: {runs.policy} runs in {task.name} (TASK.md)",
+                    algorithm_name=algorithm_name,
+                    description=description,
                     data_format=DATA_FORMAT,
                 )
-                dataset.storage.update_metadata({"nfarm": {"settings": settings, "samples": samples}})
+                if episode_metadata is not None:
+                    dataset.storage.update_episode_metadata(episode_metadata, range(len(episodes)))
+                dataset.storage.update_metadata({"nfarm": nfarm})
         finally:
             if previous is None:
                 os.environ.pop("MINARI_DATASETS_PATH", None)
@@ -127,8 +198,18 @@ def save_minari(
     return target
 
 
-def _episode(scenario: Scenarios, thetas: np.ndarray, outcome: int, task: Task) -> Any:
-    """One run as a Minari episode, as the environment gives it (nfarm.env.transition's rewards)."""
+def _episode(
+    scenario: Scenarios,
+    thetas: np.ndarray,
+    outcome: int,
+    task: Task,
+    trained: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Any:
+    """One run as a Minari episode, as the environment gives it (nfarm.env.transition's rewards).
+
+    ``trained``: (the steps that are samples, their labels): the actions there are the labels, and
+    ``infos["trained"]`` (one flag per observation, the last one's False) marks them.
+    """
     from minari.data_collector import EpisodeBuffer
 
     from nfarm.env import transition
@@ -145,12 +226,21 @@ def _episode(scenario: Scenarios, thetas: np.ndarray, outcome: int, task: Task) 
     terminations, truncations = end.copy(), end.copy()
     terminations[-1] = outcome in (SUCCESS, COLLISION, JOINT_LIMIT)
     truncations[-1] = outcome == TIMEOUT
+    infos = None
+    if trained is not None:
+        marked, labels = trained
+        actions = actions.copy()
+        actions[marked] = labels
+        flags = np.zeros(steps + 1, dtype=bool)
+        flags[marked] = True
+        infos = {"trained": flags.tolist()}  # a list: minari 0.5.4's Arrow storage cannot read back a 1-D array
     return EpisodeBuffer(
         observations=observations,
         actions=actions,
         rewards=rewards,
         terminations=terminations,
         truncations=truncations,
+        infos=infos,
         options={"scenario": scenario.to_json(task)["scenarios"][0]},
     )
 
@@ -174,28 +264,38 @@ def load_minari(source: str | os.PathLike) -> Demonstrations:
     checked as plain JSON before minari opens them (so that minari never makes an environment
     from the file's spec: nothing from the file is imported or run); every defect is an
     InputError naming the source.
+
+    The samples are each episode's moves; in a dataset whose ``nfarm`` metadata says
+    ``"trained": "infos"`` (DAgger's, :func:`save_dagger_minari`), only the steps its
+    ``infos["trained"]`` marks, and with ``"episode_ids": "minari"`` a sample's ``episode`` is its
+    episode's id (else its scenario's id).
     """
     minari = require_minari()
     data_path = _data_path(source)
     task = _check_metadata(data_path, source)
     try:
         dataset = minari.MinariDataset(data_path)
+        nfarm_meta = dataset.storage.metadata.get("nfarm")
+        nfarm_meta = nfarm_meta if isinstance(nfarm_meta, dict) else {}
+        marked, by_episode = nfarm_meta.get("trained") == "infos", nfarm_meta.get("episode_ids") == "minari"
         obs, actions, episode = [], [], []
         ids = {int(m["id"]): m for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
         for data in dataset.iterate_episodes():
             scenario = (ids.get(int(data.id), {}).get("options") or {}).get("scenario") or {}
             o, a = _checked(data.observations, data.actions, data.id)
-            obs.append(o[:-1])
-            actions.append(a)
-            episode.append(np.full(len(a), int(scenario.get("id", data.id)), dtype=np.int64))
+            keep = _trained(data.infos, len(a), data.id) if marked else slice(None)
+            obs.append(o[:-1][keep])
+            actions.append(a[keep])
+            number = int(data.id) if by_episode else int(scenario.get("id", data.id))
+            episode.append(np.full(len(actions[-1]), number, dtype=np.int64))
     except InputError as exc:
         raise InputError(f"{source}: {exc}") from None
     except Exception as exc:  # minari and its storage raise all kinds on a malformed dataset
         raise InputError(f"{source}: malformed Minari dataset ({type(exc).__name__}: {exc})") from None
     if not obs:
         raise InputError(f"{source}: the Minari dataset holds no episodes")
-    nfarm_meta = dataset.storage.metadata.get("nfarm")
-    nfarm_meta = nfarm_meta if isinstance(nfarm_meta, dict) else {}
+    if not sum(map(len, obs)):
+        raise InputError(f"{source}: the Minari dataset marks no step as a sample")
     samples = nfarm_meta.get("samples")
     cut = samples if isinstance(samples, int) and not isinstance(samples, bool) and samples > 0 else None
     settings = nfarm_meta.get("settings")
@@ -243,6 +343,14 @@ def _check_metadata(data_path: Path, source: str | os.PathLike) -> Task:
     if spec.get("entry_point") != ENTRY_POINT:
         raise InputError(f"{source}: {env_id} with entry point {short(spec.get('entry_point'))}, not {ENTRY_POINT}")
     return task_named(TASK_OF_ENV[env_id])
+
+
+def _trained(infos: Any, steps: int, episode_id: Any) -> np.ndarray:
+    """An episode's ``infos["trained"]``: which of its ``steps`` moves are samples (a mask of them)."""
+    flags = np.asarray(infos.get("trained") if isinstance(infos, dict) else None)
+    if flags.dtype != bool or flags.shape != (steps + 1,):
+        raise InputError(f"episode {episode_id}: needs infos['trained'], one flag per observation")
+    return flags[:-1]
 
 
 def _checked(observations: Any, actions: Any, episode_id: Any) -> tuple[np.ndarray, np.ndarray]:
