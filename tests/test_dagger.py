@@ -142,3 +142,49 @@ def test_dagger_gives_the_same_model_whatever_the_worker_count():
 def test_learned_centres_need_a_single_rule_base():
     with pytest.raises(ValueError, match="single rule base"):
         train_flagship(tiny_dagger(spec=dataclasses.replace(TINY, members=2), learn_centres=True))
+
+
+def test_keeping_the_data_leaves_the_model_as_it_is_and_gives_the_samples_trained_on(tmp_path):
+    from nfarm.dagger import STATES_PER_RUN
+    from nfarm.demos import Demonstrations
+    from nfarm.train import demos_digest
+
+    settings = tiny_dagger(label_every=2)
+    plain, plain_report = train_flagship(settings)
+    kept, report = train_flagship(settings, keep_data=True)
+    assert plain_report.data is None
+    assert plain.save(tmp_path / "a.npz").read_bytes() == kept.save(tmp_path / "b.npz").read_bytes()
+    samples, runs = report.data.samples, report.data.runs
+    zeros = np.zeros(len(samples), np.int64)  # DAgger's own copy numbers no runs
+    assert demos_digest(Demonstrations(samples.obs, samples.actions, zeros)) == kept.card["data_sha256"]  # polished on
+    assert [r.source for r in runs] == sorted(
+        (r.source for r in runs), key=("demonstration", "expert", "learner").index
+    )
+    assert [r.round for r in runs if r.source == "learner"] == [1] * 3 + [2] * 3
+    np.testing.assert_array_equal(samples.episode, np.repeat(np.arange(len(runs)), [len(r.steps) for r in runs]))
+    for i, run in enumerate(runs):
+        rows = samples.episode == i
+        seen = run.scenario.observe(T, run.thetas[run.steps], run.steps, np.zeros(len(run.steps), np.int64))
+        np.testing.assert_array_equal(samples.obs[rows], seen)  # the states the run visited at those steps
+        np.testing.assert_array_equal(samples.actions[rows], run.labels)
+        if run.source == "learner":  # one state in two of its first STATES_PER_RUN, the reachable ones
+            assert set(run.steps) <= set(range(0, min(STATES_PER_RUN, len(run.thetas) - 1), 2))
+        else:
+            np.testing.assert_array_equal(run.steps, np.arange(len(run.steps)))
+    assert samples.settings["runs"] == len(runs) and samples.settings["sources"]["learner"] == 6
+    assert samples.settings["protocol"] == "dagger" and samples.settings["dagger"]["label_every"] == 2
+
+
+def test_a_rounds_kept_runs_leave_out_the_unreachable_states_as_training_does(rng):
+    from nfarm.dagger import _learner_runs, _reachable
+    from nfarm.rollout import Trajectories
+
+    sc = sample_scenarios(3, rng=rng)
+    tried = Trajectories("learner", sc.ids, np.array([3, 0, 1], np.int8), (np.zeros((5, 3)),) * 3)
+    cost = np.array([1, np.inf, 2, 3, np.inf, np.inf, 1.0, 2])  # runs 0 and 2, four states each
+    moves, obs = np.arange(24.0).reshape(8, 3), np.zeros((8, 7))
+    answers = [(obs[:5], moves[:5], cost[:5]), (obs[5:], moves[5:], cost[5:])]  # chunks cut across runs
+    runs = _learner_runs(1, answers, tried, np.array([0, 2]), sc, every=1)
+    assert [list(r.steps) for r in runs] == [[0, 2, 3], [2, 3]] and [r.outcome for r in runs] == [3, 1]
+    np.testing.assert_array_equal(np.concatenate([r.labels for r in runs]), _reachable(answers)[1])
+    np.testing.assert_array_equal(runs[1].scenario.goal, sc[2].goal)

@@ -1,8 +1,10 @@
-"""Demonstrations as Minari datasets: written by ``nfarm demos --format minari``, opened by minari, read back
-by ``nfarm train --data`` as the samples of the native file; bad datasets get one line and exit 2."""
+"""Demonstrations as Minari datasets: written by ``nfarm demos --format minari`` (and by ``nfarm fit --save-data``,
+the data DAgger trained on), opened by minari, read back by ``nfarm train --data`` as the samples of the native
+file; bad datasets get one line and exit 2."""
 
 import json
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -67,10 +69,10 @@ def test_episodes_are_the_environments_own(root):
         _replay(env, episode, meta[episode.id]["options"])
 
 
-def _replay(env, episode, options):
+def _replay(env, episode, options, actions=None):
     obs, _ = env.reset(options=options)
     np.testing.assert_allclose(obs, episode.observations[0], atol=1e-12)
-    for t, action in enumerate(episode.actions):
+    for t, action in enumerate(episode.actions if actions is None else actions):
         obs, reward, terminated, truncated, info = env.step(action)
         np.testing.assert_allclose(obs, episode.observations[t + 1], atol=1e-9)
         assert reward == pytest.approx(episode.rewards[t], abs=1e-9)
@@ -164,6 +166,122 @@ def test_demos_in_a_variant_are_its_world(tmp_path, monkeypatch):
     np.testing.assert_array_equal(back.episode, recording.demos.episode)
 
 
+# -- nfarm fit --save-data: the data DAgger trained on -------------------------------------------------------
+
+FIT = ("fit", "--iterations", 2, "--scenarios", 2, "--candidates", 2, "--samples", 30, "--expert-scenarios", 1)
+FIT += ("--hidden", 12, "--layers", 1, "--members", 1, "--workers", 1, "--quiet")
+DAGGER = "nfarm/kelly1996/dagger-v0"
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """One tiny fit three times: without its data, with it as the native file, with it as a Minari dataset."""
+    w = tmp_path_factory.mktemp("dagger")
+    assert run(*FIT, "--out", w / "m.npz") == 0
+    assert run(*FIT, "--out", w / "a.npz", "--save-data", w / "d.npz") == 0
+    assert run(*FIT, "--out", w / "b.npz", "--save-data", w / "root", "--data-format", "minari") == 0
+    return w
+
+
+@pytest.fixture
+def dagger_root(fitted, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(fitted / "root"))
+    return fitted / "root"
+
+
+def test_fit_writes_the_data_it_trained_on_and_the_same_model(fitted, dagger_root):
+    model = (fitted / "m.npz").read_bytes()
+    assert (fitted / "a.npz").read_bytes() == model == (fitted / "b.npz").read_bytes()  # saving changes nothing
+    dataset = minari.load_dataset(DAGGER)
+    assert dataset.spec.env_spec.id == ENV_IDS["kelly1996"]
+    native = Demonstrations.load(fitted / "d.npz")
+    assert native.settings["protocol"] == "dagger" and native.settings["task"] == "kelly1996"
+    assert dataset.total_episodes == native.settings["runs"] == len(np.unique(native.episode))
+    meta = dataset.storage.metadata["nfarm"]
+    assert (meta["protocol"], meta["actions"], meta["samples"]) == ("dagger", "expert labels", len(native))
+    runs = [m["nfarm"] for m in dataset.storage.get_episode_metadata(dataset.episode_indices)]
+    assert [(r["source"], r["round"]) for r in runs if r["source"] == "learner"] == [("learner", 1)] * 2 + [
+        ("learner", 2)
+    ] * 2  # each round's two labelled runs of the learner, after the demonstrations and the expert's runs
+    assert {r["source"] for r in runs[:-4]} == {"demonstration", "expert"}
+    for source in (DAGGER, dagger_root / DAGGER):
+        back = load_data(str(source))
+        for name in ("obs", "actions", "episode"):
+            np.testing.assert_array_equal(getattr(back, name), getattr(native, name))
+        assert back.settings == {**native.settings, "minari": DAGGER}
+    assert not list(dagger_root.glob(".nfarm-minari-*"))
+
+
+def test_dagger_episodes_are_the_runs_with_the_labels_trained_on(dagger_root):
+    """A demonstration replays its actions; every episode replays the moves its observations show."""
+    gym = pytest.importorskip("gymnasium")
+    dataset = minari.load_dataset(DAGGER)
+    native = load_data(DAGGER)
+    meta = {m["id"]: m for m in dataset.storage.get_episode_metadata(dataset.episode_indices)}
+    for episode in dataset.iterate_episodes():
+        source = meta[episode.id]["nfarm"]["source"]
+        trained = episode.infos["trained"]
+        moves = np.diff(episode.observations[:, :3], axis=0)
+        assert trained.dtype == bool and trained.shape == (len(episode.actions) + 1,) and not trained[-1]
+        assert trained.sum() == np.sum(native.episode == episode.id) > 0
+        np.testing.assert_array_equal(episode.actions[~trained[:-1]], moves[~trained[:-1]])
+        if source == "demonstration":
+            np.testing.assert_array_equal(episode.actions, moves)
+        elif source == "learner":
+            assert not np.allclose(episode.actions[trained[:-1]], moves[trained[:-1]])  # the expert's labels
+            assert trained[:150].all() and not trained[150:].any()  # a run's first 150 states are labelled
+        _replay(gym.make(ENV_IDS["kelly1996"]), episode, meta[episode.id]["options"], actions=moves)
+
+
+def test_train_on_the_dagger_dataset(fitted, dagger_root):
+    from nfarm.network import NeuroFuzzyController
+
+    for data, out in ((DAGGER, "t.npz"), (fitted / "d.npz", "u.npz")):
+        assert run("train", "--preset", "fnn1", "--data", data, "--out", fitted / out, "--epochs", 1, "--quiet") == 0
+    a, b = (NeuroFuzzyController.load(fitted / name) for name in ("t.npz", "u.npz"))
+    assert a.card["data_sha256"] == b.card["data_sha256"] and a.card["data"]["protocol"] == "dagger"
+
+
+@pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)
+def test_dagger_data_of_a_variant(tmp_path, monkeypatch, task):
+    from test_dagger import tiny_dagger
+
+    from nfarm.dagger import train_flagship
+    from nfarm.minari_format import save_dagger_minari
+
+    settings = tiny_dagger(initial_samples=30, expert_scenarios=1, iterations=1, scenarios_per_iteration=2)
+    _, report = train_flagship(
+        replace(settings, candidates_per_iteration=2, sensor_filter=False), task=task, keep_data=True
+    )
+    save_dagger_minari(tmp_path, "nfarm/d-v0", report.data, task)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    assert minari.load_dataset("nfarm/d-v0").spec.env_spec.id == ENV_IDS[task.name]
+    back, samples = load_data("nfarm/d-v0"), report.data.samples
+    for name in ("obs", "actions", "episode"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(samples, name))
+    assert back.settings["task"] == task.name
+
+
+def test_fit_refuses_a_data_target_before_training(fitted, tmp_path, capsys, monkeypatch):
+    import sys
+
+    out = tmp_path / "m.npz"
+    fit = (*FIT, "--out", out)
+    minari_to = ("--data-format", "minari", "--save-data")
+    _fails(capsys, *fit, *minari_to, fitted / "root", says="exists there already")
+    _fails(capsys, *fit, *minari_to, tmp_path / "r", "--dataset-id", "../up-v0", says="not a Minari dataset id")
+    _fails(capsys, *fit, *minari_to, tmp_path / "r", "--dataset-id", "nfarm/x", says="not a Minari dataset id")
+    _fails(capsys, *fit, *minari_to, fitted / "d.npz", says="not a folder")
+    _fails(capsys, *fit, "--save-data", tmp_path / "d.npz", "--dataset-id", "x-v0", says="add --data-format minari")
+    _fails(capsys, *fit, "--data-format", "minari", says="add --save-data")
+    _fails(capsys, *fit, "--dataset-id", "nfarm/x-v0", says="add --save-data")
+    _fails(capsys, *fit, "--save-data", tmp_path, says="is a directory")
+    _fails(capsys, *fit, "--save-data", out, says="name the same file")
+    monkeypatch.setitem(sys.modules, "minari", None)
+    _fails(capsys, *fit, *minari_to, tmp_path / "r", says="pip install 'nfarm[minari]'")
+    assert not list(tmp_path.iterdir())  # no model, no data
+
+
 # -- bad input: one line, exit 2, nothing written ------------------------------------------------------------
 
 
@@ -210,8 +328,9 @@ def _spec(meta, **changes):
         (lambda m: m.pop("observation_space"), "lacks 'observation_space'"),  # minari would gym.make the spec
         (lambda m: m.update(env_spec="{not json"), "not JSON"),
         (lambda m: m.update(data_format="pickle"), "malformed Minari dataset"),
+        (lambda m: m["nfarm"].update(trained="infos"), "needs infos['trained']"),  # DAgger's marks, missing
     ],
-    ids=["other-env", "entry-point", "no-space", "spec-not-json", "format"],
+    ids=["other-env", "entry-point", "no-space", "spec-not-json", "format", "no-marks"],
 )
 def test_a_dataset_of_another_environment_or_malformed(made, tmp_path, capsys, change, says):
     data = _copy(made, tmp_path)

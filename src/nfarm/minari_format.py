@@ -180,15 +180,17 @@ def _create(
                 warnings.filterwarnings("ignore", category=UserWarning, module="minari")  # no author, permalink
                 dataset = minari.create_dataset_from_buffers(
                     dataset_id,
-                    episodes,
+                    [],  # the episodes follow, added without a size count after each (below)
                     env=ENV_IDS[task.name],
                     algorithm_name=algorithm_name,
                     description=description,
                     data_format=DATA_FORMAT,
                 )
+                storage = dataset.storage
+                _add_episodes(storage, episodes)
                 if episode_metadata is not None:
-                    dataset.storage.update_episode_metadata(episode_metadata, range(len(episodes)))
-                dataset.storage.update_metadata({"nfarm": nfarm})
+                    storage.update_episode_metadata(episode_metadata, range(len(episodes)))
+                storage.update_metadata({"nfarm": nfarm})
         finally:
             if previous is None:
                 os.environ.pop("MINARI_DATASETS_PATH", None)
@@ -196,6 +198,20 @@ def _create(
                 os.environ["MINARI_DATASETS_PATH"] = previous
         _publish(Path(scratch), root, dataset_id)
     return target
+
+
+def _add_episodes(storage: Any, episodes: list[Any]) -> None:
+    """``storage.update_episodes(episodes)`` with the dataset's size counted once, at the end.
+
+    minari 0.5.4 counts the size of every file of the dataset after each episode it adds, which
+    makes a dataset of n episodes cost n**2 file visits (minutes for DAgger's thousands of runs).
+    """
+    storage.get_size = lambda: 0.0  # an instance attribute: the method itself is left alone
+    try:
+        storage.update_episodes(episodes)
+    finally:
+        del storage.get_size
+    storage.update_metadata({"dataset_size": storage.get_size()})
 
 
 def _episode(
