@@ -5,6 +5,7 @@ file; bad datasets get one line and exit 2."""
 import json
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,6 +89,14 @@ def test_read_back_gives_the_native_samples(made, root):
         np.testing.assert_array_equal(back.actions, native.actions)
         np.testing.assert_array_equal(back.episode, native.episode)
         assert back.settings == {**native.settings, "minari": DATASET}
+
+
+def test_a_relative_datasets_root(tmp_path, monkeypatch):
+    """minari 0.5.4 sizes a dataset by joining its data path to itself: a relative root once failed there."""
+    monkeypatch.chdir(tmp_path)
+    assert run("demos", "--format", "minari", "--out", "datasets", "--samples", 5, "--workers", 1, "--quiet") == 0
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "datasets")
+    assert minari.load_dataset(DATASET).total_steps >= 5 and not list(Path("datasets").glob(".nfarm-minari-*"))
 
 
 def test_train_on_a_minari_dataset(made, root, capsys):
@@ -240,6 +249,10 @@ def test_train_on_the_dagger_dataset(fitted, dagger_root):
         assert run("train", "--preset", "fnn1", "--data", data, "--out", fitted / out, "--epochs", 1, "--quiet") == 0
     a, b = (NeuroFuzzyController.load(fitted / name) for name in ("t.npz", "u.npz"))
     assert a.card["data_sha256"] == b.card["data_sha256"] and a.card["data"]["protocol"] == "dagger"
+    from nfarm.card import card_text
+
+    data_line = next(line for line in card_text(a).splitlines() if line.startswith("  data: "))
+    assert "protocol dagger" in data_line and "{" not in data_line  # the recipe stays in the file
 
 
 @pytest.mark.parametrize("task", [CLUTTER, MOVING], ids=lambda t: t.name)

@@ -56,8 +56,10 @@ def _training(card: dict[str, Any]) -> list[str]:
     if "samples" in card:
         data = card.get("data")
         line = f"  data: {card['samples']} samples"
-        if isinstance(data, dict) and data:
-            line += " (" + ", ".join(f"{k} {v}" for k, v in data.items() if k != "samples") + ")"
+        data = data if isinstance(data, dict) else {}
+        shown = [f"{k} {v}" for k, v in data.items() if k != "samples" and not isinstance(v, (dict, list))]
+        if shown:  # a nested record (a DAgger set's recipe) stays in the file
+            line += " (" + ", ".join(shown) + ")"
         if "data_sha256" in card:
             line += f", sha256 {card['data_sha256'][:16]}"
         lines.append(line)
