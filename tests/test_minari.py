@@ -289,7 +289,8 @@ def test_fit_refuses_a_data_target_before_training(fitted, tmp_path, capsys, mon
     _fails(capsys, *fit, "--data-format", "minari", says="add --save-data")
     _fails(capsys, *fit, "--dataset-id", "nfarm/x-v0", says="add --save-data")
     _fails(capsys, *fit, "--save-data", tmp_path, says="is a directory")
-    _fails(capsys, *fit, "--save-data", out, says="name the same file")
+    _fails(capsys, *fit, "--save-data", out, says="name the same path")
+    _fails(capsys, *fit, *minari_to, out, says="name the same path")
     monkeypatch.setitem(sys.modules, "minari", None)
     _fails(capsys, *fit, *minari_to, tmp_path / "r", says="pip install 'nfarm[minari]'")
     assert not list(tmp_path.iterdir())  # no model, no data

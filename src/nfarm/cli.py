@@ -826,13 +826,13 @@ def _check_save_data(args: argparse.Namespace, task) -> None:
             raise NfarmError("--data-format and --dataset-id say how to write --save-data: add --save-data PATH")
         return
     args.data_format = args.data_format or "npz"
+    if Path(args.save_data).resolve() == Path(args.out).resolve():
+        raise NfarmError(f"{args.save_data}: --save-data and --out name the same path")
     if args.data_format == "npz":
         if args.dataset_id is not None:
             raise NfarmError("--dataset-id names a Minari dataset: add --data-format minari")
         if Path(args.save_data).is_dir():
             raise NfarmError(f"{args.save_data}: is a directory, not a dataset file (--save-data)")
-        if Path(args.save_data).resolve() == Path(args.out).resolve():
-            raise NfarmError(f"{args.save_data}: --save-data and --out name the same file")
         return
     from nfarm.minari_format import check_target, default_id
 
