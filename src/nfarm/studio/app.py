@@ -15,6 +15,7 @@ import functools
 import secrets
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -113,13 +114,7 @@ class Train(Body):
 
 def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KELLY1996) -> FastAPI:
     """The studio app; recorded sessions go to ``data_dir``, trained models to ``data_dir/models``."""
-    data = Path(data_dir).resolve()
-    models = data / "models"
-    sessions = SessionStore()
-    jobs = JobBoard()
-    expert_lock = threading.Lock()
-    baselines: dict[str, Any] = {}
-
+    studio = _Studio(Path(data_dir).resolve(), task)
     app = FastAPI(
         title="nfarm studio",
         version="1",
@@ -130,13 +125,72 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
     app.add_middleware(Guard, hosts={*LOOPBACK, host})
     _add_error_handlers(app)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    _add_session_routes(app, studio)
+    _add_scenario_routes(app, studio)
+    _add_dataset_routes(app, studio)
+    _add_run_route(app, studio)
+    _add_train_routes(app, studio)
+    return app
 
-    @functools.lru_cache(maxsize=8)
-    def protocol(seed: int):
-        return paper_scenarios(1, rng=np.random.default_rng(seed), task=task)
 
-    def state(session: Any, **extra: Any) -> dict[str, Any]:
-        return {**session.state(), **extra}
+@dataclass
+class _Studio:
+    """What the routes share: the data folder, the task, the sessions, the training jobs and the baselines."""
+
+    data: Path
+    task: Task
+    sessions: SessionStore = field(default_factory=SessionStore)
+    jobs: JobBoard = field(default_factory=JobBoard)
+    expert_lock: threading.Lock = field(default_factory=threading.Lock)
+    baselines: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def models(self) -> Path:
+        return self.data / "models"
+
+    def policy(self, name: str) -> Any:
+        """A baseline (made once), or a model or rule base (NAME.fll) of the data folder."""
+        from nfarm.controllers import load_policy
+        from nfarm.network import NeuroFuzzyController
+
+        if name in BASELINE_POLICIES:
+            return self.baselines.setdefault(name, load_policy(name, self.task))
+        if name.lower().endswith(".fll"):
+            from nfarm.rules.fll import load_fll
+
+            path = file_in(self.models, name[:-4], ".fll")
+            if not path.is_file():
+                raise NotFound(f"no rule base {name!r} in the data folder")
+            return load_fll(path, self.task)
+        path = file_in(self.models, name)
+        if not path.is_file():
+            raise NotFound(f"no model {name!r} in the data folder")
+        return NeuroFuzzyController.load(path, self.task)
+
+    def saved_sessions(self, names: list[str]) -> list[Demonstrations]:
+        """The saved sessions ``names`` of the data folder, each recorded in this task."""
+        parts = []
+        for name in names:
+            path = file_in(self.data, name)
+            if not path.is_file():
+                raise NotFound(f"no saved session {name!r} in the data folder")
+            parts.append(Demonstrations.load(path))
+            recorded_in = _recorded_task(parts[-1])
+            if recorded_in != self.task.name:
+                raise InputError(
+                    f"{path.name} was recorded in {recorded_in}, not {self.task.name}: train on it in nfarm studio "
+                    f"--task {recorded_in}"
+                )
+        return parts
+
+
+def _state(session: Any, **extra: Any) -> dict[str, Any]:
+    return {**session.state(), **extra}
+
+
+def _add_session_routes(app: FastAPI, studio: _Studio) -> None:
+    """The page, the task, and a session: issued, read, stepped and reset."""
+    sessions, task = studio.sessions, studio.task
 
     @app.get("/", include_in_schema=False)
     def page() -> FileResponse:
@@ -151,12 +205,12 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
     def new_session(body: NewSession) -> dict[str, Any]:
         """Issue a session (one per page load) on a random scenario drawn with ``seed``."""
         scenario = sample_scenarios(1, rng=np.random.default_rng(body.seed), task=task)
-        return {**state(sessions.create(scenario, f"random, seed {body.seed}", task)), "task": task_json(task)}
+        return {**_state(sessions.create(scenario, f"random, seed {body.seed}", task)), "task": task_json(task)}
 
     @app.get("/api/state")
     def get_state(session_id: SessionId = None) -> dict[str, Any]:
         with sessions.lock:
-            return state(sessions.get(session_id))
+            return _state(sessions.get(session_id))
 
     @app.post("/api/step")
     def step(body: Step, session_id: SessionId = None) -> dict[str, Any]:
@@ -164,7 +218,7 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         with sessions.lock:
             session = sessions.get(session_id)
             session.step(np.array(body.dtheta))
-            return state(session)
+            return _state(session)
 
     @app.post("/api/reset")
     def reset(body: NoArguments, session_id: SessionId = None) -> dict[str, Any]:
@@ -172,14 +226,23 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         with sessions.lock:
             session = sessions.get(session_id)
             session.reset()
-            return state(session)
+            return _state(session)
+
+
+def _add_scenario_routes(app: FastAPI, studio: _Studio) -> None:
+    """A session's scenario: drawn at random, typed in (or read from a file), or the paper's protocol."""
+    sessions, task = studio.sessions, studio.task
+
+    @functools.lru_cache(maxsize=8)
+    def protocol(seed: int):
+        return paper_scenarios(1, rng=np.random.default_rng(seed), task=task)
 
     def use_scenario(session_id: str | None, scenario: Any, source: str, **extra: Any) -> dict[str, Any]:
         """Put a scenario into the session (its runs start afresh) and return the new state."""
         with sessions.lock:
             session = sessions.get(session_id)
             session.set_scenario(scenario, source)
-            return state(session, **extra)
+            return _state(session, **extra)
 
     @app.post("/api/scenario/random")
     def random_scenario(body: RandomScenario, session_id: SessionId = None) -> dict[str, Any]:
@@ -203,12 +266,17 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
         paper = {"seed": body.seed, "index": index, "total": len(scenarios)}
         return use_scenario(session_id, scenarios[index], source, paper=paper)
 
+
+def _add_dataset_routes(app: FastAPI, studio: _Studio) -> None:
+    """A session's runs saved as a dataset; the saved datasets and the policies that can be run, listed."""
+    data, models, task = studio.data, studio.models, studio.task
+
     @app.post("/api/save")
     def save(body: Save, session_id: SessionId = None) -> dict[str, Any]:
         """Save the recorded runs as a dataset that ``nfarm train --data`` reads."""
         path = file_in(data, body.name)
-        with sessions.lock:
-            session = sessions.get(session_id)
+        with studio.sessions.lock:
+            session = studio.sessions.get(session_id)
             demos = session.demonstrations(body.successful_only)
             recorded = session.recorded()
         if not len(demos):
@@ -235,64 +303,54 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             + [_describe_rule_base(p, task) for p in _newest_first(models, "*.fll")],
         }
 
+
+def _add_run_route(app: FastAPI, studio: _Studio) -> None:
+    """A controller run on a session's scenario, to animate."""
+    task = studio.task
+
     @app.post("/api/run")
     def run_policy(body: PolicyRun, session_id: SessionId = None) -> dict[str, Any]:
         """Run a controller on the session's scenario; every configuration and joint position, to animate."""
-        from nfarm.controllers import load_policy
-        from nfarm.network import NeuroFuzzyController
         from nfarm.rollout import rollout
 
-        with sessions.lock:
-            scenario = sessions.get(session_id).scenario
-        if body.policy in BASELINE_POLICIES:
-            policy = baselines.setdefault(body.policy, load_policy(body.policy, task))
-        elif body.policy.lower().endswith(".fll"):
-            from nfarm.rules.fll import load_fll
-
-            path = file_in(models, body.policy[:-4], ".fll")
-            if not path.is_file():
-                raise NotFound(f"no rule base {body.policy!r} in the data folder")
-            policy = load_fll(path, task)
-        else:
-            path = file_in(models, body.policy)
-            if not path.is_file():
-                raise NotFound(f"no model {body.policy!r} in the data folder")
-            policy = NeuroFuzzyController.load(path, task)
+        with studio.sessions.lock:
+            scenario = studio.sessions.get(session_id).scenario
+        policy = studio.policy(body.policy)
         start = time.perf_counter()
         if body.policy == "expert":
-            with expert_lock:  # the expert's field cache is not shared between threads
+            with studio.expert_lock:  # the expert's field cache is not shared between threads
                 runs = rollout(policy, scenario, task=task)
         else:
             runs = rollout(policy, scenario, task=task)
-        thetas = runs.thetas[0]
-        reply = {
-            "policy": policy.name,
-            "outcome": OUTCOMES[int(runs.outcome[0])],
-            "steps": len(thetas) - 1,
-            "seconds": time.perf_counter() - start,
-            "thetas": thetas.tolist(),
-            "arms": task.fkine_all(thetas).tolist(),
-        }
-        if task.moving:  # where the obstacle and the goal stand at each frame
-            obstacles, goals = scenario.world_of(0, np.arange(len(thetas)))
-            reply["world"] = {"obstacles": obstacles.tolist(), "goals": goals.tolist()}
+        reply = _run_reply(policy, runs, scenario, time.perf_counter() - start, task)
         return reply | _fired_rules(policy, runs, scenario, body.top_rules, task)
+
+
+def _run_reply(policy: Any, runs: Any, scenario: Any, seconds: float, task: Task) -> dict[str, Any]:
+    """A run's outcome, its configurations and joint positions, and in a moving world where the obstacle
+    and the goal stand at each frame."""
+    thetas = runs.thetas[0]
+    reply = {
+        "policy": policy.name,
+        "outcome": OUTCOMES[int(runs.outcome[0])],
+        "steps": len(thetas) - 1,
+        "seconds": seconds,
+        "thetas": thetas.tolist(),
+        "arms": task.fkine_all(thetas).tolist(),
+    }
+    if task.moving:
+        obstacles, goals = scenario.world_of(0, np.arange(len(thetas)))
+        reply["world"] = {"obstacles": obstacles.tolist(), "goals": goals.tolist()}
+    return reply
+
+
+def _add_train_routes(app: FastAPI, studio: _Studio) -> None:
+    """A training job started in the background, and its progress."""
 
     @app.post("/api/train", status_code=202)
     def train(body: Train) -> dict[str, Any]:
         """Start training a controller from saved sessions (and expert samples) in the background."""
-        parts = []
-        for name in body.sessions:
-            path = file_in(data, name)
-            if not path.is_file():
-                raise NotFound(f"no saved session {name!r} in the data folder")
-            parts.append(Demonstrations.load(path))
-            recorded_in = _recorded_task(parts[-1])
-            if recorded_in != task.name:
-                raise InputError(
-                    f"{path.name} was recorded in {recorded_in}, not {task.name}: train on it in nfarm studio --task"
-                    f" {recorded_in}"
-                )
+        parts = studio.saved_sessions(body.sessions)
         if not parts and not body.expert_samples:
             raise NfarmError("pick at least one saved session or some expert samples to train on")
         settings = TrainJobSettings(
@@ -301,16 +359,14 @@ def create_app(data_dir: str | Path, *, host: str = "127.0.0.1", task: Task = KE
             expert_samples=body.expert_samples,
             eval_scenarios=body.eval_scenarios,
             seed=body.seed,
-            model_path=file_in(models, body.name),
+            model_path=file_in(studio.models, body.name),
         )
-        job = jobs.start(TrainJob(secrets.token_urlsafe(8), settings, parts, task))
+        job = studio.jobs.start(TrainJob(secrets.token_urlsafe(8), settings, parts, studio.task))
         return job.status()
 
     @app.get("/api/train/{job_id}")
     def train_status(job_id: str) -> dict[str, Any]:
-        return jobs.get(job_id).status()
-
-    return app
+        return studio.jobs.get(job_id).status()
 
 
 def _save_minari(root: Path, name: str, demos: Demonstrations, recorded: Any, task: Task) -> dict[str, Any]:
