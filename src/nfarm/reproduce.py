@@ -5,10 +5,12 @@ the figures."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import platform
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,169 +102,200 @@ def reproduce(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the experiment and write ``out``: summary.json, REPORT.md, figures, models/."""
-    out = Path(out)
-    started = time.perf_counter()
-    timings: dict[str, float] = {}
-
-    def log(message: str) -> None:
-        if progress:
-            print(f"[{time.perf_counter() - started:6.1f}s] {message}", flush=True)
-
-    scenarios = sample_scenarios(settings.n_scenarios, rng=np.random.default_rng(settings.scenario_seed), task=task)
-    drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios}  # recorded with each model's evaluation
-    if settings.noise is not None:
-        drawn.update(noise=list(settings.noise), noise_seed=settings.noise_seed)
-    save_scenarios(out / "scenarios.json", scenarios, task)
-    log(f"planning {len(scenarios)} scenarios with the expert")
-    t = time.perf_counter()
-    solvable, expert_runs = expert_verdicts(scenarios, task=task, workers=settings.workers, progress=progress)
-    timings["expert"] = time.perf_counter() - t
-    save_trajectories(out / "trajectories" / "expert.json", expert_runs, task)
-
-    t = time.perf_counter()
-    checkpoints = Checkpoints(out / "checkpoints")
-    taught = settings.teacher != DEFAULT_TEACHER  # the default's key, files and report are as before teachers
-    demos_key = fingerprint(
-        samples=settings.samples,
-        seed=settings.demo_seed,
-        task=task.name,
-        **({"teacher": settings.teacher} if taught else {}),
-    )
-    if checkpoints.get("demos", demos_key) is not None and (out / "demos.npz").exists():
-        log("reusing the demonstrations of an earlier run with the same settings")
-        demos = Demonstrations.load(out / "demos.npz")
-    elif taught:
-        log(f"recording {settings.samples} demonstration samples from the teacher {settings.teacher}")
-        demos = teacher_demos(settings, task, progress)
-        demos.save(out / "demos.npz")
-        checkpoints.put("demos", demos_key, {})
-    else:
-        log(f"recording {settings.samples} demonstration samples")
-        demos = make_demos(
-            settings.samples,
-            rng=np.random.default_rng(settings.demo_seed),
-            task=task,
-            workers=settings.workers,
-            progress=progress,
-        )
-        demos.save(out / "demos.npz")
-        checkpoints.put("demos", demos_key, {})
-    timings["demos"] = time.perf_counter() - t
-    inputs = fingerprint(
-        demos=[demos.obs, demos.actions],
-        scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal],
-        **({} if settings.noise is None else {"noise": list(settings.noise), "noise_seed": settings.noise_seed}),
-    )
-    sensors = {"noise": None if settings.noise is None else Noise(*settings.noise), "noise_seed": settings.noise_seed}
-
-    results: dict[str, list[EvalResult]] = {}
-    rms: dict[str, list[float]] = {}
-    train_seconds: dict[str, list[float]] = {}
-    cells: dict[tuple[str, int], dict[str, Any]] = {}
-    for name in settings.presets:
-        for seed in settings.seeds:
-            key = fingerprint(inputs=inputs, preset=name, seed=seed, epochs=settings.epochs, task=task.name)
-            cell = _finished_cell(checkpoints, out, name, seed, seed == settings.seeds[0], key, task)
-            if cell is not None:
-                cells[name, seed] = cell
-    jobs = [
-        (name, seed, demos, scenarios, solvable, settings.epochs, task, sensors)
-        for name in settings.presets
-        for seed in settings.seeds
-        if (name, seed) not in cells
-    ]
-    log(
-        f"training and evaluating {len(jobs)} controllers ({len(settings.presets)} presets x "
-        f"{len(settings.seeds)} seeds"
-        + (f"; {len(cells)} reused from an earlier run with the same settings)" if cells else ")")
-    )
-    first_runs: dict[str, Any] = {}
-    t = time.perf_counter()
-    for cell in _run_cells(jobs, settings.workers, progress):
-        name, seed = cell["preset"], cell["seed"]
-        model: NeuroFuzzyController = cell["model"]
-        model = with_evaluation(model, cell["result"], drawn)
-        first = seed == settings.seeds[0]
-        model.save(out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz"))
-        if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
-            save_trajectories(out / "trajectories" / f"{name}.json", cell["runs"], task)
-        key = fingerprint(inputs=inputs, preset=name, seed=seed, epochs=settings.epochs, task=task.name)
-        checkpoints.put(f"{name}-seed{seed}", key, _cell_record(cell))  # last: the pieces above are complete
-        cells[name, seed] = cell
-    for name in settings.presets:
-        for seed in settings.seeds:
-            cell = cells[name, seed]
-            results.setdefault(name, []).append(cell["result"])
-            rms.setdefault(name, []).append(cell["final_rms"])
-            train_seconds.setdefault(name, []).append(cell["train_seconds"])
-        first_runs[name] = cells[name, settings.seeds[0]]["runs"]
-    timings["controllers"] = time.perf_counter() - t
-
-    log("evaluating the expert and the reactive baselines")
-    baselines: dict[str, EvalResult] = {}
-    expert_steps = int(sum(len(x) - 1 for x in expert_runs.thetas))
-    baselines["expert"] = EvalResult(
-        "expert", expert_runs.counts(), expert_runs.counts(solvable), timings["expert"], expert_steps
-    )
-    for policy in (Greedy(task), PotentialField(task)):
-        baselines[policy.name], runs = evaluate(policy, scenarios, solvable, task=task, **sensors)
-        save_trajectories(out / "trajectories" / f"{policy.name}.json", runs, task)
-    if taught and settings.teacher not in baselines:  # the teacher's own success on the same scenarios
-        log(f"evaluating the teacher {settings.teacher}")
-        t = time.perf_counter()
-        teacher = make_teacher(settings.teacher, task, seed=settings.demo_seed)
-        baselines[teacher.name], runs = evaluate(
-            teacher, scenarios, solvable, task=task, workers=settings.workers, **sensors
-        )
-        save_trajectories(out / "trajectories" / f"{teacher.name}.json", runs, task)
-        timings["teacher"] = time.perf_counter() - t
+    run = _Experiment(Path(out), settings, task, progress)
+    scenarios, solvable, expert_runs = run.expert_on_scenarios()
+    demos = run.demonstrations()
+    inputs = run.inputs_key(demos, scenarios)
+    per_seed = run.controllers(inputs, demos, scenarios, solvable)
+    baselines = run.baselines(scenarios, solvable, expert_runs)
     flagship_card = None
     if settings.flagship:
+        result, flagship_card = run.flagship(inputs, scenarios, solvable)
+        baselines = {"flagship": result, **baselines}
+
+    summary = _summary(settings, per_seed, baselines, demos, solvable)
+    if run.taught:
+        summary["teacher"] = _teacher_record(settings.teacher, demos, baselines[settings.teacher])
+    if flagship_card is not None:
+        summary["flagship"] = flagship_card
+    if settings.rules:
+        with run.timed("rules"):
+            summary["rules"] = _rules_section(run.out, settings, scenarios, solvable, task, run.log, progress)
+    run.timings["total"] = time.perf_counter() - run.started
+    summary["timings_seconds"] = run.timings
+    first_runs = {name: cells[0]["runs"] for name, cells in per_seed.items()}
+    run.write(summary, scenarios, expert_runs, first_runs)
+    return summary
+
+
+class _Experiment:
+    """One :func:`reproduce` run's folder, settings and task, its progress lines, clock and checkpoints,
+    and its steps, each writing its own files."""
+
+    def __init__(self, out: Path, settings: ReproduceSettings, task: Task, progress: bool):
+        self.out, self.settings, self.task, self.progress = out, settings, task, progress
+        self.started = time.perf_counter()
+        self.timings: dict[str, float] = {}
+        self.checkpoints = Checkpoints(out / "checkpoints")
+        self.taught = settings.teacher != DEFAULT_TEACHER  # the default's key, files and report are as before teachers
+        noise = settings.noise
+        self.noise_record = {} if noise is None else {"noise": list(noise), "noise_seed": settings.noise_seed}
+        self.sensors = {"noise": None if noise is None else Noise(*noise), "noise_seed": settings.noise_seed}
+        # the scenarios drawn, recorded with each model's evaluation
+        self.drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios, **self.noise_record}
+
+    def log(self, message: str) -> None:
+        if self.progress:
+            print(f"[{time.perf_counter() - self.started:6.1f}s] {message}", flush=True)
+
+    @contextlib.contextmanager
+    def timed(self, name: str) -> Iterator[None]:
+        """The block's wall time, as ``timings[name]``."""
+        start = time.perf_counter()
+        yield
+        self.timings[name] = time.perf_counter() - start
+
+    def expert_on_scenarios(self) -> tuple[Scenarios, np.ndarray, Any]:
+        """The evaluation scenarios and the expert's runs on them, both saved; which of them it solves."""
+        s, task = self.settings, self.task
+        scenarios = sample_scenarios(s.n_scenarios, rng=np.random.default_rng(s.scenario_seed), task=task)
+        save_scenarios(self.out / "scenarios.json", scenarios, task)
+        self.log(f"planning {len(scenarios)} scenarios with the expert")
+        with self.timed("expert"):
+            solvable, expert_runs = expert_verdicts(scenarios, task=task, workers=s.workers, progress=self.progress)
+        save_trajectories(self.out / "trajectories" / "expert.json", expert_runs, task)
+        return scenarios, solvable, expert_runs
+
+    def demonstrations(self) -> Demonstrations:
+        """An earlier run's demonstrations with the same settings, or new ones (the expert's, the teacher's), saved."""
+        s, path = self.settings, self.out / "demos.npz"
+        with self.timed("demos"):
+            teacher = {"teacher": s.teacher} if self.taught else {}
+            key = fingerprint(samples=s.samples, seed=s.demo_seed, task=self.task.name, **teacher)
+            if self.checkpoints.get("demos", key) is not None and path.exists():
+                self.log("reusing the demonstrations of an earlier run with the same settings")
+                return Demonstrations.load(path)
+            if self.taught:
+                self.log(f"recording {s.samples} demonstration samples from the teacher {s.teacher}")
+                demos = teacher_demos(s, self.task, self.progress)
+            else:
+                self.log(f"recording {s.samples} demonstration samples")
+                rng = np.random.default_rng(s.demo_seed)
+                demos = make_demos(s.samples, rng=rng, task=self.task, workers=s.workers, progress=self.progress)
+            demos.save(path)
+            self.checkpoints.put("demos", key, {})
+            return demos
+
+    def inputs_key(self, demos: Demonstrations, scenarios: Scenarios) -> str:
+        """The fingerprint of what every controller learns from and is judged on."""
+        return fingerprint(
+            demos=[demos.obs, demos.actions],
+            scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal],
+            **self.noise_record,
+        )
+
+    def cell_key(self, inputs: str, name: str, seed: int) -> str:
+        return fingerprint(inputs=inputs, preset=name, seed=seed, epochs=self.settings.epochs, task=self.task.name)
+
+    def controllers(
+        self, inputs: str, demos: Demonstrations, scenarios: Scenarios, solvable: np.ndarray
+    ) -> dict[str, list[dict[str, Any]]]:
+        """Every preset trained with every seed and evaluated (the cells an earlier run finished reused):
+        per preset, its cells in seed order."""
+        s = self.settings
+        cells: dict[tuple[str, int], dict[str, Any]] = {}
+        for name in s.presets:
+            for seed in s.seeds:
+                key = self.cell_key(inputs, name, seed)
+                cell = _finished_cell(self.checkpoints, self.out, name, seed, seed == s.seeds[0], key, self.task)
+                if cell is not None:
+                    cells[name, seed] = cell
+        jobs = [
+            (name, seed, demos, scenarios, solvable, s.epochs, self.task, self.sensors)
+            for name in s.presets
+            for seed in s.seeds
+            if (name, seed) not in cells
+        ]
+        self.log(
+            f"training and evaluating {len(jobs)} controllers ({len(s.presets)} presets x {len(s.seeds)} seeds"
+            + (f"; {len(cells)} reused from an earlier run with the same settings)" if cells else ")")
+        )
+        with self.timed("controllers"):
+            for cell in _run_cells(jobs, s.workers, self.progress):
+                self.keep(cell, self.cell_key(inputs, cell["preset"], cell["seed"]))
+                cells[cell["preset"], cell["seed"]] = cell
+        return {name: [cells[name, seed] for seed in s.seeds] for name in s.presets}
+
+    def keep(self, cell: dict[str, Any], key: str) -> None:
+        """A cell's model, its evaluation in its card, and its first seed's runs saved; then its checkpoint."""
+        name, seed = cell["preset"], cell["seed"]
+        first = seed == self.settings.seeds[0]
+        with_evaluation(cell["model"], cell["result"], self.drawn).save(_model_path(self.out, name, seed, first))
+        if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
+            save_trajectories(self.out / "trajectories" / f"{name}.json", cell["runs"], self.task)
+        self.checkpoints.put(f"{name}-seed{seed}", key, _cell_record(cell))  # last: the pieces above are complete
+
+    def baselines(self, scenarios: Scenarios, solvable: np.ndarray, expert_runs: Any) -> dict[str, EvalResult]:
+        """The expert's result (from its verdicts), the reactive baselines' and another teacher's own, on the
+        same scenarios; their runs saved."""
+        self.log("evaluating the expert and the reactive baselines")
+        steps = int(sum(len(x) - 1 for x in expert_runs.thetas))
+        counts = expert_runs.counts(), expert_runs.counts(solvable)
+        baselines = {"expert": EvalResult("expert", *counts, self.timings["expert"], steps)}
+        for policy in (Greedy(self.task), PotentialField(self.task)):
+            baselines[policy.name] = self.evaluated(policy, scenarios, solvable)
+        teacher = self.settings.teacher
+        if self.taught and teacher not in baselines:  # the teacher's own success on the same scenarios
+            self.log(f"evaluating the teacher {teacher}")
+            with self.timed("teacher"):
+                policy = make_teacher(teacher, self.task, seed=self.settings.demo_seed)
+                baselines[policy.name] = self.evaluated(policy, scenarios, solvable, workers=self.settings.workers)
+        return baselines
+
+    def evaluated(
+        self, policy: Any, scenarios: Scenarios, solvable: np.ndarray, name: str | None = None, **options
+    ) -> EvalResult:
+        """``policy`` evaluated on the scenarios with the run's sensors; its runs saved as trajectories/NAME.json
+        (NAME: ``policy.name`` unless given)."""
+        result, runs = evaluate(policy, scenarios, solvable, task=self.task, **options, **self.sensors)
+        save_trajectories(self.out / "trajectories" / f"{name or policy.name}.json", runs, self.task)
+        return result
+
+    def flagship(self, inputs: str, scenarios: Scenarios, solvable: np.ndarray) -> tuple[EvalResult, dict[str, Any]]:
+        """An earlier run's flagship with the same settings, or a new one trained, evaluated and saved: its
+        result and its card."""
         from nfarm.dagger import DaggerSettings, train_flagship
 
-        dagger = DaggerSettings(workers=settings.workers)
-        key = flagship_key(inputs, dagger, task)
-        record = checkpoints.get("flagship", key)
-        t = time.perf_counter()
-        finished = [out / "models" / "flagship.npz", out / "trajectories" / "flagship.json"]
-        if record is not None and all(path.exists() for path in finished):
-            log("reusing the flagship of an earlier run with the same settings")
-            result, flagship_card = EvalResult(**record["result"]), record["card"]
-        else:
-            log("training the flagship (demonstrations + DAgger + heuristics)")
-            flagship, report = train_flagship(dagger, task=task, progress=progress)
-            result, runs = evaluate(flagship, scenarios, solvable, task=task, **sensors)
-            with_evaluation(flagship, result, drawn).save(out / "models" / "flagship.npz")
-            save_trajectories(out / "trajectories" / "flagship.json", runs, task)
-            flagship_card = {
+        dagger = DaggerSettings(workers=self.settings.workers)
+        key = flagship_key(inputs, dagger, self.task)
+        record = self.checkpoints.get("flagship", key)
+        model = self.out / "models" / "flagship.npz"
+        with self.timed("flagship"):
+            if record is not None and model.exists() and (self.out / "trajectories" / "flagship.json").exists():
+                self.log("reusing the flagship of an earlier run with the same settings")
+                return EvalResult(**record["result"]), record["card"]
+            self.log("training the flagship (demonstrations + DAgger + heuristics)")
+            flagship, report = train_flagship(dagger, task=self.task, progress=self.progress)
+            result = self.evaluated(flagship, scenarios, solvable, name="flagship")
+            with_evaluation(flagship, result, self.drawn).save(model)
+            card = {
                 "train_seconds": report.seconds,
                 "expert_labels": report.expert_labels,
                 "rounds": report.rounds,
                 "heuristics": list(flagship.heuristics),
                 "spec": asdict(flagship.spec),
                 "decisions_per_second": result.steps / max(result.seconds, 1e-9),
-                "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=task),
+                "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=self.task),
             }
-            checkpoints.put("flagship", key, {"result": _result_record(result), "card": flagship_card})
-        timings["flagship"] = time.perf_counter() - t
-        baselines = {"flagship": result, **baselines}
+            self.checkpoints.put("flagship", key, {"result": _result_record(result), "card": card})
+            return result, card
 
-    summary = _summary(settings, results, rms, train_seconds, baselines, demos, solvable)
-    if taught:
-        summary["teacher"] = _teacher_record(settings.teacher, demos, baselines[settings.teacher])
-    if flagship_card is not None:
-        summary["flagship"] = flagship_card
-    if settings.rules:
-        t = time.perf_counter()
-        summary["rules"] = _rules_section(out, settings, scenarios, solvable, task, log, progress)
-        timings["rules"] = time.perf_counter() - t
-    timings["total"] = time.perf_counter() - started
-    summary["timings_seconds"] = timings
-    write_json(out / "summary.json", summary, indent=2)
-    _figures(out, summary, scenarios, expert_runs, first_runs, task)
-    atomic_write(out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
-    log(f"done: {out}/REPORT.md")
-    return summary
+    def write(self, summary: dict[str, Any], scenarios: Scenarios, expert_runs: Any, first_runs: dict) -> None:
+        """summary.json, the figures and REPORT.md."""
+        write_json(self.out / "summary.json", summary, indent=2)
+        _figures(self.out, summary, scenarios, expert_runs, first_runs, self.task)
+        atomic_write(self.out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
+        self.log(f"done: {self.out}/REPORT.md")
 
 
 def teacher_demos(settings: ReproduceSettings, task: Task, progress: bool) -> Demonstrations:
@@ -369,12 +402,17 @@ def _result_record(result: EvalResult) -> dict[str, Any]:
     return {k: v for k, v in asdict(result).items() if v is not None}
 
 
+def _model_path(out: Path, name: str, seed: int, first: bool) -> Path:
+    """A cell's model file: the first seed's under the preset's name, the others' with their seed."""
+    return out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz")
+
+
 def _finished_cell(
     checkpoints: Checkpoints, out: Path, name: str, seed: int, first: bool, key: str, task: Task
 ) -> dict[str, Any] | None:
     """A controller cell an earlier run finished with the same settings, or None."""
     record = checkpoints.get(f"{name}-seed{seed}", key)
-    model = out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz")
+    model = _model_path(out, name, seed, first)
     runs_file = out / "trajectories" / f"{name}.json"
     if record is None or not model.exists() or (first and not runs_file.exists()):
         return None
@@ -423,28 +461,28 @@ def _rate_stats(results: list[EvalResult], solvable: bool = False) -> dict[str, 
 
 def _summary(
     settings: ReproduceSettings,
-    results: dict[str, list[EvalResult]],
-    rms: dict[str, list[float]],
-    train_seconds: dict[str, list[float]],
+    per_seed: dict[str, list[dict[str, Any]]],
     baselines: dict[str, EvalResult],
     demos: Demonstrations,
     solvable: np.ndarray,
 ) -> dict[str, Any]:
     controllers = {}
-    for name, runs in results.items():
+    for name, cells in per_seed.items():
         spec = preset(name)
+        runs = [cell["result"] for cell in cells]
+        rms = [cell["final_rms"] for cell in cells]
         controllers[name] = {
             "n_sets": spec.n_sets,
             "hidden": spec.hidden,
             "concentrated": spec.concentrated,
             "final_rms": {
-                "mean": float(np.mean(rms[name])),
-                "std": float(np.std(rms[name], ddof=1)) if len(rms[name]) > 1 else 0.0,
-                "per_seed": rms[name],
+                "mean": float(np.mean(rms)),
+                "std": float(np.std(rms, ddof=1)) if len(rms) > 1 else 0.0,
+                "per_seed": rms,
             },
             "rates": _rate_stats(runs),
             "solvable_rates": _rate_stats(runs, solvable=True),
-            "train_seconds_mean": float(np.mean(train_seconds[name])),
+            "train_seconds_mean": float(np.mean([cell["train_seconds"] for cell in cells])),
             "decisions_per_second": float(sum(r.steps for r in runs) / max(sum(r.seconds for r in runs), 1e-9)),
         }
     return {
