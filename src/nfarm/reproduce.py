@@ -572,50 +572,39 @@ def _figures(
         [c[n]["final_rms"]["std"] for n in names],
         figures / "fig10_rms_error.png",
     )
-    every = names + list(summary["baselines"])
-    rates = {o: [] for o in OUTCOMES}
-    spread = {o: [] for o in OUTCOMES}
-    for n in every:
-        for o in OUTCOMES:
-            if n in c:
-                rates[o].append(c[n]["rates"][o]["mean"])
-                spread[o].append(c[n]["rates"][o]["std"])
-            else:
-                rates[o].append(summary["baselines"][n]["rates"][o]["rate"])
-                spread[o].append(0.0)
     plots.plot_outcomes(
-        every,
-        rates,
-        spread,
+        names + list(summary["baselines"]),
+        *_outcome_rates(summary),
         figures / "fig12_outcomes.png",
         f"Outcomes over {summary['scenarios']['n']} random runs (mean ± std over seeds)",
     )
     for name in (n for n in names if preset(n).fuzzy):
         plots.plot_memberships(preset(name), figures / f"mf_{name}.png")
     best = summary["claims"].get("best_controller", {}).get("name")
-    shown = []
-    if best:
-        runs = first_runs[best]
-        for k in np.flatnonzero(runs.outcome == SUCCESS)[:2]:
-            shown.append(
-                (
-                    runs.thetas[k],
-                    scenarios.obstacle[k],
-                    scenarios.goal[k],
-                    f"{best}, scenario {int(scenarios.ids[k])}: success in {len(runs.thetas[k]) - 1} steps",
-                )
-            )
-    for k in np.flatnonzero(expert_runs.outcome == SUCCESS)[: max(0, 2 - len(shown))]:
-        shown.append(
-            (
-                expert_runs.thetas[k],
-                scenarios.obstacle[k],
-                scenarios.goal[k],
-                f"expert, scenario {int(scenarios.ids[k])}: success in {len(expert_runs.thetas[k]) - 1} steps",
-            )
-        )
+    shown = _shown_runs([(best, first_runs[best])] if best else [], expert_runs, scenarios)
     if shown:
         plots.plot_runs(shown, figures / "fig11_runs.png", task)
+
+
+def _outcome_rates(summary: dict[str, Any]) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Figure 12's bars, per outcome: each controller's mean rate over seeds (its std the spread), then each
+    baseline's rate (no spread)."""
+    c, b = summary["controllers"], summary["baselines"]
+    rates = {o: [c[n]["rates"][o]["mean"] for n in c] + [b[n]["rates"][o]["rate"] for n in b] for o in OUTCOMES}
+    spread = {o: [c[n]["rates"][o]["std"] for n in c] + [0.0] * len(b) for o in OUTCOMES}
+    return rates, spread
+
+
+def _shown_runs(best: list[tuple[str, Any]], expert_runs: Any, scenarios: Scenarios) -> list[tuple]:
+    """Figure 11's runs: the first two successful ones of the best preset (``best``: its name and runs, or
+    nothing), the expert's making up the two."""
+    shown: list[tuple] = []
+    for who, runs in [*best, ("expert", expert_runs)]:
+        for k in np.flatnonzero(runs.outcome == SUCCESS)[: 2 - len(shown)]:
+            steps = len(runs.thetas[k]) - 1
+            title = f"{who}, scenario {int(scenarios.ids[k])}: success in {steps} steps"
+            shown.append((runs.thetas[k], scenarios.obstacle[k], scenarios.goal[k], title))
+    return shown
 
 
 def _rules_section(
