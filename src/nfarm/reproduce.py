@@ -633,25 +633,53 @@ def _noise_sentence(noise: list[float] | None, seed: int | None) -> str:
 
 def report_markdown(summary: dict[str, Any]) -> str:
     """REPORT.md: tables of every controller and the paper's claims checked."""
-    c, b, s = summary["controllers"], summary["baselines"], summary["scenarios"]
-    seeds = summary["settings"]["seeds"]
     teacher = summary.get("teacher")
-    runs = f"{summary['demos'].get('runs', '?')} expert runs"
+    lines = [*_report_opening(summary), *_report_table(summary)]
     if teacher is not None:
-        runs = f"{summary['demos'].get('runs', '?')} successful runs of the teacher {teacher['name']}"
-    lines = [
+        lines += ["", *_teacher_lines(teacher)]
+    lines += ["", "## The paper's findings, checked" + (f" (teacher: {teacher['name']})" if teacher else ""), ""]
+    lines += _claim_lines(summary["claims"])
+    if "flagship" in summary:
+        lines.append(_flagship_line(summary["flagship"], summary["baselines"]["flagship"]["rates"]))
+    lines += _ablation_lines(summary.get("flagship", {}).get("runtime_ablation"))
+    if summary.get("rules"):
+        from nfarm.rules.study import study_markdown
+
+        lines += [
+            "",
+            "## Readable rules: the controllers distilled into rule bases",
+            "",
+            study_markdown(summary["rules"]),
+        ]
+        lines += ["Figure: `figures/rules_success.png`."]
+    return "\n".join(lines + _timing_lines(summary["timings_seconds"]))
+
+
+def _report_opening(summary: dict[str, Any]) -> list[str]:
+    """REPORT.md's title and the run in one paragraph: scenarios, demonstrations, seeds, sensors."""
+    s, settings, demos, teacher = summary["scenarios"], summary["settings"], summary["demos"], summary.get("teacher")
+    runs = f"{demos.get('runs', '?')} expert runs"
+    if teacher is not None:
+        runs = f"{demos.get('runs', '?')} successful runs of the teacher {teacher['name']}"
+    return [
         "# nfarm reproduce: Kelly, Challoo et al. (1996) on the TASK.md task",
         "",
-        f"{s['n']} random scenarios (seed {summary['settings']['scenario_seed']}); the expert solves "
-        f"{s['solvable']} of them. {summary['demos']['samples']} demonstration samples from "
-        f"{runs} under the paper's protocol. Training seeds {seeds}; "
+        f"{s['n']} random scenarios (seed {settings['scenario_seed']}); the expert solves "
+        f"{s['solvable']} of them. {demos['samples']} demonstration samples from "
+        f"{runs} under the paper's protocol. Training seeds {settings['seeds']}; "
         "rates are mean ± std over seeds, in percent of all scenarios."
-        + _noise_sentence(summary["settings"].get("noise"), summary["settings"].get("noise_seed")),
+        + _noise_sentence(settings.get("noise"), settings.get("noise_seed")),
         "",
+    ]
+
+
+def _report_table(summary: dict[str, Any]) -> list[str]:
+    """REPORT.md's table: a row per controller (mean ± std over seeds), then a row per baseline."""
+    lines = [
         "| controller | sets | hidden | final RMS | success | collision | joint_limit | timeout | success (solvable) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, row in c.items():
+    for name, row in summary["controllers"].items():
         r, rs = row["rates"], row["solvable_rates"]
         lines.append(
             f"| {name} | {row['n_sets'] or 'crisp'}{' conc.' if row['concentrated'] else ''} | "
@@ -659,17 +687,19 @@ def report_markdown(summary: dict[str, Any]) -> str:
             + " | ".join(_pm(r[o]) for o in OUTCOMES)
             + f" | {_pm(rs['success'])} |"
         )
-    for name, row in b.items():
+    for name, row in summary["baselines"].items():
         r, rs = row["rates"], row["solvable_rates"]
         lines.append(
             f"| {name} | - | - | - | "
             + " | ".join(f"{100 * r[o]['rate']:.1f}" for o in OUTCOMES)
             + f" | {100 * rs['success']['rate']:.1f} |"
         )
-    if teacher is not None:
-        lines += ["", *_teacher_lines(teacher)]
-    lines += ["", "## The paper's findings, checked" + (f" (teacher: {teacher['name']})" if teacher else ""), ""]
-    claims = summary["claims"]
+    return lines
+
+
+def _claim_lines(claims: dict[str, Any]) -> list[str]:
+    """A bullet per finding of the paper this run's presets can test, with its verdict."""
+    lines = []
     if "best_controller" in claims:
         x = claims["best_controller"]
         lines.append(
@@ -700,40 +730,41 @@ def report_markdown(summary: dict[str, Any]) -> str:
             f"{100 * x['mlp_success']:.1f}% success vs best FNN {100 * x['best_fnn_success']:.1f}%. "
             + ("Confirmed." if x["holds"] else "Not confirmed.")
         )
-    if "flagship" in summary:
-        f, r = summary["flagship"], b["flagship"]["rates"]
-        lines.append(
-            f"- **Beyond the paper: the flagship** ({_network_words(f.get('spec', {}))}, "
-            f"DAgger with {f['expert_labels']} expert labels, the heuristics "
-            f"{', '.join(f.get('heuristics', []))}): {100 * r['success']['rate']:.1f}% success, "
-            f"{100 * r['collision']['rate']:.1f}% "
-            f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
-            f"trained in {f['train_seconds']:.0f} s."
-        )
-    ablation = summary.get("flagship", {}).get("runtime_ablation")
-    if ablation:
-        lines += [
-            "",
-            "## The flagship's heuristics, each removed at run time",
-            "",
-            "| heuristics | success | collision | joint_limit | timeout |",
-            "|---|---|---|---|---|",
-        ]
-        for label, fractions in ablation.items():
-            cells = " | ".join(f"{100 * fractions[k]:.1f}" for k in ("success", "collision", "joint_limit", "timeout"))
-            lines.append(f"| {label} | {cells} |")
-    if summary.get("rules"):
-        from nfarm.rules.study import study_markdown
+    return lines
 
-        lines += [
-            "",
-            "## Readable rules: the controllers distilled into rule bases",
-            "",
-            study_markdown(summary["rules"]),
-        ]
-        lines += ["Figure: `figures/rules_success.png`."]
-    t = summary["timings_seconds"]
-    lines += [
+
+def _flagship_line(f: dict[str, Any], r: dict[str, Any]) -> str:
+    """The findings' last bullet: the flagship (its summary record ``f``, its rates ``r``)."""
+    return (
+        f"- **Beyond the paper: the flagship** ({_network_words(f.get('spec', {}))}, "
+        f"DAgger with {f['expert_labels']} expert labels, the heuristics "
+        f"{', '.join(f.get('heuristics', []))}): {100 * r['success']['rate']:.1f}% success, "
+        f"{100 * r['collision']['rate']:.1f}% "
+        f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
+        f"trained in {f['train_seconds']:.0f} s."
+    )
+
+
+def _ablation_lines(ablation: dict[str, dict[str, float]] | None) -> list[str]:
+    """The flagship's heuristics, each removed at run time: a table, or nothing without an ablation."""
+    if not ablation:
+        return []
+    lines = [
+        "",
+        "## The flagship's heuristics, each removed at run time",
+        "",
+        "| heuristics | success | collision | joint_limit | timeout |",
+        "|---|---|---|---|---|",
+    ]
+    for label, fractions in ablation.items():
+        cells = " | ".join(f"{100 * fractions[k]:.1f}" for k in ("success", "collision", "joint_limit", "timeout"))
+        lines.append(f"| {label} | {cells} |")
+    return lines
+
+
+def _timing_lines(t: dict[str, float]) -> list[str]:
+    """REPORT.md's end: the wall time of each part, and where the figures and models are."""
+    return [
         "",
         "## Timings",
         "",
@@ -747,7 +778,6 @@ def report_markdown(summary: dict[str, Any]) -> str:
         "`figures/fig11_runs.png`, `figures/mf_*.png`. Models: `models/`.",
         "",
     ]
-    return "\n".join(lines)
 
 
 def _teacher_lines(teacher: dict[str, Any]) -> list[str]:
