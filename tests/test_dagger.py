@@ -188,3 +188,26 @@ def test_a_rounds_kept_runs_leave_out_the_unreachable_states_as_training_does(rn
     assert [list(r.steps) for r in runs] == [[0, 2, 3], [2, 3]] and [r.outcome for r in runs] == [3, 1]
     np.testing.assert_array_equal(np.concatenate([r.labels for r in runs]), _reachable(answers)[1])
     np.testing.assert_array_equal(runs[1].scenario.goal, sc[2].goal)
+
+
+def test_joined_runs_are_the_committee_of_each_runs_rule_bases(tmp_path):
+    from nfarm.network import committee
+
+    settings = tiny_dagger(spec=dataclasses.replace(TINY, members=2), member_epochs=4, label_every=2)
+    joined, report = train_flagship(settings, runs=2, keep_data=True)
+    alone = [train_flagship(dataclasses.replace(settings, seed=seed))[0] for seed in (0, 1)]
+    expected = committee([model.member(i) for model in alone for i in range(2)])
+    assert joined.spec.members == 4 and joined.heuristics == alone[0].heuristics
+    for name in ("w1", "b1", "wh", "bh", "w2", "b2"):
+        np.testing.assert_array_equal(getattr(joined, name), getattr(expected, name))
+    card = joined.card
+    assert card["dagger"]["runs"] == 2 and card["dagger"]["seed"] == 0
+    assert [(r["run"], r["round"]) for r in card["rounds"]] == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    assert card["expert_labels"] == report.expert_labels == sum(m.card["expert_labels"] for m in alone)
+    again = NeuroFuzzyController.load(joined.save(tmp_path / "joined.npz"))
+    np.testing.assert_array_equal(again.act(np.zeros((2, 7)) + 0.5), joined.act(np.zeros((2, 7)) + 0.5))
+    data = report.data
+    assert data.samples.settings["dagger_runs"] == [0, 1] and data.samples.settings["runs"] == len(data.runs)
+    np.testing.assert_array_equal(data.samples.episode, np.repeat(np.arange(len(data.runs)), [len(r.steps) for r in data.runs]))
+    with pytest.raises(ValueError, match="runs must be at least 1"):
+        train_flagship(settings, runs=0)

@@ -332,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_fit(command) -> None:
-    from nfarm.dagger import DaggerSettings
+    from nfarm.dagger import CLUTTER_RUNS, DaggerSettings
 
     d = DaggerSettings()
     p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
@@ -398,6 +398,13 @@ def _add_fit(command) -> None:
         type=_positive,
         default=d.spec.members,
         help=f"rule bases in the committee (default {d.spec.members})",
+    )
+    p.add_argument(
+        "--runs",
+        type=_positive,
+        default=None,  # None: dagger.default_runs(task)
+        help=f"independent DAgger runs (seeds SEED, SEED+1, ...) whose committees join into one (default"
+        f" {CLUTTER_RUNS} in kelly1996-clutter, 1 elsewhere)",
     )
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
     p.add_argument(
@@ -786,7 +793,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from nfarm.dagger import FLAGSHIP, DaggerSettings, train_flagship
+    from nfarm.dagger import FLAGSHIP, DaggerSettings, default_runs, train_flagship
     from nfarm.rollout import default_workers
 
     task = _task(args)  # an explicit --filter outside the default task is refused there
@@ -811,7 +818,8 @@ def _fit(args: argparse.Namespace) -> int:
         raise NfarmError(str(exc)) from None
     _check_save_data(args, task)  # before the training: a target refused later would waste it
     keep = args.save_data is not None
-    model, report = train_flagship(settings, task=task, progress=not args.quiet, keep_data=keep)
+    runs = args.runs or default_runs(task)
+    model, report = train_flagship(settings, task=task, progress=not args.quiet, keep_data=keep, runs=runs)
     model.save(args.out)
     wrote = args.out
     if keep:

@@ -165,8 +165,74 @@ class DaggerData:
     """The samples; ``samples.episode`` indexes ``runs``."""
     runs: tuple[LabelledRun, ...]
 
+    @staticmethod
+    def join(parts: list[DaggerData]) -> DaggerData:
+        """The data of several DAgger runs (``train_flagship``'s ``runs``), one after another."""
+        offsets = np.cumsum([0] + [len(part.runs) for part in parts[:-1]])
+        first = parts[0].samples.settings
+        sources = {name: sum(part.samples.settings["sources"][name] for part in parts) for name in first["sources"]}
+        samples = Demonstrations(
+            np.concatenate([part.samples.obs for part in parts]),
+            np.concatenate([part.samples.actions for part in parts]),
+            np.concatenate([part.samples.episode + offset for part, offset in zip(parts, offsets, strict=True)]),
+            {
+                **first,
+                "samples": sum(len(part.samples) for part in parts),
+                "runs": sum(len(part.runs) for part in parts),
+                "sources": sources,
+                "dagger_runs": [part.samples.settings["dagger"]["seed"] for part in parts],
+            },
+        )
+        return DaggerData(samples, tuple(run for part in parts for run in part.runs))
+
+
+CLUTTER_RUNS = 2
+"""DAgger runs the clutter flagship joins: one run's committee succeeds in 97.1-97.3% of clutter's
+scenarios, two runs' joined in about 98% (docs/worlds.md); more rule bases of one run help less."""
+
+
+def default_runs(task: Task) -> int:
+    """How many independent DAgger runs ``nfarm fit`` joins by default in ``task``."""
+    return CLUTTER_RUNS if task.several else 1
+
 
 def train_flagship(
+    settings: DaggerSettings = DaggerSettings(),
+    *,
+    task: Task = KELLY1996,
+    progress: bool = False,
+    keep_data: bool = False,
+    runs: int = 1,
+) -> tuple[NeuroFuzzyController, DaggerReport]:
+    """The flagship of ``runs`` independent DAgger runs (:func:`train_run`, seeded ``settings.seed``,
+    ``seed + 1``, ...): one run's model, or every run's rule bases joined in one committee.
+
+    Each run visits and labels its own states, so their rule bases err in different places, which
+    the committee's average smooths; the card lists every run's rounds (``run``: 1, 2, ...) and its
+    ``dagger`` settings say ``runs``. With ``keep_data`` the report holds every run's data, in order.
+    """
+    if runs == 1:
+        return train_run(settings, task=task, progress=progress, keep_data=keep_data)
+    if runs < 1 or settings.learn_centres:
+        raise ValueError("runs must be at least 1, and joining runs needs a committee's input sets (no learn_centres)")
+    start = time.perf_counter()
+    trained = [
+        train_run(replace(settings, seed=settings.seed + k), task=task, progress=progress, keep_data=keep_data)
+        for k in range(runs)
+    ]
+    models, reports = zip(*trained, strict=True)
+    joined = committee([model.member(i) for model in models for i in range(model.spec.members)])
+    rounds = [{**r, "run": k + 1} for k, report in enumerate(reports) for r in report.rounds]
+    labels = sum(report.expert_labels for report in reports)
+    first = models[0].card
+    card = {**first, "dagger": {**first["dagger"], "seed": settings.seed, "runs": runs}}
+    card |= {"expert_labels": labels, "rounds": rounds}
+    data = DaggerData.join([report.data for report in reports]) if keep_data else None
+    report = DaggerReport(rounds, labels, time.perf_counter() - start, data)
+    return joined.with_(card=card), report
+
+
+def train_run(
     settings: DaggerSettings = DaggerSettings(),
     *,
     task: Task = KELLY1996,
