@@ -208,6 +208,8 @@ def test_joined_runs_are_the_committee_of_each_runs_rule_bases(tmp_path):
     np.testing.assert_array_equal(again.act(np.zeros((2, 7)) + 0.5), joined.act(np.zeros((2, 7)) + 0.5))
     data = report.data
     assert data.samples.settings["dagger_runs"] == [0, 1] and data.samples.settings["runs"] == len(data.runs)
-    np.testing.assert_array_equal(data.samples.episode, np.repeat(np.arange(len(data.runs)), [len(r.steps) for r in data.runs]))
+    np.testing.assert_array_equal(
+        data.samples.episode, np.repeat(np.arange(len(data.runs)), [len(r.steps) for r in data.runs])
+    )
     with pytest.raises(ValueError, match="runs must be at least 1"):
         train_flagship(settings, runs=0)
