@@ -72,6 +72,20 @@ def _count(text: str) -> int:
     return value
 
 
+def _option(
+    p: argparse.ArgumentParser, flag: str, default: Any, text: str, *, note: str = "", shown: Any = None, **kwargs: Any
+) -> None:
+    """An option whose help ends with its default, "(default DEFAULT)" or "(default DEFAULT; NOTE)".
+
+    ``default`` is read from its owner (a settings dataclass, a module's constant), so it is written once.
+    ``shown`` is what the help says where the parsed default is None and the command fills it in later.
+    """
+    shown = default if shown is None else shown
+    if isinstance(shown, float):
+        shown = f"{shown:g}"
+    p.add_argument(flag, default=default, help=f"{text} (default {shown}{f'; {note}' if note else ''})", **kwargs)
+
+
 def _parsed_by(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     """An argparse type from a parser that raises ValueError (InputError is one) on bad text."""
 
@@ -167,25 +181,53 @@ HEURISTICS_HELP = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from nfarm.bench import BenchSettings
-    from nfarm.demos import DEFAULT_SAMPLES
-    from nfarm.train import TrainSettings
+POLICY_HELP = "expert, greedy, field, a model file or a rule base (.fll)"
 
+
+def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
     )
     parser.add_argument("--version", action="version", version=f"nfarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (  # in the order nfarm --help lists them
+        _add_scenarios,
+        _add_demos,
+        _add_train,
+        _add_fit,
+        _add_rollout,
+        _add_evaluate,
+        _add_check,
+        _add_reproduce,
+        _add_study_samples,
+        _add_study,
+        _add_plot_mf,
+        _add_studio,
+        _add_export,
+        _add_animate,
+        _add_info,
+        _add_bench,
+        _add_rules,
+        _add_explain,
+        _add_plot_surface,
+        _add_peers,
+    ):
+        add(sub)
+    return parser
 
-    def command(name: str, help_text: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(
-            name, help=help_text, description=help_text.replace("%%", "%"), epilog=f"example: {EXAMPLES[name]}"
-        )
-        p.add_argument("--quiet", action="store_true", help="no progress output")
-        return p
 
-    p = command("scenarios", "Draw random scenarios (TASK.md) into a scenario file.")
+def _command(
+    sub: argparse._SubParsersAction, name: str, help_text: str, *, parent: str = ""
+) -> argparse.ArgumentParser:
+    """The parser of command ``name`` (of ``parent``'s subcommands, if given): its help, its example and ``--quiet``."""
+    example = EXAMPLES[f"{parent} {name}" if parent else name]
+    p = sub.add_parser(name, help=help_text, description=help_text.replace("%%", "%"), epilog=f"example: {example}")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def _add_scenarios(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "scenarios", "Draw random scenarios (TASK.md) into a scenario file.")
     p.add_argument("--n", type=_positive, required=True, help="number of scenarios")
     p.add_argument("--seed", type=_seed, required=True, help="random seed")
     p.add_argument("--out", required=True, help="scenario file to write (JSON)")
@@ -197,27 +239,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
     _add_task(p)
 
-    p = command("demos", "Record expert demonstrations under the paper's protocol.")
+
+def _add_demos(sub: argparse._SubParsersAction) -> None:
+    from nfarm.demos import DEFAULT_SAMPLES
+
+    p = _command(sub, "demos", "Record expert demonstrations under the paper's protocol.")
     p.add_argument(
         "--out", required=True, help="dataset file to write (.npz); with --format minari, the Minari datasets root"
     )
-    p.add_argument(
-        "--samples", type=_positive, default=DEFAULT_SAMPLES, help=f"number of samples (default {DEFAULT_SAMPLES})"
-    )
-    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    _option(p, "--samples", DEFAULT_SAMPLES, "number of samples", type=_positive)
+    _option(p, "--seed", 0, "random seed", type=_seed)
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
-    p.add_argument(
-        "--format",
-        choices=("npz", "minari"),
-        default="npz",
-        help="npz (nfarm's dataset file, default) or minari (a Minari dataset under --out; needs nfarm[minari])",
-    )
-    p.add_argument(
-        "--dataset-id", default=None, help="the Minari dataset id (default nfarm/<task>/expert-v0; --format minari)"
-    )
+    _add_data_format(p, "--format", "npz", under="--out", source="expert")
     _add_task(p)
 
-    p = command("train", "Train a controller preset on a dataset.")
+
+def _add_data_format(p: argparse.ArgumentParser, flag: str, default: str | None, *, under: str, source: str) -> None:
+    """``flag`` (npz or minari) and ``--dataset-id``: how a command writes the data set that ``under`` places."""
+    p.add_argument(
+        flag,
+        choices=("npz", "minari"),
+        default=default,
+        help=f"npz (nfarm's dataset file, default) or minari (a Minari dataset under {under}; needs nfarm[minari])",
+    )
+    p.add_argument(
+        "--dataset-id", default=None, help=f"the Minari dataset id (default nfarm/<task>/{source}-v0; {flag} minari)"
+    )
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from nfarm.train import TrainSettings
+
+    t = TrainSettings()
+    p = _command(sub, "train", "Train a controller preset on a dataset.")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7 or mlp")
     p.add_argument(
         "--data",
@@ -225,195 +279,43 @@ def build_parser() -> argparse.ArgumentParser:
         " (default: make the default demonstrations)",
     )
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    t = TrainSettings()
-    p.add_argument("--seed", type=_seed, default=t.seed, help=f"training seed (default {t.seed})")
-    p.add_argument("--epochs", type=_positive, default=t.epochs, help=f"training epochs (default {t.epochs})")
-
-    _add_fit(command)
-
-    p = command("rollout", "Run a policy on every scenario of a file and write the trajectories.")
-    p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
-    p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
-    p.add_argument("--out", required=True, help="trajectory file to write (JSON)")
-    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores for the expert)")
-    p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
-    _add_noise(p)
-    _add_task(p)
-
-    p = command("evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
-    p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
-    p.add_argument("--n", type=_positive, default=1000, help="number of scenarios (default 1000)")
-    p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
-    p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
-    p.add_argument("--json", help="also write the rates to this JSON file")
-    p.add_argument(
-        "--verdicts", help="the planner's verdicts on --scenarios (nfarm scenarios --verdicts), instead of planning"
-    )
-    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
-    p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
-    p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
-    _add_noise(p)
-    _add_task(p)
-
-    p = command("check", "Check a trajectory file against the rules of TASK.md.")
-    p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
-    p.add_argument("--trajectories", required=True, help="trajectory file (JSON)")
-    _add_task(p)
-
-    _add_reproduce(command)
-    _add_study_samples(command)
-
-    p = command("study", "Run an experiment grid from a TOML spec, on local processes or on Ray; resumable.")
-    p.add_argument("spec", help="study spec (TOML), e.g. studies/smoke.toml")
-    p.add_argument("--out", default=None, help="folder to write (default results/<the spec's name>)")
-    p.add_argument("--backend", choices=("local", "ray"), default="local", help="where cells run (default local)")
-    p.add_argument("--address", default=None, help="Ray cluster to join (default: start a local Ray instance)")
-    p.add_argument("--workers", type=_positive, default=None, help="cells at once (default: all cores)")
-
-    p = command("plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
-    p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
-    p.add_argument("--out", required=True, help="PNG file to write")
-
-    p = command("studio", "Teleoperate the arm in the browser: record demonstrations, train and compare controllers.")
-    p.add_argument("--port", type=_count, default=8765, help="port (default 8765; 0 picks a free one)")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this machine only)")
-    p.add_argument("--data", default="studio", help="folder for saved sessions and models (default ./studio)")
-    p.add_argument("--no-browser", action="store_true", help="do not open a browser")
-    _add_task(p)
-
-    p = command(
-        "export",
-        "Export a model, heuristics included, as one ONNX graph: obs (n, 7) -> dtheta (n, 3); or a rule base (.fll)"
-        " as FIS, FCL or FLL for other fuzzy engines.",
-    )
-    p.add_argument("model", help="model file (.npz), or rule base file (.fll)")
-    p.add_argument("--onnx", help="ONNX file to write (a model)")
-    p.add_argument("--fis", help="MATLAB FIS file to write (a rule base)")
-    p.add_argument("--fcl", help="IEC 61131-7 FCL file to write (a rule base)")
-    p.add_argument("--fll", help="fuzzylite FLL file to write (a rule base)")
-    p.add_argument(
-        "--check", type=_count, default=1000, help="random observations to compare in ONNX Runtime (0: none)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the check's observations (default 0)")
-
-    p = command("animate", "Animate one run of a policy as a GIF: arm, obstacle, goal, trail and outcome.")
-    p.add_argument("--policy", required=True, help="expert, greedy, field, a model file or a rule base (.fll)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scenario drawn when no --scenario is given")
-    p.add_argument("--scenario", help="scenario file (JSON) to take the scenario from")
-    p.add_argument("--index", type=_count, default=0, help="position of the scenario in --scenario's file (default 0)")
-    p.add_argument("--out", required=True, help="GIF file to write")
-    p.add_argument("--frames", type=_positive, default=100, help="most frames to draw (default 100)")
-    p.add_argument("--fps", type=_positive, default=15, help="frames per second (default 15)")
-    _add_noise(p)
-    _add_task(p)
-
-    p = command("info", "Show a model's card: preset, training data, seed, versions and evaluation figures.")
-    p.add_argument("model", help="model file (.npz)")
-    p.add_argument("--json", action="store_true", help="print the card as JSON")
-
-    p = command("bench", "Measure speed side by side: our controller, torch, NumPy, scikit-fuzzy, simpful, and more.")
-    p.add_argument("--out", help="JSON file to write the measurements to")
-    full, quick = BenchSettings(), BenchSettings.make(quick=True)
-    p.add_argument(
-        "--quick",
-        action="store_true",
-        help=f"fewer repeats, {quick.train_epochs} training epochs, {quick.expert_scenarios} expert scenarios",
-    )
-    p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
-    p.add_argument("--policy", help="a rule base (.fll) to bench beside the model")
-    p.add_argument("--flagship", help="nfarm fit's model file: its rows with memory, ONNX Runtime and its rollout")
-    p.add_argument("--seed", type=int, default=full.seed, help=f"random seed (default {full.seed})")
-
-    _add_rules(sub)
-    _add_explain(command)
-    _add_plot_surface(command)
-    _add_peers(command)
-    return parser
+    _option(p, "--seed", t.seed, "training seed", type=_seed)
+    _option(p, "--epochs", t.epochs, "training epochs", type=_positive)
 
 
-def _add_fit(command) -> None:
+def _add_fit(sub: argparse._SubParsersAction) -> None:
     from nfarm.dagger import CLUTTER_RUNS, DaggerSettings
 
     d = DaggerSettings()
-    p = command("fit", "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics.")
+    text = "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics."
+    p = _command(sub, "fit", text)
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
-    p.add_argument(
-        "--iterations",
-        type=_count,
-        default=d.iterations,
-        help=f"DAgger rounds (default {d.iterations}; 0 = plain imitation)",
-    )
-    p.add_argument(
-        "--scenarios",
-        type=_positive,
-        default=d.scenarios_per_iteration,
-        help=f"learner runs the expert labels per round (default {d.scenarios_per_iteration})",
-    )
-    p.add_argument(
-        "--candidates",
-        type=_positive,
-        default=None,  # None: the settings' own, raised to --scenarios where that is more
-        help="fresh scenarios the learner runs per round, failures labelled first (default"
-        f" {d.candidates_per_iteration})",
-    )
-    p.add_argument(
-        "--round-samples",
-        type=_count,
-        default=d.round_samples,
-        help=f"most samples a round retrains on, its new labels included (default {d.round_samples}; 0 = all)",
-    )
-    p.add_argument(
-        "--samples",
-        type=_positive,
-        default=d.initial_samples,
-        help=f"initial demonstration samples (default {d.initial_samples})",
-    )
-    p.add_argument(
-        "--expert-scenarios",
-        type=_count,
-        default=d.expert_scenarios,
-        help=f"random scenarios whose expert runs join the first data set (default {d.expert_scenarios})",
-    )
+    _option(p, "--seed", d.seed, "random seed", type=_seed)
+    _option(p, "--iterations", d.iterations, "DAgger rounds", note="0 = plain imitation", type=_count)
+    _option(p, "--scenarios", d.scenarios_per_iteration, "learner runs the expert labels per round", type=_positive)
+    text = "fresh scenarios the learner runs per round, failures labelled first"
+    # None: the settings' own, raised to --scenarios where that is more
+    _option(p, "--candidates", None, text, shown=d.candidates_per_iteration, type=_positive)
+    text = "most samples a round retrains on, its new labels included"
+    _option(p, "--round-samples", d.round_samples, text, note="0 = all", type=_count)
+    _option(p, "--samples", d.initial_samples, "initial demonstration samples", type=_positive)
+    text = "random scenarios whose expert runs join the first data set"
+    _option(p, "--expert-scenarios", d.expert_scenarios, text, type=_count)
     p.add_argument(
         "--heuristics",
         type=_heuristics,
         default=d.heuristics,
         help=f"comma-separated heuristics, 'all' or 'none' (default: all six: {', '.join(d.heuristics)})",
     )
-    p.add_argument(
-        "--hidden",
-        type=_positive,
-        default=d.spec.hidden,
-        help=f"nodes per hidden layer of a rule base (default {d.spec.hidden})",
-    )
-    p.add_argument(
-        "--layers",
-        type=_positive,
-        default=d.spec.layers,
-        help=f"hidden layers of a rule base (default {d.spec.layers})",
-    )
-    p.add_argument(
-        "--members",
-        type=_positive,
-        default=d.spec.members,
-        help=f"rule bases in the committee (default {d.spec.members})",
-    )
-    p.add_argument(
-        "--runs",
-        type=_positive,
-        default=None,  # None: dagger.default_runs(task)
-        help=f"independent DAgger runs (seeds SEED, SEED+1, ...) whose committees join into one (default"
-        f" {CLUTTER_RUNS} in kelly1996-clutter, 1 elsewhere)",
-    )
+    _option(p, "--hidden", d.spec.hidden, "nodes per hidden layer of a rule base", type=_positive)
+    _option(p, "--layers", d.spec.layers, "hidden layers of a rule base", type=_positive)
+    _option(p, "--members", d.spec.members, "rule bases in the committee", type=_positive)
+    text = "independent DAgger runs (seeds SEED, SEED+1, ...) whose committees join into one"
+    shown = f"{CLUTTER_RUNS} in kelly1996-clutter, 1 elsewhere"
+    _option(p, "--runs", None, text, shown=shown, type=_positive)  # None: dagger.default_runs(task)
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
-    p.add_argument(
-        "--margin",
-        type=_margin,
-        default=d.margin,
-        metavar="METRES",
-        help=f"the safety margin the expert plans with and the flagship's layers keep (default {d.margin:g})",
-    )
+    text = "the safety margin the expert plans with and the flagship's layers keep"
+    _option(p, "--margin", d.margin, text, type=_margin, metavar="METRES")
     p.add_argument(
         "--filter",
         action=argparse.BooleanOptionalAction,
@@ -437,34 +339,58 @@ def _add_fit(command) -> None:
         " states) as a dataset file (.npz, as nfarm demos writes); with --data-format minari, the Minari datasets"
         " root",
     )
-    p.add_argument(
-        "--data-format",
-        choices=("npz", "minari"),
-        default=None,
-        help="npz (nfarm's dataset file, default) or minari (a Minari dataset under --save-data; needs nfarm[minari])",
-    )
-    p.add_argument(
-        "--dataset-id",
-        default=None,
-        help="the Minari dataset id (default nfarm/<task>/dagger-v0; --data-format minari)",
-    )
+    # None: npz, and refused without --save-data (_fit)
+    _add_data_format(p, "--data-format", None, under="--save-data", source="dagger")
     _add_task(p)
 
 
-def _add_reproduce(command) -> None:
+def _add_rollout(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "rollout", "Run a policy on every scenario of a file and write the trajectories.")
+    p.add_argument("--policy", required=True, help=POLICY_HELP)
+    p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
+    p.add_argument("--out", required=True, help="trajectory file to write (JSON)")
+    p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores for the expert)")
+    p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
+    _add_noise(p)
+    _add_task(p)
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "evaluate", "Outcome rates of a policy on random scenarios, with 95%% intervals.")
+    p.add_argument("--policy", required=True, help=POLICY_HELP)
+    _option(p, "--n", 1000, "number of scenarios", type=_positive)
+    _option(p, "--seed", 1, "scenario seed", type=_seed)
+    p.add_argument("--scenarios", help="evaluate on this scenario file instead of random ones")
+    p.add_argument("--json", help="also write the rates to this JSON file")
+    p.add_argument(
+        "--verdicts", help="the planner's verdicts on --scenarios (nfarm scenarios --verdicts), instead of planning"
+    )
+    p.add_argument("--workers", type=_positive, default=None, help="processes for the expert")
+    p.add_argument("--record", action="store_true", help="record the rates in the model file's card (nfarm info)")
+    p.add_argument("--heuristics", type=_heuristics, default=None, help=HEURISTICS_HELP)
+    _add_noise(p)
+    _add_task(p)
+
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "check", "Check a trajectory file against the rules of TASK.md.")
+    p.add_argument("--scenarios", required=True, help="scenario file (JSON)")
+    p.add_argument("--trajectories", required=True, help="trajectory file (JSON)")
+    _add_task(p)
+
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     from nfarm.reproduce import ReproduceSettings
     from nfarm.rules.study import BUDGETS
     from nfarm.teachers import TEACHERS
 
     r = ReproduceSettings()
-    p = command("reproduce", "Regenerate the paper's experiment: models, report and figures.")
+    p = _command(sub, "reproduce", "Regenerate the paper's experiment: models, report and figures.")
     p.add_argument("--out", default="results", help="results folder (default results/)")
-    p.add_argument(
-        "--seeds", type=_positive, default=len(r.seeds), help=f"training seeds per controller (default {len(r.seeds)})"
-    )
-    p.add_argument("--n", type=_positive, default=r.n_scenarios, help=f"evaluation scenarios (default {r.n_scenarios})")
-    p.add_argument("--samples", type=_positive, default=r.samples, help=f"demonstration samples (default {r.samples})")
-    p.add_argument("--epochs", type=_positive, default=r.epochs, help=f"training epochs (default {r.epochs})")
+    _option(p, "--seeds", len(r.seeds), "training seeds per controller", type=_positive)
+    _option(p, "--n", r.n_scenarios, "evaluation scenarios", type=_positive)
+    _option(p, "--samples", r.samples, "demonstration samples", type=_positive)
+    _option(p, "--epochs", r.epochs, "training epochs", type=_positive)
     p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
     p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 11 min more)")
     p.add_argument(
@@ -484,11 +410,11 @@ def _add_reproduce(command) -> None:
     )
 
 
-def _add_study_samples(command) -> None:
+def _add_study_samples(sub: argparse._SubParsersAction) -> None:
     from nfarm.study import SampleStudySettings
 
     quick, full = SampleStudySettings(), SampleStudySettings.full()
-    p = command("study-samples", "Success and RMS error against the number of demonstration samples.")
+    p = _command(sub, "study-samples", "Success and RMS error against the number of demonstration samples.")
     p.add_argument("--out", default="results/samples", help="folder to write (default results/samples)")
     p.add_argument(
         "--full",
@@ -497,19 +423,89 @@ def _add_study_samples(command) -> None:
     )
     p.add_argument("--sizes", default=None, help="comma-separated sample counts (overrides the grid's)")
     # None: the grid's own (--full changes them)
-    p.add_argument(
-        "--seeds",
-        type=_positive,
-        default=None,
-        help=f"seeds (default {len(quick.seeds)}, or {len(full.seeds)} with --full)",
+    shown = f"{len(quick.seeds)}, or {len(full.seeds)} with --full"
+    _option(p, "--seeds", None, "seeds", shown=shown, type=_positive)
+    shown = f"{quick.n_scenarios}, or {full.n_scenarios} with --full"
+    _option(p, "--n", None, "evaluation scenarios", shown=shown, type=_positive)
+    _option(p, "--epochs", None, "training epochs", shown=quick.epochs, type=_positive)
+
+
+def _add_study(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "study", "Run an experiment grid from a TOML spec, on local processes or on Ray; resumable.")
+    p.add_argument("spec", help="study spec (TOML), e.g. studies/smoke.toml")
+    p.add_argument("--out", default=None, help="folder to write (default results/<the spec's name>)")
+    _option(p, "--backend", "local", "where cells run", choices=("local", "ray"))
+    p.add_argument("--address", default=None, help="Ray cluster to join (default: start a local Ray instance)")
+    p.add_argument("--workers", type=_positive, default=None, help="cells at once (default: all cores)")
+
+
+def _add_plot_mf(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "plot-mf", "Draw the membership functions of a preset (like the paper's Figures 3-9).")
+    p.add_argument("--preset", required=True, help="fnn1 .. fnn7")
+    p.add_argument("--out", required=True, help="PNG file to write")
+
+
+def _add_studio(sub: argparse._SubParsersAction) -> None:
+    text = "Teleoperate the arm in the browser: record demonstrations, train and compare controllers."
+    p = _command(sub, "studio", text)
+    _option(p, "--port", 8765, "port", note="0 picks a free one", type=_count)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1, this machine only)")
+    p.add_argument("--data", default="studio", help="folder for saved sessions and models (default ./studio)")
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    _add_task(p)
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = _command(
+        sub,
+        "export",
+        "Export a model, heuristics included, as one ONNX graph: obs (n, 7) -> dtheta (n, 3); or a rule base (.fll)"
+        " as FIS, FCL or FLL for other fuzzy engines.",
     )
+    p.add_argument("model", help="model file (.npz), or rule base file (.fll)")
+    p.add_argument("--onnx", help="ONNX file to write (a model)")
+    p.add_argument("--fis", help="MATLAB FIS file to write (a rule base)")
+    p.add_argument("--fcl", help="IEC 61131-7 FCL file to write (a rule base)")
+    p.add_argument("--fll", help="fuzzylite FLL file to write (a rule base)")
+    _option(p, "--check", 1000, "random observations to compare in ONNX Runtime", note="0: none", type=_count)
+    _option(p, "--seed", 0, "seed of the check's observations", type=int)
+
+
+def _add_animate(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "animate", "Animate one run of a policy as a GIF: arm, obstacle, goal, trail and outcome.")
+    p.add_argument("--policy", required=True, help=POLICY_HELP)
+    _option(p, "--seed", 0, "seed of the scenario drawn when no --scenario is given", type=int)
+    p.add_argument("--scenario", help="scenario file (JSON) to take the scenario from")
+    _option(p, "--index", 0, "position of the scenario in --scenario's file", type=_count)
+    p.add_argument("--out", required=True, help="GIF file to write")
+    _option(p, "--frames", 100, "most frames to draw", type=_positive)
+    _option(p, "--fps", 15, "frames per second", type=_positive)
+    _add_noise(p)
+    _add_task(p)
+
+
+def _add_info(sub: argparse._SubParsersAction) -> None:
+    p = _command(sub, "info", "Show a model's card: preset, training data, seed, versions and evaluation figures.")
+    p.add_argument("model", help="model file (.npz)")
+    p.add_argument("--json", action="store_true", help="print the card as JSON")
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    from nfarm.bench import BenchSettings
+
+    full, quick = BenchSettings(), BenchSettings.make(quick=True)
+    text = "Measure speed side by side: our controller, torch, NumPy, scikit-fuzzy, simpful, and more."
+    p = _command(sub, "bench", text)
+    p.add_argument("--out", help="JSON file to write the measurements to")
     p.add_argument(
-        "--n",
-        type=_positive,
-        default=None,
-        help=f"evaluation scenarios (default {quick.n_scenarios}, or {full.n_scenarios} with --full)",
+        "--quick",
+        action="store_true",
+        help=f"fewer repeats, {quick.train_epochs} training epochs, {quick.expert_scenarios} expert scenarios",
     )
-    p.add_argument("--epochs", type=_positive, default=None, help=f"training epochs (default {quick.epochs})")
+    p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
+    p.add_argument("--policy", help="a rule base (.fll) to bench beside the model")
+    p.add_argument("--flagship", help="nfarm fit's model file: its rows with memory, ONNX Runtime and its rollout")
+    _option(p, "--seed", full.seed, "random seed", type=int)
 
 
 def _add_rules(sub: argparse._SubParsersAction) -> None:
@@ -518,52 +514,26 @@ def _add_rules(sub: argparse._SubParsersAction) -> None:
     help_text = "Linguistic rule bases (FLL files)."
     p = sub.add_parser("rules", help=help_text, description=help_text, epilog=f"examples: {examples}")
     group = p.add_subparsers(dest="rules_command", required=True, metavar="SUBCOMMAND")
-
-    def subcommand(name: str, help_text: str) -> argparse.ArgumentParser:
-        q = group.add_parser(
-            name,
-            help=help_text,
-            description=help_text.replace("%%", "%"),
-            epilog=f"example: {EXAMPLES['rules ' + name]}",
-        )
-        q.add_argument("--quiet", action="store_true", help="no progress output")
-        return q
-
-    _add_rules_distill(subcommand)
-    _add_rules_show(subcommand)
+    _add_rules_distill(group)
+    _add_rules_show(group)
 
 
-def _add_rules_distill(subcommand) -> None:
+def _add_rules_distill(sub: argparse._SubParsersAction) -> None:
     from nfarm.rules.distill import DistillSettings
 
     d = DistillSettings()
-    p = subcommand("distill", "Distil a policy into a fuzzy rule base (FLL), fitted on the states the rules visit.")
+    text = "Distil a policy into a fuzzy rule base (FLL), fitted on the states the rules visit."
+    p = _command(sub, "distill", text, parent="rules")
     p.add_argument("policy", help="the teacher: a model file (.npz), a rule base (.fll), expert, greedy or field")
     p.add_argument("--out", required=True, help="rule base to write (.fll)")
-    p.add_argument("--max-rules", type=_positive, default=d.max_rules, help=f"rule budget (default {d.max_rules})")
-    p.add_argument(
-        "--max-antecedents",
-        type=_positive,
-        default=d.max_antecedents,
-        help=f"most inputs one rule looks at, 1..7 (default {d.max_antecedents})",
-    )
-    p.add_argument(
-        "--order",
-        type=int,
-        choices=(0, 1),
-        default=d.order,
-        help=f"0: constant consequents (NL .. PL); 1: linear in the goal offset (default {d.order})",
-    )
-    p.add_argument("--rounds", type=_count, default=d.rounds, help=f"DAgger rounds (default {d.rounds})")
-    p.add_argument(
-        "--scenarios", type=_positive, default=d.scenarios, help=f"rule-base runs per round (default {d.scenarios})"
-    )
-    p.add_argument(
-        "--labelled",
-        type=_positive,
-        default=d.labelled,
-        help=f"of those runs, how many (at most) the teacher labels, failures first (default {d.labelled})",
-    )
+    _option(p, "--max-rules", d.max_rules, "rule budget", type=_positive)
+    _option(p, "--max-antecedents", d.max_antecedents, "most inputs one rule looks at, 1..7", type=_positive)
+    text = "0: constant consequents (NL .. PL); 1: linear in the goal offset"
+    _option(p, "--order", d.order, text, type=int, choices=(0, 1))
+    _option(p, "--rounds", d.rounds, "DAgger rounds", type=_count)
+    _option(p, "--scenarios", d.scenarios, "rule-base runs per round", type=_positive)
+    text = "of those runs, how many (at most) the teacher labels, failures first"
+    _option(p, "--labelled", d.labelled, text, type=_positive)
     p.add_argument(
         "--tune",
         type=_count,
@@ -572,91 +542,72 @@ def _add_rules_distill(subcommand) -> None:
         help="then tune the terms' centres and the consequents by gradient descent for EPOCHS passes over "
         f"the data (ANFIS's recipe; order 1; default {d.tune}: none)",
     )
-    p.add_argument("--seed", type=_seed, default=d.seed, help=f"random seed (default {d.seed})")
+    _option(p, "--seed", d.seed, "random seed", type=_seed)
     _add_task(p, own=True)
 
 
-def _add_rules_show(subcommand) -> None:
-    p = subcommand("show", "The rules as sentences, most fired first, with their share of all firing over seeded runs.")
+def _add_rules_show(sub: argparse._SubParsersAction) -> None:
+    text = "The rules as sentences, most fired first, with their share of all firing over seeded runs."
+    p = _command(sub, "show", text, parent="rules")
     p.add_argument("rules", help="rule base (.fll)")
-    p.add_argument("--top", type=_positive, default=20, help="rules to print (default 20)")
-    p.add_argument("--n", type=_positive, default=1000, help="seeded scenarios to run (default 1000)")
-    p.add_argument("--seed", type=_seed, default=1, help="scenario seed (default 1)")
+    _option(p, "--top", 20, "rules to print", type=_positive)
+    _option(p, "--n", 1000, "seeded scenarios to run", type=_positive)
+    _option(p, "--seed", 1, "scenario seed", type=_seed)
     p.add_argument("--policy", help="run this policy instead of the rule base (expert, greedy, field, a model file)")
     p.add_argument("--json", help="also write every rule's firing and share to this JSON file")
     _add_task(p)
 
 
-def _add_explain(command) -> None:
+def _add_explain(sub: argparse._SubParsersAction) -> None:
     from nfarm.rules.reading import EXPLAIN_TOP
 
-    p = command("explain", "Explain one decision of a run: inputs and their terms, the rules that fired, the output.")
+    text = "Explain one decision of a run: inputs and their terms, the rules that fired, the output."
+    p = _command(sub, "explain", text)
     p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), expert, greedy or field")
     p.add_argument(
         "--seed", type=_seed, default=0, help="seed of the scenario (as nfarm animate --seed, same --task; default 0)"
     )
-    p.add_argument("--step", type=_count, default=0, help="the decision to explain, from 0 (default 0)")
-    p.add_argument(
-        "--top",
-        type=_positive,
-        default=EXPLAIN_TOP,
-        help=f"fired rules, or output sets per joint, to show (default {EXPLAIN_TOP})",
-    )
+    _option(p, "--step", 0, "the decision to explain, from 0", type=_count)
+    _option(p, "--top", EXPLAIN_TOP, "fired rules, or output sets per joint, to show", type=_positive)
     p.add_argument("--json", help="also write the explanation to this JSON file")
     _add_task(p)
 
 
-def _add_plot_surface(command) -> None:
+def _add_plot_surface(sub: argparse._SubParsersAction) -> None:
     from nfarm.rules.reading import SURFACE_POINTS, SURFACE_RUNS
 
-    p = command("plot-surface", "Draw a control surface: one output over two inputs, the others held at a run's state.")
+    text = "Draw a control surface: one output over two inputs, the others held at a run's state."
+    p = _command(sub, "plot-surface", text)
     p.add_argument("--policy", required=True, help="a rule base (.fll), a model file (.npz), greedy or field")
     p.add_argument(
         "--x",
         default="goal_dx",
         help="input along x (default goal_dx): theta1 .. theta3, obstacle_dx, obstacle_dy, goal_dx or goal_dy",
     )
-    p.add_argument("--y", default="goal_dy", help="input along y (default goal_dy)")
+    _option(p, "--y", "goal_dy", "input along y")
     p.add_argument("--output", default="dtheta1", help="output drawn (default dtheta1): dtheta1, dtheta2 or dtheta3")
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the scenario whose state holds the other inputs")
-    p.add_argument("--step", type=_count, default=0, help="step of that run whose state is held (default 0)")
+    _option(p, "--seed", 0, "seed of the scenario whose state holds the other inputs", type=_seed)
+    _option(p, "--step", 0, "step of that run whose state is held", type=_count)
     p.add_argument(
         "--range",
         choices=("observed", "full"),
         default="observed",
         help="x and y over what the policy's runs visit (default) or over the inputs' whole ranges",
     )
-    p.add_argument(
-        "--n",
-        type=_positive,
-        default=SURFACE_RUNS,
-        help=f"seeded runs whose visited states give the range ({SURFACE_RUNS})",
-    )
-    p.add_argument(
-        "--points", type=_positive, default=SURFACE_POINTS, help=f"grid points per axis (default {SURFACE_POINTS})"
-    )
+    _option(p, "--n", SURFACE_RUNS, "seeded runs whose visited states give the range", type=_positive)
+    _option(p, "--points", SURFACE_POINTS, "grid points per axis", type=_positive)
     p.add_argument("--style", choices=("heatmap", "3d"), default="heatmap", help="heat map (default) or 3-D surface")
     _add_task(p)
 
 
-def _add_peers(command) -> None:
+def _add_peers(sub: argparse._SubParsersAction) -> None:
     from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
 
-    p = command("peers", "Run what users would pick instead (RL, imitation, OMPL) through nfarm's evaluation.")
+    p = _command(sub, "peers", "Run what users would pick instead (RL, imitation, OMPL) through nfarm's evaluation.")
     p.add_argument("--budget", required=True, choices=("tiny", "default"), help="tiny (CI, minutes) or default")
-    p.add_argument(
-        "--n",
-        type=_positive,
-        default=EVALUATION_SCENARIOS,
-        help=f"evaluation scenarios (default {EVALUATION_SCENARIOS})",
-    )
-    p.add_argument(
-        "--seed",
-        type=_seed,
-        default=EVALUATION_SEED,
-        help=f"scenario seed, and the peers' first seed (default {EVALUATION_SEED})",
-    )
+    _option(p, "--n", EVALUATION_SCENARIOS, "evaluation scenarios", type=_positive)
+    _option(p, "--seed", EVALUATION_SEED, "scenario seed, and the peers' first seed", type=_seed)
     p.add_argument("--only", default=None, help="comma-separated peers (default: all; see docs/peers.md)")
     p.add_argument("--imitation-python", default=None, help="the imitation environment's Python (docs/peers.md)")
     p.add_argument("--out", required=True, help="folder for the run (resumed when it holds the same run)")
