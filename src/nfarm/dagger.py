@@ -22,11 +22,12 @@ import time
 from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, replace
+from multiprocessing.pool import AsyncResult, Pool
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, record_demos, samples_from_runs
+from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, Recording, record_demos, samples_from_runs
 from nfarm.fuzzy import FuzzySpec
 from nfarm.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
 from nfarm.network import NeuroFuzzyController, committee
@@ -254,132 +255,212 @@ def train_run(
         raise ValueError(f"the sensor filter averages one still obstacle: sensor_filter=False in {task.name}")
     if settings.learn_centres and settings.spec.members > 1:  # checked here: a study may set the spec later
         raise ValueError("learned input centres need a single rule base (a spec with members=1)")
-    start = time.perf_counter()
-    seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 3)
-    expert = Expert(task, margin=settings.margin)
-    recording = record_demos(
-        settings.initial_samples,
-        rng=np.random.default_rng(seeds[0]),
-        expert=expert,
-        task=task,
-        workers=settings.workers,
-        progress=progress,
-    )
-    demos = recording.demos
-    kept: list[LabelledRun] = []  # with keep_data: the runs the samples come from, in the samples' order
-    if keep_data:
-        kept += _labelled_runs("demonstration", 0, demos, recording.scenarios, recording.runs)
-    labels = 0
-    if settings.expert_scenarios:  # the expert's own runs from random starts widen the first data set
-        scenarios = sample_scenarios(settings.expert_scenarios, rng=np.random.default_rng(seeds[-1]), task=task)
-        runs = rollout(expert, scenarios, task=task, workers=settings.workers, progress=progress)
+    run = _DaggerRun(settings, task, progress, keep_data)
+    run.first_model(run.first_data())
+    run.rounds_overlapped()
+    run.finish()
+    return run.result()
+
+
+class _Round(NamedTuple):
+    """One DAgger round's learner runs, and the expert's labels at the states of ``pick`` of them."""
+
+    number: int
+    """1, 2, ...: its scenarios, its learner's noise and its retraining are seeded by it."""
+    candidates: Scenarios
+    tried: Trajectories
+    """The learner's runs in ``candidates``."""
+    pick: np.ndarray
+    """The runs whose states are labelled (:func:`failures_first`)."""
+    answers: AsyncResult | None = None
+    """The labels being made (``.get()``: :func:`_label_chunk`'s answers, chunk by chunk)."""
+
+
+class _DaggerRun:
+    """One DAgger run (:func:`train_run`) and all its state, in steps called in data-flow order:
+    :meth:`first_data`, :meth:`first_model`, then each round :meth:`collect` the learner's runs,
+    :meth:`label` them (in a worker pool), :meth:`extend` the data with the labels and :meth:`update`
+    the model on it (:meth:`rounds_overlapped`); at last :meth:`finish` (polish and committee) and
+    :meth:`result` (the card and the report)."""
+
+    def __init__(self, settings: DaggerSettings, task: Task, progress: bool, keep_data: bool) -> None:
+        self.settings, self.task, self.progress, self.keep_data = settings, task, progress, keep_data
+        self.start = time.perf_counter()
+        self.seeds = np.random.SeedSequence(settings.seed).spawn(settings.iterations + 3)
+        """Round k's scenarios draw from ``seeds[k]``; 0: the demonstrations, -1: the expert's runs, -2: ``draw``."""
+        self.draw = np.random.default_rng(self.seeds[-2])
+        """Each round's draw of the older samples (:func:`_draw`)."""
+        self.expert = Expert(task, margin=settings.margin)
+        self.single = replace(settings.spec, members=1)  # DAgger trains one rule base; the committee comes last
+        self.noise = None if settings.learner_noise is None else Noise(*settings.learner_noise)
+        self.recording: Recording  # the paper's demonstrations (first_data)
+        self.model: NeuroFuzzyController  # the learner, then the deployed controller (first_model on)
+        self.obs: list[np.ndarray] = []  # the aggregated data, part by part: the first data set, then round by round
+        self.actions: list[np.ndarray] = []
+        self.data: Demonstrations  # all of it joined (first_model on)
+        self.labels = 0  # the expert's labels in the data (its own runs' and DAgger's)
+        self.rounds: list[dict[str, Any]] = []
+        self.kept: list[LabelledRun] = []  # with keep_data: the runs the samples come from, in the samples' order
+
+    def first_data(self) -> Demonstrations:
+        """The first data set: the paper's demonstrations, and the expert's own runs from random starts
+        (``expert_scenarios``), which widen it."""
+        s, task = self.settings, self.task
+        rng = np.random.default_rng(self.seeds[0])
+        self.recording = record_demos(
+            s.initial_samples, rng=rng, expert=self.expert, task=task, workers=s.workers, progress=self.progress
+        )
+        demos = self.recording.demos
+        if self.keep_data:
+            self.kept += _labelled_runs("demonstration", 0, demos, self.recording.scenarios, self.recording.runs)
+        if not s.expert_scenarios:
+            return demos
+        scenarios = sample_scenarios(s.expert_scenarios, rng=np.random.default_rng(self.seeds[-1]), task=task)
+        runs = rollout(self.expert, scenarios, task=task, workers=s.workers, progress=self.progress)
         more = samples_from_runs(runs, scenarios, task, horizon=LABEL_HORIZON)  # its moves in the true world
-        if keep_data:
-            kept += _labelled_runs("expert", 0, more, scenarios, runs)
-        more_obs, more_actions = more.obs, more.actions
-        labels += len(more_obs)
-        demos = Demonstrations(
-            np.concatenate([demos.obs, more_obs]),
-            np.concatenate([demos.actions, more_actions]),
-            np.zeros(len(demos) + len(more_obs), np.int64),
+        if self.keep_data:
+            self.kept += _labelled_runs("expert", 0, more, scenarios, runs)
+        self.labels += len(more.obs)
+        return Demonstrations(
+            np.concatenate([demos.obs, more.obs]),
+            np.concatenate([demos.actions, more.actions]),
+            np.zeros(len(demos) + len(more.obs), np.int64),
             demos.settings,
         )
-    train = settings.training(settings.first_epochs, settings.seed)
-    single = replace(settings.spec, members=1)  # DAgger trains one rule base; the committee comes last
-    model, report = fit(single, demos, train, task=task, progress=progress)
-    model = model.with_(heuristics=settings.heuristics, margin=settings.margin)
-    obs, actions = [demos.obs], [demos.actions]
-    draw = np.random.default_rng(seeds[-2])
-    rounds: list[dict[str, Any]] = []
-    data = Demonstrations(demos.obs, demos.actions, np.zeros(len(demos), np.int64))
 
-    def retrain(
-        labelled: list[tuple[np.ndarray, ...]], tried: Trajectories, pick: np.ndarray, candidates: Scenarios
-    ) -> None:
-        """Add one round's labels and retrain the model on a draw of the data."""
-        nonlocal model, data, labels
-        new_obs, new_actions = _reachable(labelled)
-        if keep_data:
-            kept.extend(_learner_runs(len(rounds) + 1, labelled, tried, pick, candidates, settings.label_every))
-        obs.append(new_obs)
-        actions.append(new_actions)
-        labels += len(new_obs)
-        data = Demonstrations(np.concatenate(obs), np.concatenate(actions), np.zeros(sum(map(len, obs)), np.int64))
-        train = settings.training(settings.epochs, settings.seed + len(rounds) + 1)
-        sample = _draw(data, len(new_obs), settings.round_samples, draw)
-        model, report = fit(single, sample, train, task=task, init=model)
-        model = model.with_(heuristics=settings.heuristics, margin=settings.margin)
-        rounds.append(
+    def first_model(self, first: Demonstrations) -> None:
+        """The first learner, trained on the first data set, which starts the aggregated data."""
+        s = self.settings
+        model, _ = fit(self.single, first, s.training(s.first_epochs, s.seed), task=self.task, progress=self.progress)
+        self.model = self._guarded(model)
+        self._aggregate(first.obs, first.actions)
+
+    def rounds_overlapped(self) -> None:
+        """DAgger's rounds. A round's labels are made in worker processes while the model retrains
+        on the round before's, so each round's learner is one round behind the newest labels."""
+        if not self.settings.iterations:
+            return
+        # load the planner's kernels once: every forked labeller inherits them
+        self.expert.best_moves(self.data.obs[:1])
+        with background_pool(self.settings.workers) as pool:
+            pending = None  # the previous round, being labelled
+            for number in range(1, self.settings.iterations + 1):
+                started = self.label(pool, self.collect(number))
+                if pending is not None:  # retrain on the previous round's labels while this round's are made
+                    self.update(pending, self.extend(pending))
+                pending = started
+            self.update(pending, self.extend(pending))
+
+    def collect(self, number: int) -> _Round:
+        """Run the learner on the round's fresh scenarios, as the deployed controller sees them, and pick
+        the runs to label: its failures first."""
+        s, task = self.settings, self.task
+        candidates = sample_scenarios(
+            s.candidates_per_iteration, rng=np.random.default_rng(self.seeds[number]), task=task
+        )
+        learner = _OnAllCores(self.model)
+        if self.noise is not None and s.sensor_filter:  # the learner filters as the deployed one will
+            learner = SensorFilter(learner, task)
+        tried = rollout(learner, candidates, task=task, noise=self.noise, noise_seed=number - 1)
+        return _Round(number, candidates, tried, failures_first(tried, s.scenarios_per_iteration))
+
+    def label(self, pool: Pool, picked: _Round) -> _Round:
+        """Start the expert labelling the states the picked runs visited, in ``pool``'s workers."""
+        thetas = [picked.tried.thetas[i] for i in picked.pick]
+        chunks = states_to_label(
+            thetas, picked.candidates[picked.pick], task=self.task, every=self.settings.label_every
+        )
+        n = len(chunks)
+        return picked._replace(answers=submit(pool, _label_chunk, chunks, [self.task] * n, [self.settings.margin] * n))
+
+    def extend(self, labelled: _Round) -> int:
+        """Add a round's labels (at the states the goal can be reached from) to the data; returns how many."""
+        answers = labelled.answers.get()
+        new_obs, new_actions = _reachable(answers)
+        if self.keep_data:
+            every = self.settings.label_every
+            self.kept += _learner_runs(
+                labelled.number, answers, labelled.tried, labelled.pick, labelled.candidates, every
+            )
+        self._aggregate(new_obs, new_actions)
+        self.labels += len(new_obs)
+        return len(new_obs)
+
+    def update(self, labelled: _Round, new: int) -> None:
+        """Retrain the model (warm-started) on a draw of the data with the ``new`` newest samples in it."""
+        s = self.settings
+        sample = _draw(self.data, new, s.round_samples, self.draw)
+        train = s.training(s.epochs, s.seed + labelled.number)
+        model, report = fit(self.single, sample, train, task=self.task, init=self.model)
+        self.model = self._guarded(model)
+        success = float(np.mean(labelled.tried.outcome == SUCCESS))
+        self.rounds.append(
             {
-                "round": len(rounds) + 1,
-                "learner_success": float(np.mean(tried.outcome == SUCCESS)),
-                "labels_added": int(len(new_obs)),
-                "samples": int(len(data)),
+                "round": labelled.number,
+                "learner_success": success,
+                "labels_added": new,
+                "samples": len(self.data),
                 "final_rms": report.final_rms,
             }
         )
-        if progress:
-            r = rounds[-1]
+        if self.progress:
             print(
-                f"DAgger round {r['round']}: learner success {100 * r['learner_success']:.1f}% on "
-                f"{len(tried)} scenarios, +{r['labels_added']} expert labels from {len(pick)} of its runs, "
-                f"{r['samples']} samples",
+                f"DAgger round {labelled.number}: learner success {100 * success:.1f}% on "
+                f"{len(labelled.tried)} scenarios, +{new} expert labels from {len(labelled.pick)} of its runs, "
+                f"{len(self.data)} samples",
                 flush=True,
             )
 
-    noise = None if settings.learner_noise is None else Noise(*settings.learner_noise)
-    if settings.iterations:
-        expert.best_moves(demos.obs[:1])  # load the planner's kernels once: every forked labeller inherits them
-        with background_pool(settings.workers) as pool:
-            pending = None  # the previous round's runs, being labelled
-            for round_index in range(settings.iterations):
-                candidates = sample_scenarios(
-                    settings.candidates_per_iteration, rng=np.random.default_rng(seeds[round_index + 1]), task=task
+    def finish(self) -> None:
+        """The polish pass over all the data, and the committee's further members (``spec.members``),
+        each trained from scratch on all of it (with ``workers`` > 1, in forked workers beside the polish)."""
+        s, extra = self.settings, list(range(1, self.settings.spec.members))
+        beside = s.workers > 1 and bool(extra)
+        with background_pool(min(s.workers - 1, len(extra))) if beside else nullcontext() as pool:
+            if pool is not None:
+                n = len(extra)
+                members = submit(pool, _member, [self.single] * n, [self.data] * n, [s] * n, extra, [self.task] * n)
+            if s.polish_epochs and s.iterations:
+                train = s.training(s.polish_epochs, s.seed + s.iterations + 1, lr=s.lr / 3)
+                self.model, _ = fit(
+                    self.single, self.data, train, task=self.task, init=self.model, progress=self.progress
                 )
-                learner = _OnAllCores(model)
-                if noise is not None and settings.sensor_filter:  # the learner filters as the deployed one will
-                    learner = SensorFilter(learner, task)
-                tried = rollout(learner, candidates, task=task, noise=noise, noise_seed=round_index)
-                pick = failures_first(tried, settings.scenarios_per_iteration)
-                thetas = [tried.thetas[i] for i in pick]
-                chunks = states_to_label(thetas, candidates[pick], task=task, every=settings.label_every)
-                n = len(chunks)
-                started = submit(pool, _label_chunk, chunks, [task] * n, [settings.margin] * n), tried, pick, candidates
-                if pending is not None:  # retrain on the previous round's labels while this round's are made
-                    retrain(pending[0].get(), *pending[1:])
-                pending = started
-            retrain(pending[0].get(), *pending[1:])
-    extra = list(range(1, settings.spec.members))
-    beside = settings.workers > 1 and bool(extra)  # the further members train in forked workers meanwhile
-    with background_pool(min(settings.workers - 1, len(extra))) if beside else nullcontext() as pool:
-        if pool is not None:
-            n = len(extra)
-            members = submit(pool, _member, [single] * n, [data] * n, [settings] * n, extra, [task] * n)
-        if settings.polish_epochs and settings.iterations:
-            lr = settings.lr / 3
-            train = settings.training(settings.polish_epochs, settings.seed + settings.iterations + 1, lr=lr)
-            model, report = fit(single, data, train, task=task, init=model, progress=progress)
-        if extra:
-            fresh = (
-                members.get()
-                if pool is not None
-                else [_member(single, data, settings, i, task, progress) for i in extra]
-            )
-            model = committee([model, *fresh])
-    model = model.with_(heuristics=settings.heuristics, margin=settings.margin, sensor_filter=settings.sensor_filter)
-    seconds = time.perf_counter() - start
-    card = {
-        **model.card,
-        "preset": settings.spec.name,
-        "recipe": "dagger",
-        "task": task.name,
-        "dagger": {**asdict(settings), "spec": asdict(settings.spec), "heuristics": list(settings.heuristics)},
-        "expert_labels": labels,
-        "rounds": rounds,
-        "versions": versions(),
-    }
-    kept_data = _dagger_data(data, kept, card, recording.demos.settings) if keep_data else None
-    return model.with_(card=card), DaggerReport(rounds, labels, seconds, kept_data)
+            if extra:
+                fresh = (
+                    members.get()
+                    if pool is not None
+                    else [_member(self.single, self.data, s, i, self.task, self.progress) for i in extra]
+                )
+                self.model = committee([self.model, *fresh])
+        self.model = self.model.with_(heuristics=s.heuristics, margin=s.margin, sensor_filter=s.sensor_filter)
+
+    def result(self) -> tuple[NeuroFuzzyController, DaggerReport]:
+        """The deployed controller with its card, and the report (with the kept data)."""
+        s = self.settings
+        seconds = time.perf_counter() - self.start
+        card = {
+            **self.model.card,
+            "preset": s.spec.name,
+            "recipe": "dagger",
+            "task": self.task.name,
+            "dagger": {**asdict(s), "spec": asdict(s.spec), "heuristics": list(s.heuristics)},
+            "expert_labels": self.labels,
+            "rounds": self.rounds,
+            "versions": versions(),
+        }
+        kept = _dagger_data(self.data, self.kept, card, self.recording.demos.settings) if self.keep_data else None
+        return self.model.with_(card=card), DaggerReport(self.rounds, self.labels, seconds, kept)
+
+    def _aggregate(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        """Append samples to the aggregated data."""
+        self.obs.append(obs)
+        self.actions.append(actions)
+        n = sum(map(len, self.obs))
+        self.data = Demonstrations(np.concatenate(self.obs), np.concatenate(self.actions), np.zeros(n, np.int64))
+
+    def _guarded(self, model: NeuroFuzzyController) -> NeuroFuzzyController:
+        """A trained rule base with the recipe's heuristics and margin (the learner DAgger runs)."""
+        return model.with_(heuristics=self.settings.heuristics, margin=self.settings.margin)
 
 
 def _labelled_runs(
