@@ -76,7 +76,9 @@ def _committee(dagger: dict[str, Any]) -> str:
     if members < 2:
         return ""
     epochs = dagger.get("member_epochs")
-    return f"; then {members - 1} more rule base(s) from scratch on all the data, {epochs} epochs each"
+    joined = dagger.get("runs", 1)
+    line = f"; then {members - 1} more rule base(s) from scratch on all the data, {epochs} epochs each"
+    return line + (f"; the {joined} runs' {joined * members} rule bases joined" if joined > 1 else "")
 
 
 def _draw_size(dagger: dict[str, Any]) -> str:
@@ -87,14 +89,19 @@ def _draw_size(dagger: dict[str, Any]) -> str:
 def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     rounds = card.get("rounds") or []
     runs = dagger.get("scenarios_per_iteration")
-    line = f"  recipe: DAgger, {dagger.get('iterations')} rounds of {runs} learner runs"
+    joined = dagger.get("runs", 1)  # independent DAgger runs joined in one committee (train_flagship's runs)
+    seeds = f" (seeds {dagger.get('seed')} to {dagger.get('seed', 0) + joined - 1})" if joined > 1 else ""
+    each = f"{joined} independent runs{seeds}, each of " if joined > 1 else ""
+    line = f"  recipe: DAgger, {each}{dagger.get('iterations')} rounds of {runs} learner runs"
     if "candidates_per_iteration" in dagger:
         line += f" (failures first among {dagger['candidates_per_iteration']})"
     every = dagger.get("label_every", 1)
     line += f", {card.get('expert_labels', '?')} expert labels"
     line += f" (one visited state in {every})" if every > 1 else ""
-    if rounds:
-        line += f"; learner success in the last round {100 * rounds[-1]['learner_success']:.1f}%"
+    last = [r for i, r in enumerate(rounds) if i + 1 == len(rounds) or rounds[i + 1].get("run") != r.get("run")]
+    if last:
+        shares = " / ".join(f"{100 * r['learner_success']:.1f}%" for r in last)
+        line += f"; learner success in the last round {shares}"
     lines = [
         line,
         f"  data: {dagger.get('initial_samples')} demonstrations and the expert's runs from "

@@ -227,7 +227,11 @@ def train_flagship(
     labels = sum(report.expert_labels for report in reports)
     first = models[0].card
     card = {**first, "dagger": {**first["dagger"], "seed": settings.seed, "runs": runs}}
-    card |= {"expert_labels": labels, "rounds": rounds}
+    card |= {
+        "expert_labels": labels,
+        "rounds": rounds,
+        "samples": sum(model.card.get("samples", 0) for model in models),
+    }
     data = DaggerData.join([report.data for report in reports]) if keep_data else None
     report = DaggerReport(rounds, labels, time.perf_counter() - start, data)
     return joined.with_(card=card), report
