@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -111,21 +111,57 @@ def _fit(
     progress: bool,
     on_epoch: Callable[[int, float], None] | None,
 ) -> tuple[NeuroFuzzyController, TrainReport]:
+    start = time.perf_counter()
+    data = _Data.of(spec, demos, settings, task, init)
+    net = _start_net(spec, settings, init)
+    history = _descend(net, data, settings, _epochs(spec, settings, progress), on_epoch)
+    history[-1] = _mean_squared_error(net, data)  # the error of the weights kept
+    history = np.sqrt(history)
+    seconds = time.perf_counter() - start
+    return _model(spec, demos, settings, task, init, net, data, float(history[-1])), TrainReport(history, seconds)
+
+
+@dataclass(frozen=True)
+class _Data:
+    """The training pairs as tensors: network inputs ``x`` (or, learning the centres, normalised inputs) and targets."""
+
+    x: Any
+    y: Any
+    gaps: Any = None
+    """The input centres' log gaps, learned (a torch Parameter); None: ``x`` is fuzzified already."""
+
+    @classmethod
+    def of(
+        cls,
+        spec: FuzzySpec,
+        demos: Demonstrations,
+        settings: TrainSettings,
+        task: Task,
+        init: NeuroFuzzyController | None,
+    ) -> _Data:
+        import torch
+
+        y = torch.from_numpy(_in_parts(lambda part: encode_outputs(spec, part, task), demos.actions))
+        if not (settings.learn_centres and spec.fuzzy):
+            centres = init.input_centres if init is not None else None
+            return cls(torch.from_numpy(_in_parts(lambda part: encode_inputs(spec, part, task, centres), demos.obs)), y)
+        # fuzzify inside the graph, so gradients reach the centres
+        x = torch.from_numpy(input_normalizer(task).transform(demos.obs)).float()
+        start = init.input_centres if init is not None and init.input_centres is not None else spec.input_centres()
+        return cls(x, y, torch.nn.Parameter(torch.from_numpy(np.log(np.diff(start, axis=1))).float()))
+
+    def predict(self, net: Any, rows: Any) -> Any:
+        """The network's output memberships for ``rows`` of the data."""
+        if self.gaps is None:
+            return net(self.x[rows])
+        x = self.x[rows]
+        return net(torch_triangular(x, centres_from(self.gaps)).reshape(len(x), -1))
+
+
+def _start_net(spec: FuzzySpec, settings: TrainSettings, init: NeuroFuzzyController | None) -> Any:
+    """The rule base to train, in float32: ``init``'s weights, else a seeded random initialisation."""
     import torch
 
-    start = time.perf_counter()
-    learn = settings.learn_centres and spec.fuzzy
-    if learn:  # fuzzify inside the graph, so gradients reach the centres
-        x = torch.from_numpy(input_normalizer(task).transform(demos.obs)).float()
-        start_centres = (
-            init.input_centres if init is not None and init.input_centres is not None else spec.input_centres()
-        )
-        gaps = torch.nn.Parameter(torch.from_numpy(np.log(np.diff(start_centres, axis=1))).float())
-    else:
-        centres = init.input_centres if init is not None else None
-        x = torch.from_numpy(_in_parts(lambda part: encode_inputs(spec, part, task, centres), demos.obs))
-    y = torch.from_numpy(_in_parts(lambda part: encode_outputs(spec, part, task), demos.actions))
-    generator = torch.Generator().manual_seed(settings.seed)
     if init is not None:
         if init.spec.members > 1:
             raise ValueError("a committee's rule bases are trained one by one (model.member(i))")
@@ -134,41 +170,73 @@ def _fit(
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(settings.seed)
             net = rule_base(n_inputs(spec), spec.hidden, n_outputs(spec), spec.layers)
-    net = net.float()  # trained in float32 (twice as fast); the model keeps the weights in float64
-    parameters = [*net.parameters(), gaps] if learn else list(net.parameters())
-    optimiser = torch.optim.Adam(parameters, lr=settings.lr)
-    batch = settings.batch_size or len(x)
+    return net.float()  # trained in float32 (twice as fast); the model keeps the weights in float64
 
-    def forward(rows: Any) -> Any:
-        if not learn:
-            return net(x[rows])
-        return net(torch_triangular(x[rows], centres_from(gaps)).reshape(len(x[rows]), -1))
 
-    history = np.empty(settings.epochs)
+def _epochs(spec: FuzzySpec, settings: TrainSettings, progress: bool) -> Iterable[int]:
     epochs = range(settings.epochs)
-    if progress:
-        from tqdm import tqdm
+    if not progress:
+        return epochs
+    from tqdm import tqdm
 
-        epochs = tqdm(epochs, desc=f"train {spec.name}", unit="epoch", leave=False, miniters=100)
+    return tqdm(epochs, desc=f"train {spec.name}", unit="epoch", leave=False, miniters=100)
+
+
+def _descend(
+    net: Any,
+    data: _Data,
+    settings: TrainSettings,
+    epochs: Iterable[int],
+    on_epoch: Callable[[int, float], None] | None,
+) -> np.ndarray:
+    """Adam on the mean squared error; returns each epoch's mean over its batches, of shape (epochs,)."""
+    import torch
+
+    generator = torch.Generator().manual_seed(settings.seed)
+    parameters = [*net.parameters(), *([] if data.gaps is None else [data.gaps])]
+    optimiser = torch.optim.Adam(parameters, lr=settings.lr)
+    n = len(data.x)
+    batch = settings.batch_size or n
+    history = np.empty(settings.epochs)
     for epoch in epochs:
-        order = torch.randperm(len(x), generator=generator) if batch < len(x) else None
+        order = torch.randperm(n, generator=generator) if batch < n else None
         total = 0.0
-        for first in range(0, len(x), batch):
+        for first in range(0, n, batch):
             rows = slice(first, first + batch) if order is None else order[first : first + batch]
             optimiser.zero_grad()
-            loss = torch.mean((forward(rows) - y[rows]) ** 2)
+            loss = torch.mean((data.predict(net, rows) - data.y[rows]) ** 2)
             loss.backward()
             optimiser.step()
-            total += loss.item() * (min(first + batch, len(x)) - first)
-        history[epoch] = total / len(x)
+            total += loss.item() * (min(first + batch, n) - first)
+        history[epoch] = total / n
         if on_epoch is not None:
             on_epoch(epoch + 1, float(np.sqrt(history[epoch])))
-    with torch.no_grad():  # the error of the weights kept
-        parts = range(0, len(x), PART)
-        history[-1] = sum(torch.sum((forward(slice(i, i + PART)) - y[i : i + PART]) ** 2).item() for i in parts)
-        history[-1] /= y.numel()
-    history = np.sqrt(history)
-    seconds = time.perf_counter() - start
+    return history
+
+
+def _mean_squared_error(net: Any, data: _Data) -> float:
+    """The mean squared membership error of ``net`` on all the data, scored ``PART`` rows at a time."""
+    import torch
+
+    with torch.no_grad():
+        parts = range(0, len(data.x), PART)
+        total = sum(
+            torch.sum((data.predict(net, slice(i, i + PART)) - data.y[i : i + PART]) ** 2).item() for i in parts
+        )
+    return total / data.y.numel()
+
+
+def _model(
+    spec: FuzzySpec,
+    demos: Demonstrations,
+    settings: TrainSettings,
+    task: Task,
+    init: NeuroFuzzyController | None,
+    net: Any,
+    data: _Data,
+    final_rms: float,
+) -> NeuroFuzzyController:
+    """The trained controller, with its card and its input centres (learned, or ``init``'s)."""
     card = {
         "preset": spec.name,
         "samples": len(demos),
@@ -178,16 +246,16 @@ def _fit(
         "epochs": settings.epochs,
         "lr": settings.lr,
         "batch_size": settings.batch_size,
-        "final_rms": float(history[-1]),
+        "final_rms": final_rms,
         "versions": versions(),
     }
     model = NeuroFuzzyController.from_module(spec, net, task, card)
-    if learn:
+    if data.gaps is not None:
         card["learned_centres"] = True
-        model = model.with_(input_centres=centres_from(gaps).detach().numpy().copy(), card=card)
-    elif init is not None and init.input_centres is not None:
-        model = model.with_(input_centres=init.input_centres)
-    return model, TrainReport(history, seconds)
+        return model.with_(input_centres=centres_from(data.gaps).detach().numpy().copy(), card=card)
+    if init is not None and init.input_centres is not None:
+        return model.with_(input_centres=init.input_centres)
+    return model
 
 
 def _in_parts(encode: Callable[[np.ndarray], np.ndarray], values: np.ndarray) -> np.ndarray:
