@@ -369,40 +369,16 @@ def distill(
 
     ``task``: the world the scenarios are drawn in, the teacher and the rules run in and the teacher
     labels in (:func:`teacher_labels`, each state in its true world)."""
-    from nfarm.controllers import with_heuristics
-    from nfarm.dagger import failures_first, states_to_label
-    from nfarm.rollout import rollout
-
     start = time.perf_counter()
     inputs, outputs = variables(settings, task)
     streams = np.random.SeedSequence(settings.seed).spawn(settings.rounds + 1)
-    name = f"{teacher.name}_rules"
-    obs_parts: list[np.ndarray] = []
-    label_parts: list[np.ndarray] = []
+    samples: list[tuple[np.ndarray, np.ndarray]] = []
     rounds: list[dict[str, Any]] = []
     rules = None
-    for r in range(settings.rounds + 1):
-        scenarios = sample_scenarios(settings.scenarios, rng=np.random.default_rng(streams[r]), task=task)
-        if rules is None:  # the teacher's own runs, with its safety layers and without
-            drivers = [with_heuristics(teacher, ()), teacher]
-        else:
-            drivers = [rules, with_heuristics(rules, HEURISTICS)]
-        half = round(len(scenarios) * (1 - settings.layered))
-        successes = []
-        for policy, part in zip(drivers, (scenarios[:half], scenarios[half:]), strict=True):
-            if len(part) == 0:
-                continue
-            runs = rollout(policy, part, task=task)
-            successes.append(runs.outcome == 0)
-            pick = failures_first(
-                runs, max(1, len(part) * min(settings.labelled, settings.scenarios) // settings.scenarios)
-            )
-            for chunk in states_to_label([runs.thetas[i] for i in pick], part[pick], task=task):
-                world = None if chunk.obstacles is None else (chunk.obstacles, chunk.goal)
-                kept, labels = teacher_labels(teacher, chunk.obs, task, world)
-                obs_parts.append(kept)
-                label_parts.append(labels)
-        obs, labels = np.concatenate(obs_parts), np.concatenate(label_parts)
+    for r, stream in enumerate(streams):
+        scenarios = sample_scenarios(settings.scenarios, rng=np.random.default_rng(stream), task=task)
+        successes = _run_and_label(teacher, _drivers(teacher, rules), scenarios, settings, task, samples)
+        obs, labels = np.concatenate([o for o, _ in samples]), np.concatenate([a for _, a in samples])
         rules = grow(
             obs,
             labels,
@@ -411,17 +387,12 @@ def distill(
             max_rules=settings.max_rules,
             max_antecedents=settings.max_antecedents,
             linear=settings.linear if settings.order else (),
-            rng=np.random.default_rng(streams[r].spawn(1)[0]),
-            name=name,
+            rng=np.random.default_rng(stream.spawn(1)[0]),
+            name=f"{teacher.name}_rules",
             task=task,
         )
         rounds.append(
-            {
-                "round": r,
-                "runs_success": float(np.mean(np.concatenate(successes))),
-                "samples": int(len(obs)),
-                "rules": len(rules),
-            }
+            {"round": r, "runs_success": float(np.mean(successes)), "samples": int(len(obs)), "rules": len(rules)}
         )
         if progress:
             print(
@@ -431,16 +402,71 @@ def distill(
                 flush=True,
             )
     if settings.tune:
-        from nfarm.rules.tune import tune
+        rules = _tuned(rules, obs, labels, settings, streams[-1], progress)
+    return _described(rules, teacher, settings, task), DistillReport(rounds, int(len(obs)), time.perf_counter() - start)
 
-        rules = tune(rules, obs, labels, epochs=settings.tune, seed=int(streams[-1].generate_state(1)[0]))
-        if progress:
-            print(f"distill: tuned the terms and consequents for {settings.tune} epochs", flush=True)
+
+def _drivers(teacher: Any, rules: RuleBase | None) -> tuple[Any, Any]:
+    """Who drives a round's runs, without the safety layers and with: the teacher at first, then the rules."""
+    from nfarm.controllers import with_heuristics
+
+    if rules is None:  # the teacher's own runs, with its safety layers and without
+        return with_heuristics(teacher, ()), teacher
+    return rules, with_heuristics(rules, HEURISTICS)
+
+
+def _run_and_label(
+    teacher: Any,
+    drivers: tuple[Any, Any],
+    scenarios: Any,
+    settings: DistillSettings,
+    task: Task,
+    samples: list[tuple[np.ndarray, np.ndarray]],
+) -> np.ndarray:
+    """Run the scenarios (the first share with ``drivers[0]``, the rest with ``drivers[1]``), append the teacher's
+    labels of the chosen runs' states to ``samples``; returns which runs succeeded."""
+    from nfarm.dagger import failures_first, states_to_label
+    from nfarm.rollout import rollout
+
+    half = round(len(scenarios) * (1 - settings.layered))
+    successes = []
+    for policy, part in zip(drivers, (scenarios[:half], scenarios[half:]), strict=True):
+        if len(part) == 0:
+            continue
+        runs = rollout(policy, part, task=task)
+        successes.append(runs.outcome == 0)
+        pick = failures_first(
+            runs, max(1, len(part) * min(settings.labelled, settings.scenarios) // settings.scenarios)
+        )
+        for chunk in states_to_label([runs.thetas[i] for i in pick], part[pick], task=task):
+            world = None if chunk.obstacles is None else (chunk.obstacles, chunk.goal)
+            samples.append(teacher_labels(teacher, chunk.obs, task, world))
+    return np.concatenate(successes)
+
+
+def _tuned(
+    rules: RuleBase,
+    obs: np.ndarray,
+    labels: np.ndarray,
+    settings: DistillSettings,
+    stream: np.random.SeedSequence,
+    progress: bool,
+) -> RuleBase:
+    """``rules`` with the terms' centres and the consequents tuned by gradient descent on all the data."""
+    from nfarm.rules.tune import tune
+
+    rules = tune(rules, obs, labels, epochs=settings.tune, seed=int(stream.generate_state(1)[0]))
+    if progress:
+        print(f"distill: tuned the terms and consequents for {settings.tune} epochs", flush=True)
+    return rules
+
+
+def _described(rules: RuleBase, teacher: Any, settings: DistillSettings, task: Task) -> RuleBase:
+    """``rules`` with a description and notes that say where they came from."""
     notes = (
         f"nfarm {__version__}: {len(rules)} rules distilled from {teacher.name}",
         f"settings {', '.join(f'{k}={v}' for k, v in asdict(settings).items())}",
         *((f"task {task.name}: scenarios, runs and labels in that world",) if task.variant else ()),
     )
     description = f"{teacher.name} distilled into {len(rules)} Takagi-Sugeno rules by nfarm"
-    rules = replace(rules, description=description, notes=notes)
-    return rules, DistillReport(rounds, int(len(obs)), time.perf_counter() - start)
+    return replace(rules, description=description, notes=notes)

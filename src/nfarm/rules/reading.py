@@ -206,14 +206,11 @@ def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[li
 def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Task = KELLY1996) -> dict[str, Any]:
     """Decision ``step`` of ``policy``'s run on the seeded scenario ``seed`` of ``task``, as a JSON-ready
     dict (naming the task where it is a variant)."""
-    from nfarm.network import NeuroFuzzyController, decode_outputs
-    from nfarm.rollout import sees_world
-
     scenario = seeded_scenario(seed, task)
     obs, runs = run_to_step(policy, scenario, step, task)
     thetas = runs.thetas[0]
     terms = input_terms(policy, obs, task)
-    report: dict[str, Any] = {
+    return {
         "policy": policy.name,
         **({"task": task.name} if task.variant else {}),
         "seed": int(seed),
@@ -224,34 +221,56 @@ def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Tas
             for i, name in enumerate(INPUTS)
         ],
         "applied": (thetas[step + 1] - thetas[step]).tolist(),
+        **_decision(policy, obs[None, :], scenario, step, top, task),
     }
-    x = obs[None, :]
+
+
+def _decision(policy: Any, x: np.ndarray, scenario: Scenarios, step: int, top: int, task: Task) -> dict[str, Any]:
+    """How ``policy`` decides on the observation ``x`` (1, 7): its kind, what fired in it and its output."""
+    from nfarm.network import NeuroFuzzyController
+
     if isinstance(policy, RuleBase):
-        strength = policy.firing(x)[0]
-        fired = np.flatnonzero(strength > 0)
-        fired = fired[np.argsort(-strength[fired], kind="stable")]
-        total = float(strength.sum())
-        says = policy.consequent_values(x)[0]
-        report["kind"] = "rule base"
-        report["fired"] = int(len(fired))
-        report["rules"] = [
+        return _rule_base_decision(policy, x, top)
+    if isinstance(policy, NeuroFuzzyController) and policy.spec.fuzzy:
+        return _network_decision(policy, x, top, task)
+    return {"kind": "policy", "output": _policy_output(policy, x, scenario, step, task)}
+
+
+def _rule_base_decision(rules: RuleBase, x: np.ndarray, top: int) -> dict[str, Any]:
+    """The rules that fired, strongest first (the ``top`` of them), and the output."""
+    strength = rules.firing(x)[0]
+    fired = np.flatnonzero(strength > 0)
+    fired = fired[np.argsort(-strength[fired], kind="stable")]
+    total = float(strength.sum())
+    says = rules.consequent_values(x)[0]
+    return {
+        "kind": "rule base",
+        "fired": int(len(fired)),
+        "rules": [
             {
                 "rule": int(r),
-                "text": policy.rule_text(r),
+                "text": rules.rule_text(r),
                 "strength": float(strength[r]),
                 "share": float(strength[r] / total),
                 "says": [None if np.isnan(z) else float(z) for z in says[r]],
             }
             for r in fired[:top]
-        ]
-        report["output"] = policy.act(x)[0].tolist()
-    elif isinstance(policy, NeuroFuzzyController) and policy.spec.fuzzy:
-        mu = policy.memberships(x)
-        n_sets = policy.spec.n_sets
-        names = network_labels(n_sets)
-        per_joint = mu.reshape(len(OUTPUTS), n_sets)
-        report["kind"] = "neural rule base"
-        report["output_memberships"] = [
+        ],
+        "output": rules.act(x)[0].tolist(),
+    }
+
+
+def _network_decision(policy: Any, x: np.ndarray, top: int, task: Task) -> dict[str, Any]:
+    """A neural rule base's strongest output sets per joint (the ``top`` of them, low to high) and its output."""
+    from nfarm.network import decode_outputs
+
+    mu = policy.memberships(x)
+    n_sets = policy.spec.n_sets
+    names = network_labels(n_sets)
+    per_joint = mu.reshape(len(OUTPUTS), n_sets)
+    return {
+        "kind": "neural rule base",
+        "output_memberships": [
             {
                 "name": name,
                 "terms": [
@@ -260,18 +279,21 @@ def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Tas
                 ],
             }
             for j, name in enumerate(OUTPUTS)
-        ]
-        report["network_output"] = decode_outputs(policy.spec, mu, task)[0].tolist()
-        report["output"] = policy.act(x)[0].tolist()
-        report["heuristics"] = list(policy.heuristics)
-    else:
-        report["kind"] = "policy"
-        if sees_world(policy, task):  # the expert plans in the scenario's whole world, as in the run
-            world = partial(scenario.world, rows=np.zeros(1, dtype=np.int64))
-            report["output"] = np.asarray(policy.act_in_world(x, world, step), dtype=float)[0].tolist()
-        else:
-            report["output"] = np.asarray(policy.act(x), dtype=float)[0].tolist()
-    return report
+        ],
+        "network_output": decode_outputs(policy.spec, mu, task)[0].tolist(),
+        "output": policy.act(x)[0].tolist(),
+        "heuristics": list(policy.heuristics),
+    }
+
+
+def _policy_output(policy: Any, x: np.ndarray, scenario: Scenarios, step: int, task: Task) -> list[float]:
+    """Any other policy's command on ``x``; the expert plans in the scenario's whole world, as in the run."""
+    from nfarm.rollout import sees_world
+
+    if sees_world(policy, task):
+        world = partial(scenario.world, rows=np.zeros(1, dtype=np.int64))
+        return np.asarray(policy.act_in_world(x, world, step), dtype=float)[0].tolist()
+    return np.asarray(policy.act(x), dtype=float)[0].tolist()
 
 
 def _terms_text(terms: list[dict[str, Any]]) -> str:
