@@ -145,14 +145,8 @@ def load_spec(path: str | Path) -> StudySpec:
     return spec_from_dict(data, where=str(path), default_name=path.stem)
 
 
-def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: str = "study") -> StudySpec:
-    """A StudySpec from the parsed TOML tables (see ``studies/*.toml``)."""
-
-    def fail(key: str, message: str) -> InputError:
-        return InputError(f"{where}: {key}: {message}")
-
-    _known(data, {"name", "description", "grid", "data", "train", "dagger", "evaluation", "figures"}, "", fail)
-    grid = _table(data, "grid", fail, required=True)
+def _grid(grid: dict[str, Any], fail: Any) -> tuple[tuple[str, ...], tuple[int, ...], tuple[str, ...], tuple[int, ...]]:
+    """``[grid]``: the presets, sample counts, recipes and seeds."""
     _known(grid, {"presets", "samples", "recipes", "seeds"}, "[grid]", fail)
     presets = _list(grid, "presets", str, "[grid]", fail, required=True)
     for name in presets:
@@ -168,13 +162,20 @@ def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: s
     if "flagship" in presets and set(recipes) != {"dagger"}:
         raise fail("[grid] presets", "the flagship preset is trained only with the dagger recipe")
     seeds = _list(grid, "seeds", int, "[grid]", fail) or (0,)
+    return presets, samples, recipes, seeds
 
-    data_table = _table(data, "data", fail)
-    _known(data_table, {"demo_seed"}, "[data]", fail)
-    demo_seed = data_table.get("demo_seed")
+
+def _demo_seed(table: dict[str, Any], fail: Any) -> int | None:
+    """``[data] demo_seed``: the demonstration set's seed, or None."""
+    _known(table, {"demo_seed"}, "[data]", fail)
+    demo_seed = table.get("demo_seed")
     if demo_seed is not None and not _is(demo_seed, int):
         raise fail("[data] demo_seed", f"must be an integer, got {demo_seed!r}")
+    return demo_seed
 
+
+def _training(data: dict[str, Any], fail: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``[train]`` and ``[dagger]``, checked against TrainSettings and DaggerSettings."""
     from nfarm.dagger import DaggerSettings
     from nfarm.train import TrainSettings
 
@@ -182,8 +183,11 @@ def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: s
     dagger = _settings(
         DaggerSettings, _table(data, "dagger", fail), {"spec", "initial_samples", "seed", "workers"}, "[dagger]", fail
     )
+    return train, dagger
 
-    evaluation = _table(data, "evaluation", fail)
+
+def _evaluation(evaluation: dict[str, Any], fail: Any) -> tuple[int, int]:
+    """``[evaluation]``: the number of scenarios and their seed."""
     _known(evaluation, {"scenarios", "scenario_seed"}, "[evaluation]", fail)
     n_scenarios = evaluation.get("scenarios", EVALUATION_SCENARIOS)
     scenario_seed = evaluation.get("scenario_seed", EVALUATION_SEED)
@@ -191,16 +195,41 @@ def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: s
         raise fail("[evaluation] scenarios", f"must be a positive integer, got {n_scenarios!r}")
     if not _is(scenario_seed, int):
         raise fail("[evaluation] scenario_seed", f"must be an integer, got {scenario_seed!r}")
+    return n_scenarios, scenario_seed
 
+
+def _figure_tables(data: dict[str, Any], fail: Any) -> list[dict[str, Any]]:
+    """``[[figures]]`` as a list of tables; :func:`_figure` checks each one."""
     figures = data.get("figures", [])
     if not isinstance(figures, list) or not all(isinstance(f, dict) for f in figures):
         raise fail("[[figures]]", "must be an array of tables")
+    return figures
+
+
+def _naming(data: dict[str, Any], default_name: str, fail: Any) -> tuple[str, str]:
+    """The study's ``name`` (``default_name`` when absent) and ``description``."""
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_." for c in name):
         raise fail("name", f"must be a non-empty name of letters, digits, '-', '_' or '.', got {name!r}")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise fail("description", "must be a string")
+    return name, description
+
+
+def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: str = "study") -> StudySpec:
+    """A StudySpec from the parsed TOML tables (see ``studies/*.toml``)."""
+
+    def fail(key: str, message: str) -> InputError:
+        return InputError(f"{where}: {key}: {message}")
+
+    _known(data, {"name", "description", "grid", "data", "train", "dagger", "evaluation", "figures"}, "", fail)
+    presets, samples, recipes, seeds = _grid(_table(data, "grid", fail, required=True), fail)
+    demo_seed = _demo_seed(_table(data, "data", fail), fail)
+    train, dagger = _training(data, fail)
+    n_scenarios, scenario_seed = _evaluation(_table(data, "evaluation", fail), fail)
+    figures = _figure_tables(data, fail)
+    name, description = _naming(data, default_name, fail)
     return StudySpec(
         name=name,
         presets=presets,
@@ -345,69 +374,99 @@ def run_cell(cell: Cell, spec: StudySpec, shared: Shared) -> dict[str, Any]:
     """Train and evaluate one cell with one torch thread: a pure function of its arguments."""
     import torch
 
-    from nfarm.demos import Demonstrations
     from nfarm.evaluate import evaluate
-    from nfarm.train import TrainSettings, fit, versions
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         started = time.perf_counter()
         settings = cell.settings(spec)
-        expert_labels = 0
         if cell.recipe == "dagger":
-            from nfarm.dagger import DaggerSettings, train_flagship
-
-            dagger = DaggerSettings(
-                **_tuples(spec.dagger),
-                spec=_spec_of(cell.preset),
-                initial_samples=cell.samples,
-                seed=cell.seed,
-                workers=1,
-            )
-            model, report = train_flagship(dagger)
-            expert_labels = report.expert_labels
-            resolved = {**asdict(dagger), "spec": asdict(dagger.spec)}
+            model, expert_labels, resolved = _train_dagger(cell, spec)
         else:
-            demos = shared.demos[settings["demo_seed"]]
-            subset = Demonstrations(
-                demos.obs[: cell.samples], demos.actions[: cell.samples], demos.episode[: cell.samples], demos.settings
-            )
-            train = TrainSettings(**spec.train, seed=cell.seed, learn_centres=cell.recipe == "learned")
-            model, _ = fit(_spec_of(cell.preset), subset, train)
-            if cell.recipe == "heuristics":
-                from nfarm.heuristics import HEURISTICS
-
-                model = model.with_(heuristics=HEURISTICS)
-            resolved = asdict(train)
+            model, resolved = _train_on_demos(cell, spec, shared.demos[settings["demo_seed"]])
+            expert_labels = 0
         if not math.isfinite(model.card["final_rms"]):
             raise ValueError("training diverged: the final RMS error is not finite")
         trained = time.perf_counter()
         result, _ = evaluate(model, shared.scenarios, shared.solvable)
-        solvable_rates = result.rates(solvable=True)
         return {
-            "cell": cell.key(spec),
-            **asdict(cell),
-            "demo_seed": settings["demo_seed"],
-            "status": "ok",
-            "error": "",
-            "n": result.n,
-            "n_solvable": result.n_solvable,
-            **{o: result.counts[o] / result.n for o in OUTCOMES},
-            "success_solvable": solvable_rates["success"]["rate"],
-            "final_rms": float(model.card["final_rms"]),
-            "expert_labels": expert_labels,
-            "decisions": result.steps,
-            "counts": result.counts,
-            "solvable_counts": result.solvable_counts,
-            "settings": {**settings, "resolved": resolved},
+            **_cell_row(cell, spec, settings, model, result, expert_labels, resolved),
             "train_seconds": trained - started,
             "eval_seconds": time.perf_counter() - trained,
             "host": platform.node(),
-            "versions": {**versions(), "python": platform.python_version()},
+            "versions": _versions(),
         }
     finally:
         torch.set_num_threads(threads)
+
+
+def _train_dagger(cell: Cell, spec: StudySpec) -> tuple[Any, int, dict[str, Any]]:
+    """The dagger recipe: the model, the expert labels it asked for and its resolved settings."""
+    from nfarm.dagger import DaggerSettings, train_flagship
+
+    dagger = DaggerSettings(
+        **_tuples(spec.dagger),
+        spec=_spec_of(cell.preset),
+        initial_samples=cell.samples,
+        seed=cell.seed,
+        workers=1,
+    )
+    model, report = train_flagship(dagger)
+    return model, report.expert_labels, {**asdict(dagger), "spec": asdict(dagger.spec)}
+
+
+def _train_on_demos(cell: Cell, spec: StudySpec, demos: Any) -> tuple[Any, dict[str, Any]]:
+    """The other recipes: fit on the first ``cell.samples`` demonstrations; the model and its resolved settings."""
+    from nfarm.demos import Demonstrations
+    from nfarm.train import TrainSettings, fit
+
+    subset = Demonstrations(
+        demos.obs[: cell.samples], demos.actions[: cell.samples], demos.episode[: cell.samples], demos.settings
+    )
+    train = TrainSettings(**spec.train, seed=cell.seed, learn_centres=cell.recipe == "learned")
+    model, _ = fit(_spec_of(cell.preset), subset, train)
+    if cell.recipe == "heuristics":
+        from nfarm.heuristics import HEURISTICS
+
+        model = model.with_(heuristics=HEURISTICS)
+    return model, asdict(train)
+
+
+def _cell_row(
+    cell: Cell,
+    spec: StudySpec,
+    settings: dict[str, Any],
+    model: Any,
+    result: Any,
+    expert_labels: int,
+    resolved: dict[str, Any],
+) -> dict[str, Any]:
+    """A finished cell's row, up to its timings: the settings fix every value in it."""
+    return {
+        "cell": cell.key(spec),
+        **asdict(cell),
+        "demo_seed": settings["demo_seed"],
+        "status": "ok",
+        "error": "",
+        "n": result.n,
+        "n_solvable": result.n_solvable,
+        **{o: result.counts[o] / result.n for o in OUTCOMES},
+        "success_solvable": result.rates(solvable=True)["success"]["rate"],
+        "final_rms": float(model.card["final_rms"]),
+        "expert_labels": expert_labels,
+        "decisions": result.steps,
+        "counts": result.counts,
+        "solvable_counts": result.solvable_counts,
+        "settings": {**settings, "resolved": resolved},
+    }
+
+
+def _versions() -> dict[str, str]:
+    """The library versions and Python that a result records."""
+    from nfarm.train import versions
+
+    return {**versions(), "python": platform.python_version()}
 
 
 def _tuples(table: dict[str, Any]) -> dict[str, Any]:
@@ -596,8 +655,6 @@ def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def write_outputs(spec: StudySpec, out: Path, result: StudyResult) -> None:
     """results.csv (+ .parquet), timings.csv, table.csv, TABLE.md, study.json and the spec's figures."""
-    from nfarm.train import versions
-
     _write_csv(out / "results.csv", [{k: r.get(k, "") for k in CSV_COLUMNS} for r in result.rows], CSV_COLUMNS)
     _write_csv(
         out / "timings.csv",
@@ -611,7 +668,7 @@ def write_outputs(spec: StudySpec, out: Path, result: StudyResult) -> None:
         out / "study.json",
         {
             "spec": spec.to_json(),
-            "versions": {**versions(), "python": platform.python_version()},
+            "versions": _versions(),
             "cells": len(result.rows),
             "failed": [{"cell": r["cell"], "error": r["error"]} for r in result.failed],
             "table": [
