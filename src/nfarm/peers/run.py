@@ -58,7 +58,7 @@ def run_peers(
 ) -> dict[str, Any]:
     """Run the peers ``only`` names (all by default) into ``out``; returns results.json's content."""
     from nfarm.evaluate import expert_verdicts
-    from nfarm.files import read_json, write_json
+    from nfarm.files import write_json
     from nfarm.rollout import default_workers
     from nfarm.scenarios import sample_scenarios, save_scenarios
 
@@ -67,39 +67,63 @@ def run_peers(
     names = tuple(PEERS) if only is None else only
     folder = Path(out)
     identity = {"task": "kelly1996", "budget": budget, "n": int(n), "seed": int(seed)}
-    results_path = folder / "results.json"
-    previous: dict[str, Any] = {}
-    if folder.exists() and not folder.is_dir():
-        raise InputError(f"{folder}: not a folder")
-    if folder.is_dir() and any(folder.iterdir()):
-        if not results_path.is_file():
-            raise InputError(f"{folder}: holds files of something else (no results.json); give an empty or new folder")
-        data = read_json(results_path)
-        if not isinstance(data, dict) or data.get("run") != identity:
-            held = data.get("run") if isinstance(data, dict) else None
-            raise InputError(f"{folder}: holds another run ({_describe(held)}), not {_describe(identity)}")
-        previous = data.get("peers", {}) if isinstance(data.get("peers"), dict) else {}
-    else:
-        write_json(results_path, {"version": RESULTS_VERSION, "run": identity, "peers": {}}, indent=1)
+    previous = _open_run(folder, identity)
     scenarios = sample_scenarios(n, rng=np.random.default_rng(seed))
     save_scenarios(folder / "scenarios.json", scenarios)
     _say(
         quiet, f"peers {', '.join(names)} on {n} scenarios (seed {seed}), budget {budget}; the expert's verdicts first"
     )
     solvable, expert = expert_verdicts(scenarios, workers=default_workers(), progress=not quiet)
-    status = dict(previous)
+    status = {**previous, **_run_each(folder, names, identity, imitation, quiet)}
+    peers = _entries(folder, status, identity, scenarios, solvable, expert)
+    results = {"version": RESULTS_VERSION, "run": identity, "peers": peers, "figures": _figures(folder, peers)}
+    write_json(folder / "results.json", results, indent=1)
+    _say(quiet, table(results))
+    return results
+
+
+def _open_run(folder: Path, identity: dict[str, Any]) -> dict[str, Any]:
+    """The peers' statuses a resumed run of ``identity`` recorded in ``folder``; a new run starts its results.json."""
+    from nfarm.files import read_json, write_json
+
+    results_path = folder / "results.json"
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: not a folder")
+    if not (folder.is_dir() and any(folder.iterdir())):
+        write_json(results_path, {"version": RESULTS_VERSION, "run": identity, "peers": {}}, indent=1)
+        return {}
+    if not results_path.is_file():
+        raise InputError(f"{folder}: holds files of something else (no results.json); give an empty or new folder")
+    data = read_json(results_path)
+    if not isinstance(data, dict) or data.get("run") != identity:
+        held = data.get("run") if isinstance(data, dict) else None
+        raise InputError(f"{folder}: holds another run ({_describe(held)}), not {_describe(identity)}")
+    return data.get("peers", {}) if isinstance(data.get("peers"), dict) else {}
+
+
+def _run_each(
+    folder: Path, names: tuple[str, ...], identity: dict[str, Any], imitation: str | None, quiet: bool
+) -> dict[str, dict[str, Any]]:
+    """Run each named peer that is not complete yet; the status of each."""
+    status: dict[str, dict[str, Any]] = {}
     for name in names:
-        peer = PEERS[name]
         if _complete(folder, name, identity):
             _say(quiet, f"{name}: complete in {folder}, skipped")
             status[name] = {"status": "done"}
             continue
         _say(quiet, f"{name}: running (log: {folder / (name + '.log')})")
-        status[name] = _run_worker(peer, folder, budget, seed, imitation, quiet)
+        status[name] = _run_worker(PEERS[name], folder, identity["budget"], identity["seed"], imitation, quiet)
         _say(
             quiet,
             f"{name}: {status[name]['status']}" + (f" ({status[name]['reason']})" if "reason" in status[name] else ""),
         )
+    return status
+
+
+def _entries(
+    folder: Path, status: dict[str, dict[str, Any]], identity: dict[str, Any], scenarios, solvable: np.ndarray, expert
+) -> dict[str, Any]:
+    """results.json's entry of every peer with a status, in the registry's order: measured when complete."""
     peers: dict[str, Any] = {}
     for name in PEERS:
         if name not in status:
@@ -110,10 +134,7 @@ def run_peers(
             peers[name] = {"status": "incomplete", "reason": "its files are incomplete: run it again"}
         else:
             peers[name] = {k: v for k, v in status[name].items() if k in ("status", "reason")}
-    results = {"version": RESULTS_VERSION, "run": identity, "peers": peers, "figures": _figures(folder, peers)}
-    write_json(results_path, results, indent=1)
-    _say(quiet, table(results))
-    return results
+    return peers
 
 
 def _describe(run: Any) -> str:
