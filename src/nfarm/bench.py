@@ -146,6 +146,33 @@ def run_bench(
         model = _train_row(result, settings, rng, say)
     say(f"benching {model.name} ({model.spec.hidden_text})")
     obs = _observations(max(settings.batches), rng)
+    _ours_rows(result, model, obs, settings.batches, timer, peak)
+    if rules is not None:
+        _rules_rows(result, rules, obs, settings.batches, timer)
+    _torch_rows(result, model, obs, settings.batches, timer)
+    _numpy_rows(result, model, obs, settings.batches, timer)
+    if flagship is not None:
+        say(f"flagship: {flagship.spec.hidden_text}, {', '.join(flagship.heuristics)}")
+        _flagship_rows(result, flagship, obs, settings, timer, peak)
+    say("peers: scikit-fuzzy and simpful")
+    peer_rows(result, rng, timer)
+    for policy in (model, flagship) if flagship is not None else (model,):
+        say(f"rollout of {policy.name} over {settings.rollout_scenarios} scenarios")
+        _rollout_rows(result, policy, settings)
+    say(f"expert: planning {settings.expert_scenarios} scenarios")
+    _expert_row(result, settings)
+    return result
+
+
+def _ours_rows(
+    result: BenchResult,
+    model: NeuroFuzzyController,
+    obs: np.ndarray,
+    batches: tuple[int, ...],
+    timer: Timer,
+    peak: float,
+) -> None:
+    """Our controller: the plain network at batch 1 and each batch, then with the heuristics and their memory."""
     plain, guarded = model.with_(heuristics=()), model.with_(heuristics=HEURISTICS)
     plain.act(obs), guarded.act(obs[:1]), guarded.act(obs)  # load the kernels
     fresh, last, everyone = guarded.start_runs(1), guarded.start_runs(1), guarded.start_runs(len(obs))
@@ -155,7 +182,7 @@ def run_bench(
         Row("ours, batch 1", 1e6 * latency, "us/decision", "fuzzify, network, defuzzify, clip; " + _floor(plain, peak))
     )
     result.rows.append(Row("ours, batch 1, throughput", 1 / latency, "decisions/s"))
-    for n in settings.batches:
+    for n in batches:
         result.rows.append(Row(f"ours, batch {n}", n / timer(lambda n=n: plain.act(obs[:n])), "decisions/s"))
     result.rows.append(
         Row(
@@ -180,21 +207,6 @@ def run_bench(
             "decisions/s",
         )
     )
-    if rules is not None:
-        _rules_rows(result, rules, obs, settings.batches, timer)
-    _torch_rows(result, model, obs, settings.batches, timer)
-    _numpy_rows(result, model, obs, settings.batches, timer)
-    if flagship is not None:
-        say(f"flagship: {flagship.spec.hidden_text}, {', '.join(flagship.heuristics)}")
-        _flagship_rows(result, flagship, obs, settings, timer, peak)
-    say("peers: scikit-fuzzy and simpful")
-    peer_rows(result, rng, timer)
-    for policy in (model, flagship) if flagship is not None else (model,):
-        say(f"rollout of {policy.name} over {settings.rollout_scenarios} scenarios")
-        _rollout_rows(result, policy, settings)
-    say(f"expert: planning {settings.expert_scenarios} scenarios")
-    _expert_row(result, settings)
-    return result
 
 
 def _flagship_rows(
