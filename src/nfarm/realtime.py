@@ -160,15 +160,29 @@ def compile_controller(
     """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
     (w1 (H, n_in), b1, w2 (M P, H), b2, wh (L-1, H, H), bh (L-1, H); a committee of M rule bases
     block-diagonal) and its safety margin [m] for the kernels."""
-    from nfarm.fuzzy import input_normalizer, output_normalizer
-
     w1, b1, w2, b2, wh, bh = (np.asarray(w, dtype=np.float64) for w in weights)
     n_sets = np.asarray(in_centres).reshape(7, -1).shape[1]
     members = len(b2) // (3 * max(n_sets, 1))
+    net = _member_blocks(w1, b1, w2, b2, wh, bh, members)
+    params = _pack_params(in_centres, out_centres, margin, task)
+    packed = np.concatenate([np.asarray(w, dtype=np.float32).reshape(-1) for w in net])
+    flags = (defuzzifier == "local", *(name in heuristics for name in _LAYOUT_HEURISTICS))
+    layout = np.array([n_sets, len(b1), *flags, members, len(wh) + 1], dtype=np.int64)
+    return CompiledController(params, packed, layout)
+
+
+_LAYOUT_HEURISTICS = ("oscillation", "limits", "collisions", "approach", "slide")
+"""The heuristics whose on/off flags the layout holds, in its order."""
+
+
+def _member_blocks(
+    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, wh: np.ndarray, bh: np.ndarray, members: int
+) -> tuple:
+    """The network's weights in the kernels' order, each block-diagonal layer cut into its ``members`` blocks."""
     width, per = len(b1) // members, len(b2) // members
     blocks = [slice(m * width, (m + 1) * width) for m in range(members)]
     outputs_of = [slice(m * per, (m + 1) * per) for m in range(members)]
-    net = (
+    return (
         w1.T,
         b1,
         [[layer[b, b] for b in blocks] for layer in wh],
@@ -176,6 +190,12 @@ def compile_controller(
         [w2[o, b] for o, b in zip(outputs_of, blocks, strict=True)],
         b2,
     )
+
+
+def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float, task: Task) -> np.ndarray:
+    """The normalisers, set centres, task and tuning constants as one float64 vector (see :func:`_unpack`)."""
+    from nfarm.fuzzy import input_normalizer, output_normalizer
+
     tuning = {**constants(), "MARGIN": margin}  # as they are now: the kernels read them from params, never a cache
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
@@ -191,24 +211,7 @@ def compile_controller(
         [tuning[name] for name in TUNING],
         tuning["SHORTER"],
     )
-    params = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
-    packed = np.concatenate([np.asarray(w, dtype=np.float32).reshape(-1) for w in net])
-    layout = np.array(
-        [
-            n_sets,
-            len(b1),
-            defuzzifier == "local",
-            "oscillation" in heuristics,
-            "limits" in heuristics,
-            "collisions" in heuristics,
-            "approach" in heuristics,
-            "slide" in heuristics,
-            members,
-            len(wh) + 1,
-        ],
-        dtype=np.int64,
-    )
-    return CompiledController(params, packed, layout)
+    return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
 
 
 @numba.njit(cache=True)
