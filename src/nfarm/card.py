@@ -98,7 +98,7 @@ def _dagger(card: dict[str, Any], dagger: dict[str, Any]) -> list[str]:
     every = dagger.get("label_every", 1)
     line += f", {card.get('expert_labels', '?')} expert labels"
     line += f" (one visited state in {every})" if every > 1 else ""
-    last = [r for i, r in enumerate(rounds) if i + 1 == len(rounds) or rounds[i + 1].get("run") != r.get("run")]
+    last = {r.get("run"): r for r in rounds}.values()  # each run's last round (one run's rounds carry no "run")
     if last:
         shares = " / ".join(f"{100 * r['learner_success']:.1f}%" for r in last)
         line += f"; learner success in the last round {shares}"

@@ -226,8 +226,9 @@ def train_flagship(
     rounds = [{**r, "run": k + 1} for k, report in enumerate(reports) for r in report.rounds]
     labels = sum(report.expert_labels for report in reports)
     first = models[0].card
-    card = {**first, "dagger": {**first["dagger"], "seed": settings.seed, "runs": runs}}
-    card |= {
+    card = {
+        **first,
+        "dagger": {**first["dagger"], "seed": settings.seed, "runs": runs},
         "expert_labels": labels,
         "rounds": rounds,
         "samples": sum(model.card.get("samples", 0) for model in models),
