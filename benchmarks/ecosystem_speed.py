@@ -17,7 +17,7 @@ import numpy as np
 import onnxruntime as ort
 
 import nfarm
-from nfarm.export import check_onnx, export_onnx, random_observations
+from nfarm.control.export import check_onnx, export_onnx, random_observations
 
 
 def per_call(f, reps: int) -> float:

@@ -16,13 +16,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from nfarm import heuristics
-from nfarm.files import atomic_write
-from nfarm.heuristics import LAYERS
-from nfarm.network import NeuroFuzzyController
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import SUCCESS
+from nfarm.control import heuristics
+from nfarm.control.heuristics import LAYERS
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.running.rollout import rollout
+from nfarm.world.files import atomic_write
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import SUCCESS
 
 SWEEP = [{"STUCK_STEPS": s} for s in (25, 30, 50)] + [{"PROGRESS": p} for p in (0.01, 0.04)]
 

@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 
-from nfarm.controllers import Greedy
-from nfarm.dagger import label_visited
-from nfarm.planner import Expert
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996 as T
+from nfarm.control.controllers import Greedy
+from nfarm.expert.planner import Expert
+from nfarm.learning.dagger import label_visited
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996 as T
 
 
 def answers(n: int) -> dict[str, np.ndarray]:

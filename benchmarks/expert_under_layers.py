@@ -13,14 +13,14 @@ import argparse
 
 import numpy as np
 
-from nfarm.controllers import with_heuristics
-from nfarm.files import write_json
-from nfarm.heuristics import LAYERS, MARGIN
-from nfarm.planner import Expert
-from nfarm.rollout import default_workers, rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996 as T
-from nfarm.task import SUCCESS
+from nfarm.control.controllers import with_heuristics
+from nfarm.control.heuristics import LAYERS, MARGIN
+from nfarm.expert.planner import Expert
+from nfarm.running.rollout import default_workers, rollout
+from nfarm.world.files import write_json
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996 as T
+from nfarm.world.task import SUCCESS
 
 
 def main() -> None:

@@ -4,7 +4,7 @@
         --out benchmarks/results/expert_worlds.json
 
 For each task named (all three by default): the expert's rollout of ``--n`` scenarios (its
-outcomes: the planner's verdicts, ``nfarm.evaluate.expert_verdicts``, in a fresh cache), timed, and
+outcomes: the planner's verdicts, ``nfarm.running.evaluate.expert_verdicts``, in a fresh cache), timed, and
 the planner's cost-to-go from every theta(0) (``start_costs``), timed; the figures are added
 to ``--out`` under the task's name. ``--verdicts DIR`` also writes each task's verdict file
 there, as ``nfarm scenarios --verdicts`` does. ``--replan-every K`` measures instead the moving
@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.evaluate import expert_verdicts, planner_verdicts, start_costs
-from nfarm.files import write_json
-from nfarm.planner import Expert
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import MOVING, TASKS
+from nfarm.expert.planner import Expert
+from nfarm.running.evaluate import expert_verdicts, planner_verdicts, start_costs
+from nfarm.running.rollout import rollout
+from nfarm.world.files import write_json
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import MOVING, TASKS
 
 
 def measure(task_name: str, n: int, seed: int, workers: int, verdicts: Path | None) -> dict:

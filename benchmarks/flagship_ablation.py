@@ -29,17 +29,17 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.dagger import FLAGSHIP, DaggerSettings, train_flagship
-from nfarm.demos import make_demos
-from nfarm.evaluate import evaluate, expert_verdicts
-from nfarm.files import write_json
-from nfarm.fuzzy import centroid, local_centroid, preset
-from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController
-from nfarm.planner import Expert
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996 as T
-from nfarm.train import TrainSettings, fit
+from nfarm.control.fuzzy import centroid, local_centroid, preset
+from nfarm.control.heuristics import HEURISTICS
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.expert.planner import Expert
+from nfarm.learning.dagger import FLAGSHIP, DaggerSettings, train_flagship
+from nfarm.learning.demos import make_demos
+from nfarm.learning.train import TrainSettings, fit
+from nfarm.running.evaluate import evaluate, expert_verdicts
+from nfarm.world.files import write_json
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996 as T
 
 
 def bimodality(model, runs, scenarios, limit=20000):

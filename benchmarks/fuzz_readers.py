@@ -16,11 +16,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from nfarm.demos import Demonstrations
+from nfarm.control.network import NeuroFuzzyController
 from nfarm.errors import InputError
-from nfarm.network import NeuroFuzzyController
-from nfarm.rollout import load_trajectories
-from nfarm.scenarios import load_scenarios
+from nfarm.learning.demos import Demonstrations
+from nfarm.running.rollout import load_trajectories
+from nfarm.world.scenarios import load_scenarios
 
 READERS = {
     "scenarios": load_scenarios,

@@ -13,7 +13,7 @@ import argparse
 
 from nfarm.peers import BUDGETS
 from nfarm.peers.run import exit_status, run_peers
-from nfarm.scenarios import EVALUATION_SEED
+from nfarm.world.scenarios import EVALUATION_SEED
 
 LABELS = 96_038  # what nfarm-dagger used at this budget (4 rounds, seed 2026), measured
 MODERATE = {

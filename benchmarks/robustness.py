@@ -19,16 +19,16 @@ import time
 
 import numpy as np
 
-from nfarm.controllers import load_policy, with_heuristics
-from nfarm.evaluate import evaluate, expert_verdicts
-from nfarm.files import write_json
-from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController
-from nfarm.noise import REFERENCE, Noise, SensorFilter
-from nfarm.planner import Expert
-from nfarm.plots import plot_success_against_noise
-from nfarm.scenarios import sample_scenarios
-from nfarm.train import versions
+from nfarm.control.controllers import load_policy, with_heuristics
+from nfarm.control.heuristics import HEURISTICS
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.expert.planner import Expert
+from nfarm.learning.train import versions
+from nfarm.running.evaluate import evaluate, expert_verdicts
+from nfarm.running.plots import plot_success_against_noise
+from nfarm.world.files import write_json
+from nfarm.world.noise import REFERENCE, Noise, SensorFilter
+from nfarm.world.scenarios import sample_scenarios
 
 LEVELS = {"none": None, "reference": REFERENCE, "2x reference": Noise(2 * REFERENCE.sigma_theta, 2 * REFERENCE.sigma_p)}
 OUTCOMES = ("success", "collision", "joint_limit", "timeout")

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.controllers import load_policy
-from nfarm.evaluate import expert_verdicts
-from nfarm.files import write_json
-from nfarm.plots import plot_rule_study
+from nfarm.control.controllers import load_policy
+from nfarm.learning.train import versions
 from nfarm.rules.study import BUDGETS, rules_study, study_markdown
-from nfarm.scenarios import sample_scenarios
-from nfarm.train import versions
+from nfarm.running.evaluate import expert_verdicts
+from nfarm.running.plots import plot_rule_study
+from nfarm.world.files import write_json
+from nfarm.world.scenarios import sample_scenarios
 
 
 def main() -> None:

@@ -21,17 +21,17 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.bench import BenchSettings, Timer
-from nfarm.files import write_json
-from nfarm.fuzzy import PRESETS
-from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController, n_inputs, n_outputs
-from nfarm.scenarios import sample_scenarios, save_scenarios
-from nfarm.task import KELLY1996
+from nfarm.control.fuzzy import PRESETS
+from nfarm.control.heuristics import HEURISTICS
+from nfarm.control.network import NeuroFuzzyController, n_inputs, n_outputs
+from nfarm.experiments.bench import BenchSettings, Timer
+from nfarm.world.files import write_json
+from nfarm.world.scenarios import sample_scenarios, save_scenarios
+from nfarm.world.task import KELLY1996
 
 # `nfarm ...` that reports its own peak RSS [KiB] as the last line of stderr
 CHILD = (
-    "import resource, sys; from nfarm.cli import main; code = main(sys.argv[1:]); "
+    "import resource, sys; from nfarm.apps.cli import main; code = main(sys.argv[1:]); "
     "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(code)"
 )
 

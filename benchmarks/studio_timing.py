@@ -15,10 +15,10 @@ import time
 import numpy as np
 from fastapi.testclient import TestClient
 
-from nfarm.planner import Expert
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
+from nfarm.expert.planner import Expert
+from nfarm.running.rollout import rollout
 from nfarm.studio.app import create_app
+from nfarm.world.scenarios import sample_scenarios
 
 FREE = {"theta0": [0.5, 0.3, -0.2], "obstacle": [-1.5, 1.0], "goal": [-0.5, 0.6]}
 

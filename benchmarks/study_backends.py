@@ -18,13 +18,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from nfarm.files import write_json
-from nfarm.grid import load_spec
+from nfarm.experiments.engine import load_spec
+from nfarm.world.files import write_json
 
 
 def nfarm_study(spec: str, out: Path, *extra: str) -> float:
     start = time.perf_counter()
-    command = [sys.executable, "-m", "nfarm.cli", "study", spec, "--out", str(out), "--quiet", *extra]
+    command = [sys.executable, "-m", "nfarm.apps.cli", "study", spec, "--out", str(out), "--quiet", *extra]
     subprocess.run(command, check=True)
     return time.perf_counter() - start
 
@@ -41,8 +41,8 @@ def main() -> None:
         root = Path(tmp)
         import numpy as np
 
-        from nfarm.evaluate import expert_verdicts
-        from nfarm.scenarios import sample_scenarios
+        from nfarm.running.evaluate import expert_verdicts
+        from nfarm.world.scenarios import sample_scenarios
 
         expert_verdicts(sample_scenarios(spec.n_scenarios, rng=np.random.default_rng(spec.scenario_seed)))
         seconds = {

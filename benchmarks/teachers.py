@@ -19,13 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.evaluate import wilson
-from nfarm.files import atomic_write, read_json, write_json
-from nfarm.reproduce import PAPER_PRESETS, ReproduceSettings, claim_verdicts, reproduce, teacher_demos
-from nfarm.rollout import default_workers
-from nfarm.task import KELLY1996
-from nfarm.teachers import DEFAULT_TEACHER, TEACHERS, check_teacher
-from nfarm.train import DEFAULT_EPOCHS, versions
+from nfarm.experiments.reproduce import PAPER_PRESETS, ReproduceSettings, claim_verdicts, reproduce, teacher_demos
+from nfarm.learning.teachers import DEFAULT_TEACHER, TEACHERS, check_teacher
+from nfarm.learning.train import DEFAULT_EPOCHS, versions
+from nfarm.running.evaluate import wilson
+from nfarm.running.rollout import default_workers
+from nfarm.world.files import atomic_write, read_json, write_json
+from nfarm.world.task import KELLY1996
 
 CLAIMS = {
     "more_sets_lower_rms": "15 sets: RMS -50%",
@@ -100,7 +100,7 @@ def expert_protocol(settings: ReproduceSettings, folder: Path) -> dict[str, Any]
     if cache.exists():
         return read_json(cache)
     demos = teacher_demos(dataclasses.replace(settings, teacher=DEFAULT_TEACHER), KELLY1996, progress=False)
-    from nfarm.demos import Demonstrations
+    from nfarm.learning.demos import Demonstrations
 
     recorded = Demonstrations.load(folder / "demos.npz")
     if not (np.array_equal(demos.obs, recorded.obs) and np.array_equal(demos.actions, recorded.actions)):

@@ -16,13 +16,13 @@ import argparse
 
 import numpy as np
 
-from nfarm.controllers import load_policy
-from nfarm.evaluate import evaluate, expert_verdicts, run_clearances
-from nfarm.files import write_json
-from nfarm.network import NeuroFuzzyController
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996, TASKS
-from nfarm.train import versions
+from nfarm.control.controllers import load_policy
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.learning.train import versions
+from nfarm.running.evaluate import evaluate, expert_verdicts, run_clearances
+from nfarm.world.files import write_json
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996, TASKS
 
 OUTCOMES = ("success", "collision", "joint_limit", "timeout")
 

@@ -15,10 +15,10 @@ import numpy as np
 import uvicorn
 from playwright.sync_api import sync_playwright
 
-from nfarm.planner import Expert
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
+from nfarm.expert.planner import Expert
+from nfarm.running.rollout import rollout
 from nfarm.studio.app import create_app
+from nfarm.world.scenarios import sample_scenarios
 
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run"]
 ARGS += ["--disable-background-networking", "--disable-component-update", "--disable-sync"]

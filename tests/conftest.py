@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from nfarm.heuristics import HEURISTICS
+from nfarm.control.heuristics import HEURISTICS
 
 
 @pytest.fixture
@@ -18,9 +18,9 @@ def _private_cache(tmp_path, monkeypatch):
 @pytest.fixture(scope="session")
 def tiny_model():
     """A small trained controller with every heuristic, learned-looking input sets and the local centroid."""
-    from nfarm.demos import Demonstrations
-    from nfarm.fuzzy import FuzzySpec
-    from nfarm.train import TrainSettings, fit
+    from nfarm.control.fuzzy import FuzzySpec
+    from nfarm.learning.demos import Demonstrations
+    from nfarm.learning.train import TrainSettings, fit
 
     rng = np.random.default_rng(0)
     obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (300, 3)), rng.uniform(-2, 2, (300, 4))], axis=1)

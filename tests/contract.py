@@ -1,6 +1,6 @@
 """An independent, scalar, pure-Python reading of TASK.md's rules, and policy contract checks.
 
-Written apart from ``nfarm.task`` on purpose: tests judge nfarm's runs with it, in the default
+Written apart from ``nfarm.world.task`` on purpose: tests judge nfarm's runs with it, in the default
 task and in its variants ("Worlds beyond the paper": several obstacles, a moving world).
 """
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.fuzzy import preset
-from nfarm.network import NeuroFuzzyController
-from nfarm.scenarios import sample_scenarios
+from nfarm.control.fuzzy import preset
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.world.scenarios import sample_scenarios
 
 MARKER = "payload-ran"
 

@@ -1,13 +1,13 @@
-"""The sensor filter as it was written in NumPy (nfarm.noise.SensorFilter before its kernels,
+"""The sensor filter as it was written in NumPy (nfarm.world.noise.SensorFilter before its kernels,
 commit 525c053), a reference for tests: the compiled filter must make the same decisions."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from nfarm.heuristics import SHORTER, within_limits
-from nfarm.noise import FILTER_COLUMNS, LIMIT_SIGMAS, PRIOR, SETTLE_READINGS, SensorFilter
-from nfarm.task import check_obs
+from nfarm.control.heuristics import SHORTER, within_limits
+from nfarm.world.noise import FILTER_COLUMNS, LIMIT_SIGMAS, PRIOR, SETTLE_READINGS, SensorFilter
+from nfarm.world.task import check_obs
 
 
 class NumpyFilter(SensorFilter):

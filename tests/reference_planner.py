@@ -14,8 +14,8 @@ import heapq
 import numba
 import numpy as np
 
-from nfarm.astar import factor_at
-from nfarm.planner import GOAL_SLACK, Expert, _geometry
+from nfarm.expert.astar import factor_at
+from nfarm.expert.planner import GOAL_SLACK, Expert, _geometry
 
 
 def reference_moves(expert: Expert, theta: np.ndarray, obstacles: np.ndarray, goal: np.ndarray):

@@ -4,11 +4,11 @@ import sys
 import numpy as np
 import pytest
 
-from nfarm.bench import BenchResult, BenchSettings, Timer, peer_rows, peer_rules, run_bench
-from nfarm.cli import main
-from nfarm.fuzzy import preset
-from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController, n_inputs, n_outputs
+from nfarm.apps.cli import main
+from nfarm.control.fuzzy import preset
+from nfarm.control.heuristics import HEURISTICS
+from nfarm.control.network import NeuroFuzzyController, n_inputs, n_outputs
+from nfarm.experiments.bench import BenchResult, BenchSettings, Timer, peer_rows, peer_rules, run_bench
 
 TINY = BenchSettings(rollout_scenarios=4, expert_scenarios=1, repeats=1, min_seconds=0.0, batches=(10, 100))
 
@@ -34,7 +34,7 @@ def test_peer_rule_base_has_the_issue_shape():
 
 
 def test_peers_decide(rng):
-    from nfarm.bench import _simpful_decide, _simpful_system, _skfuzzy_controller, _skfuzzy_decide
+    from nfarm.experiments.bench import _simpful_decide, _simpful_system, _skfuzzy_controller, _skfuzzy_decide
 
     x = rng.uniform(0, 1, (20, 7))
     out = np.array(_skfuzzy_decide(_skfuzzy_controller(peer_rules()), x))
@@ -83,8 +83,8 @@ def test_bench_cli_rejects_a_missing_model(tmp_path, capsys):
 def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
     """A committee with memory gets its batch-1 and large-batch rows, the bare forward of its rule
     bases and, without ONNX Runtime, a note saying so; the floors count its multiply-adds."""
-    from nfarm import bench
-    from nfarm.network import committee
+    from nfarm.control.network import committee
+    from nfarm.experiments import bench
 
     flagship = committee([tiny_model.with_(heuristics=(), input_centres=None)] * 2).with_(heuristics=HEURISTICS)
     assert bench.multiply_adds(flagship) == 2 * 16 * (14 + 0 + 15)  # two members: 14 input rows, 15 outputs

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from contract import judge_file
 
-from nfarm.cli import main
-from nfarm.heuristics import HEURISTICS
+from nfarm.apps.cli import main
+from nfarm.control.heuristics import HEURISTICS
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_export_animate_info_and_record(workdir, capsys):
 
 
 def test_reading_commands_end_to_end(workdir, capsys):
-    from nfarm.controllers import Greedy
+    from nfarm.control.controllers import Greedy
     from nfarm.rules.distill import DistillSettings, distill
     from nfarm.rules.fll import save_fll
 
@@ -188,7 +188,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path):
         ["rollout", "--policy", "greedy", "--scenarios", bad, "--out", out],
         ["rollout", "--policy", tmp_path / "missing.npz", "--scenarios", bad, "--out", out],
     ):
-        proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *map(str, argv)], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-m", "nfarm.apps.cli", *map(str, argv)], capture_output=True, text=True)
         assert proc.returncode == 2
         assert "Traceback" not in proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("nfarm: error:")
@@ -242,7 +242,7 @@ def test_a_closed_pipe_ends_a_command_quietly(tiny_model, tmp_path):
     path = tmp_path / "m.npz"
     tiny_model.save(path)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nfarm.cli", "info", str(path), "--json"],
+        [sys.executable, "-m", "nfarm.apps.cli", "info", str(path), "--json"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
@@ -253,9 +253,9 @@ def test_a_closed_pipe_ends_a_command_quietly(tiny_model, tmp_path):
 
 
 def test_reproduce_report_shows_the_flagships_heuristics_ablation(workdir, tiny_model, rng):
-    from nfarm.evaluate import heuristics_ablation
-    from nfarm.reproduce import report_markdown
-    from nfarm.scenarios import sample_scenarios
+    from nfarm.experiments.reproduce import report_markdown
+    from nfarm.running.evaluate import heuristics_ablation
+    from nfarm.world.scenarios import sample_scenarios
 
     out = workdir / "results"
     argv = ["reproduce", "--out", out, "--n", 3, "--seeds", 1, "--presets", "fnn1", "--epochs", 3, "--samples", 40]

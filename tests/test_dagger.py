@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from contract import judge_file
 
-from nfarm.dagger import DaggerSettings, label_visited, train_flagship
-from nfarm.fuzzy import FuzzySpec
-from nfarm.heuristics import HEURISTICS
-from nfarm.network import NeuroFuzzyController
-from nfarm.planner import Expert
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996 as T
+from nfarm.control.fuzzy import FuzzySpec
+from nfarm.control.heuristics import HEURISTICS
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.expert.planner import Expert
+from nfarm.learning.dagger import DaggerSettings, label_visited, train_flagship
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996 as T
 
 TINY = FuzzySpec("tiny", 5, 20, concentrated=True, defuzzifier="local")
 
@@ -26,7 +26,7 @@ def test_labels_are_the_experts_moves_at_visited_states(rng):
 
 
 def test_rounds_can_label_every_other_visited_state(rng):
-    from nfarm.dagger import STATES_PER_RUN, visited_states
+    from nfarm.learning.dagger import STATES_PER_RUN, visited_states
 
     sc = sample_scenarios(2, rng=rng)
     thetas = [rng.uniform(-1, 1, (n, 3)) for n in (7, STATES_PER_RUN + 20)]
@@ -38,8 +38,8 @@ def test_rounds_can_label_every_other_visited_state(rng):
 
 
 def test_labels_read_off_the_experts_path_equal_its_smoothed_moves(rng):
-    from nfarm.dagger import LABEL_HORIZON
-    from nfarm.demos import samples_from_runs
+    from nfarm.learning.dagger import LABEL_HORIZON
+    from nfarm.learning.demos import samples_from_runs
 
     sc = sample_scenarios(2, rng=rng)
     runs = rollout(Expert(), sc)
@@ -76,7 +76,7 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
     model.save(tmp_path / "f.npz")
     back = NeuroFuzzyController.load(tmp_path / "f.npz")
     assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels
-    from nfarm.card import card_text
+    from nfarm.learning.card import card_text
 
     assert f"{report.expert_labels} expert labels (one visited state in 2)" in card_text(back)
     sc = sample_scenarios(10, rng=np.random.default_rng(4))
@@ -86,9 +86,9 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
 
 
 def test_learned_centres_lower_the_error_and_survive_saving(tmp_path):
-    from nfarm.demos import Demonstrations
-    from nfarm.fuzzy import preset
-    from nfarm.train import TrainSettings, fit
+    from nfarm.control.fuzzy import preset
+    from nfarm.learning.demos import Demonstrations
+    from nfarm.learning.train import TrainSettings, fit
 
     rng = np.random.default_rng(0)
     obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (300, 3)), rng.uniform(-1, 1, (300, 4))], axis=1)
@@ -105,8 +105,8 @@ def test_learned_centres_lower_the_error_and_survive_saving(tmp_path):
 
 
 def test_a_rounds_draw_keeps_every_new_label_and_caps_the_rest():
-    from nfarm.dagger import _draw
-    from nfarm.demos import Demonstrations
+    from nfarm.learning.dagger import _draw
+    from nfarm.learning.demos import Demonstrations
 
     n = 50
     obs = np.zeros((n, 7))
@@ -121,7 +121,7 @@ def test_a_rounds_draw_keeps_every_new_label_and_caps_the_rest():
 
 
 def test_background_pool_works_while_the_caller_goes_on():
-    from nfarm.parallel import background_pool, submit
+    from nfarm.running.parallel import background_pool, submit
 
     with background_pool(2) as pool:
         pending = submit(pool, pow, [2, 3, 4], [2, 2, 2])
@@ -145,9 +145,9 @@ def test_learned_centres_need_a_single_rule_base():
 
 
 def test_keeping_the_data_leaves_the_model_as_it_is_and_gives_the_samples_trained_on(tmp_path):
-    from nfarm.dagger import STATES_PER_RUN
-    from nfarm.demos import Demonstrations
-    from nfarm.train import demos_digest
+    from nfarm.learning.dagger import STATES_PER_RUN
+    from nfarm.learning.demos import Demonstrations
+    from nfarm.learning.train import demos_digest
 
     settings = tiny_dagger(label_every=2)
     plain, plain_report = train_flagship(settings)
@@ -176,8 +176,8 @@ def test_keeping_the_data_leaves_the_model_as_it_is_and_gives_the_samples_traine
 
 
 def test_a_rounds_kept_runs_leave_out_the_unreachable_states_as_training_does(rng):
-    from nfarm.dagger import _learner_runs, _reachable
-    from nfarm.rollout import Trajectories
+    from nfarm.learning.dagger import _learner_runs, _reachable
+    from nfarm.running.rollout import Trajectories
 
     sc = sample_scenarios(3, rng=rng)
     tried = Trajectories("learner", sc.ids, np.array([3, 0, 1], np.int8), (np.zeros((5, 3)),) * 3)
@@ -191,7 +191,7 @@ def test_a_rounds_kept_runs_leave_out_the_unreachable_states_as_training_does(rn
 
 
 def test_joined_runs_are_the_committee_of_each_runs_rule_bases(tmp_path):
-    from nfarm.network import committee
+    from nfarm.control.network import committee
 
     settings = tiny_dagger(spec=dataclasses.replace(TINY, members=2), member_epochs=4, label_every=2)
     joined, report = train_flagship(settings, runs=2, keep_data=True)

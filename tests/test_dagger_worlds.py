@@ -6,15 +6,22 @@ import json
 import numpy as np
 import pytest
 
-from nfarm.cli import main
-from nfarm.dagger import LABEL_HORIZON, STATES_PER_RUN, _label_chunk, label_visited, states_to_label, visited_states
-from nfarm.demos import samples_from_runs
+from nfarm.apps.cli import main
+from nfarm.control.network import NeuroFuzzyController
 from nfarm.errors import InputError
-from nfarm.network import NeuroFuzzyController
-from nfarm.planner import REPLAN_EVERY, Expert
-from nfarm.rollout import Trajectories, rollout
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import CLUTTER, COLLISION, KELLY1996, MOVING, Task
+from nfarm.expert.planner import REPLAN_EVERY, Expert
+from nfarm.learning.dagger import (
+    LABEL_HORIZON,
+    STATES_PER_RUN,
+    _label_chunk,
+    label_visited,
+    states_to_label,
+    visited_states,
+)
+from nfarm.learning.demos import samples_from_runs
+from nfarm.running.rollout import Trajectories, rollout
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import CLUTTER, COLLISION, KELLY1996, MOVING, Task
 
 
 def test_default_task_labels_are_the_one_obstacle_worlds_as_before(rng):
@@ -137,7 +144,7 @@ def test_a_model_of_a_variant_runs_in_every_world_of_its_arm_and_keeps_its_task(
         assert NeuroFuzzyController.load(path, task).task is CLUTTER
     with pytest.raises(InputError, match="model is for task 'kelly1996-clutter'"):
         NeuroFuzzyController.load(path, Task(name="longer", link_lengths=(1.0, 0.8, 0.7)))
-    from nfarm.card import card_text
+    from nfarm.learning.card import card_text
 
     assert "task: kelly1996-clutter (trained there; runs in kelly1996, kelly1996-moving too)" in card_text(
         NeuroFuzzyController.load(path)
@@ -169,7 +176,7 @@ def test_fit_refuses_the_sensor_filter_in_a_variant(tmp_path, capsys):
 
 
 def test_the_learner_filter_is_refused_in_a_variant_with_noise():
-    from nfarm.dagger import DaggerSettings, train_flagship
+    from nfarm.learning.dagger import DaggerSettings, train_flagship
 
     with pytest.raises(ValueError, match="sensor_filter=False"):
         train_flagship(DaggerSettings(learner_noise=(0.01, 0.02)), task=MOVING)

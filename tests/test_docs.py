@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from nfarm.cli import build_parser
+from nfarm.apps.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -148,7 +148,7 @@ def test_command_lines_are_found_in_code_blocks_and_wrapped_spans():
         "```bash\n.venv/bin/nfarm studio --port 9000  # a comment --not-an-option\n"
         "nfarm scenarios --n 1 --seed 1 --out s.json && nfarm check --scenarios s.json --trajectories r.json\n```\n"
         "```python\nnfarm.load_policy('x')  # nfarm rollout --nothing\n```\n"
-        "`nfarm.task` and `nfarm: error: FILE` are no commands."
+        "`nfarm.world.task` and `nfarm: error: FILE` are no commands."
     )
     assert command_lines(text) == [
         "nfarm studio --port 9000",

@@ -8,10 +8,10 @@ from contract import judge_run
 from gymnasium.utils.env_checker import check_env
 
 import nfarm
-from nfarm.env import ArmEnv
+from nfarm.apps.env import ArmEnv
 from nfarm.errors import InputError
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
 
 
 def drive(env, policy, seed=None, options=None):
@@ -45,7 +45,7 @@ def test_registered_on_import_and_passes_the_env_checker(env_id):
 @pytest.mark.parametrize("task", ["kelly1996-clutter", "kelly1996-moving"])
 def test_variant_episodes_are_the_rollout_runs(task):
     """In the variants too an episode is the run `nfarm rollout --task` makes."""
-    variant = nfarm.task.task_named(task)
+    variant = nfarm.world.task.task_named(task)
     policy = nfarm.load_policy("field")
     scenarios = sample_scenarios(6, rng=np.random.default_rng(5), task=variant)
     env = ArmEnv(task=task)

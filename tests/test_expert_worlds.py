@@ -7,13 +7,13 @@ import pytest
 from contract import judge_file
 from reference_planner import reference_moves
 
-from nfarm import astar
-from nfarm.cli import main
-from nfarm.evaluate import _digest, expert_verdicts, path_lengths, planner_verdicts
-from nfarm.planner import Expert, _geometry
-from nfarm.rollout import rollout
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import CLUTTER, KELLY1996, MOVING, SUCCESS
+from nfarm.apps.cli import main
+from nfarm.expert import astar
+from nfarm.expert.planner import Expert, _geometry
+from nfarm.running.evaluate import _digest, expert_verdicts, path_lengths, planner_verdicts
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import CLUTTER, KELLY1996, MOVING, SUCCESS
 
 
 class Spy(Expert):
@@ -190,7 +190,7 @@ def test_a_verdict_file_of_other_scenarios_or_malformed_is_refused_in_one_line(t
 
 @pytest.mark.parametrize("task", (CLUTTER, MOVING), ids=lambda t: t.name)
 def test_demos_in_a_variant_are_the_experts_runs_in_that_world(task, tmp_path):
-    from nfarm.demos import Demonstrations
+    from nfarm.learning.demos import Demonstrations
 
     out = tmp_path / "demos.npz"
     assert main(["demos", "--task", task.name, "--samples", "5", "--workers", "1", "--quiet", "--out", str(out)]) == 0

@@ -7,15 +7,15 @@ import onnx
 import onnxruntime
 import pytest
 
-from nfarm.demos import Demonstrations
-from nfarm.export import export_onnx, random_memories, random_observations
-from nfarm.fuzzy import preset
-from nfarm.heuristics import HEURISTICS, LAYERS
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996 as T
-from nfarm.task import RUNNING, TIMEOUT
-from nfarm.train import TrainSettings, fit
+from nfarm.control.export import export_onnx, random_memories, random_observations
+from nfarm.control.fuzzy import preset
+from nfarm.control.heuristics import HEURISTICS, LAYERS
+from nfarm.learning.demos import Demonstrations
+from nfarm.learning.train import TrainSettings, fit
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996 as T
+from nfarm.world.task import RUNNING, TIMEOUT
 
 
 def run_onnx(path, obs, memory=None):
@@ -112,7 +112,7 @@ def test_onnx_matches_act_without_heuristics(plain_models, name, tmp_path):
 
 
 def test_onnx_matches_act_for_a_committee(plain_models, tmp_path):
-    from nfarm.network import committee
+    from nfarm.control.network import committee
 
     rng = np.random.default_rng(5)
     other = plain_models["fnn2"].with_(w2=plain_models["fnn2"].w2 + rng.normal(0, 0.5, plain_models["fnn2"].w2.shape))
@@ -135,7 +135,7 @@ def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
 
 
 def test_a_model_that_filters_its_sensors_exports_its_controller_and_says_so(tiny_model, tmp_path):
-    from nfarm.export import check_onnx
+    from nfarm.control.export import check_onnx
 
     model = tiny_model.with_(heuristics=HEURISTICS, sensor_filter=True)
     path = export_onnx(model, tmp_path / "filtering.onnx")

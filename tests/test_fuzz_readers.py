@@ -12,13 +12,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from nfarm.demos import Demonstrations
+from nfarm.control.network import NeuroFuzzyController
 from nfarm.errors import InputError
-from nfarm.network import NeuroFuzzyController
-from nfarm.rollout import load_trajectories, rollout
+from nfarm.learning.demos import Demonstrations
 from nfarm.rules.fll import fll_text, load_fll
-from nfarm.scenarios import load_scenarios, sample_scenarios, save_scenarios
-from nfarm.task import KELLY1996
+from nfarm.running.rollout import load_trajectories, rollout
+from nfarm.world.scenarios import load_scenarios, sample_scenarios, save_scenarios
+from nfarm.world.task import KELLY1996
 
 FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -63,8 +63,8 @@ def seeds(tmp_path_factory):
     folder = tmp_path_factory.mktemp("seeds")
     scenarios = sample_scenarios(2, rng=np.random.default_rng(3))
     save_scenarios(folder / "s.json", scenarios)
-    from nfarm.controllers import Greedy
-    from nfarm.rollout import save_trajectories
+    from nfarm.control.controllers import Greedy
+    from nfarm.running.rollout import save_trajectories
 
     save_trajectories(folder / "t.json", rollout(Greedy(), scenarios))
     valid_model().save(folder / "m.npz")

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from nfarm.control.fuzzy import PRESETS, FuzzySpec, centroid, concentrated_centres, preset, triangular, uniform_centres
 from nfarm.errors import InputError
-from nfarm.fuzzy import PRESETS, FuzzySpec, centroid, concentrated_centres, preset, triangular, uniform_centres
 
 
 def test_presets_match_the_paper():
@@ -62,7 +62,7 @@ def test_spec_validation():
 
 
 def test_local_centroid_follows_the_stronger_of_two_peaks():
-    from nfarm.fuzzy import local_centroid
+    from nfarm.control.fuzzy import local_centroid
 
     centres = np.array([uniform_centres(7)])
     mu = np.array([[[0.9, 0.3, 0.0, 0.0, 0.0, 0.2, 0.8]]])  # two strategies: far left and far right

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nfarm import grid
-from nfarm.cli import main
+from nfarm.apps.cli import main
 from nfarm.errors import InputError, NfarmError
-from nfarm.grid import Cell, load_spec, run_study, spec_from_dict
+from nfarm.experiments import engine
+from nfarm.experiments.engine import Cell, load_spec, run_study, spec_from_dict
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 
@@ -53,7 +53,7 @@ def test_shipped_specs_load_with_their_grids():
     assert len(paper.cells()) == 8 * 10 and paper.demo_seed == 0 and paper.n_scenarios == 1000
     assert set(paper.presets) == {"fnn1", "fnn2", "fnn3", "fnn4", "fnn5", "fnn6", "fnn7", "mlp"}
     samples = load_spec(STUDIES / "samples.toml")
-    from nfarm.study import SampleStudySettings
+    from nfarm.experiments.study import SampleStudySettings
 
     quick = SampleStudySettings().to_spec()
     assert (samples.presets, samples.samples, samples.seeds, samples.train, samples.n_scenarios) == (
@@ -96,7 +96,7 @@ def test_bad_specs_name_the_file_and_the_key(tmp_path, text, message):
 def test_bad_spec_on_the_command_line_is_one_line_and_exit_2(tmp_path):
     (tmp_path / "bad.toml").write_text('[grid]\npresets = ["fnn9"]\nsamples = [10]\n')
     argv = ["study", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "out")]
-    proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *argv], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "nfarm.apps.cli", *argv], capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.count("\n") == 1 and "unknown preset 'fnn9'" in proc.stderr
     assert not (tmp_path / "out").exists()
@@ -145,14 +145,14 @@ def test_a_study_writes_one_row_per_cell_and_a_rerun_skips_finished_cells(tmp_pa
 
 def test_a_failing_cell_is_reported_and_the_others_finish(tmp_path, monkeypatch):
     spec, out = tiny(tmp_path), tmp_path / "out"
-    real = grid.run_cell
+    real = engine.run_cell
 
     def flaky(cell, spec, shared):
         if cell.preset == "fnn2" and cell.seed == 1:
             raise RuntimeError("out of memory\non this node")
         return real(cell, spec, shared)
 
-    monkeypatch.setattr(grid, "run_cell", flaky)
+    monkeypatch.setattr(engine, "run_cell", flaky)
     result = run_study(spec, out, workers=1, progress=False)
     assert [r["cell"].split("-")[0] + r["cell"].split("-")[3] for r in result.failed] == ["fnn2s1"]
     assert result.failed[0]["error"] == "RuntimeError: out of memory on this node"
@@ -161,7 +161,7 @@ def test_a_failing_cell_is_reported_and_the_others_finish(tmp_path, monkeypatch)
     assert {t["preset"]: t["seeds"] for t in result.table} == {"fnn1": 2, "fnn2": 1}
     assert "## Failed cells" in (out / "TABLE.md").read_text()
 
-    monkeypatch.setattr(grid, "run_cell", real)
+    monkeypatch.setattr(engine, "run_cell", real)
     retry = run_study(spec, out, workers=1, progress=False)
     assert (retry.ran, retry.skipped, retry.failed) == (1, 3, [])
 
@@ -224,7 +224,7 @@ def test_local_and_ray_write_the_same_results(tmp_path):
 
 def test_mean_ci_is_students_t_interval_for_any_number_of_seeds():
     """The half-width is t(0.975, n-1) s / sqrt(n): 12.706 for two seeds, 2.228 for eleven (not 1.96)."""
-    from nfarm.grid import mean_ci
+    from nfarm.experiments.engine import mean_ci
 
     assert mean_ci([0.5]) == (0.5, 0.0)
     mean, half = mean_ci([0.0, 1.0])

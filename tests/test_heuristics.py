@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from contract import judge_file
 
-from nfarm.controllers import Greedy
-from nfarm.heuristics import (
+from nfarm.control.controllers import Greedy
+from nfarm.control.heuristics import (
     HEURISTICS,
     LAYERS,
     MARGIN,
@@ -16,10 +16,10 @@ from nfarm.heuristics import (
     guard,
     start_runs,
 )
-from nfarm.rollout import rollout
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
-from nfarm.task import KELLY1996 as T
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
+from nfarm.world.task import KELLY1996 as T
 
 
 class Guarded:
@@ -106,7 +106,7 @@ def test_the_layers_let_the_expert_through_where_it_keeps_the_margin_and_hold_it
     """Seed-99 scenarios whose expert path passed 0.002-0.009 m from the obstacle before the planner
     kept the margin: now it keeps it in two (the layers let it through) and passes 0.002 m away in
     the third, its only way, where the layers hold the margin and the run times out."""
-    from nfarm.planner import Expert
+    from nfarm.expert.planner import Expert
 
     scenarios = sample_scenarios(300, rng=np.random.default_rng(99))[[133, 203, 149]]
     expert = Expert(T)

@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 
 from nfarm import ENV_IDS
-from nfarm.cli import main
-from nfarm.demos import Demonstrations, load_data
+from nfarm.apps.cli import main
 from nfarm.errors import InputError, NfarmError
-from nfarm.task import CLUTTER, MOVING, TASKS
+from nfarm.learning.demos import Demonstrations, load_data
+from nfarm.world.task import CLUTTER, MOVING, TASKS
 
 if os.environ.get("CI") or os.environ.get("NFARM_REQUIRE_PEERS") == "1":  # .ci/run installs nfarm[minari]
     import minari
 else:
     minari = pytest.importorskip("minari")
 
-from nfarm.minari_format import load_minari, save_minari  # noqa: E402
+from nfarm.learning.minari_format import load_minari, save_minari  # noqa: E402
 
 SAMPLES = 150  # a few expert runs, the last one cut short in the native file
 DATASET = "nfarm/kelly1996/expert-v0"
@@ -100,7 +100,7 @@ def test_a_relative_datasets_root(tmp_path, monkeypatch):
 
 
 def test_train_on_a_minari_dataset(made, root, capsys):
-    from nfarm.network import NeuroFuzzyController
+    from nfarm.control.network import NeuroFuzzyController
 
     for data, out in ((DATASET, "m.npz"), (made / "d.npz", "n.npz")):
         assert run("train", "--preset", "fnn1", "--data", data, "--out", made / out, "--epochs", 2, "--quiet") == 0
@@ -113,9 +113,9 @@ def test_train_on_a_minari_dataset(made, root, capsys):
 def test_variants_name_their_environment_and_replay(tmp_path, monkeypatch, task):
     """Runs in a variant's world (greedy's, a quicker stand-in for the expert) as a dataset of its env."""
     gym = pytest.importorskip("gymnasium")
-    from nfarm.controllers import load_policy
-    from nfarm.rollout import rollout
-    from nfarm.scenarios import sample_scenarios
+    from nfarm.control.controllers import load_policy
+    from nfarm.running.rollout import rollout
+    from nfarm.world.scenarios import sample_scenarios
 
     scenarios = sample_scenarios(6, rng=np.random.default_rng(1), task=task)
     runs = rollout(load_policy("greedy", task), scenarios, task=task)
@@ -163,8 +163,8 @@ def test_a_studio_session_saved_as_a_minari_dataset(tmp_path, monkeypatch):
 
 def test_demos_in_a_variant_are_its_world(tmp_path, monkeypatch):
     """record_demos draws the variant's scenarios (greedy stands in for the expert, quicker)."""
-    from nfarm.controllers import load_policy
-    from nfarm.demos import record_demos
+    from nfarm.control.controllers import load_policy
+    from nfarm.learning.demos import record_demos
 
     recording = record_demos(40, rng=np.random.default_rng(0), expert=load_policy("greedy", CLUTTER), task=CLUTTER)
     assert recording.demos.settings["protocol"] == "random" and min(recording.scenarios.obstacle_count) >= 2
@@ -243,13 +243,13 @@ def test_dagger_episodes_are_the_runs_with_the_labels_trained_on(dagger_root):
 
 
 def test_train_on_the_dagger_dataset(fitted, dagger_root):
-    from nfarm.network import NeuroFuzzyController
+    from nfarm.control.network import NeuroFuzzyController
 
     for data, out in ((DAGGER, "t.npz"), (fitted / "d.npz", "u.npz")):
         assert run("train", "--preset", "fnn1", "--data", data, "--out", fitted / out, "--epochs", 1, "--quiet") == 0
     a, b = (NeuroFuzzyController.load(fitted / name) for name in ("t.npz", "u.npz"))
     assert a.card["data_sha256"] == b.card["data_sha256"] and a.card["data"]["protocol"] == "dagger"
-    from nfarm.card import card_text
+    from nfarm.learning.card import card_text
 
     data_line = next(line for line in card_text(a).splitlines() if line.startswith("  data: "))
     assert "protocol dagger" in data_line and "{" not in data_line  # the recipe stays in the file
@@ -259,8 +259,8 @@ def test_train_on_the_dagger_dataset(fitted, dagger_root):
 def test_dagger_data_of_a_variant(tmp_path, monkeypatch, task):
     from test_dagger import tiny_dagger
 
-    from nfarm.dagger import train_flagship
-    from nfarm.minari_format import save_dagger_minari
+    from nfarm.learning.dagger import train_flagship
+    from nfarm.learning.minari_format import save_dagger_minari
 
     settings = tiny_dagger(initial_samples=30, expert_scenarios=1, iterations=1, scenarios_per_iteration=2)
     _, report = train_flagship(

@@ -3,11 +3,11 @@ import pickle
 import numpy as np
 import pytest
 
-from nfarm.demos import Demonstrations
+from nfarm.control.fuzzy import preset
+from nfarm.control.network import NeuroFuzzyController
 from nfarm.errors import InputError
-from nfarm.fuzzy import preset
-from nfarm.network import NeuroFuzzyController
-from nfarm.train import TrainSettings, fit
+from nfarm.learning.demos import Demonstrations
+from nfarm.learning.train import TrainSettings, fit
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_act_is_bounded_and_matches_the_torch_model(demos):
     obs = demos.obs[:64]
     action = model.act(obs)
     assert action.shape == (64, 3) and np.all(np.abs(action) <= 0.05)
-    from nfarm.network import decode_outputs, encode_inputs
+    from nfarm.control.network import decode_outputs, encode_inputs
 
     with torch.no_grad():
         y = model.module()(torch.from_numpy(encode_inputs(model.spec, obs))).numpy()
@@ -181,7 +181,7 @@ def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
 
 def test_a_model_file_from_before_deep_rule_bases_loads(tmp_path, demos):
     """Files written before ``layers`` existed have no wh, bh or spec.layers: a one-layer rule base."""
-    from nfarm.files import read_npz, write_npz
+    from nfarm.world.files import read_npz, write_npz
 
     model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
     model.save(tmp_path / "new.npz")

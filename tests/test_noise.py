@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from contract import judge_file
 
-from nfarm.cli import main
-from nfarm.controllers import Greedy, PotentialField
+from nfarm.apps.cli import main
+from nfarm.control.controllers import Greedy, PotentialField
 from nfarm.errors import InputError, NfarmError
-from nfarm.evaluate import evaluate, expert_verdicts, path_length_ratios, run_clearances
-from nfarm.noise import REFERENCE, Noise, noise_stream, parse_noise
-from nfarm.rollout import Trajectories, load_trajectories, rollout, save_trajectories
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996, SUCCESS
+from nfarm.running.evaluate import evaluate, expert_verdicts, path_length_ratios, run_clearances
+from nfarm.running.rollout import Trajectories, load_trajectories, rollout, save_trajectories
+from nfarm.world.noise import REFERENCE, Noise, noise_stream, parse_noise
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996, SUCCESS
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +201,7 @@ def test_env_observation_is_noisy_and_info_holds_the_truth():
     pytest.importorskip("gymnasium")
     from gymnasium.utils.env_checker import check_env
 
-    from nfarm.env import ArmEnv
+    from nfarm.apps.env import ArmEnv
 
     check_env(ArmEnv(noise=REFERENCE), skip_render_check=True)
     env = ArmEnv(noise=REFERENCE)
@@ -245,7 +245,7 @@ def test_native_vector_env_gives_the_sync_vector_envs_noisy_episodes():
 
 
 def test_a_noise_seed_without_noise_is_refused(capsys):
-    from nfarm.cli import main
+    from nfarm.apps.cli import main
 
     with pytest.raises(SystemExit) as usage:
         main(["evaluate", "--policy", "greedy", "--n", "3", "--noise-seed", "4"])
@@ -258,7 +258,7 @@ def test_a_noise_seed_without_noise_is_refused(capsys):
 
 def test_filter_changes_nothing_without_noise(scenarios):
     """Exact readings: the filter's estimate is the state itself, so the runs are the policy's own."""
-    from nfarm.noise import SensorFilter
+    from nfarm.world.noise import SensorFilter
 
     plain = rollout(PotentialField(), scenarios)
     filtered = rollout(SensorFilter(PotentialField()), scenarios)
@@ -270,7 +270,7 @@ def test_filter_changes_nothing_without_noise(scenarios):
 def test_filter_estimate_converges_to_the_true_state():
     """A still arm read 400 times at the reference noise: the estimate's error shrinks toward
     sigma / sqrt(t), far below one reading's."""
-    from nfarm.noise import SensorFilter
+    from nfarm.world.noise import SensorFilter
 
     rng = np.random.default_rng(0)
     theta = np.tile([1.0, 0.5, -0.4], (200, 1))
@@ -291,7 +291,7 @@ def test_filter_estimate_converges_to_the_true_state():
 def test_filter_keeps_baselines_safe_under_noise():
     """At the reference noise the filtered field baseline ends (almost) no run at a joint limit or in
     collision where the unfiltered one loses about half its runs at the limits (1000 runs: 47% and 0.5%)."""
-    from nfarm.noise import SensorFilter
+    from nfarm.world.noise import SensorFilter
 
     scenarios = sample_scenarios(100, rng=np.random.default_rng(11))
     solvable = np.ones(len(scenarios), dtype=bool)
@@ -309,7 +309,7 @@ def test_the_compiled_filter_runs_as_the_numpy_filter(tiny_model, noise):
     runs as the filter written in NumPy (tests/reference_filter.py), to the bit."""
     from reference_filter import NumpyFilter
 
-    from nfarm.noise import SensorFilter
+    from nfarm.world.noise import SensorFilter
 
     scenarios = sample_scenarios(200, rng=np.random.default_rng(21))
     for policy, plain in ((tiny_model.with_(sensor_filter=True), tiny_model), (None, PotentialField())):
@@ -324,8 +324,8 @@ def test_the_filter_decides_alike_at_every_batch_size(tiny_model):
     kernels spread over the cores: the NumPy filter's commands and memories, to the bit."""
     from reference_filter import NumpyFilter
 
-    from nfarm.noise import NoisySensor
-    from nfarm.realtime import PARALLEL_ROWS
+    from nfarm.control.realtime import PARALLEL_ROWS
+    from nfarm.world.noise import NoisySensor
 
     model, reference = tiny_model.with_(sensor_filter=True), NumpyFilter(tiny_model)
     scenarios = sample_scenarios(40, rng=np.random.default_rng(4))
@@ -371,7 +371,7 @@ def test_the_filter_refuses_a_memory_that_is_not_its_own(tiny_model):
 
 
 def test_filter_cli(tmp_path, scenarios):
-    from nfarm.scenarios import save_scenarios
+    from nfarm.world.scenarios import save_scenarios
 
     path = tmp_path / "s.json"
     save_scenarios(path, scenarios)
@@ -420,8 +420,8 @@ def test_bad_margin_exits_2_with_one_line(command, value, tmp_path, capsys):
 def test_the_layers_keep_the_margin_from_every_start_outside_it(margin):
     """The field baseline behind the stateless layers: every run whose start keeps the margin keeps
     it to the end (clearance as TASK.md measures it), and no run collides."""
-    from nfarm.controllers import with_heuristics
-    from nfarm.heuristics import LAYERS
+    from nfarm.control.controllers import with_heuristics
+    from nfarm.control.heuristics import LAYERS
 
     scenarios = sample_scenarios(60, rng=np.random.default_rng(5))
     runs = rollout(with_heuristics(PotentialField(), LAYERS, margin), scenarios)
@@ -433,7 +433,7 @@ def test_the_layers_keep_the_margin_from_every_start_outside_it(margin):
 
 def test_the_expert_plans_with_the_margin_it_is_given():
     """A wider margin makes the planner keep farther from the obstacle where it passed close."""
-    from nfarm.planner import Expert
+    from nfarm.expert.planner import Expert
 
     scenarios = sample_scenarios(300, rng=np.random.default_rng(99))[[117, 133, 203]]
     narrow = run_clearances(rollout(Expert(margin=0.0), scenarios), scenarios)
@@ -442,8 +442,8 @@ def test_the_expert_plans_with_the_margin_it_is_given():
 
 
 def test_a_model_keeps_its_margin_and_its_filter_in_its_file(tiny_model, tmp_path):
-    from nfarm.network import NeuroFuzzyController
-    from nfarm.noise import SensorFilter
+    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.world.noise import SensorFilter
 
     model = tiny_model.with_(margin=0.04, sensor_filter=True)
     back = NeuroFuzzyController.load(model.save(tmp_path / "m.npz"))

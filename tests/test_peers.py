@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from contract import MAX_STEP, judge_file
 
-from nfarm.cli import main
+from nfarm.apps.cli import main
 from nfarm.peers import BUDGETS, PEERS
 from nfarm.peers.common import cut_path
-from nfarm.task import OUTCOMES
+from nfarm.world.task import OUTCOMES
 
 N = 4
 SEED = 3
@@ -153,7 +153,7 @@ def test_goal_configurations_reach_the_goal_clear_of_the_obstacle():
     from contract import GOAL_TOL, outcome_of
 
     from nfarm.peers.ompl_peer import goal_configurations
-    from nfarm.task import KELLY1996
+    from nfarm.world.task import KELLY1996
 
     obstacle, goal = np.array([1.2, 1.0]), np.array([-0.8, 1.1])
     q = goal_configurations(KELLY1996, obstacle, goal)

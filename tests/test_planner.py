@@ -3,12 +3,12 @@ import pytest
 from contract import judge_file
 from reference_planner import reference_moves, whole_field
 
-from nfarm import astar
-from nfarm.planner import Expert, Grid, _geometry
-from nfarm.rollout import rollout
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import KELLY1996 as T
-from nfarm.task import SUCCESS
+from nfarm.expert import astar
+from nfarm.expert.planner import Expert, Grid, _geometry
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import KELLY1996 as T
+from nfarm.world.task import SUCCESS
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ from contract import outcome_of
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nfarm.fuzzy import centroid, concentrated_centres, local_centroid, triangular, uniform_centres
-from nfarm.scenarios import GOAL_OBSTACLE_GAP, START_GOAL_GAP, sample_scenarios
-from nfarm.task import COLLISION, JOINT_LIMIT, KELLY1996, OUTCOMES, RUNNING, SUCCESS
+from nfarm.control.fuzzy import centroid, concentrated_centres, local_centroid, triangular, uniform_centres
+from nfarm.world.scenarios import GOAL_OBSTACLE_GAP, START_GOAL_GAP, sample_scenarios
+from nfarm.world.task import COLLISION, JOINT_LIMIT, KELLY1996, OUTCOMES, RUNNING, SUCCESS
 
 T = KELLY1996
 FAST = settings(max_examples=60, deadline=None)

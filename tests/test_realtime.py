@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from nfarm.controllers import PotentialField
-from nfarm.export import random_memories
-from nfarm.fuzzy import FuzzySpec, input_normalizer, preset
-from nfarm.heuristics import HEURISTICS, drive, guard, start_runs
-from nfarm.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
-from nfarm.realtime import PARALLEL_ROWS
-from nfarm.task import KELLY1996 as T
-from nfarm.train import torch_triangular
+from nfarm.control.controllers import PotentialField
+from nfarm.control.export import random_memories
+from nfarm.control.fuzzy import FuzzySpec, input_normalizer, preset
+from nfarm.control.heuristics import HEURISTICS, drive, guard, start_runs
+from nfarm.control.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
+from nfarm.control.realtime import PARALLEL_ROWS
+from nfarm.learning.train import torch_triangular
+from nfarm.world.task import KELLY1996 as T
 
 FLOAT32 = {"rtol": 0, "atol": 1e-6}  # [rad] commands of float32 rule bases (measured: 2e-8; the step bound is 0.05)
 
@@ -75,7 +75,7 @@ def near_obstacle_states(rng, n):
 
 
 def torch_act(model, obs):
-    """The source of truth: the torch fuzzifier of train.py, the torch module, then the defuzzifier."""
+    """The source of truth: the torch fuzzifier of learning/train.py, the torch module, then the defuzzifier."""
     u = torch.from_numpy(input_normalizer().transform(obs))
     centres = model.input_centres if model.input_centres is not None else model.spec.input_centres()
     x = u if not model.spec.fuzzy else torch_triangular(u, torch.from_numpy(centres)).reshape(len(obs), -1)
@@ -168,7 +168,7 @@ def test_batches_rows_and_threads_agree(rng):
 
 def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypatch):
     """Constants travel in the parameter vector: a changed one reaches the cached kernels."""
-    from nfarm import heuristics, reactive
+    from nfarm.control import heuristics, reactive
 
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, 300)

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from hostile import MARKER, valid_model, valid_scenarios, write_hostile_models, write_hostile_scenarios
 
-from nfarm.cli import main
-from nfarm.controllers import load_policy
+from nfarm.apps.cli import main
+from nfarm.control.controllers import load_policy
 from nfarm.errors import InputError, NfarmError
-from nfarm.files import atomic_write, write_json
+from nfarm.world.files import atomic_write, write_json
 
 PRECIOUS = "precious results, not to be clobbered\n"
 
@@ -79,7 +79,7 @@ def test_hostile_files_through_the_installed_command(corpus, tmp_path, kind):
     out = tmp_path / "runs.json"
     out.write_text(PRECIOUS)
     script = (
-        "import sys\nfrom nfarm.cli import main\ncodes = []\n"
+        "import sys\nfrom nfarm.apps.cli import main\ncodes = []\n"
         "for policy, scenarios in zip(sys.argv[1::2], sys.argv[2::2]):\n"
         f"    codes.append(main(['rollout', '--policy', policy, '--scenarios', scenarios, '--out', {str(out)!r}]))\n"
         "print(codes)\n"
@@ -96,7 +96,18 @@ def test_hostile_files_through_the_installed_command(corpus, tmp_path, kind):
     assert out.read_text() == PRECIOUS
     assert not (corpus[kind]["pickle_payload"].parent / MARKER).exists()
     single = subprocess.run(
-        [sys.executable, "-m", "nfarm.cli", "rollout", "--policy", argv[0], "--scenarios", argv[1], "--out", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "nfarm.apps.cli",
+            "rollout",
+            "--policy",
+            argv[0],
+            "--scenarios",
+            argv[1],
+            "--out",
+            str(out),
+        ],
         capture_output=True,
         text=True,
         timeout=120,
@@ -109,7 +120,7 @@ def test_two_identical_runs_write_identical_trajectories(corpus, tmp_path):
     for out in outs:
         argv = ["rollout", "--policy", corpus["model"], "--scenarios", corpus["scenario_file"], "--out", out]
         proc = subprocess.run(
-            [sys.executable, "-m", "nfarm.cli", *map(str, argv), "--quiet"], capture_output=True, timeout=120
+            [sys.executable, "-m", "nfarm.apps.cli", *map(str, argv), "--quiet"], capture_output=True, timeout=120
         )
         assert proc.returncode == 0, proc.stderr
     assert outs[0].read_bytes() == outs[1].read_bytes()
@@ -249,7 +260,7 @@ def test_worker_pools_stop_at_once_on_an_error_or_an_interrupt():
     import multiprocessing
     import time
 
-    from nfarm.parallel import process_map
+    from nfarm.running.parallel import process_map
 
     assert list(process_map(_fails_on_two, [0, 1], workers=2)) == [0, 1]
     with pytest.raises(ValueError, match="worker failed"):

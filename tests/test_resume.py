@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from nfarm import reproduce as reproduce_module
-from nfarm.cli import main
-from nfarm.reproduce import ReproduceSettings, reproduce
+from nfarm.apps.cli import main
+from nfarm.experiments import reproduce as reproduce_module
+from nfarm.experiments.reproduce import ReproduceSettings, reproduce
 
 TINY = ReproduceSettings(seeds=(0, 1), n_scenarios=3, samples=30, epochs=5, presets=("fnn1", "mlp"), workers=1)
 TIMING_KEYS = {"timings_seconds", "train_seconds_mean", "decisions_per_second", "seconds", "train_seconds"}
@@ -87,7 +87,7 @@ def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
     argv = ["reproduce", "--out", out, "--n", 4, "--seeds", 3, "--presets", "fnn1,fnn2", "--epochs", 200]
     argv += ["--samples", 60, "--workers", 1, "--quiet"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nfarm.cli", *map(str, argv)],
+        [sys.executable, "-m", "nfarm.apps.cli", *map(str, argv)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -110,10 +110,10 @@ def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
 
 def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
     """A rerun after a change to a layer's constant trains the flagship again, not reuses it."""
-    from nfarm import heuristics, reactive
-    from nfarm.dagger import DaggerSettings
-    from nfarm.reproduce import flagship_key
-    from nfarm.task import KELLY1996
+    from nfarm.control import heuristics, reactive
+    from nfarm.experiments.reproduce import flagship_key
+    from nfarm.learning.dagger import DaggerSettings
+    from nfarm.world.task import KELLY1996
 
     before = flagship_key("inputs", DaggerSettings(), KELLY1996)
     assert flagship_key("inputs", DaggerSettings(workers=7), KELLY1996) == before

@@ -1,10 +1,10 @@
 import numpy as np
 from contract import judge_file
 
-from nfarm.controllers import Greedy, PotentialField
-from nfarm.rollout import load_trajectories, rollout, save_trajectories
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
+from nfarm.control.controllers import Greedy, PotentialField
+from nfarm.running.rollout import load_trajectories, rollout, save_trajectories
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
 
 
 class Constant:
@@ -72,7 +72,7 @@ def test_baselines_obey_the_rules(rng):
 def test_streamed_trajectory_file_is_the_same_file(tmp_path, rng):
     import json
 
-    from nfarm.rollout import rollout_chunks
+    from nfarm.running.rollout import rollout_chunks
 
     sc = sample_scenarios(9, rng=rng)
     whole = rollout(PotentialField(), sc)

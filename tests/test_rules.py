@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 from contract import judge_file
 
-from nfarm.cli import main
-from nfarm.controllers import Guarded, load_policy, with_heuristics
+from nfarm.apps.cli import main
+from nfarm.control.controllers import Guarded, load_policy, with_heuristics
+from nfarm.control.heuristics import HEURISTICS, parse_heuristics
 from nfarm.errors import InputError
-from nfarm.heuristics import HEURISTICS, parse_heuristics
-from nfarm.rollout import rollout
 from nfarm.rules.base import INPUTS, RuleBase
 from nfarm.rules.distill import DistillSettings, distill, grow, variables
 from nfarm.rules.fll import fll_text, load_fll, parse_fll, save_fll
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996
 
 TINY = DistillSettings(rounds=1, scenarios=60, labelled=30, max_rules=40, seed=3)
 
@@ -188,7 +188,7 @@ def test_cli_distills_evaluates_and_rolls_out_under_heuristics(tmp_path, capsys)
 
 
 def test_reproduce_reports_the_distilled_rule_bases(tmp_path, monkeypatch):
-    from nfarm.reproduce import ReproduceSettings, reproduce
+    from nfarm.experiments.reproduce import ReproduceSettings, reproduce
     from nfarm.rules import study
 
     real = study.rules_study

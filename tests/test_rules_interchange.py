@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from hostile import valid_rule_base, write_hostile_rule_bases
 
-from nfarm.cli import main
+from nfarm.apps.cli import main
 from nfarm.errors import InputError
 from nfarm.rules.base import INPUTS, OUTPUTS
 from nfarm.rules.fll import fll_text, load_fll, save_fll
@@ -61,7 +61,7 @@ def _pyfuzzylite_python() -> str:
 @pytest.fixture(scope="module")
 def distilled():
     """A rule base distilled from the potential field (seeded, small: 64 rules, one round)."""
-    from nfarm.controllers import load_policy
+    from nfarm.control.controllers import load_policy
     from nfarm.rules.distill import DistillSettings, distill
 
     rules, _ = distill(load_policy("field"), DistillSettings(rounds=1, scenarios=100, max_rules=64, seed=0))
@@ -71,7 +71,7 @@ def distilled():
 @pytest.fixture(scope="module")
 def distilled_constant():
     """The same with constant consequents (zero-order Takagi-Sugeno: the terms NL .. PL)."""
-    from nfarm.controllers import load_policy
+    from nfarm.control.controllers import load_policy
     from nfarm.rules.distill import DistillSettings, distill
 
     settings = DistillSettings(rounds=1, scenarios=100, max_rules=64, seed=0, order=0)
@@ -81,10 +81,10 @@ def distilled_constant():
 @pytest.fixture(scope="module")
 def visited(distilled):
     """10,000 observations of states visited by runs of the rule base and of the field."""
-    from nfarm.controllers import load_policy
-    from nfarm.dagger import visited_states
-    from nfarm.rollout import rollout
-    from nfarm.scenarios import sample_scenarios
+    from nfarm.control.controllers import load_policy
+    from nfarm.learning.dagger import visited_states
+    from nfarm.running.rollout import rollout
+    from nfarm.world.scenarios import sample_scenarios
 
     scenarios = sample_scenarios(100, rng=np.random.default_rng(5))
     chunks = []
@@ -243,7 +243,7 @@ def test_hostile_rule_bases_are_one_line_input_errors(hostile):
 def test_hostile_rule_bases_exit_2_in_one_line_writing_nothing(tmp_path, hostile, capsys):
     from hostile import valid_scenarios
 
-    from nfarm.files import write_json
+    from nfarm.world.files import write_json
 
     scenarios = write_json(tmp_path / "s.json", valid_scenarios(1))
     out = tmp_path / "out"

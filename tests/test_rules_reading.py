@@ -5,15 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from nfarm.cli import main
-from nfarm.controllers import PotentialField, load_policy
-from nfarm.rollout import rollout
+from nfarm.apps.cli import main
+from nfarm.control.controllers import PotentialField, load_policy
 from nfarm.rules import reading
 from nfarm.rules.base import INPUTS
 from nfarm.rules.distill import DistillSettings, distill
 from nfarm.rules.fll import save_fll
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import CLUTTER, KELLY1996, MOVING
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import CLUTTER, KELLY1996, MOVING
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +129,7 @@ def test_explain_a_neural_controller_names_the_papers_sets(tiny_model, tmp_path,
     assert report["kind"] == "neural rule base"
     scenario = sample_scenarios(1, rng=np.random.default_rng(1))
     obs = KELLY1996.observe(scenario.theta0[0], scenario.obstacle[0], scenario.goal[0])
-    from nfarm.network import encode_inputs
+    from nfarm.control.network import encode_inputs
 
     mu = encode_inputs(tiny_model.spec, obs[None], KELLY1996, tiny_model.input_centres).reshape(7, -1)
     names = reading.network_labels(5)

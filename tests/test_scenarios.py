@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from nfarm.errors import InputError
-from nfarm.scenarios import load_scenarios, sample_scenarios, save_scenarios
-from nfarm.task import KELLY1996 as T
+from nfarm.world.scenarios import load_scenarios, sample_scenarios, save_scenarios
+from nfarm.world.task import KELLY1996 as T
 
 
 def test_sampler_obeys_task_md(rng):

@@ -17,13 +17,13 @@ import pytest
 pytest.importorskip("fastapi", reason="the studio extra (fastapi, uvicorn) is not installed")
 from fastapi.testclient import TestClient  # noqa: E402
 
-from nfarm.cli import main  # noqa: E402
-from nfarm.controllers import Greedy  # noqa: E402
-from nfarm.demos import Demonstrations, paper_scenarios  # noqa: E402
-from nfarm.rollout import rollout  # noqa: E402
-from nfarm.scenarios import Scenarios, sample_scenarios  # noqa: E402
+from nfarm.apps.cli import main  # noqa: E402
+from nfarm.control.controllers import Greedy  # noqa: E402
+from nfarm.learning.demos import Demonstrations, paper_scenarios  # noqa: E402
+from nfarm.running.rollout import rollout  # noqa: E402
 from nfarm.studio.app import create_app  # noqa: E402
-from nfarm.task import CLUTTER, KELLY1996, MOVING, RUNNING  # noqa: E402
+from nfarm.world.scenarios import Scenarios, sample_scenarios  # noqa: E402
+from nfarm.world.task import CLUTTER, KELLY1996, MOVING, RUNNING  # noqa: E402
 
 BASE = "http://127.0.0.1:8765"
 # From the stretched-out start theta = 0, four +0.05 steps of theta1 reach this goal.
@@ -194,7 +194,7 @@ def test_policy_run_matches_the_library_rollout(client):
 
 
 def test_a_rule_base_run_returns_the_rules_fired_at_each_decision(client, data):
-    from nfarm.controllers import PotentialField
+    from nfarm.control.controllers import PotentialField
     from nfarm.rules.distill import DistillSettings, distill
     from nfarm.rules.fll import save_fll
 
@@ -337,7 +337,7 @@ def _listening_addresses(port: int) -> set[str]:
 
 def test_cli_serves_on_loopback_only(tmp_path):
     port = _free_port()
-    argv = [sys.executable, "-m", "nfarm.cli", "studio", "--port", str(port), "--no-browser", "--quiet"]
+    argv = [sys.executable, "-m", "nfarm.apps.cli", "studio", "--port", str(port), "--no-browser", "--quiet"]
     server = subprocess.Popen(
         [*argv, "--data", str(tmp_path / "d")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -459,7 +459,7 @@ def test_a_variant_recording_names_its_world_and_trains_only_there(data):
         assert r.status_code == 202, r.text
         status = finished(client, r.json()["id"])
         assert status["state"] == "done", status
-    from nfarm.network import NeuroFuzzyController
+    from nfarm.control.network import NeuroFuzzyController
 
     assert NeuroFuzzyController.load(data / "models" / "mc.npz", CLUTTER).task is CLUTTER
     with TestClient(create_app(data), base_url=BASE, raise_server_exceptions=False) as client:

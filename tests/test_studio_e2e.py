@@ -16,10 +16,10 @@ import pytest
 pytest.importorskip("fastapi", reason="the studio extra (fastapi, uvicorn) is not installed")
 sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
 
-from nfarm.cli import main  # noqa: E402
-from nfarm.demos import Demonstrations  # noqa: E402
+from nfarm.apps.cli import main  # noqa: E402
+from nfarm.learning.demos import Demonstrations  # noqa: E402
 from nfarm.studio.app import create_app  # noqa: E402
-from nfarm.task import CLUTTER, MOVING  # noqa: E402
+from nfarm.world.task import CLUTTER, MOVING  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
@@ -187,7 +187,7 @@ def test_a_controller_run_plays_beside_the_person(page):
 
 
 def test_a_rule_base_run_shows_its_firing_rules_as_it_steps(browser, url, data):
-    from nfarm.controllers import PotentialField
+    from nfarm.control.controllers import PotentialField
     from nfarm.rules.distill import DistillSettings, distill
     from nfarm.rules.fll import save_fll
 

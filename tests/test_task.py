@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from nfarm.task import COLLISION, JOINT_LIMIT, KELLY1996, RUNNING, SUCCESS, Task, segment_distance
+from nfarm.world.task import COLLISION, JOINT_LIMIT, KELLY1996, RUNNING, SUCCESS, Task, segment_distance
 
 T = KELLY1996
 
@@ -56,8 +56,8 @@ def test_one_segment_geometry_for_numpy_torch_and_the_kernels():
     kernels' scalar copy gives the same numbers bit for bit, torch's to its square root's rounding."""
     import torch
 
-    from nfarm.geometry_kernels import nearest_on_segment as scalar
-    from nfarm.task import nearest_on_segment
+    from nfarm.world.geometry_kernels import nearest_on_segment as scalar
+    from nfarm.world.task import nearest_on_segment
 
     rng = np.random.default_rng(0)
     p, a, b = rng.normal(size=(3, 500, 2))

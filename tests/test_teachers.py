@@ -5,13 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from nfarm.cli import main
-from nfarm.demos import make_demos, paper_scenarios, record_demos
-from nfarm.reproduce import ReproduceSettings, fingerprint, reproduce, teacher_demos
-from nfarm.rollout import rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996
-from nfarm.teachers import PAUSE, REPEAT, TEACHERS, Hesitant, Keyboard, key_press, make_teacher
+from nfarm.apps.cli import main
+from nfarm.experiments.reproduce import ReproduceSettings, fingerprint, reproduce, teacher_demos
+from nfarm.learning.demos import make_demos, paper_scenarios, record_demos
+from nfarm.learning.teachers import PAUSE, REPEAT, TEACHERS, Hesitant, Keyboard, key_press, make_teacher
+from nfarm.running.rollout import rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996
 
 STEP = KELLY1996.max_step
 TINY = ["--seeds", "1", "--n", "3", "--samples", "30", "--epochs", "5", "--presets", "fnn1", "--workers", "1"]

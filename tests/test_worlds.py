@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from contract import judge_file, world_at
 
-from nfarm.check import check_runs
-from nfarm.cli import main
-from nfarm.controllers import Greedy, PotentialField, with_heuristics
+from nfarm.apps.cli import main
+from nfarm.control.controllers import Greedy, PotentialField, with_heuristics
 from nfarm.errors import InputError
-from nfarm.evaluate import evaluate, run_clearances
-from nfarm.rollout import load_trajectories, mind_every_obstacle, rollout, save_trajectories
-from nfarm.scenarios import Scenarios, load_scenarios, parse_scenarios, sample_scenarios, save_scenarios
-from nfarm.task import CLUTTER, COLLISION, KELLY1996, MOVING, SUCCESS, TASKS, TIMEOUT, task_named
+from nfarm.running.check import check_runs
+from nfarm.running.evaluate import evaluate, run_clearances
+from nfarm.running.rollout import load_trajectories, mind_every_obstacle, rollout, save_trajectories
+from nfarm.world.scenarios import Scenarios, load_scenarios, parse_scenarios, sample_scenarios, save_scenarios
+from nfarm.world.task import CLUTTER, COLLISION, KELLY1996, MOVING, SUCCESS, TASKS, TIMEOUT, task_named
 
 VARIANTS = (CLUTTER, MOVING)
 
@@ -149,7 +149,7 @@ def test_cli_refuses_malformed_variant_files_in_one_line_writing_nothing(tmp_pat
     for command in ("rollout", "evaluate"):
         argv = [command, "--policy", "field", "--scenarios", bad, "--task", data["task"]]
         argv += ["--out", out] if command == "rollout" else ["--json", out]
-        proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *map(str, argv)], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-m", "nfarm.apps.cli", *map(str, argv)], capture_output=True, text=True)
         assert proc.returncode == 2, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("nfarm: error:")
         assert "Traceback" not in proc.stderr and not out.exists()
@@ -309,7 +309,7 @@ def test_cli_samples_rolls_out_evaluates_and_checks_each_variant(tmp_path, capsy
 def test_animate_draws_every_obstacle_where_it_stands(tmp_path, task):
     from PIL import Image
 
-    from nfarm.plots import RunCanvas, animate_run
+    from nfarm.running.plots import RunCanvas, animate_run
 
     out = tmp_path / "run.gif"
     assert (
@@ -354,8 +354,8 @@ def test_animate_draws_every_obstacle_where_it_stands(tmp_path, task):
 
 
 def test_train_on_a_variant_dataset_makes_a_model_of_that_world(tmp_path):
-    from nfarm.demos import Demonstrations
-    from nfarm.network import NeuroFuzzyController
+    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.learning.demos import Demonstrations
 
     data, model = tmp_path / "clutter.npz", tmp_path / "m.npz"
     assert main(["demos", "--task", CLUTTER.name, "--samples", "60", "--out", str(data), "--quiet"]) == 0
@@ -368,7 +368,7 @@ def test_train_on_a_variant_dataset_makes_a_model_of_that_world(tmp_path):
         tmp_path / "bad.npz"
     )
     argv = ["train", "--data", tmp_path / "bad.npz", "--preset", "fnn1", "--out", tmp_path / "x.npz", "--quiet"]
-    proc = subprocess.run([sys.executable, "-m", "nfarm.cli", *map(str, argv)], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "nfarm.apps.cli", *map(str, argv)], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.startswith("nfarm: error:") and "unknown task 'mars'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.npz").exists()
 
@@ -394,8 +394,8 @@ def test_a_teachers_label_in_clutter_is_the_command_its_own_runs_apply():
 
 
 def test_the_experts_labels_in_clutter_are_planned_as_daggers_in_each_states_true_world():
-    from nfarm.dagger import label_visited, states_to_label
-    from nfarm.planner import Expert
+    from nfarm.expert.planner import Expert
+    from nfarm.learning.dagger import label_visited, states_to_label
     from nfarm.rules.distill import teacher_labels
 
     sc = sample_scenarios(1, rng=np.random.default_rng(0), task=CLUTTER)
@@ -410,11 +410,11 @@ def test_the_experts_labels_in_clutter_are_planned_as_daggers_in_each_states_tru
 
 
 def test_distill_in_clutter_is_seeded_and_runs_and_labels_there(tmp_path, monkeypatch):
-    import nfarm.rollout
     import nfarm.rules.distill as distilling
+    import nfarm.running.rollout
 
     worlds, labelled = [], []
-    run, label = nfarm.rollout.rollout, distilling.teacher_labels
+    run, label = nfarm.running.rollout.rollout, distilling.teacher_labels
 
     def spy_run(policy, scenarios, **kw):
         worlds.append((kw["task"], scenarios))
@@ -424,7 +424,7 @@ def test_distill_in_clutter_is_seeded_and_runs_and_labels_there(tmp_path, monkey
         labelled.append((task, obs, world))
         return label(teacher, obs, task, world)
 
-    monkeypatch.setattr(nfarm.rollout, "rollout", spy_run)
+    monkeypatch.setattr(nfarm.running.rollout, "rollout", spy_run)
     monkeypatch.setattr(distilling, "teacher_labels", spy_label)
     argv = ["rules", "distill", "greedy", "--rounds", "1", "--scenarios", "10", "--labelled", "4", "--max-rules", "12"]
     argv += ["--task", CLUTTER.name, "--quiet"]

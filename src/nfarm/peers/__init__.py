@@ -3,8 +3,8 @@
 Each peer is an adapter that trains or plans with another library and writes a TASK.md
 trajectory file for the run's scenarios; :mod:`nfarm.peers.run` runs the adapters, each in a
 process of its own (``python -m nfarm.peers.worker``, with the interpreter its library needs),
-then judges every file with nfarm's rules (:func:`nfarm.check.check_runs`) and measures it as
-``nfarm evaluate`` does (:class:`nfarm.evaluate.EvalResult`).
+then judges every file with nfarm's rules (:func:`nfarm.running.check.check_runs`) and measures it as
+``nfarm evaluate`` does (:class:`nfarm.running.evaluate.EvalResult`).
 
 The budgets below are the whole of each peer's settings: ``tiny`` for CI and a first try,
 ``default`` for the honest comparison (docs/peers.md says why each number).

@@ -2,7 +2,7 @@
 for nfarm's rollout, learning-curve points, and the files an adapter leaves behind.
 
 Imports only NumPy and nfarm's core (no Gymnasium), so that it runs in the imitation
-environment too, whose Gymnasium is older than nfarm.env needs.
+environment too, whose Gymnasium is older than nfarm.apps.env needs.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.rollout import Trajectories, rollout, save_trajectories
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import KELLY1996, SUCCESS, Task
+from nfarm.running.rollout import Trajectories, rollout, save_trajectories
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import KELLY1996, SUCCESS, Task
 
 CURVE_SEED = 7919  # learning-curve scenarios: drawn with [seed, CURVE_SEED], apart from the evaluation's
 

@@ -4,10 +4,10 @@ with nfarm's expert as their expert and ``nfarm fit``'s label budget.
 imitation 1.0.1 pins Gymnasium ~0.29 and stable-baselines3 ~2.2.1, older than nfarm's, so this
 module runs in an environment of its own (``.venv-imitation``, docs/peers.md) and imports no
 nfarm module that needs Gymnasium 1: :class:`ArmEnv029` is the task for Gymnasium 0.29, stepped
-by nfarm's own rules (``nfarm.rollout.legal_step``, ``Task.judge``), its action scaled to [-1, 1].
+by nfarm's own rules (``nfarm.running.rollout.legal_step``, ``Task.judge``), its action scaled to [-1, 1].
 
 The expert's label of a state is what ``nfarm fit`` labels with: the planner's mean move over its
-next five steps (``Expert.smoothed_moves``, ``nfarm.dagger.LABEL_HORIZON``), divided by 0.05.
+next five steps (``Expert.smoothed_moves``, ``nfarm.learning.dagger.LABEL_HORIZON``), divided by 0.05.
 Behaviour cloning learns from the expert's own runs from random starts (``samples_from_runs``,
 the same labels), at each label count of the budget; DAgger collects its labels with imitation's
 own loop (beta from 1 down to 0 over 15 rounds, its default), in ``rounds`` rounds of
@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from nfarm.peers.common import Context, ScaledPolicy, success_rate
-from nfarm.rollout import legal_step, rollout
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996, RUNNING, Task
+from nfarm.running.rollout import legal_step, rollout
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996, RUNNING, Task
 
 NET = [256, 256]  # the policy network: imitation's default (32, 32) is small for 400k labels
 N_ENVS = 8  # DAgger's collection environments (the expert answers them in one batch)
@@ -77,8 +77,8 @@ def _expert_policy(task: Task):
     import torch as th
     from stable_baselines3.common.policies import BasePolicy
 
-    from nfarm.dagger import LABEL_HORIZON
-    from nfarm.planner import Expert
+    from nfarm.expert.planner import Expert
+    from nfarm.learning.dagger import LABEL_HORIZON
 
     observation_space, action_space = _spaces(task)
 
@@ -139,10 +139,10 @@ def run(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]
 def _run_bc(peer: str, settings: dict[str, Any], context: Context, scratch: str) -> dict[str, Any]:
     from imitation.data import types
 
-    from nfarm.dagger import LABEL_HORIZON
-    from nfarm.demos import samples_from_runs
-    from nfarm.planner import Expert
-    from nfarm.rollout import default_workers
+    from nfarm.expert.planner import Expert
+    from nfarm.learning.dagger import LABEL_HORIZON
+    from nfarm.learning.demos import samples_from_runs
+    from nfarm.running.rollout import default_workers
 
     task, counts = context.task, sorted(settings["labels"])
     rng = np.random.default_rng([context.seed, 2])

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from nfarm.peers.common import Context, ReplayPolicy, cut_path
-from nfarm.rollout import rollout
-from nfarm.task import Task
+from nfarm.running.rollout import rollout
+from nfarm.world.task import Task
 
 GOAL_ANGLES = 180  # last-link angles tried for the goal configurations (two elbows each)
 CHECK_RESOLUTION = 0.01  # [rad] motions are checked at states this far apart (OMPL's resolution)

@@ -19,8 +19,8 @@ def run(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]
 
 
 def _expert(context: Context) -> dict[str, Any]:
-    from nfarm.evaluate import expert_verdicts
-    from nfarm.rollout import default_workers
+    from nfarm.running.evaluate import expert_verdicts
+    from nfarm.running.rollout import default_workers
 
     start = time.perf_counter()
     _, runs = expert_verdicts(context.scenarios, task=context.task, workers=default_workers(), cache=False)
@@ -37,8 +37,8 @@ def _expert(context: Context) -> dict[str, Any]:
 def _dagger(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]:
     """``nfarm fit``'s recipe, one training per seed; ``nfarm-dagger-crisp`` is the same with the
     plain network's crisp inputs and outputs in place of the fuzzy encoding (``n_sets=0``)."""
-    from nfarm.dagger import DaggerSettings, train_flagship
-    from nfarm.rollout import rollout
+    from nfarm.learning.dagger import DaggerSettings, train_flagship
+    from nfarm.running.rollout import rollout
 
     defaults = DaggerSettings()
     shape = {k: settings[k] for k in SHAPE_KEYS if k in settings}

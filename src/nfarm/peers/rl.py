@@ -1,5 +1,5 @@
 """stable-baselines3's PPO and SAC trained on ``nfarm/Kelly1996-v0`` with its documented reward
-(nfarm.env: 10 per metre closer to the goal, -0.01 a step, +10 on success, -10 on a collision or
+(nfarm.apps.env: 10 per metre closer to the goal, -0.01 a step, +10 on success, -10 on a collision or
 a joint limit; 400 steps, then a truncation, which SB3 bootstraps).
 
 Settings a user of SB3 would apply, as its documentation advises: actions rescaled to [-1, 1]
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.peers.common import Context, ScaledPolicy, success_rate
-from nfarm.rollout import rollout
+from nfarm.running.rollout import rollout
 
 
 def make_agent(peer: str, settings: dict[str, Any], seed: int) -> Any:

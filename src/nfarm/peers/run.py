@@ -22,7 +22,7 @@ import numpy as np
 import nfarm
 from nfarm.errors import InputError
 from nfarm.peers import BUDGETS, PEERS, Peer
-from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
+from nfarm.world.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
 
 RESULTS_VERSION = 1
 SOURCE = Path(nfarm.__file__).resolve().parents[1]  # the folder holding the nfarm package
@@ -57,10 +57,10 @@ def run_peers(
     quiet: bool = False,
 ) -> dict[str, Any]:
     """Run the peers ``only`` names (all by default) into ``out``; returns results.json's content."""
-    from nfarm.evaluate import expert_verdicts
-    from nfarm.files import write_json
-    from nfarm.rollout import default_workers
-    from nfarm.scenarios import sample_scenarios, save_scenarios
+    from nfarm.running.evaluate import expert_verdicts
+    from nfarm.running.rollout import default_workers
+    from nfarm.world.files import write_json
+    from nfarm.world.scenarios import sample_scenarios, save_scenarios
 
     if budget not in BUDGETS:
         raise InputError(f"--budget must be one of {', '.join(BUDGETS)}, got {budget!r}")
@@ -84,7 +84,7 @@ def run_peers(
 
 def _open_run(folder: Path, identity: dict[str, Any]) -> dict[str, Any]:
     """The peers' statuses a resumed run of ``identity`` recorded in ``folder``; a new run starts its results.json."""
-    from nfarm.files import read_json, write_json
+    from nfarm.world.files import read_json, write_json
 
     results_path = folder / "results.json"
     if folder.exists() and not folder.is_dir():
@@ -213,10 +213,10 @@ def _last_line(path: Path) -> str:
 
 def measure(folder: Path, name: str, scenarios, solvable: np.ndarray, expert) -> dict[str, Any]:
     """One complete peer's entry of results.json, every rate read from its trajectory files."""
-    from nfarm.check import check_runs
-    from nfarm.evaluate import EvalResult, path_length_ratios, run_clearances, wilson
-    from nfarm.rollout import load_trajectories
-    from nfarm.task import OUTCOMES
+    from nfarm.running.check import check_runs
+    from nfarm.running.evaluate import EvalResult, path_length_ratios, run_clearances, wilson
+    from nfarm.running.rollout import load_trajectories
+    from nfarm.world.task import OUTCOMES
 
     meta = _meta(folder, name) or {}
     per_file = []
@@ -275,7 +275,7 @@ def measure(folder: Path, name: str, scenarios, solvable: np.ndarray, expert) ->
 
 def _figures(folder: Path, peers: dict[str, Any]) -> list[str]:
     """Learning curves: success against environment steps (RL), and against expert labels."""
-    from nfarm.plots import _pyplot, _save
+    from nfarm.running.plots import _pyplot, _save
 
     made = []
     for axis, title, file in (

@@ -28,9 +28,9 @@ def main(argv: list[str]) -> int:
     if peer.library is not None and importlib.util.find_spec(peer.library) is None:
         print(f"{peer.library} is not installed for {sys.executable} ({peer.install})", file=sys.stderr)
         return MISSING
-    from nfarm.files import write_json
     from nfarm.peers.common import Context
-    from nfarm.scenarios import load_scenarios
+    from nfarm.world.files import write_json
+    from nfarm.world.scenarios import load_scenarios
 
     folder = Path(job["folder"])
     context = Context(

@@ -21,7 +21,7 @@ import numba
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.task import KELLY1996, Task, check_obs
+from nfarm.world.task import KELLY1996, Task, check_obs
 
 INPUTS = ("theta1", "theta2", "theta3", "obstacle_dx", "obstacle_dy", "goal_dx", "goal_dy")
 """The controller's inputs (TASK.md, Table 1), in observation order: [rad] x 3, then [m] x 4."""

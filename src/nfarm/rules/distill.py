@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 
 from nfarm import __version__
-from nfarm.fuzzy import concentrated_centres, input_normalizer, uniform_centres
-from nfarm.heuristics import HEURISTICS
+from nfarm.control.fuzzy import concentrated_centres, input_normalizer, uniform_centres
+from nfarm.control.heuristics import HEURISTICS
 from nfarm.rules.base import INPUTS, OUTPUTS, OutputVariable, RuleBase, constants, partition
-from nfarm.scenarios import sample_scenarios
-from nfarm.task import KELLY1996, Task
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996, Task
 
 RIDGE = 0.1  # shrinkage of a rule's consequent toward its parent's, relative to its firing mass
 MIN_SUPPORT = 1.0  # a child rule must fire, summed over the data, at least this much to be kept
@@ -331,15 +331,15 @@ def teacher_labels(
     included, so the rules learn the guarded command). Returns the kept observations and their labels.
 
     ``world``: every obstacle (m, K, 2) and the goal (m, 2) of each state's true world, in a variant
-    (:func:`nfarm.dagger.states_to_label`); the expert plans its labels there, and among several
+    (:func:`nfarm.learning.dagger.states_to_label`); the expert plans its labels there, and among several
     obstacles the command of a teacher with the ``collisions`` layer is checked against every one
-    of them, as its own runs check it (:func:`nfarm.rollout.mind_every_obstacle`). None: the world
+    of them, as its own runs check it (:func:`nfarm.running.rollout.mind_every_obstacle`). None: the world
     each observation shows."""
-    from nfarm.planner import Expert
-    from nfarm.rollout import mind_every_obstacle, minds_every_obstacle
+    from nfarm.expert.planner import Expert
+    from nfarm.running.rollout import mind_every_obstacle, minds_every_obstacle
 
     if isinstance(teacher, Expert):
-        from nfarm.dagger import LABEL_HORIZON
+        from nfarm.learning.dagger import LABEL_HORIZON
 
         if world is None:
             moves, cost = teacher.smoothed_moves(obs, LABEL_HORIZON)
@@ -408,7 +408,7 @@ def distill(
 
 def _drivers(teacher: Any, rules: RuleBase | None) -> tuple[Any, Any]:
     """Who drives a round's runs, without the safety layers and with: the teacher at first, then the rules."""
-    from nfarm.controllers import with_heuristics
+    from nfarm.control.controllers import with_heuristics
 
     if rules is None:  # the teacher's own runs, with its safety layers and without
         return with_heuristics(teacher, ()), teacher
@@ -425,8 +425,8 @@ def _run_and_label(
 ) -> np.ndarray:
     """Run the scenarios (the first share with ``drivers[0]``, the rest with ``drivers[1]``), append the teacher's
     labels of the chosen runs' states to ``samples``; returns which runs succeeded."""
-    from nfarm.dagger import failures_first, states_to_label
-    from nfarm.rollout import rollout
+    from nfarm.learning.dagger import failures_first, states_to_label
+    from nfarm.running.rollout import rollout
 
     half = round(len(scenarios) * (1 - settings.layered))
     successes = []

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from nfarm.errors import InputError
-from nfarm.files import atomic_write, read_bytes, short
 from nfarm.rules.base import CONJUNCTIONS, INPUTS, OUTPUTS, InputVariable, OutputVariable, RuleBase
-from nfarm.task import KELLY1996, Task
+from nfarm.world.files import atomic_write, read_bytes, short
+from nfarm.world.task import KELLY1996, Task
 
 MAX_FLL_BYTES = 16 * 1024 * 1024
 MAX_RULES = 100_000

@@ -22,9 +22,9 @@ import os
 import re
 from pathlib import Path
 
-from nfarm.files import atomic_write
 from nfarm.rules.base import InputVariable, RuleBase
 from nfarm.rules.fll import DESCRIPTIONS, _rule_fll, number
+from nfarm.world.files import atomic_write
 
 FIS_AND = {"AlgebraicProduct": "prod", "Minimum": "min"}
 FCL_AND = {"AlgebraicProduct": "PROD", "Minimum": "MIN"}

@@ -8,7 +8,7 @@
 
 The seeded scenario of ``seed`` is ``sample_scenarios(1, rng=np.random.default_rng(seed), task=task)``,
 the one ``nfarm animate --seed --task`` runs. In every world a decision's observation is what the
-policy was shown there (:meth:`nfarm.scenarios.Scenarios.observe`): among several obstacles the one
+policy was shown there (:meth:`nfarm.world.scenarios.Scenarios.observe`): among several obstacles the one
 nearest the arm, in a moving world the obstacle and the goal where they stand at that step.
 """
 
@@ -22,8 +22,8 @@ import numpy as np
 
 from nfarm.errors import InputError
 from nfarm.rules.base import INPUTS, OUTPUTS, RuleBase, labels
-from nfarm.scenarios import Scenarios, sample_scenarios
-from nfarm.task import KELLY1996, OUTCOMES, TASKS, Task
+from nfarm.world.scenarios import Scenarios, sample_scenarios
+from nfarm.world.task import KELLY1996, OUTCOMES, TASKS, Task
 
 UNITS = {name: "rad" for name in (*INPUTS[:3], *OUTPUTS)} | {name: "m" for name in INPUTS[3:]}
 CHUNK_ROWS = 20_000  # decisions whose firing is summed at once (memory: rows x rules floats)
@@ -91,7 +91,7 @@ def rule_usage(
 ) -> RuleUsage:
     """Run ``policy`` (default: the rule base itself) on ``scenarios`` and sum each rule's firing over
     every decision the runs took."""
-    from nfarm.rollout import rollout
+    from nfarm.running.rollout import rollout
 
     policy = rules if policy is None else policy
     runs = rollout(policy, scenarios, task=task, progress=progress)
@@ -157,7 +157,7 @@ def usage_json(rules: RuleBase, usage: RuleUsage) -> dict[str, Any]:
 
 def run_to_step(policy: Any, scenario: Scenarios, step: int, task: Task = KELLY1996) -> tuple[np.ndarray, Any]:
     """The observation (7,) at decision ``step`` of the run of ``policy`` on ``scenario`` (one), and the run."""
-    from nfarm.rollout import rollout
+    from nfarm.running.rollout import rollout
 
     if step < 0:
         raise InputError(f"--step must be >= 0, got {step}")
@@ -186,7 +186,7 @@ def network_labels(n: int) -> tuple[str, ...]:
 def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[list[dict[str, Any]]] | None:
     """Per input, its terms with membership > 0 ({term, membership}), in the policy's own partition
     (a rule base's terms, a neural controller's sets); None for a policy without one."""
-    from nfarm.network import NeuroFuzzyController, encode_inputs
+    from nfarm.control.network import NeuroFuzzyController, encode_inputs
 
     obs = np.asarray(obs, dtype=float).reshape(1, len(INPUTS))
     if isinstance(policy, RuleBase):
@@ -227,7 +227,7 @@ def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Tas
 
 def _decision(policy: Any, x: np.ndarray, scenario: Scenarios, step: int, top: int, task: Task) -> dict[str, Any]:
     """How ``policy`` decides on the observation ``x`` (1, 7): its kind, what fired in it and its output."""
-    from nfarm.network import NeuroFuzzyController
+    from nfarm.control.network import NeuroFuzzyController
 
     if isinstance(policy, RuleBase):
         return _rule_base_decision(policy, x, top)
@@ -262,7 +262,7 @@ def _rule_base_decision(rules: RuleBase, x: np.ndarray, top: int) -> dict[str, A
 
 def _network_decision(policy: Any, x: np.ndarray, top: int, task: Task) -> dict[str, Any]:
     """A neural rule base's strongest output sets per joint (the ``top`` of them, low to high) and its output."""
-    from nfarm.network import decode_outputs
+    from nfarm.control.network import decode_outputs
 
     mu = policy.memberships(x)
     n_sets = policy.spec.n_sets
@@ -288,7 +288,7 @@ def _network_decision(policy: Any, x: np.ndarray, top: int, task: Task) -> dict[
 
 def _policy_output(policy: Any, x: np.ndarray, scenario: Scenarios, step: int, task: Task) -> list[float]:
     """Any other policy's command on ``x``; the expert plans in the scenario's whole world, as in the run."""
-    from nfarm.rollout import sees_world
+    from nfarm.running.rollout import sees_world
 
     if sees_world(policy, task):
         world = partial(scenario.world, rows=np.zeros(1, dtype=np.int64))
@@ -386,7 +386,7 @@ def check_variables(x: str, y: str, output: str) -> None:
 
 def full_range(policy: Any, name: str, task: Task = KELLY1996) -> tuple[float, float]:
     """An input's whole range: a rule base's variable range, else the neural controllers' normaliser's."""
-    from nfarm.fuzzy import input_normalizer
+    from nfarm.control.fuzzy import input_normalizer
 
     i = INPUTS.index(name)
     if isinstance(policy, RuleBase):
@@ -423,7 +423,7 @@ def control_surface(
 
 def observed_ranges(policy: Any, scenarios: Scenarios, task: Task = KELLY1996) -> np.ndarray:
     """Each input's (min, max) over the decisions of ``policy``'s runs on ``scenarios``: (7, 2)."""
-    from nfarm.rollout import rollout
+    from nfarm.running.rollout import rollout
 
     obs = decisions(rollout(policy, scenarios, task=task), scenarios, task)
     return np.stack([obs.min(axis=0), obs.max(axis=0)], axis=1)

@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.controllers import with_heuristics
-from nfarm.evaluate import evaluate
-from nfarm.heuristics import HEURISTICS
+from nfarm.control.controllers import with_heuristics
+from nfarm.control.heuristics import HEURISTICS
 from nfarm.rules.distill import DistillSettings, distill, teacher_labels
-from nfarm.scenarios import Scenarios
-from nfarm.task import KELLY1996, Task
+from nfarm.running.evaluate import evaluate
+from nfarm.world.scenarios import Scenarios
+from nfarm.world.task import KELLY1996, Task
 
 BUDGETS = (32, 64, 128, 256, 512)
 CONDITIONS = {"none": (), "all": HEURISTICS}
@@ -29,7 +29,7 @@ CONDITIONS = {"none": (), "all": HEURISTICS}
 def agreement(rules: Any, teacher: Any, runs: Any, scenarios: Scenarios, task: Task = KELLY1996) -> dict[str, Any]:
     """Open-loop agreement on the states the rules' runs visited: RMS of delta theta and the share of
     decisions whose sign matches the teacher's, per joint."""
-    from nfarm.dagger import visited_states
+    from nfarm.learning.dagger import visited_states
 
     obs = np.concatenate(visited_states(runs.thetas, scenarios, task=task))
     kept, labels = teacher_labels(teacher, obs, task)

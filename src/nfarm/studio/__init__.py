@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from nfarm.errors import NfarmError
-from nfarm.task import KELLY1996, Task
+from nfarm.world.task import KELLY1996, Task
 
 
 def serve(

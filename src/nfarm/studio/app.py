@@ -27,9 +27,8 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException
 
-from nfarm.demos import Demonstrations, paper_scenarios
 from nfarm.errors import InputError, NfarmError
-from nfarm.scenarios import sample_scenarios
+from nfarm.learning.demos import Demonstrations, paper_scenarios
 from nfarm.studio.jobs import Busy, JobBoard, TrainJob, TrainJobSettings
 from nfarm.studio.session import (
     NotFound,
@@ -39,7 +38,8 @@ from nfarm.studio.session import (
     parse_scenario_text,
     task_json,
 )
-from nfarm.task import KELLY1996, OUTCOMES, Task
+from nfarm.world.scenarios import sample_scenarios
+from nfarm.world.task import KELLY1996, OUTCOMES, Task
 
 STATIC = Path(__file__).parent / "static"
 MAX_BODY = 2 * 1024 * 1024  # [bytes] largest request body accepted
@@ -150,8 +150,8 @@ class _Studio:
 
     def policy(self, name: str) -> Any:
         """A baseline (made once), or a model or rule base (NAME.fll) of the data folder."""
-        from nfarm.controllers import load_policy
-        from nfarm.network import NeuroFuzzyController
+        from nfarm.control.controllers import load_policy
+        from nfarm.control.network import NeuroFuzzyController
 
         if name in BASELINE_POLICIES:
             return self.baselines.setdefault(name, load_policy(name, self.task))
@@ -311,7 +311,7 @@ def _add_run_route(app: FastAPI, studio: _Studio) -> None:
     @app.post("/api/run")
     def run_policy(body: PolicyRun, session_id: SessionId = None) -> dict[str, Any]:
         """Run a controller on the session's scenario; every configuration and joint position, to animate."""
-        from nfarm.rollout import rollout
+        from nfarm.running.rollout import rollout
 
         with studio.sessions.lock:
             scenario = studio.sessions.get(session_id).scenario
@@ -371,8 +371,8 @@ def _add_train_routes(app: FastAPI, studio: _Studio) -> None:
 
 def _save_minari(root: Path, name: str, demos: Demonstrations, recorded: Any, task: Task) -> dict[str, Any]:
     """The session's runs that gave samples as the Minari dataset nfarm/<task>/<name>-v0 under ``root``."""
-    from nfarm.demos import used_runs
-    from nfarm.minari_format import default_id, save_minari
+    from nfarm.learning.demos import used_runs
+    from nfarm.learning.minari_format import default_id, save_minari
 
     dataset_id = default_id(task, name.replace(".", "-"))  # Minari names hold no dots
     if (root / dataset_id).exists():  # Minari datasets are never overwritten: a new name or version
@@ -437,7 +437,7 @@ def _describe_dataset(path: Path, task: Task) -> dict[str, Any]:
 
 
 def _describe_model(path: Path, task: Task) -> dict[str, Any]:
-    from nfarm.network import NeuroFuzzyController
+    from nfarm.control.network import NeuroFuzzyController
 
     try:
         model = NeuroFuzzyController.load(path, task)

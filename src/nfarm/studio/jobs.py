@@ -2,8 +2,8 @@
 
 Recorded sessions (optionally merged with expert demonstrations under the
 paper's protocol; in a variant of the task, on its random scenarios) train a preset
-with ``nfarm.train.fit``; the model is saved into the data folder and evaluated with
-``nfarm.evaluate`` on seeded scenarios of the task.
+with ``nfarm.learning.train.fit``; the model is saved into the data folder and evaluated with
+``nfarm.running.evaluate`` on seeded scenarios of the task.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.demos import Demonstrations
+from nfarm.control.fuzzy import preset
 from nfarm.errors import NfarmError
-from nfarm.fuzzy import preset
+from nfarm.learning.demos import Demonstrations
 from nfarm.studio.session import NotFound
-from nfarm.task import KELLY1996, Task
+from nfarm.world.task import KELLY1996, Task
 
 
 class Busy(NfarmError):
@@ -90,10 +90,10 @@ class TrainJob:
             self._update(state="done", phase="done", result=result, seconds=time.perf_counter() - start)
 
     def _train(self) -> dict[str, Any]:
-        from nfarm.demos import make_demos
-        from nfarm.evaluate import evaluate, expert_verdicts
-        from nfarm.scenarios import sample_scenarios
-        from nfarm.train import TrainSettings, fit
+        from nfarm.learning.demos import make_demos
+        from nfarm.learning.train import TrainSettings, fit
+        from nfarm.running.evaluate import evaluate, expert_verdicts
+        from nfarm.world.scenarios import sample_scenarios
 
         s = self.settings
         parts = list(self.sessions)

@@ -1,6 +1,6 @@
 """One person's teleoperation session: a scenario, the run in progress, the runs recorded.
 
-Every move is judged by the task's own rules (``nfarm.task``) with the rollout's
+Every move is judged by the task's own rules (``nfarm.world.task``) with the rollout's
 step rule, and the recorded runs become a dataset through the same
 ``samples_from_runs`` that turns the expert's runs into demonstrations. In a variant
 of the task (TASK.md, "Worlds beyond the paper") a move is judged among every obstacle
@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.demos import Demonstrations, samples_from_runs
 from nfarm.errors import InputError, NfarmError
-from nfarm.rollout import Trajectories, legal_step
-from nfarm.scenarios import Scenarios, parse_scenarios
-from nfarm.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
+from nfarm.learning.demos import Demonstrations, samples_from_runs
+from nfarm.running.rollout import Trajectories, legal_step
+from nfarm.world.scenarios import Scenarios, parse_scenarios
+from nfarm.world.task import KELLY1996, OUTCOMES, RUNNING, TIMEOUT, Task
 
 MAX_RUNS = 1000  # recorded runs kept per session
 MAX_SESSIONS = 64  # live sessions; the least recently used one is dropped first

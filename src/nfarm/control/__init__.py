@@ -1,0 +1,1 @@
+"""The controllers: memberships, reactive steps, safety layers, compiled kernels, networks, policies, ONNX."""

@@ -1,0 +1,310 @@
+"""The torch module that :mod:`nfarm.control.export` writes as its ONNX graph (:class:`Controller`); that module's
+docstring says how it re-states :meth:`NeuroFuzzyController.act`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from nfarm.control.fuzzy import input_normalizer, output_normalizer
+from nfarm.control.heuristics import (
+    APPROACH_GAIN,
+    APPROACH_ITERATIONS,
+    APPROACH_RADIUS,
+    GRADIENT_STEP,
+    LIMIT_MARGIN,
+    PROGRESS,
+    REVERSAL,
+    SHORTER,
+    SLIDE_CLEARANCE,
+    SLIDE_ITERATIONS,
+    STUCK_STEPS,
+)
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
+from nfarm.world.task import nearest_on_segment, segment_distance
+
+
+class Controller(torch.nn.Module):
+    """``model.act`` (n, 7) -> (n, 3), or with a memory ``model.act_with_memory``, in torch."""
+
+    def __init__(self, model: NeuroFuzzyController) -> None:
+        super().__init__()
+        spec, task = model.spec, model.task
+        self.fuzzy, self.defuzzifier, self.heuristics = spec.fuzzy, spec.defuzzifier, model.heuristics
+        self.members, self.drivers = spec.members, len(model.drivers)
+        self.max_step, self.radius = task.max_step, task.obstacle_radius
+        self.keep = task.obstacle_radius + model.margin  # the clearance the layers keep
+        self.register_all(self.rule_bases(model), np.float32)
+        self.width, self.per = self.w2t.shape[1], self.w2t.shape[2]  # each rule base's last hidden layer, outputs
+        self.register_all(self.constants(model), np.float64)
+
+    @staticmethod
+    def rule_bases(model: NeuroFuzzyController) -> dict[str, np.ndarray]:
+        """Each rule base's own blocks (float32, as nfarm.control.realtime), shaped for batched products."""
+        w1t, b1, wh, bh, w2, b2 = model.compiled.blocks()
+        members, per, width = w2.shape
+        return {
+            "w1t": w1t,
+            "b1": b1,
+            "wht": wh.transpose(0, 1, 3, 2),
+            "bh": bh.reshape(len(bh), members, 1, width),
+            "w2t": w2.transpose(0, 2, 1),
+            "b2": b2.reshape(members, 1, per),
+        }
+
+    @staticmethod
+    def constants(model: NeuroFuzzyController) -> dict[str, np.ndarray]:
+        """The normalisers, the task's limits and links, and a fuzzy model's centres."""
+        spec, task = model.spec, model.task
+        inputs, outputs = input_normalizer(task), output_normalizer(task)
+        constants = {
+            "in_low": inputs.low,
+            "in_span": inputs.high - inputs.low,
+            "out_low": outputs.low,
+            "out_span": outputs.high - outputs.low,
+            "qlim": task.qlim,
+            "lengths": np.asarray(task.link_lengths, dtype=float),
+        }
+        if spec.fuzzy:
+            constants["in_centres"] = spec.input_centres() if model.input_centres is None else model.input_centres
+            constants["out_centres"] = spec.output_centres()
+        return constants
+
+    def register_all(self, values: dict[str, np.ndarray], dtype: type) -> None:
+        for name, value in values.items():
+            self.register_buffer(name, torch.as_tensor(np.array(value, dtype=dtype)))
+
+    def forward(self, obs: Any, memory: Any = None) -> Any:
+        if memory is None:
+            return self.guard(obs) if self.heuristics else self.raw(obs)
+        # -- escape (nfarm.control.heuristics.drive) --
+        best, since, driver = memory.unbind(-1)
+        distance = torch.sqrt(obs[:, 5] ** 2 + obs[:, 6] ** 2)
+        closer = distance < best - PROGRESS
+        best = torch.where(closer, distance, best)
+        since = torch.where(closer, torch.zeros_like(since), since + 1)
+        stuck = since >= STUCK_STEPS
+        driver = torch.where(stuck, torch.remainder(driver + 1, self.drivers), driver)
+        since = torch.where(stuck, torch.zeros_like(since), since)
+        return self.guard(obs, driver), torch.stack([best, since, driver], dim=-1)
+
+    # -- the network (nfarm.control.network / nfarm.control.fuzzy) ----------------------
+
+    def raw(self, obs: Any, driver: Any = None) -> Any:
+        """The committee's command, or with ``driver`` each row's driver's (0: the committee,
+        k: rule base k - 1 alone; the reactive driver's rows get the last rule base's)."""
+        u = torch.clamp((obs - self.in_low) / self.in_span, 0.0, 1.0)
+        x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
+        # the rule bases in float32, as nfarm.control.realtime: (members, n, width), their output
+        # memberships' sigmoid in float64
+        hidden = _sigmoid(x.float() @ self.w1t + self.b1)
+        hidden = hidden.reshape(hidden.shape[0], self.members, self.width).transpose(0, 1)
+        for layer in range(self.wht.shape[0]):
+            hidden = _sigmoid(hidden @ self.wht[layer] + self.bh[layer])
+        y = _sigmoid((hidden @ self.w2t + self.b2).double()).transpose(0, 1)  # (n, members, per)
+        if driver is None:
+            y = y.mean(dim=1)  # a committee's memberships averaged
+        else:
+            y = torch.cat([y.mean(dim=1, keepdim=True), y], dim=1)  # the average, then each rule base
+            index = torch.clamp(driver, max=self.members).long()[:, None, None].expand(-1, 1, y.shape[2])
+            y = torch.gather(y, 1, index)[:, 0]
+        if self.fuzzy:
+            mu = y.reshape(y.shape[0], 3, -1)
+            defuzzify = _local_centroid if self.defuzzifier == "local" else _centroid
+            y = defuzzify(mu, self.out_centres)
+        step = self.out_low + y * self.out_span
+        return torch.clamp(step, -self.max_step, self.max_step)
+
+    # -- the heuristics (nfarm.control.heuristics) ------------------------------
+
+    def guard(self, obs: Any, driver: Any = None) -> Any:
+        step = self.raw(obs, driver)
+        theta, obstacle, goal = self.world_from_obs(obs)
+        reactive = None if driver is None else driver == self.drivers - 1  # escape's last driver
+        if reactive is not None:
+            step = torch.where(reactive[:, None], self.reactive_step(theta, obstacle, goal), step)
+        if "oscillation" in self.heuristics:
+            after = self.raw(self.observe(theta + step, obstacle, goal), driver)
+            dot = torch.sum(step * after, dim=-1)
+            norms = torch.linalg.vector_norm(step, dim=-1) * torch.linalg.vector_norm(after, dim=-1)
+            reverses = dot < REVERSAL * torch.clamp(norms, min=1e-12)
+            if reactive is not None:  # the reactive step's way out of a reversal is itself
+                reverses = reverses & ~reactive
+            escape = self.reactive_step(theta, obstacle, goal)
+            step = torch.where(reverses[:, None], escape, step)
+        if "limits" in self.heuristics:
+            step = self.within_limits(theta, step)
+        now = self.clearance(theta, obstacle)  # theta's own clearance, for every layer below
+        if "approach" in self.heuristics:
+            step = self.approach(theta, step, obstacle, goal, now)
+        if "slide" in self.heuristics:
+            step = self.slide(theta, step, obstacle, goal, now)
+        if "collisions" in self.heuristics:
+            step = self.avoid_contact(theta, step, obstacle, now)
+        return step
+
+    def safe(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
+        """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer
+        than ``now``, theta's own clearance."""
+        after = self.clearance(theta + step, obstacle)
+        return (after >= self.keep) | (after >= now)
+
+    def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
+        distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
+        direct = self.step_onto_goal(theta, goal, APPROACH_ITERATIONS)
+        after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
+        closer = (distance < APPROACH_RADIUS) & (after < distance - APPROACH_GAIN)
+        take = closer & self.safe(theta, direct, obstacle, now)
+        return torch.where(take[:, None], direct, step)
+
+    def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
+        goalward = self.step_onto_goal(theta, goal, SLIDE_ITERATIONS)
+        normal = self.clearance_gradient(theta, obstacle)
+        unit = normal / torch.clamp(torch.sum(normal * normal, -1, keepdim=True), min=1e-12)
+        into = torch.clamp(torch.sum(goalward * normal, -1, keepdim=True), max=0.0)
+        deficit = self.keep + SLIDE_CLEARANCE - now
+        slide = goalward - into * unit + torch.clamp(deficit, min=0.0)[:, None] * unit
+        largest = torch.amax(torch.abs(slide), dim=-1, keepdim=True)
+        slide = slide * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
+        if "limits" in self.heuristics:
+            slide = self.within_limits(theta, slide)
+        take = ~self.safe(theta, step, obstacle, now) & self.safe(theta, slide, obstacle, now)
+        return torch.where(take[:, None], slide, step)
+
+    def clearance_gradient(self, theta: Any, obstacle: Any) -> Any:
+        moved = theta[:, None, :] + GRADIENT_STEP * torch.eye(3, dtype=theta.dtype)
+        probes = torch.cat([moved, theta[:, None, :]], dim=1)
+        clear = self.clearance(probes, obstacle[:, None, :])
+        return (clear[:, :3] - clear[:, 3:4]) / GRADIENT_STEP
+
+    def within_limits(self, theta: Any, step: Any) -> Any:
+        low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
+        floor, ceiling = torch.minimum(low, theta), torch.maximum(high, theta)
+        return torch.minimum(torch.maximum(theta + step, floor), ceiling) - theta
+
+    def avoid_contact(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
+        # every candidate of the NumPy cascade is judged at once: the command, its shorter
+        # versions, and the step away from the obstacle
+        fractions = (1.0, *SHORTER)
+        probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in fractions], dim=1)
+        clear = self.clearance(probes, obstacle[:, None, :])
+        grad = self.clearance_gradient(theta, obstacle)
+        largest = torch.amax(torch.abs(grad), dim=-1, keepdim=True)
+        away = self.max_step * grad / torch.clamp(largest, min=1e-12)
+        if "limits" in self.heuristics:
+            away = self.within_limits(theta, away)
+        safe = (clear >= self.keep) | (clear >= now[:, None])
+        away_safe = self.safe(theta, away, obstacle, now)
+        chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
+        for k in reversed(range(len(fractions))):
+            chosen = torch.where(safe[:, k, None], step * fractions[k], chosen)
+        return chosen
+
+    # -- the reactive steps (nfarm.control.reactive) ----------------------------
+
+    def step_onto_goal(self, theta: Any, goal: Any, iterations: int) -> Any:
+        low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
+        step = torch.zeros_like(theta)
+        for _ in range(iterations):
+            points = self.fkine_all(theta + step)
+            pull = self.damped_step(points, goal, ONTO_GOAL_DAMPING)
+            step = torch.clamp(step + pull, -self.max_step, self.max_step)
+            step = torch.minimum(torch.maximum(theta + step, low), high) - theta
+        return step
+
+    def reactive_step(self, theta: Any, obstacle: Any, goal: Any) -> Any:
+        points = self.fkine_all(theta)
+        step = self.damped_step(points, goal, DAMPING) + self.repulsion(points, theta, obstacle)
+        largest = torch.amax(torch.abs(step), dim=-1, keepdim=True)
+        step = step * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
+        return torch.minimum(torch.maximum(theta + step, self.qlim[:, 0]), self.qlim[:, 1]) - theta
+
+    def damped_step(self, points: Any, goal: Any, damping: float) -> Any:
+        """J^T (J J^T + damping^2 I)^-1 (goal - e), the damped-least-squares step toward the goal."""
+        lever = points[:, 3:4, :] - points[:, :3, :]
+        jx, jy = -lever[..., 1], lever[..., 0]  # the Jacobian's rows, (n, 3) each
+        ex, ey = (goal - points[:, 3, :]).unbind(-1)
+        a = torch.sum(jx * jx, -1) + damping**2
+        b = torch.sum(jx * jy, -1)
+        d = torch.sum(jy * jy, -1) + damping**2
+        det = a * d - b * b
+        vx, vy = (d * ex - b * ey) / det, (a * ey - b * ex) / det  # (J J^T + D^2 I)^-1 error
+        return jx * vx[:, None] + jy * vy[:, None]
+
+    def repulsion(self, points: Any, theta: Any, obstacle: Any) -> Any:
+        push = [torch.zeros_like(theta[:, 0]) for _ in range(3)]
+        for link in range(3):
+            nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1], torch)
+            away = nearest - obstacle
+            surface = torch.clamp(distance - self.radius, min=1e-3)
+            gain = torch.where(
+                surface < REPULSION_RANGE,
+                REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE),
+                torch.zeros_like(surface),
+            )
+            direction = away / torch.clamp(distance, min=1e-9)[:, None]
+            for joint in range(link + 1):
+                lever = nearest - points[:, joint]
+                push[joint] = push[joint] + gain * (-lever[:, 1] * direction[:, 0] + lever[:, 0] * direction[:, 1])
+        return torch.stack(push, dim=-1)
+
+    # -- the task (nfarm.world.task) ------------------------------------------
+
+    def fkine_all(self, theta: Any) -> Any:
+        absolute = torch.cumsum(theta, dim=-1)
+        steps = torch.stack([torch.cos(absolute), torch.sin(absolute)], dim=-1) * self.lengths[:, None]
+        points = torch.cumsum(steps, dim=-2)
+        return torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)
+
+    def observe(self, theta: Any, obstacle: Any, goal: Any) -> Any:
+        e = self.fkine_all(theta)[:, 3]
+        return torch.cat([theta, obstacle - e, goal - e], dim=-1)
+
+    def world_from_obs(self, obs: Any) -> tuple[Any, Any, Any]:
+        theta = obs[:, :3]
+        e = self.fkine_all(theta)[:, 3]
+        return theta, obs[:, 3:5] + e, obs[:, 5:7] + e
+
+    def clearance(self, theta: Any, obstacle: Any) -> Any:
+        """Distance from the obstacle to the nearest link; theta (..., 3), obstacle (..., 2)."""
+        points = self.fkine_all(theta)
+        links = segment_distance(obstacle[..., None, :], points[..., :3, :], points[..., 1:, :], torch)
+        return torch.amin(links, dim=-1)
+
+
+def _sigmoid(x: Any) -> Any:
+    return 0.5 * (1.0 + torch.tanh(0.5 * x))
+
+
+def _triangular(x: Any, centres: Any) -> Any:
+    """:func:`nfarm.control.fuzzy.triangular` for x (n, d) and fixed centres (d, k): (n, d, k)."""
+    x = torch.minimum(torch.maximum(x, centres[:, 0]), centres[:, -1])[..., None]
+    left = torch.cat([centres[:, :1] - 1.0, centres[:, :-1]], dim=1)
+    right = torch.cat([centres[:, 1:], centres[:, -1:] + 1.0], dim=1)
+    rise = (x - left) / (centres - left)
+    fall = (right - x) / (right - centres)
+    first = torch.arange(centres.shape[1]) == 0
+    last = torch.arange(centres.shape[1]) == centres.shape[1] - 1
+    rise = torch.where(first, torch.ones_like(rise), rise)
+    fall = torch.where(last, torch.ones_like(fall), fall)
+    return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
+
+
+def _centroid(mu: Any, centres: Any) -> Any:
+    total = mu.sum(-1)
+    weighted = (mu * centres).sum(-1)
+    return torch.where(total > 0, weighted / torch.where(total > 0, total, torch.ones_like(total)), 0.5)
+
+
+def _local_centroid(mu: Any, centres: Any) -> Any:
+    n = mu.shape[-1]
+    around = torch.argmax(mu, dim=-1, keepdim=True) + torch.arange(-1, 2)
+    inside = (around >= 0) & (around < n)
+    index = torch.clamp(around, 0, n - 1)
+    weight = torch.gather(mu, -1, index) * inside
+    at = torch.gather(centres.expand(mu.shape), -1, index)
+    total = weight.sum(-1)
+    return torch.where(total > 0, (weight * at).sum(-1) / torch.where(total > 0, total, torch.ones_like(total)), 0.5)

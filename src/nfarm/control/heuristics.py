@@ -1,0 +1,279 @@
+"""The paper's suggested heuristics: stateless safety layers over any command, and an escape.
+
+- ``limits``: the command stops short of the joint limits, so a run never ends
+  at a joint limit;
+- ``collisions``: a command whose next configuration would come closer to the
+  obstacle than the safety margin (``margin``, metres of clearance, default
+  ``MARGIN``) is shortened, and failing that replaced by a step that moves the arm
+  away from the obstacle, or by no move at all; inside the margin (a run that
+  starts there, a noisy reading) a command is let through when it comes no closer;
+- ``oscillation``: a two-step look-ahead spots a command the policy would undo
+  at once (the two-point oscillation the paper reports) and takes a reactive
+  step instead (toward the goal, pushed off the obstacle), which leaves the cycle;
+- ``approach``: close to the goal, the arm steps straight onto it (damped least
+  squares within the step bound and the limits, so a joint held at its limit
+  hands its share to the others) whenever that is safe and gets it closer;
+- ``slide``: a command that would touch the obstacle is replaced by the step
+  toward the goal with its part into the obstacle removed (along the obstacle's
+  tangent, pushed back out to the margin), so the arm slides around the obstacle
+  instead of pressing on it; what ``slide`` cannot fix, ``collisions`` still does;
+- ``escape``: the one heuristic with memory, for the cycles the others leave (the
+  learned policy going round a loop until the run times out): a run that has not
+  come ``PROGRESS`` closer to the goal in ``STUCK_STEPS`` decisions hands control
+  to the controller's next driver (the committee, each of its rule bases alone,
+  then the reactive step), and so on round; every driver's command passes
+  through the stateless layers.
+
+The stateless layers work from the observation alone (the world is rebuilt from
+it), so they give the same answer through a rollout, an environment or an
+exported model. ``escape`` keeps one row of memory per run (:func:`start_runs`,
+:func:`drive`); ``nfarm``'s rollouts carry it, and a single decision (``act``)
+is the first driver's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from nfarm.control import reactive
+from nfarm.control.reactive import LIMIT_MARGIN, reactive_step, step_onto_goal
+from nfarm.world.task import KELLY1996, Task
+
+LAYERS = ("limits", "collisions", "oscillation", "approach", "slide")
+"""The stateless layers, applied to every decision."""
+HEURISTICS = (*LAYERS, "escape")
+MARGIN = 0.02  # [m] default safety margin: the clearance every command keeps (one reference-noise sigma_p)
+APPROACH_RADIUS = 0.25  # [m] end-effector this close to the goal: step onto it directly
+APPROACH_GAIN = 0.005  # [m] ... when the direct step gets at least this much closer
+APPROACH_ITERATIONS = 10  # iterations of the constrained step onto the goal
+SLIDE_ITERATIONS = 3  # ... of the goalward step that slide projects
+MAX_MARGIN = 0.15  # [m] largest margin: the goal may lie this close to the obstacle's surface
+SLIDE_CLEARANCE = 0.003  # [m] slide pushes the arm out to this much beyond the margin
+GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient
+SHORTER = (0.5, 0.25)  # fractions of a command tried before giving up on it
+REVERSAL = -0.5  # cosine between consecutive commands below which they oscillate
+STUCK_STEPS = 40  # decisions without progress after which escape hands control to the next driver
+PROGRESS = 0.02  # [m] ... progress: coming this much closer to the goal than ever before in the run
+
+
+def constants() -> dict[str, int | float | tuple]:
+    """The heuristics' tuning constants by name, the reactive step's among them: what makes two
+    runs of the same heuristics the same."""
+    tuning = sorted({**vars(reactive), **globals()}.items())
+    return {name: value for name, value in tuning if name.isupper() and isinstance(value, int | float | tuple)}
+
+
+def parse_heuristics(text: str) -> tuple[str, ...]:
+    """``all`` (the six), ``none``, or comma-separated names, as the CLI's ``--heuristics`` takes them."""
+    if text.strip() == "all":
+        return HEURISTICS
+    if text.strip() == "none":
+        return ()
+    return check_heuristics(tuple(h.strip() for h in text.split(",") if h.strip()))
+
+
+def check_heuristics(names: tuple[str, ...]) -> tuple[str, ...]:
+    unknown = set(names) - set(HEURISTICS)
+    if unknown:
+        raise ValueError(f"unknown heuristic(s) {sorted(unknown)}; choose from {', '.join(HEURISTICS)}")
+    return tuple(h for h in HEURISTICS if h in names)
+
+
+def guard(
+    policy: Callable[[np.ndarray], np.ndarray],
+    obs: np.ndarray,
+    names: tuple[str, ...],
+    task: Task = KELLY1996,
+    margin: float = MARGIN,
+) -> np.ndarray:
+    """``policy(obs)`` passed through the named heuristics, keeping ``margin`` [m] of clearance;
+    obs (n, 7) -> (n, 3)."""
+    step = policy(obs)
+    if not names:
+        return step
+    theta, obstacle, goal = task.world_from_obs(obs)
+    now = task.clearance(theta, obstacle) if {"approach", "slide", "collisions"} & set(names) else None
+    world = (obstacle, task, task.obstacle_radius + margin, now)
+    if "oscillation" in names:
+        step = _avoid_reversal(policy, step, theta, obstacle, goal, task)
+    if "limits" in names:
+        step = within_limits(theta, step, task)
+    if "approach" in names:
+        step = _approach(theta, step, goal, world)
+    if "slide" in names:
+        step = _slide(theta, step, goal, world, keep_limits="limits" in names)
+    if "collisions" in names:
+        step = _avoid_contact(theta, step, world, keep_limits="limits" in names)
+    return step
+
+
+def check_margin(margin: float) -> float:
+    """``margin`` as a float, or a ValueError unless it is a finite number of metres in [0, MAX_MARGIN]."""
+    if isinstance(margin, bool) or not isinstance(margin, int | float | np.integer | np.floating):
+        raise ValueError(f"margin must be a number of metres, got {type(margin).__name__}")
+    if not np.isfinite(margin) or not 0 <= margin <= MAX_MARGIN:
+        raise ValueError(f"margin must be in [0, {MAX_MARGIN:g}] m, got {float(margin):g}")
+    return float(margin)
+
+
+MEMORY = ("best", "since", "driver")
+"""escape's memory, one row per run: the closest it has come to the goal [m], decisions since it
+last came ``PROGRESS`` closer, and which driver acts."""
+
+
+def start_runs(n: int) -> np.ndarray:
+    """escape's memory for ``n`` runs that have not started: (n, 3)."""
+    memory = np.zeros((n, len(MEMORY)))
+    memory[:, 0] = np.inf
+    return memory
+
+
+def drive(
+    drivers: list[Callable[[np.ndarray], np.ndarray]], obs: np.ndarray, memory: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One decision of every run by its current driver, and the memory after it; obs (n, 7)."""
+    check_memory(memory, len(obs), len(drivers))
+    memory = memory.copy()
+    best, since, driver = memory.T  # views into the copy
+    distance = np.hypot(obs[:, 5], obs[:, 6])
+    closer = distance < best - PROGRESS
+    best[closer] = distance[closer]
+    since += 1
+    since[closer] = 0
+    stuck = since >= STUCK_STEPS
+    if stuck.any():
+        driver[stuck] = (driver[stuck] + 1) % len(drivers)
+        since[stuck] = 0
+    if len(obs) and driver.min() == driver.max():  # one driver for the whole batch, as always at batch 1
+        return drivers[int(driver[0])](obs), memory
+    step = np.empty((len(obs), 3))
+    for k, act in enumerate(drivers):
+        rows = driver == k
+        if rows.any():
+            step[rows] = act(obs[rows])
+    return step, memory
+
+
+def check_memory(memory: np.ndarray, n: int, drivers: int) -> None:
+    """A ValueError unless ``memory`` is escape's memory of ``n`` runs among ``drivers`` drivers."""
+    if memory.shape != (n, len(MEMORY)) or np.isnan(memory).any():
+        raise ValueError(f"memory must be a ({n}, {len(MEMORY)}) array without NaN, not {memory.shape}")
+    which = memory[:, 2]
+    if not np.all((which >= 0) & (which < drivers) & (which == np.round(which))):
+        raise ValueError(f"memory's driver column must hold driver numbers 0..{drivers - 1}")
+
+
+def within_limits(
+    theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996, margin: float | np.ndarray = LIMIT_MARGIN
+) -> np.ndarray:
+    """The step clipped so that theta + step stays ``margin`` [rad] (a number, or one per row (n, 1))
+    inside the joint limits; a joint already closer is not pushed, only kept from going further."""
+    low, high = task.qlim[:, 0] + margin, task.qlim[:, 1] - margin
+    return np.clip(theta + step, np.minimum(low, theta), np.maximum(high, theta)) - theta
+
+
+def _safe(theta: np.ndarray, step: np.ndarray, world: tuple) -> np.ndarray:
+    """Where theta + step keeps the margin (``world``: obstacle, task, radius + margin, theta's own
+    clearance), or, from inside it, comes no closer to the obstacle."""
+    obstacle, task, keep, now = world
+    after = task.clearance(theta + step, obstacle)
+    return (after >= keep) | (after >= now)
+
+
+def _avoid_contact(theta: np.ndarray, step: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
+    obstacle, task = world[:2]
+    step = step.copy()
+    bad = ~_safe(theta, step, world)
+    for fraction in SHORTER:
+        if not bad.any():
+            return step
+        rows = np.flatnonzero(bad)
+        trial = step[rows] * fraction
+        ok = _safe(theta[rows], trial, _rows(world, rows))
+        step[rows[ok]] = trial[ok]
+        bad[rows[ok]] = False
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        away = _away_from_obstacle(theta[rows], obstacle[rows], task)
+        if keep_limits:
+            away = within_limits(theta[rows], away, task)
+        ok = _safe(theta[rows], away, _rows(world, rows))
+        step[rows] = np.where(ok[:, None], away, 0.0)
+    return step
+
+
+def _rows(world: tuple, rows: np.ndarray) -> tuple:
+    obstacle, task, keep, now = world
+    return obstacle[rows], task, keep, now[rows]
+
+
+def _clearance_gradient(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
+    """d clearance / d theta by forward differences, (n, 3)."""
+    base = task.clearance(theta, obstacle)
+    moved = theta[:, None, :] + GRADIENT_STEP * np.eye(3)
+    return (task.clearance(moved, obstacle[:, None, :]) - base[:, None]) / GRADIENT_STEP
+
+
+def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
+    """A full step up the gradient of the clearance."""
+    grad = _clearance_gradient(theta, obstacle, task)
+    largest = np.max(np.abs(grad), axis=-1, keepdims=True)
+    return task.max_step * grad / np.maximum(largest, 1e-12)
+
+
+def _approach(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple) -> np.ndarray:
+    task = world[1]
+    distance = np.linalg.norm(task.fkine(theta) - goal, axis=-1)
+    near = np.flatnonzero(distance < APPROACH_RADIUS)
+    if not len(near):
+        return step
+    direct = step_onto_goal(theta[near], goal[near], APPROACH_ITERATIONS, task)
+    after = np.linalg.norm(task.fkine(theta[near] + direct) - goal[near], axis=-1)
+    take = (after < distance[near] - APPROACH_GAIN) & _safe(theta[near], direct, _rows(world, near))
+    step = step.copy()
+    step[near[take]] = direct[take]
+    return step
+
+
+def _slide(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
+    bad = np.flatnonzero(~_safe(theta, step, world))
+    if not len(bad):
+        return step
+    obstacle, task, keep, now = _rows(world, bad)
+    theta_b = theta[bad]
+    goalward = step_onto_goal(theta_b, goal[bad], SLIDE_ITERATIONS, task)
+    normal = _clearance_gradient(theta_b, obstacle, task)
+    unit = normal / np.maximum(np.sum(normal * normal, axis=-1, keepdims=True), 1e-12)  # normal / |normal|^2
+    into = np.minimum(np.sum(goalward * normal, axis=-1, keepdims=True), 0.0)
+    deficit = keep + SLIDE_CLEARANCE - now
+    slide = goalward - into * unit + np.maximum(deficit, 0.0)[:, None] * unit
+    largest = np.max(np.abs(slide), axis=-1, keepdims=True)
+    slide = slide * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
+    if keep_limits:
+        slide = within_limits(theta_b, slide, task)
+    take = _safe(theta_b, slide, _rows(world, bad))
+    step = step.copy()
+    step[bad[take]] = slide[take]
+    return step
+
+
+def _avoid_reversal(
+    policy: Callable[[np.ndarray], np.ndarray],
+    step: np.ndarray,
+    theta: np.ndarray,
+    obstacle: np.ndarray,
+    goal: np.ndarray,
+    task: Task,
+) -> np.ndarray:
+    after = policy(task.observe(theta + step, obstacle, goal))
+    dot = np.sum(step * after, axis=-1)
+    norms = np.linalg.norm(step, axis=-1) * np.linalg.norm(after, axis=-1)
+    reverses = dot < REVERSAL * np.maximum(norms, 1e-12)
+    if not reverses.any():
+        return step
+    # the way out: a reactive step toward the goal and off the obstacle
+    step = step.copy()
+    step[reverses] = reactive_step(theta[reverses], obstacle[reverses], goal[reverses], repel=True, task=task)
+    return step

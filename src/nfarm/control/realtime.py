@@ -1,0 +1,838 @@
+"""The real-time path: the whole controller, heuristics and escape's memory included, as compiled kernels.
+
+A decision is normalise -> fuzzify -> hidden layer(s) -> output memberships -> defuzzify (centroid
+or local) -> clip, then the safety layers of :mod:`nfarm.control.heuristics`, with the same arithmetic as
+the NumPy reference (``NeuroFuzzyController.numpy_act`` with :func:`nfarm.control.heuristics.guard`) and
+the PyTorch module, except that the rule bases run in float32 (their commands agree to float32
+rounding). A fuzzified input has at most two non-zero memberships per variable, so the first
+hidden layer sums 14 weight rows instead of 105; a committee's later layers are its members'
+blocks, and a row whose driver is one rule base alone (escape) runs that one only. A call is one
+numba kernel, row by row, escape's memory included; batches from ``PARALLEL_ROWS`` rows up are
+spread over the cores (``prange``). (Float32 matrix products through NumPy's BLAS were measured
+in their place and were not faster on the 2-core machine: docs/performance.md.) Kernels are
+cached on disk (``cache=True``): only the very first run compiles. Their point-to-segment
+distance is :mod:`nfarm.world.geometry_kernels`' (shared with the planner's), whose edits their cache
+does not see (see there). The heuristics' constants travel in the parameter vector, not as
+globals, so that a cached kernel never keeps a constant that has since changed (numba's cache
+freezes the globals it read). The sensor filter
+(:class:`nfarm.world.noise.SensorFilter`) has its kernels here too, on the same geometry, its
+constants in a vector of their own (:func:`filter_settings`); behind a controller, filter and
+controller are one call (:meth:`CompiledController.act_filtered`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from nfarm.control.heuristics import MARGIN as DEFAULT_MARGIN
+from nfarm.control.heuristics import check_memory, constants
+from nfarm.world.geometry_kernels import nearest_on_segment
+from nfarm.world.task import KELLY1996, Task
+
+PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
+TILE = 4  # rows the kernels take through the rule bases together, each weight read once for all
+REACTIVE = -1
+"""A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
+alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
+TUNING = (
+    "MARGIN",
+    "LIMIT_MARGIN",
+    "DAMPING",
+    "REPULSION_GAIN",
+    "REPULSION_RANGE",
+    "GRADIENT_STEP",
+    "ONTO_GOAL_DAMPING",
+    "APPROACH_RADIUS",
+    "APPROACH_ITERATIONS",
+    "APPROACH_GAIN",
+    "SLIDE_ITERATIONS",
+    "SLIDE_CLEARANCE",
+    "REVERSAL",
+    "PROGRESS",
+    "STUCK_STEPS",
+)
+"""The constants of nfarm.control.heuristics and nfarm.control.reactive the kernels use, in the parameter vector's
+order (then heuristics.SHORTER, to the end); the kernels index them by these positions. MARGIN's
+place holds the controller's own margin."""
+(
+    MARGIN,
+    LIMIT_MARGIN,
+    DAMPING,
+    REPULSION_GAIN,
+    REPULSION_RANGE,
+    GRADIENT_STEP,
+    ONTO_GOAL_DAMPING,
+    APPROACH_RADIUS,
+    APPROACH_ITERATIONS,
+    APPROACH_GAIN,
+    SLIDE_ITERATIONS,
+    SLIDE_CLEARANCE,
+    REVERSAL,
+    PROGRESS,
+    STUCK_STEPS,
+) = range(len(TUNING))
+SHORTER = len(TUNING)
+
+
+@dataclass(frozen=True)
+class CompiledController:
+    """One controller packed for the kernels (:func:`compile_controller`): the rule bases' weights
+    in one float32 vector, every other number in one float64 vector, the sizes and switches in an
+    int64 vector, so a call passes three arrays."""
+
+    params: np.ndarray
+    """in_low (7), in_span (7), in_centres (7 S), out_centres (3 S), out_low (3), out_span (3),
+    link lengths (3), qlim (6), radius, max step, the heuristics' constants (``TUNING``, then
+    ``SHORTER``)."""
+    weights: np.ndarray
+    """float32: w1t (n_in, H), b1 (H), wh (L-1, M, W, W), bh (L-1, H), w2 (M, P, W), b2 (M P), with
+    M rule bases of W hidden nodes (H = M W) and P output memberships each; each member's blocks
+    of the later layers as (outputs, inputs)."""
+    layout: np.ndarray
+    """n_sets S (0: the plain network), hidden H (all members'), local defuzzifier, one switch per
+    heuristic (oscillation, limits, collisions, approach, slide), the committee's members M, then
+    the hidden layers L."""
+
+    def blocks(self) -> tuple[np.ndarray, ...]:
+        """The float32 weights as arrays (views): w1t, b1, wh, bh, w2, b2 (see ``weights``)."""
+        return _unpack_weights(self.weights, self.layout)
+
+    @property
+    def drivers(self) -> int:
+        """escape's drivers: the controller, each rule base of a committee alone, the reactive step."""
+        members = int(self.layout[8])
+        return members + 2 if members > 1 else 2
+
+    def act(
+        self, obs: np.ndarray, *, guarded: bool = True, all_cores: bool = False, reactive: bool = False
+    ) -> np.ndarray:
+        """(n, 7) checked observations -> (n, 3) delta theta, float64; ``all_cores`` spreads even a
+        small batch over the cores (numba's threads: not for a process that forks workers that act);
+        ``reactive`` puts the reactive step in the network's place (escape's last driver)."""
+        return self._act(obs, np.full(len(obs), REACTIVE if reactive else 0), guarded, all_cores)
+
+    def act_with_memory(
+        self, obs: np.ndarray, memory: np.ndarray, *, all_cores: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """heuristics.drive over this controller's drivers: each run's decision by its driver, and
+        escape's memory after it; obs (n, 7) checked, memory (n, 3)."""
+        after = np.array(memory, dtype=np.float64, order="C")
+        which = np.empty(len(obs), np.int64)
+        if after.shape != (len(obs), 3) or not _remember(obs, after, self.params, self.layout, which):
+            check_memory(after, len(obs), self.drivers)  # says what is wrong
+        return self._act(obs, which, True, all_cores), after
+
+    def act_filtered(
+        self, obs: np.ndarray, memory: np.ndarray, settings: np.ndarray, *, escape: bool
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """noise.SensorFilter over this controller, one call: its ``act_with_memory`` of obs (n, 7)
+        checked and memory (n, noise.FILTER_COLUMNS + m) float64, the filter's (``settings``:
+        :func:`filter_settings`) then the controller's (escape's where ``escape``), on one core;
+        None where the memory is not such (the filter's own path says what is wrong)."""
+        obs, memory = np.ascontiguousarray(obs), np.ascontiguousarray(memory)
+        action, after = np.empty((len(obs), 3)), np.empty(memory.shape)
+        if _filtered_act(obs, memory, settings, escape, self.params, self.weights, self.layout, action, after):
+            return action, after
+        return None
+
+    def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        out = np.empty((len(obs), 3))
+        kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
+        kernel(obs, which, self.params, self.weights, self.layout, guarded, out)
+        return out
+
+
+def compile_controller(
+    in_centres: np.ndarray,
+    out_centres: np.ndarray,
+    weights: tuple[np.ndarray, ...],
+    *,
+    defuzzifier: str,
+    heuristics: tuple[str, ...],
+    margin: float = DEFAULT_MARGIN,
+    task: Task = KELLY1996,
+) -> CompiledController:
+    """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
+    (w1 (H, n_in), b1, w2 (M P, H), b2, wh (L-1, H, H), bh (L-1, H); a committee of M rule bases
+    block-diagonal) and its safety margin [m] for the kernels."""
+    w1, b1, w2, b2, wh, bh = (np.asarray(w, dtype=np.float64) for w in weights)
+    n_sets = np.asarray(in_centres).reshape(7, -1).shape[1]
+    members = len(b2) // (3 * max(n_sets, 1))
+    net = _member_blocks(w1, b1, w2, b2, wh, bh, members)
+    params = _pack_params(in_centres, out_centres, margin, task)
+    packed = np.concatenate([np.asarray(w, dtype=np.float32).reshape(-1) for w in net])
+    flags = (defuzzifier == "local", *(name in heuristics for name in _LAYOUT_HEURISTICS))
+    layout = np.array([n_sets, len(b1), *flags, members, len(wh) + 1], dtype=np.int64)
+    return CompiledController(params, packed, layout)
+
+
+_LAYOUT_HEURISTICS = ("oscillation", "limits", "collisions", "approach", "slide")
+"""The heuristics whose on/off flags the layout holds, in its order."""
+
+
+def _member_blocks(
+    w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, wh: np.ndarray, bh: np.ndarray, members: int
+) -> tuple:
+    """The network's weights in the kernels' order, each block-diagonal layer cut into its ``members`` blocks."""
+    width, per = len(b1) // members, len(b2) // members
+    blocks = [slice(m * width, (m + 1) * width) for m in range(members)]
+    outputs_of = [slice(m * per, (m + 1) * per) for m in range(members)]
+    return (
+        w1.T,
+        b1,
+        [[layer[b, b] for b in blocks] for layer in wh],
+        bh,
+        [w2[o, b] for o, b in zip(outputs_of, blocks, strict=True)],
+        b2,
+    )
+
+
+def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float, task: Task) -> np.ndarray:
+    """The normalisers, set centres, task and tuning constants as one float64 vector (see :func:`_unpack`)."""
+    from nfarm.control.fuzzy import input_normalizer, output_normalizer
+
+    tuning = {**constants(), "MARGIN": margin}  # as they are now: the kernels read them from params, never a cache
+    inputs, outputs = input_normalizer(task), output_normalizer(task)
+    parts = (
+        inputs.low,
+        inputs.high - inputs.low,
+        in_centres,
+        out_centres,
+        outputs.low,
+        outputs.high - outputs.low,
+        task.link_lengths,
+        task.qlim,
+        [task.obstacle_radius, task.max_step],
+        [tuning[name] for name in TUNING],
+        tuning["SHORTER"],
+    )
+    return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
+
+
+@numba.njit(cache=True)
+def _unpack(params, layout):  # pragma: no cover
+    """Views into ``params``: (net, world), as the kernels below take them."""
+    n_sets = layout[0]
+    at = np.cumsum(np.array([0, 7, 7, 7 * n_sets, 3 * n_sets, 3, 3, 3, 6]))
+    net = (
+        params[at[0] : at[1]],
+        params[at[1] : at[2]],
+        params[at[2] : at[3]].reshape(7, n_sets),
+        params[at[3] : at[4]].reshape(3, n_sets),
+        params[at[4] : at[5]],
+        params[at[5] : at[6]],
+    )
+    world = (
+        params[at[6] : at[7]],
+        params[at[7] : at[8]].reshape(3, 2),
+        params[at[8]],
+        params[at[8] + 1],
+        params[at[8] + 2 :],  # the heuristics' constants
+    )
+    return net, world
+
+
+@numba.njit(cache=True)
+def _unpack_weights(weights, layout):  # pragma: no cover
+    """Views into ``weights``: w1t, b1, wh, bh, w2, b2 (see ``CompiledController.weights``)."""
+    n_sets, hidden, members, deep = layout[0], layout[1], layout[8], layout[9] - 1
+    n_in, per, width = 7 * max(n_sets, 1), 3 * max(n_sets, 1), hidden // members
+    sizes = [0, n_in * hidden, hidden, deep * members * width * width, deep * hidden, members * per * width]
+    at = np.cumsum(np.array(sizes + [members * per]))
+    return (
+        weights[at[0] : at[1]].reshape(n_in, hidden),
+        weights[at[1] : at[2]],
+        weights[at[2] : at[3]].reshape(deep, members, width, width),
+        weights[at[3] : at[4]].reshape(deep, hidden),
+        weights[at[4] : at[5]].reshape(members, per, width),
+        weights[at[5] : at[6]],
+    )
+
+
+# -- the network (float32) -------------------------------------------------------
+
+
+@numba.njit(cache=True, inline="always")
+def _sigmoid(x):  # pragma: no cover
+    return np.float32(1.0) / (np.float32(1.0) + math.exp(-x))
+
+
+@numba.njit(cache=True)
+def _fuzzify(obs, net, rows, values):  # pragma: no cover
+    """The first layer's weight rows one observation (7,) takes and their memberships, into rows
+    and values (14,): two per variable (one for the plain network); returns how many."""
+    in_low, in_span, in_centres = net[0], net[1], net[2]
+    n_sets, count = in_centres.shape[1], 0
+    for d in range(7):
+        u = min(max((obs[d] - in_low[d]) / in_span[d], 0.0), 1.0)
+        if n_sets == 0:
+            rows[count], values[count] = d, u
+            count += 1
+            continue
+        c = in_centres[d]
+        x = min(max(u, c[0]), c[n_sets - 1])
+        j = 0  # the set whose centre is the last at or below x, at most the second-last
+        while j < n_sets - 2 and c[j + 1] <= x:
+            j += 1
+        rows[count], rows[count + 1] = d * n_sets + j, d * n_sets + j + 1
+        values[count] = min(max((c[j + 1] - x) / (c[j + 1] - c[j]), 0.0), 1.0)  # membership of set j
+        values[count + 1] = min(max((x - c[j]) / (c[j + 1] - c[j]), 0.0), 1.0)  # of set j + 1
+        count += 2
+    return count
+
+
+@numba.njit(cache=True, fastmath=True)
+def _first_layer(rows, values, count, w1t, b1, first, out):  # pragma: no cover
+    """Hidden nodes first.. first + len(out) of the first layer of one fuzzified observation."""
+    for h in range(out.shape[0]):
+        out[h] = b1[first + h]
+    for i in range(count):
+        row, value = w1t[rows[i], first : first + out.shape[0]], values[i]
+        for h in range(out.shape[0]):
+            out[h] += row[h] * value
+    for h in range(out.shape[0]):
+        out[h] = _sigmoid(out[h])
+
+
+@numba.njit(cache=True, fastmath=True)
+def _layer(w, b, below, out):  # pragma: no cover
+    """out = below w^T + b for a tile's rows below (r, inputs), out (r, outputs) and one rule
+    base's block w (outputs, inputs): a full tile reads each weight once for its TILE rows."""
+    rows, inputs = below.shape
+    for k in range(w.shape[0]):
+        if rows == TILE:
+            a0 = a1 = a2 = a3 = np.float32(0.0)
+            for h in range(inputs):
+                weight = w[k, h]
+                a0 += weight * below[0, h]
+                a1 += weight * below[1, h]
+                a2 += weight * below[2, h]
+                a3 += weight * below[3, h]
+            out[0, k], out[1, k], out[2, k], out[3, k] = a0 + b[k], a1 + b[k], a2 + b[k], a3 + b[k]
+            continue
+        for r in range(rows):
+            total = np.float32(0.0)
+            for h in range(inputs):
+                total += w[k, h] * below[r, h]
+            out[r, k] = total + b[k]
+
+
+@numba.njit(cache=True)
+def _memberships(obs, which, net, weights, parts):  # pragma: no cover
+    """Each rule base's output memberships of a tile of observations (r, 7), before their
+    sigmoid, into parts (r, M, P): the rule bases some row's driver takes (which: 0 all, k > 0
+    the k-th alone, REACTIVE none)."""
+    w1t, b1, wh, bh, w2, b2 = weights
+    members, per, width = w2.shape
+    n = obs.shape[0]
+    rows, values, counts = np.empty((n, 14), np.int64), np.empty((n, 14), np.float32), np.empty(n, np.int64)
+    for r in range(n):
+        counts[r] = _fuzzify(obs[r], net, rows[r], values[r])
+    hidden, below = np.empty((n, width), np.float32), np.empty((n, width), np.float32)
+    memberships = np.empty((n, per), np.float32)
+    for m in range(members):
+        if not np.any((which == 0) | (which == m + 1)):
+            continue
+        for r in range(n):
+            _first_layer(rows[r], values[r], counts[r], w1t, b1, m * width, hidden[r])
+        for layer in range(wh.shape[0]):
+            below[:] = hidden
+            _layer(wh[layer, m], bh[layer, m * width : (m + 1) * width], below, hidden)
+            for r in range(n):
+                for h in range(width):
+                    hidden[r, h] = _sigmoid(hidden[r, h])
+        _layer(w2[m], b2[m * per : (m + 1) * per], hidden, memberships)
+        parts[:, m] = memberships
+
+
+@numba.njit(cache=True)
+def _decode(parts, which, net, local, max_step, out):  # pragma: no cover
+    """The clipped command (3,) of each rule base's output memberships (M, P) before their sigmoid
+    (taken in float64, so that saturated memberships keep their order): their average (which 0)
+    or rule base which - 1's, defuzzified; into out."""
+    out_centres, out_low, out_span = net[3], net[4], net[5]
+    n_sets = out_centres.shape[1]
+    mu = np.zeros(parts.shape[1])
+    first, last = (0, parts.shape[0]) if which == 0 else (which - 1, which)
+    for m in range(first, last):
+        for k in range(mu.shape[0]):
+            mu[k] += 1.0 / (1.0 + math.exp(-np.float64(parts[m, k])))
+    mu /= last - first
+    for joint in range(3):
+        if n_sets == 0:
+            u = mu[joint]
+        else:
+            c = out_centres[joint]
+            m = mu[joint * n_sets : (joint + 1) * n_sets]
+            first, last = 0, n_sets - 1
+            if local:
+                peak = 0
+                for k in range(1, n_sets):
+                    if m[k] > m[peak]:
+                        peak = k
+                first, last = max(peak - 1, 0), min(peak + 1, n_sets - 1)
+            total = weighted = 0.0
+            for k in range(first, last + 1):
+                total += m[k]
+                weighted += m[k] * c[k]
+            u = weighted / total if total > 0 else 0.5
+        out[joint] = min(max(out_low[joint] + u * out_span[joint], -max_step), max_step)
+
+
+@numba.njit(cache=True)
+def _network(obs, which, net, weights, local, max_step, out):  # pragma: no cover
+    """A tile of observations (r, 7) -> each row's command by its rule base(s), into out (r, 3)
+    (the reactive driver's rows untouched)."""
+    w2 = weights[4]
+    parts = np.empty((obs.shape[0], w2.shape[0], w2.shape[1]), np.float32)
+    _memberships(obs, which, net, weights, parts)
+    for r in range(obs.shape[0]):
+        if which[r] != REACTIVE:
+            _decode(parts[r], which[r], net, local, max_step, out[r])
+
+
+# -- the arm and the world (world/task.py, scalar) ------------------------------
+
+
+@numba.njit(cache=True)
+def _points(theta, lengths):  # pragma: no cover
+    """Joint positions p0..p3 (p3 the end-effector) of one configuration: (4, 2)."""
+    p = np.zeros((4, 2))
+    angle = 0.0
+    for i in range(3):
+        angle += theta[i]
+        p[i + 1, 0] = p[i, 0] + math.cos(angle) * lengths[i]
+        p[i + 1, 1] = p[i, 1] + math.sin(angle) * lengths[i]
+    return p
+
+
+@numba.njit(cache=True)
+def _clearance(theta, ox, oy, lengths):  # pragma: no cover
+    """task.clearance of one configuration: the obstacle centre's distance to the nearest link."""
+    p = _points(theta, lengths)
+    best = np.inf
+    for s in range(3):
+        best = min(best, nearest_on_segment(ox, oy, p[s, 0], p[s, 1], p[s + 1, 0], p[s + 1, 1])[2])
+    return best
+
+
+@numba.njit(cache=True)
+def _clears(theta, step, ox, oy, lengths, keep, now, settled):  # pragma: no cover
+    """theta + step keeps ``keep`` [m] between the obstacle's centre and every link or, from inside
+    it and where ``settled``, comes no closer than ``now``, theta's own clearance."""
+    after = _clearance(theta + step, ox, oy, lengths)
+    return after >= keep or (settled and after >= now)
+
+
+@numba.njit(cache=True)
+def _safe(theta, step, ox, oy, world, now):  # pragma: no cover
+    """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer than
+    ``now``, theta's own clearance."""
+    lengths, _, radius, _, tuning = world
+    return _clears(theta, step, ox, oy, lengths, radius + tuning[MARGIN], now, True)
+
+
+@numba.njit(cache=True)
+def _within_limits(theta, step, qlim, margin):  # pragma: no cover
+    out = np.empty(3)
+    for i in range(3):
+        low, high = qlim[i, 0] + margin, qlim[i, 1] - margin
+        out[i] = min(max(theta[i] + step[i], min(low, theta[i])), max(high, theta[i])) - theta[i]
+    return out
+
+
+@numba.njit(cache=True)
+def _damped_step(p, gx, gy, damping):  # pragma: no cover
+    """J^T (J J^T + damping^2 I)^-1 (goal - e) for joint positions p (4, 2): reactive.toward_goal."""
+    ex, ey = p[3, 0], p[3, 1]
+    jx, jy = np.empty(3), np.empty(3)  # Jacobian rows: d ex / d theta, d ey / d theta
+    for i in range(3):
+        jx[i], jy[i] = -(ey - p[i, 1]), ex - p[i, 0]
+    a = jx[0] * jx[0] + jx[1] * jx[1] + jx[2] * jx[2] + damping**2
+    b = jx[0] * jy[0] + jx[1] * jy[1] + jx[2] * jy[2]
+    d = jy[0] * jy[0] + jy[1] * jy[1] + jy[2] * jy[2] + damping**2
+    rx, ry = gx - ex, gy - ey
+    det = a * d - b * b
+    wx, wy = (d * rx - b * ry) / det, (a * ry - b * rx) / det
+    step = np.empty(3)
+    for i in range(3):
+        step[i] = jx[i] * wx + jy[i] * wy
+    return step
+
+
+@numba.njit(cache=True)
+def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
+    """reactive.reactive_step(repel=True) for one configuration."""
+    lengths, qlim, radius, max_step, tuning = world
+    p = _points(theta, lengths)
+    step = _damped_step(p, gx, gy, tuning[DAMPING])
+    for link in range(3):
+        nx, ny, distance = nearest_on_segment(ox, oy, p[link, 0], p[link, 1], p[link + 1, 0], p[link + 1, 1])
+        awx, awy = nx - ox, ny - oy
+        surface = max(distance - radius, 1e-3)
+        reach = tuning[REPULSION_RANGE]
+        gain = tuning[REPULSION_GAIN] * (1 / surface - 1 / reach) if surface < reach else 0.0
+        scale = max(distance, 1e-9)
+        dirx, diry = awx / scale, awy / scale
+        for joint in range(link + 1):
+            lx, ly = nx - p[joint, 0], ny - p[joint, 1]
+            step[joint] += gain * (-ly * dirx + lx * diry)
+    largest = max(abs(step[0]), abs(step[1]), abs(step[2]))
+    shrink = min(1.0, max_step / max(largest, 1e-12))
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = min(max(theta[i] + step[i] * shrink, qlim[i, 0]), qlim[i, 1]) - theta[i]
+    return out
+
+
+@numba.njit(cache=True)
+def _clearance_gradient(theta, ox, oy, world):  # pragma: no cover
+    lengths, delta = world[0], world[4][GRADIENT_STEP]
+    base = _clearance(theta, ox, oy, lengths)
+    grad = np.empty(3)
+    for i in range(3):
+        moved = theta.copy()
+        moved[i] += delta
+        grad[i] = (_clearance(moved, ox, oy, lengths) - base) / delta
+    return grad
+
+
+@numba.njit(cache=True)
+def _away_from_obstacle(theta, ox, oy, world):  # pragma: no cover
+    max_step = world[3]
+    grad = _clearance_gradient(theta, ox, oy, world)
+    largest = max(max(abs(grad[0]), abs(grad[1])), abs(grad[2]))
+    return max_step * grad / max(largest, 1e-12)
+
+
+@numba.njit(cache=True)
+def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
+    """reactive.step_onto_goal for one configuration."""
+    lengths, qlim, _, max_step, tuning = world
+    step = np.zeros(3)
+    for _ in range(iterations):
+        pull = _damped_step(_points(theta + step, lengths), gx, gy, tuning[ONTO_GOAL_DAMPING])
+        for i in range(3):
+            moved = min(max(step[i] + pull[i], -max_step), max_step)
+            low, high = qlim[i, 0] + tuning[LIMIT_MARGIN], qlim[i, 1] - tuning[LIMIT_MARGIN]
+            step[i] = min(max(theta[i] + moved, low), high) - theta[i]
+    return step
+
+
+@numba.njit(cache=True)
+def _approach(theta, step, e, ox, oy, gx, gy, world, now):  # pragma: no cover
+    lengths, tuning = world[0], world[4]
+    distance = math.sqrt((e[0] - gx) ** 2 + (e[1] - gy) ** 2)
+    if distance >= tuning[APPROACH_RADIUS]:
+        return step
+    direct = _step_onto_goal(theta, gx, gy, int(tuning[APPROACH_ITERATIONS]), world)
+    e2 = _points(theta + direct, lengths)[3]
+    after = math.sqrt((e2[0] - gx) ** 2 + (e2[1] - gy) ** 2)
+    if after < distance - tuning[APPROACH_GAIN] and _safe(theta, direct, ox, oy, world, now):
+        return direct
+    return step
+
+
+@numba.njit(cache=True)
+def _slide(theta, step, ox, oy, gx, gy, world, limits, now):  # pragma: no cover
+    _, qlim, radius, max_step, tuning = world
+    if _safe(theta, step, ox, oy, world, now):
+        return step
+    goalward = _step_onto_goal(theta, gx, gy, int(tuning[SLIDE_ITERATIONS]), world)
+    normal = _clearance_gradient(theta, ox, oy, world)
+    scale = max(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2], 1e-12)
+    into = min(goalward[0] * normal[0] + goalward[1] * normal[1] + goalward[2] * normal[2], 0.0)
+    margin = tuning[MARGIN] + tuning[SLIDE_CLEARANCE]
+    deficit = max(radius + margin - now, 0.0)
+    slide = np.empty(3)
+    for i in range(3):
+        unit = normal[i] / scale
+        slide[i] = goalward[i] - into * unit + deficit * unit
+    largest = max(max(abs(slide[0]), abs(slide[1])), abs(slide[2]))
+    slide = slide * min(1.0, max_step / max(largest, 1e-12))
+    if limits:
+        slide = _within_limits(theta, slide, qlim, tuning[LIMIT_MARGIN])
+    return slide if _safe(theta, slide, ox, oy, world, now) else step
+
+
+# -- one guarded decision, and batches of them ----------------------------------
+
+
+@numba.njit(cache=True)
+def _world(obs, lengths):  # pragma: no cover
+    """theta (3,), the end-effector (2,), the obstacle and the goal of one observation."""
+    theta = obs[:3].copy()
+    e = _points(theta, lengths)[3]
+    return theta, e, obs[3] + e[0], obs[4] + e[1], obs[5] + e[0], obs[6] + e[1]
+
+
+@numba.njit(cache=True)
+def _observe(theta, ox, oy, gx, gy, lengths, out):  # pragma: no cover
+    """task.observe of one configuration, the obstacle and the goal: into out (7,)."""
+    e = _points(theta, lengths)[3]
+    out[:3] = theta
+    out[3], out[4], out[5], out[6] = ox - e[0], oy - e[1], gx - e[0], gy - e[1]
+
+
+@numba.njit(cache=True)
+def _ahead(obs, step, lengths, out):  # pragma: no cover
+    """The observation (7,) after ``step``: the oscillation layer's look-ahead, into out."""
+    theta, _, ox, oy, gx, gy = _world(obs, lengths)
+    _observe(theta + step, ox, oy, gx, gy, lengths, out)
+
+
+@numba.njit(cache=True)
+def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cover
+    """heuristics.guard's layers over ``command`` (3,) for one observation, into out (3,): after
+    is the command's policy one step later (the oscillation layer's look-ahead); with
+    ``reactive``, the reactive step takes the command's place: heuristics.guard(PotentialField().act, obs)."""
+    lengths, qlim, _, _, tuning = world
+    oscillation, limits, collisions, approach, slide = flags
+    theta, e, ox, oy, gx, gy = _world(obs, lengths)
+    step = command.copy()
+    if reactive:
+        step = _reactive_step(theta, ox, oy, gx, gy, world)
+        oscillation = False  # its way out of a reversal is this very step
+    if oscillation:
+        dot = step[0] * after[0] + step[1] * after[1] + step[2] * after[2]
+        norms = math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2) * math.sqrt(
+            after[0] ** 2 + after[1] ** 2 + after[2] ** 2
+        )
+        if dot < tuning[REVERSAL] * max(norms, 1e-12):
+            step = _reactive_step(theta, ox, oy, gx, gy, world)
+    if limits:
+        step = _within_limits(theta, step, qlim, tuning[LIMIT_MARGIN])
+    now = _clearance(theta, ox, oy, lengths) if approach or slide or collisions else 0.0
+    if approach:
+        step = _approach(theta, step, e, ox, oy, gx, gy, world, now)
+    if slide:
+        step = _slide(theta, step, ox, oy, gx, gy, world, limits, now)
+    if collisions and not _safe(theta, step, ox, oy, world, now):
+        for fraction in tuning[SHORTER:]:
+            trial = step * fraction
+            if _safe(theta, trial, ox, oy, world, now):
+                out[:] = trial
+                return
+        away = _away_from_obstacle(theta, ox, oy, world)
+        if limits:
+            away = _within_limits(theta, away, qlim, tuning[LIMIT_MARGIN])
+        step = away if _safe(theta, away, ox, oy, world, now) else np.zeros(3)
+    out[:] = step
+
+
+@numba.njit(cache=True)
+def _decide(obs, which, net, weights, local, world, flags, out):  # pragma: no cover
+    """The guarded decisions of a tile of observations (r, 7), each by its driver, into out (r, 3)."""
+    n = obs.shape[0]
+    command, after = np.zeros((n, 3)), np.zeros((n, 3))
+    _network(obs, which, net, weights, local, world[3], command)
+    if flags[0]:  # oscillation: the same rule bases one step ahead
+        look = np.empty((n, 7))
+        for r in range(n):
+            _ahead(obs[r], command[r], world[0], look[r])
+        _network(look, which, net, weights, local, world[3], after)
+    for r in range(n):
+        _guard(obs[r], command[r], after[r], which[r] == REACTIVE, world, flags, out[r])
+
+
+@numba.njit(cache=True)
+def _flags(layout, guarded):  # pragma: no cover
+    """Which heuristics run: (oscillation, limits, collisions, approach, slide)."""
+    on = layout[3:8] != 0
+    return (guarded and on[0], guarded and on[1], guarded and on[2], guarded and on[3], guarded and on[4])
+
+
+@numba.njit(cache=True)
+def _decide_tile(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+    net, world = _unpack(params, layout)
+    flags, weights = _flags(layout, guarded), _unpack_weights(weights, layout)
+    if np.any(which == REACTIVE) or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]:
+        _decide(obs, which, net, weights, layout[2] != 0, world, flags, out)
+    else:
+        _network(obs, which, net, weights, layout[2] != 0, world[3], out)
+
+
+@numba.njit(cache=True)
+def _act_serial(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+    for start in range(0, obs.shape[0], TILE):
+        end = start + TILE
+        _decide_tile(obs[start:end], which[start:end], params, weights, layout, guarded, out[start:end])
+
+
+@numba.njit(cache=True, parallel=True)
+def _act_parallel(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+    for tile in numba.prange((obs.shape[0] + TILE - 1) // TILE):
+        start, end = tile * TILE, tile * TILE + TILE
+        _decide_tile(obs[start:end], which[start:end], params, weights, layout, guarded, out[start:end])
+
+
+@numba.njit(cache=True)
+def _remember(obs, memory, params, layout, which):  # pragma: no cover
+    """heuristics.drive's escape for every run: memory (n, 3) updated in place, each run's driver
+    into which (n,) as the kernels number them; False where the memory is not escape's."""
+    tuning = _unpack(params, layout)[1][4]
+    members = layout[8]
+    drivers = members + 2 if members > 1 else 2
+    for n in range(obs.shape[0]):
+        best, since, driver = memory[n, 0], memory[n, 1], memory[n, 2]
+        if math.isnan(best) or math.isnan(since) or not (0 <= driver < drivers and driver == round(driver)):
+            return False
+        distance = math.hypot(obs[n, 5], obs[n, 6])
+        if distance < best - tuning[PROGRESS]:
+            best, since = distance, 0.0
+        else:
+            since += 1
+        if since >= tuning[STUCK_STEPS]:
+            driver, since = (driver + 1) % drivers, 0.0
+        memory[n, 0], memory[n, 1], memory[n, 2] = best, since, driver
+        which[n] = REACTIVE if driver == drivers - 1 else int(driver)
+    return True
+
+
+# -- the sensor filter (nfarm.world.noise.SensorFilter) ---------------------------------
+
+
+def filter_settings(
+    task: Task, *, columns: int, keep: float, limit_sigmas: float, prior_variance: float, settle_readings: int
+) -> np.ndarray:
+    """The sensor filter's numbers for its kernels, in one float64 vector: link lengths (3), qlim
+    (6), the step bound, ``columns`` (of its memory, noise.FILTER_COLUMNS: the layout of
+    :func:`_estimate`'s), ``keep`` (the obstacle's radius plus the policy's margin [m]),
+    ``limit_sigmas``, ``prior_variance`` (of an obstacle reading, at the first one [m^2]),
+    ``settle_readings``, then heuristics.SHORTER (as it is now: never a cache's)."""
+    numbers = [task.max_step, columns, keep, limit_sigmas, prior_variance, settle_readings]
+    parts = (task.link_lengths, task.qlim, numbers, constants()["SHORTER"])
+    return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
+
+
+@numba.njit(cache=True)
+def _unpack_filter(settings):  # pragma: no cover
+    """filter_settings' vector: lengths, qlim, max step, columns, keep, limit sigmas, prior
+    variance, settle readings, the shorter fractions."""
+    return (
+        settings[0:3],
+        settings[3:9].reshape(3, 2),
+        settings[9],
+        int(settings[10]),
+        settings[11],
+        settings[12],
+        settings[13],
+        settings[14],
+        settings[15:],
+    )
+
+
+@numba.njit(cache=True)
+def _estimate(obs, memory, lengths, qlim, filtered, state):  # pragma: no cover
+    """SensorFilter.estimate of one run: its reading obs (7,) and the filter's memory (13,) before
+    it -> the filtered observation into filtered (7,), the memory after it into state (13,).
+
+    theta is the last estimate plus the last command, corrected by 1 / (t + 1) of what the reading
+    says, clipped to the joint limits; the obstacle's and the goal's sums gain their readings
+    placed at the estimated end-effector; the surprise gains the squared miss of the prediction."""
+    count = memory[10]
+    seen = count + 1
+    theta, miss2 = np.empty(3), 0.0
+    for i in range(3):
+        predicted = memory[i] + memory[3 + i]
+        miss = obs[i] - predicted
+        miss2 += miss * miss
+        theta[i] = min(max(predicted + miss / seen if count > 0 else obs[i], qlim[i, 0]), qlim[i, 1])
+    end = _points(theta, lengths)[3]
+    squares = 0.0
+    for k in range(2):
+        state[6 + k] = memory[6 + k] + obs[3 + k] + end[k]
+        state[8 + k] = memory[8 + k] + obs[5 + k] + end[k]
+        reading = obs[3 + k] + end[k]
+        squares += reading * reading
+    state[:3] = theta
+    state[3:6] = 0.0
+    state[10], state[11], state[12] = seen, memory[11] + (miss2 if count > 0 else 0.0), memory[12] + squares
+    _observe(theta, state[6] / seen, state[7] / seen, state[8] / seen, state[9] / seen, lengths, filtered)
+
+
+@numba.njit(cache=True)
+def _settle(state, command, settings, out):  # pragma: no cover
+    """The filter's own layers over one run's command (3,), with its memory after this reading
+    state (13,): the command clipped to the step bound, kept ``limit sigmas`` standard errors of the
+    angle estimate from the joint limits, then kept clear of the obstacle; into out (3,) and
+    state[3:6] (what the arm will do). A NaN stays NaN (0 in the other joints).
+
+    keep_clear: the command, then its shorter versions, then no move, the first that keeps
+    ``keep`` plus ``limit sigmas`` standard errors of the obstacle's estimated position from its
+    surface or, once ``settle readings`` are in, comes no closer to it; the obstacle's variance is
+    estimated from its readings, and taken as ``prior variance`` at the first one; with no
+    noise (no standard error) the command passes."""
+    lengths, qlim, max_step, _, keep, sigmas, prior, settle, fractions = _unpack_filter(settings)
+    theta, seen = state[0:3], state[10]
+    if np.isnan(command).any():
+        out[:] = 0.0 * command
+        state[3:6] = out
+        return
+    step = np.empty(3)
+    for i in range(3):
+        step[i] = min(max(command[i], -max_step), max_step)
+    angle_sigma = math.sqrt(state[11] / max(3 * (seen - 1), 1.0) / (1 + 1 / max(seen - 1, 1.0)))
+    step = _within_limits(theta, step, qlim, sigmas * angle_sigma / math.sqrt(seen))
+    spread = (state[12] - (state[6] * state[6] + state[7] * state[7]) / seen) / max(2 * (seen - 1), 1.0)
+    variance = prior if seen == 1 else max(spread, 0.0)
+    margin = sigmas * math.sqrt(variance / seen)
+    fraction = 1.0
+    if margin != 0:
+        ox, oy = state[6] / seen, state[7] / seen
+        now = _clearance(theta, ox, oy, lengths)
+        fraction = 0.0  # no move: it does not come closer
+        for k in range(len(fractions) + 1):
+            trial = 1.0 if k == 0 else fractions[k - 1]
+            if _clears(theta, trial * step, ox, oy, lengths, keep + margin, now, seen >= settle):
+                fraction = trial
+                break
+    for i in range(3):
+        out[i] = fraction * step[i]
+    state[3:6] = out
+
+
+@numba.njit(cache=True)
+def _filter_estimate(obs, memory, settings, filtered, state):  # pragma: no cover
+    """_estimate of each run: obs (n, 7), memory (n, columns or more), into filtered (n, 7) and
+    state's first columns; False where some run's filter memory is not finite."""
+    lengths, qlim, _, columns = _unpack_filter(settings)[:4]
+    for r in range(obs.shape[0]):
+        for k in range(columns):
+            if not math.isfinite(memory[r, k]):
+                return False
+        _estimate(obs[r], memory[r], lengths, qlim, filtered[r], state[r])
+    return True
+
+
+@numba.njit(cache=True)
+def _filter_settle(state, command, settings, out):  # pragma: no cover
+    """_settle of each run: state (n, columns or more), command (n, 3), into out (n, 3)."""
+    for r in range(command.shape[0]):
+        _settle(state[r], command[r], settings, out[r])
+
+
+@numba.njit(cache=True)
+def _filtered_act(obs, memory, settings, escape, params, weights, layout, action, after):  # pragma: no cover
+    """SensorFilter(controller).act_with_memory in one call, serial: memory (n, columns + m) the
+    filter's, then the controller's (escape's where ``escape``), into action (n, 3) and after (as
+    memory); False where the memory is not such (nothing is then to be read from the outputs)."""
+    n = obs.shape[0]
+    filtered = np.empty((n, 7))
+    if not _filter_estimate(obs, memory, settings, filtered, after):
+        return False
+    columns = _unpack_filter(settings)[3]
+    inner = after[:, columns:]
+    inner[:] = memory[:, columns:]
+    which = np.zeros(n, np.int64)
+    if escape and not _remember(filtered, inner, params, layout, which):
+        return False
+    command = np.empty((n, 3))
+    _act_serial(filtered, which, params, weights, layout, True, command)
+    _filter_settle(after, command, settings, action)
+    return True

@@ -1,0 +1,582 @@
+"""Speed, measured side by side in one process: the real-time controller against what a user
+would pick instead (a torch forward, a bare NumPy MLP, scikit-fuzzy, simpful), the flagship
+(with its memory, against a bare NumPy forward of its rule bases and ONNX Runtime), plus the
+rollout, the expert and training. Each decision row states its floor: the multiply-adds and
+weight bytes a decision needs, and the time they take at the machine's measured float32
+matrix-product speed. Sits at the end of the data flow, beside ``reproduce``.
+
+Timings are medians of repeated loops; absolute numbers drift with the machine and its
+load (recorded with the result), the ratios within one run are what to compare.
+The peers come with the ``bench`` extra and are imported only here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nfarm.control.fuzzy import preset
+from nfarm.control.heuristics import HEURISTICS, LAYERS, start_runs
+from nfarm.control.network import NeuroFuzzyController, encode_inputs
+from nfarm.learning.demos import DEFAULT_SAMPLES, make_demos
+from nfarm.learning.train import DEFAULT_EPOCHS, TrainSettings, fit
+from nfarm.world.scenarios import EVALUATION_SEED, sample_scenarios, save_scenarios
+from nfarm.world.task import KELLY1996
+
+PEER_SETS = 3  # triangular terms per variable of the scikit-fuzzy and simpful peers
+PEER_RULES = 27
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What ``nfarm bench`` measures; ``quick`` trades precision for a run of a minute or two."""
+
+    quick: bool = False
+    seed: int = 0
+    rollout_scenarios: int = 1000
+    expert_scenarios: int = 20
+    train_epochs: int = DEFAULT_EPOCHS
+    repeats: int = 5
+    """Timed repeats of each loop; the median is reported."""
+    min_seconds: float = 0.2
+    """Each repeat loops until it has run at least this long."""
+    batches: tuple[int, ...] = (1000, 100_000)
+    """Batch sizes timed beside batch 1."""
+
+    @classmethod
+    def make(cls, quick: bool, seed: int = 0) -> BenchSettings:
+        if quick:
+            return cls(True, seed, expert_scenarios=5, train_epochs=200, repeats=3, min_seconds=0.05)
+        return cls(False, seed)
+
+
+@dataclass
+class Row:
+    name: str
+    value: float
+    unit: str
+    note: str = ""
+
+
+@dataclass
+class BenchResult:
+    settings: dict
+    machine: dict
+    rows: list[Row] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def value(self, name: str) -> float | None:
+        return next((r.value for r in self.rows if r.name == name), None)
+
+    def ratios(self) -> dict[str, float]:
+        """The issue's targets as ratios of rows measured in this run (where both were measured)."""
+        pairs = {
+            "batch 1: scikit-fuzzy time / ours": ("scikit-fuzzy ControlSystemSimulation", "ours, batch 1"),
+            "batch 1: torch eager time / ours": ("torch eager forward, batch 1", "ours, batch 1"),
+            "batch 100000: ours decisions/s / bare NumPy MLP": (
+                "ours, batch 100000",
+                "NumPy float32 MLP, batch 100000",
+            ),
+            "flagship, batch 100000: with memory decisions/s / bare NumPy forward": (
+                "flagship + 6 heuristics and memory, batch 100000",
+                "NumPy float32 forward of the flagship's rule bases, batch 100000",
+            ),
+            "flagship, batch 1: ONNX Runtime time / ours": (
+                "ONNX Runtime, flagship, batch 1",
+                "flagship + 6 heuristics and memory, batch 1",
+            ),
+            "flagship, batch 1000: ours decisions/s / ONNX Runtime": (
+                "flagship + 6 heuristics and memory, batch 1000",
+                "ONNX Runtime, flagship, batch 1000",
+            ),
+        }
+        out = {}
+        for label, (a, b) in pairs.items():
+            x, y = self.value(a), self.value(b)
+            if x is not None and y is not None and y > 0:
+                out[label] = x / y
+        return out
+
+    def to_json(self) -> dict:
+        return {
+            "settings": self.settings,
+            "machine": self.machine,
+            "rows": [asdict(r) for r in self.rows],
+            "ratios": self.ratios(),
+            "notes": self.notes,
+        }
+
+    def table(self) -> str:
+        lines = ["| what | value | unit | note |", "|---|---|---|---|"]
+        lines += [f"| {r.name} | {_fmt(r.value)} | {r.unit} | {r.note} |" for r in self.rows]
+        lines += ["", "| ratio | value |", "|---|---|"]
+        lines += [f"| {k} | {v:,.1f} |" for k, v in self.ratios().items()]
+        return "\n".join(lines + [""] + [f"note: {n}" for n in self.notes])
+
+
+def run_bench(
+    settings: BenchSettings,
+    *,
+    model: NeuroFuzzyController | None = None,
+    rules: Any = None,
+    flagship: NeuroFuzzyController | None = None,
+    say: Callable[[str], None] = print,
+) -> BenchResult:
+    """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row);
+    a linguistic rule base (``rules``) and a flagship (``nfarm fit``'s model) get their rows
+    beside the model's."""
+    result = BenchResult(asdict(settings), _machine())
+    rng = np.random.default_rng(settings.seed)
+    timer = Timer(settings)
+    peak = _peak_row(result, timer)
+    if model is None:
+        model = _train_row(result, settings, rng, say)
+    say(f"benching {model.name} ({model.spec.hidden_text})")
+    obs = _observations(max(settings.batches), rng)
+    _ours_rows(result, model, obs, settings.batches, timer, peak)
+    if rules is not None:
+        _rules_rows(result, rules, obs, settings.batches, timer)
+    _torch_rows(result, model, obs, settings.batches, timer)
+    _numpy_rows(result, model, obs, settings.batches, timer)
+    if flagship is not None:
+        say(f"flagship: {flagship.spec.hidden_text}, {', '.join(flagship.heuristics)}")
+        _flagship_rows(result, flagship, obs, settings, timer, peak)
+    say("peers: scikit-fuzzy and simpful")
+    peer_rows(result, rng, timer)
+    for policy in (model, flagship) if flagship is not None else (model,):
+        say(f"rollout of {policy.name} over {settings.rollout_scenarios} scenarios")
+        _rollout_rows(result, policy, settings)
+    say(f"expert: planning {settings.expert_scenarios} scenarios")
+    _expert_row(result, settings)
+    return result
+
+
+def _ours_rows(
+    result: BenchResult,
+    model: NeuroFuzzyController,
+    obs: np.ndarray,
+    batches: tuple[int, ...],
+    timer: Timer,
+    peak: float,
+) -> None:
+    """Our controller: the plain network at batch 1 and each batch, then with the heuristics and their memory."""
+    plain, guarded = model.with_(heuristics=()), model.with_(heuristics=HEURISTICS)
+    plain.act(obs), guarded.act(obs[:1]), guarded.act(obs)  # load the kernels
+    fresh, last, everyone = guarded.start_runs(1), guarded.start_runs(1), guarded.start_runs(len(obs))
+    last[:, 2] = len(guarded.drivers) - 1  # a run escape has handed to its last driver, the reactive step
+    latency = timer(lambda: plain.act(obs[:1]))
+    result.rows.append(
+        Row("ours, batch 1", 1e6 * latency, "us/decision", "fuzzify, network, defuzzify, clip; " + _floor(plain, peak))
+    )
+    result.rows.append(Row("ours, batch 1, throughput", 1 / latency, "decisions/s"))
+    for n in batches:
+        result.rows.append(Row(f"ours, batch {n}", n / timer(lambda n=n: plain.act(obs[:n])), "decisions/s"))
+    result.rows.append(
+        Row(
+            f"ours + {len(HEURISTICS)} heuristics, batch 1",
+            1e6 * timer(lambda: guarded.act_with_memory(obs[:1], fresh)),
+            "us/decision",
+            ", ".join(HEURISTICS),
+        )
+    )
+    result.rows.append(
+        Row(
+            "escape's reactive step, batch 1",
+            1e6 * timer(lambda: guarded.act_with_memory(obs[:1], last)),
+            "us/decision",
+            "the last driver of a stuck run, through the stateless layers",
+        )
+    )
+    result.rows.append(
+        Row(
+            f"ours + {len(HEURISTICS)} heuristics, batch {len(obs)}",
+            len(obs) / timer(lambda: guarded.act_with_memory(obs, everyone)),
+            "decisions/s",
+        )
+    )
+
+
+def _flagship_rows(
+    result: BenchResult,
+    flagship: NeuroFuzzyController,
+    obs: np.ndarray,
+    settings: BenchSettings,
+    timer: Timer,
+    peak: float,
+) -> None:
+    """The deployed controller (``nfarm fit``'s): batch 1 and the large batch, with and without its
+    memory, and with its sensor filter where it has one, beside a bare NumPy forward of its rule
+    bases and ONNX Runtime on its export."""
+    big = max(settings.batches)
+    filtering, flagship = flagship.sensor_filter, flagship.with_(sensor_filter=False)
+    flagship.act(obs[:1]), flagship.act(obs)  # load the kernels
+    layers = f"flagship + {sum(h in LAYERS for h in flagship.heuristics)} layers"
+    sizes = tuple(dict.fromkeys((1, min(1000, big), big)))
+    runs = {n: flagship.start_runs(n) for n in sizes}
+    note = _floor(flagship, peak)
+    result.rows.append(Row(f"{layers}, batch 1", 1e6 * timer(lambda: flagship.act(obs[:1])), "us/decision", note))
+    what = f"flagship + {len(flagship.heuristics)} heuristics and memory"
+    for n in sizes:
+        seconds = timer(lambda n=n: flagship.act_with_memory(obs[:n], runs[n]))
+        result.rows.append(
+            Row(f"{what}, batch {n}", 1e6 * seconds, "us/decision", note)
+            if n == 1
+            else Row(f"{what}, batch {n}", n / seconds, "decisions/s")
+        )
+    if filtering:
+        filtered = flagship.with_(sensor_filter=True)
+        for n in sizes:
+            memory = filtered.start_runs(n)
+            seconds = timer(lambda n=n, memory=memory: filtered.act_with_memory(obs[:n], memory))
+            name = f"{what} behind its sensor filter, batch {n}"
+            result.rows.append(
+                Row(name, 1e6 * seconds, "us/decision") if n == 1 else Row(name, n / seconds, "decisions/s")
+            )
+    result.rows.append(Row(f"{layers}, batch {big}", big / timer(lambda: flagship.act(obs)), "decisions/s"))
+    forward, x, size = numpy_forward(flagship, obs)
+    result.rows.append(
+        Row(
+            f"NumPy float32 forward of the flagship's rule bases, batch {big}",
+            big / timer(lambda: forward(x)),
+            "decisions/s",
+            f"{size}, one pass, no fuzzifier, defuzzifier or heuristics; "
+            f"floor {2 * multiply_adds(flagship) * big / peak:.2f} s at the machine's peak",
+        )
+    )
+    _onnx_rows(result, flagship, obs, timer)
+
+
+def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, timer: Timer) -> None:
+    """ONNX Runtime on the model's export (``nfarm export --onnx``), batch 1 and 1000, one thread
+    per call as nfarm's own decision below ``PARALLEL_ROWS``; a note where a package is missing."""
+    try:
+        import onnxruntime
+
+        from nfarm.control.export import INPUT, MEMORY_IN, OUTPUT, export_onnx
+    except ImportError:
+        result.notes.append("ONNX Runtime rows skipped: not installed (pip install 'nfarm[onnx]')")
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_onnx(model, Path(tmp) / "model.onnx")
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+        session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    for n in (1, min(1000, len(obs))):
+        feed = {INPUT: obs[:n]}
+        if "escape" in model.heuristics:
+            feed[MEMORY_IN] = start_runs(n)  # escape's memory: the graph holds no sensor filter
+        seconds = timer(lambda feed=feed: session.run([OUTPUT], feed))
+        name = f"ONNX Runtime, {model.name}, batch {n}"
+        result.rows.append(
+            Row(name, 1e6 * seconds, "us/decision", "the exported graph, memory included")
+            if n == 1
+            else Row(name, n / seconds, "decisions/s")
+        )
+
+
+def _rules_rows(result: BenchResult, rules: Any, obs: np.ndarray, batches: tuple[int, ...], timer: Timer) -> None:
+    """The rule base alone, compiled: batch 1 and the larger batches."""
+    rules.act(obs[:1]), rules.act(obs)  # load the kernels
+    what = f"rule base ({len(rules)} rules, {rules.mean_antecedents():.1f} antecedents)"
+    note = "clip, memberships, firing, weighted average"
+    result.rows.append(Row(f"{what}, batch 1", 1e6 * timer(lambda: rules.act(obs[:1])), "us/decision", note))
+    for n in batches:
+        result.rows.append(Row(f"{what}, batch {n}", n / timer(lambda n=n: rules.act(obs[:n])), "decisions/s"))
+
+
+def _fmt(value: float) -> str:
+    return f"{value:,.0f}" if value >= 100 else f"{value:.3g}"
+
+
+def _machine() -> dict:
+    return {
+        "cpus": os.cpu_count(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+    }
+
+
+class Timer:
+    """Median seconds per call of ``f`` over repeats of loops of at least ``min_seconds``."""
+
+    def __init__(self, settings: BenchSettings):
+        self.repeats, self.min_seconds = settings.repeats, settings.min_seconds
+
+    def __call__(self, f: Callable[[], Any]) -> float:
+        f()
+        times = []
+        for _ in range(self.repeats):
+            calls, start = 0, time.perf_counter()
+            while True:
+                f()
+                calls += 1
+                elapsed = time.perf_counter() - start
+                if elapsed >= self.min_seconds:
+                    break
+            times.append(elapsed / calls)
+        return float(np.median(times))
+
+
+def _observations(n: int, rng: np.random.Generator) -> np.ndarray:
+    sc = sample_scenarios(n, rng=rng)
+    return KELLY1996.observe(sc.theta0, sc.obstacle, sc.goal)
+
+
+def _train_row(
+    result: BenchResult, settings: BenchSettings, rng: np.random.Generator, say: Callable[[str], None]
+) -> NeuroFuzzyController:
+    say(f"recording {DEFAULT_SAMPLES} demonstration samples")
+    demos = make_demos(DEFAULT_SAMPLES, rng=rng)
+    say(f"training fnn7 for {settings.train_epochs} epochs")
+    model, report = fit(preset("fnn7"), demos, TrainSettings(epochs=settings.train_epochs, seed=settings.seed))
+    note = "full-batch Adam, float32"
+    if settings.train_epochs != DEFAULT_EPOCHS:
+        note += f" (quick: not the {DEFAULT_EPOCHS} epochs)"
+    row = f"training fnn7, {DEFAULT_SAMPLES} samples, {settings.train_epochs} epochs"
+    result.rows.append(Row(row, report.seconds, "s", note))
+    return model
+
+
+def _torch_rows(
+    result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, batches: tuple[int, ...], timer: Timer
+) -> None:
+    import torch
+
+    net = model.module()
+    x = torch.from_numpy(encode_inputs(model.spec, obs, centres=model.input_centres))
+    with torch.no_grad():
+        result.rows.append(
+            Row("torch eager forward, batch 1", 1e6 * timer(lambda: net(x[:1])), "us/decision", "network only")
+        )
+        for n in batches:
+            result.rows.append(Row(f"torch eager forward, batch {n}", n / timer(lambda n=n: net(x[:n])), "decisions/s"))
+
+
+def _numpy_rows(
+    result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, batches: tuple[int, ...], timer: Timer
+) -> None:
+    """A bare MLP of the network's size in NumPy float32: what a hand-rolled forward costs."""
+    forward, x, size = numpy_forward(model, obs)
+    result.rows.append(Row("NumPy float32 MLP, batch 1", 1e6 * timer(lambda: forward(x[:1])), "us/decision", size))
+    for n in batches:
+        result.rows.append(Row(f"NumPy float32 MLP, batch {n}", n / timer(lambda n=n: forward(x[:n])), "decisions/s"))
+
+
+def numpy_forward(model: NeuroFuzzyController, obs: np.ndarray) -> tuple[Callable, np.ndarray, str]:
+    """A bare float32 forward of the model's rule bases (a committee's members as matrix products
+    side by side, each its own blocks), the fuzzified inputs it takes, and its size."""
+    x = encode_inputs(model.spec, obs, centres=model.input_centres).astype(np.float32)
+    w1, b1, wh, bh, w2, b2 = model.compiled.blocks()
+    members, per, width = w2.shape
+    middle = [
+        (np.ascontiguousarray(w.transpose(0, 2, 1)), b.reshape(members, 1, width)) for w, b in zip(wh, bh, strict=True)
+    ]
+    w2, b2 = np.ascontiguousarray(w2.transpose(0, 2, 1)), b2.reshape(members, 1, per)
+
+    def forward(rows: np.ndarray) -> np.ndarray:
+        hidden = 1.0 / (1.0 + np.exp(-(rows @ w1 + b1)))
+        hidden = hidden.reshape(len(rows), members, width).transpose(1, 0, 2)
+        for w, b in middle:
+            hidden = 1.0 / (1.0 + np.exp(-(hidden @ w + b)))
+        return 1.0 / (1.0 + np.exp(-(hidden @ w2 + b2)))
+
+    sizes = (w1.shape[0], width, *(width for _ in middle), per)
+    size = ("" if members == 1 else f"{members} x ") + "-".join(str(n) for n in sizes) + " sigmoid"
+    return forward, x, size
+
+
+def _peak_row(result: BenchResult, timer: Timer) -> float:
+    """The machine's float32 matrix-product speed (NumPy's BLAS, all cores) [FLOP/s], the peak
+    the floors are stated against."""
+    a, b = np.ones((4096, 512), np.float32), np.ones((512, 512), np.float32)
+    flops = 2 * a.shape[0] * a.shape[1] * b.shape[1] / timer(lambda: a @ b)
+    result.rows.append(Row("machine: NumPy float32 matrix product", flops / 1e9, "GFLOP/s", "4096x512 @ 512x512"))
+    return flops
+
+
+def multiply_adds(model: NeuroFuzzyController) -> int:
+    """Multiply-adds of one pass of the rule bases: the first layer sums two weight rows per input
+    (one for the plain network), a committee's later layers are its members' blocks."""
+    members, width, per = model.spec.members, model.spec.hidden, model.n_outputs
+    rows = 14 if model.spec.fuzzy else 7
+    return members * width * (rows + (model.spec.layers - 1) * width + per)
+
+
+def _floor(model: NeuroFuzzyController, peak: float, memory: bool = False) -> str:
+    """What one decision must at least compute and read, and the time that takes at ``peak``."""
+    passes = 2 if "oscillation" in model.heuristics else 1  # the look-ahead runs the rule bases again
+    macs = passes * multiply_adds(model)
+    weights = 4 * multiply_adds(model)  # float32 weights one pass reads (batch 1: each once)
+    text = f"floor: {macs:,} multiply-adds ({passes} pass{'es' if passes > 1 else ''}), "
+    return text + f"{weights / 1e3:,.0f} kB of weights, {1e6 * 2 * macs / peak:.2f} us at the machine's peak"
+
+
+def peer_rules() -> list[tuple[tuple[int, int, int], tuple[int, int, int], int, int]]:
+    """27 rules over 7 inputs and 3 outputs, 9 per output: IF (x_p IS a AND x_q IS b) OR x_r IS c
+    THEN y IS t, as (inputs (p, q, r), terms (a, b, c), output, its term). The AND parts cover
+    every pair of terms, so some rule fires for every input (no empty output)."""
+    rules = []
+    for out, inputs in enumerate(((0, 1, 6), (2, 3, 6), (4, 5, 6))):
+        for a in range(PEER_SETS):
+            for b in range(PEER_SETS):
+                rules.append((inputs, (a, b, (a + b) % PEER_SETS), out, min(a, b)))
+    return rules
+
+
+TERMS = ("low", "mid", "high")
+
+
+def peer_rows(result: BenchResult, rng: np.random.Generator, timer: Timer) -> None:
+    """The scikit-fuzzy and simpful rows, or a note where a package is missing."""
+    rules = peer_rules()
+    x = rng.uniform(0.0, 1.0, (1000, 7))
+    try:
+        sim, array_sim = _skfuzzy_controller(rules), _skfuzzy_controller(rules)
+    except ImportError:
+        result.notes.append("scikit-fuzzy rows skipped: not installed (pip install 'nfarm[bench]')")
+    else:
+        result.rows.append(
+            Row("scikit-fuzzy ControlSystemSimulation", 1e6 * timer(lambda: _skfuzzy_decide(sim, x[0])), "us/decision")
+        )
+        rows = x[:100]
+        result.rows.append(
+            Row(
+                "scikit-fuzzy, array inputs (100)",
+                1e6 * timer(lambda: _skfuzzy_decide(array_sim, rows)) / len(rows),
+                "us/decision",
+            )
+        )
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # simpful prints what it detects
+            systems = {kind: _simpful_system(rules, kind) for kind in ("Sugeno", "Mamdani")}
+    except ImportError:
+        result.notes.append("simpful rows skipped: not installed (pip install 'nfarm[bench]')")
+    else:
+        for kind, fs in systems.items():
+            result.rows.append(
+                Row(
+                    f"simpful {kind}",
+                    1e6 * timer(lambda fs=fs, kind=kind: _simpful_decide(fs, kind, x[0])),
+                    "us/decision",
+                )
+            )
+
+
+def _skfuzzy_controller(rules: list) -> Any:
+    import skfuzzy as fuzz
+    from skfuzzy import control as ctrl
+
+    universe = np.linspace(0.0, 1.0, 101)
+    corners = ([0.0, 0.0, 0.5], [0.0, 0.5, 1.0], [0.5, 1.0, 1.0])
+    inputs = [ctrl.Antecedent(universe, f"x{i}") for i in range(7)]
+    outputs = [ctrl.Consequent(universe, f"y{j}") for j in range(3)]
+    for variable in inputs + outputs:
+        for term, abc in zip(TERMS, corners, strict=True):
+            variable[term] = fuzz.trimf(universe, abc)
+    made = []
+    for ins, terms, out, term in rules:
+        a, b, c = (inputs[i][TERMS[t]] for i, t in zip(ins, terms, strict=True))
+        made.append(ctrl.Rule((a & b) | c, outputs[out][TERMS[term]]))
+    return ctrl.ControlSystemSimulation(ctrl.ControlSystem(made))
+
+
+def _skfuzzy_decide(sim: Any, x: np.ndarray) -> list:
+    """One decision for x (7,), or one per row of x (m, 7)."""
+    for i in range(7):
+        sim.input[f"x{i}"] = x[..., i]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the first array input replaces the scalar ones
+        sim.compute()
+    return [sim.output[f"y{j}"] for j in range(3)]
+
+
+def _simpful_system(rules: list, kind: str) -> Any:
+    import simpful as sf
+
+    fs = sf.FuzzySystem(show_banner=False, verbose=False)
+    corners = ([0.0, 0.0, 0.5], [0.0, 0.5, 1.0], [0.5, 1.0, 1.0])
+
+    def variable() -> Any:
+        sets = [sf.TriangleFuzzySet(*abc, term=t) for t, abc in zip(TERMS, corners, strict=True)]
+        return sf.LinguisticVariable(sets, universe_of_discourse=[0.0, 1.0])
+
+    for i in range(7):
+        fs.add_linguistic_variable(f"x{i}", variable())
+    if kind == "Sugeno":
+        for t, value in zip(TERMS, (0.0, 0.5, 1.0), strict=True):
+            fs.set_crisp_output_value(f"out_{t}", value)
+    else:
+        for j in range(3):
+            fs.add_linguistic_variable(f"y{j}", variable())
+    text = []
+    for ins, terms, out, term in rules:
+        (p, q, r), (a, b, c) = ins, terms
+        condition = f"((x{p} IS {TERMS[a]}) AND (x{q} IS {TERMS[b]})) OR (x{r} IS {TERMS[c]})"
+        consequent = f"out_{TERMS[term]}" if kind == "Sugeno" else TERMS[term]
+        text.append(f"IF {condition} THEN (y{out} IS {consequent})")
+    fs.add_rules(text)
+    return fs
+
+
+def _simpful_decide(fs: Any, kind: str, x: np.ndarray) -> dict:
+    for i in range(7):
+        fs.set_variable(f"x{i}", float(x[i]))
+    names = [f"y{j}" for j in range(3)]
+    return fs.Sugeno_inference(names) if kind == "Sugeno" else fs.Mamdani_inference(names)
+
+
+def _rollout_rows(result: BenchResult, model: NeuroFuzzyController, settings: BenchSettings) -> None:
+    from nfarm.running.rollout import rollout
+
+    scenarios = sample_scenarios(settings.rollout_scenarios, rng=np.random.default_rng(EVALUATION_SEED))
+    start = time.perf_counter()
+    rollout(model, scenarios)
+    n = settings.rollout_scenarios
+    result.rows.append(Row(f"rollout {model.name}, {n} scenarios, in process", time.perf_counter() - start, "s"))
+    with tempfile.TemporaryDirectory() as tmp:
+        model_path, scenario_path = Path(tmp) / "model.npz", Path(tmp) / "scenarios.json"
+        model.save(model_path)
+        save_scenarios(scenario_path, scenarios)
+        command = [sys.executable, "-m", "nfarm.apps.cli", "rollout", "--quiet", "--policy", str(model_path)]
+        command += ["--scenarios", str(scenario_path), "--out", str(Path(tmp) / "runs.json")]
+        start = time.perf_counter()
+        subprocess.run(command, check=True)
+        result.rows.append(
+            Row(
+                f"nfarm rollout {model.name}, {n} scenarios",
+                time.perf_counter() - start,
+                "s",
+                "a fresh process: start-up and the trajectory file included",
+            )
+        )
+
+
+def _expert_row(result: BenchResult, settings: BenchSettings) -> None:
+    from nfarm.expert.planner import Expert
+
+    scenarios = sample_scenarios(settings.expert_scenarios + 1, rng=np.random.default_rng(EVALUATION_SEED))
+    obs = KELLY1996.observe(scenarios.theta0, scenarios.obstacle, scenarios.goal)
+    expert = Expert()
+    expert.best_moves(obs[:1])  # load the kernels
+    times = []
+    for k in range(1, len(obs)):
+        start = time.perf_counter()
+        expert.best_moves(obs[k : k + 1])
+        times.append(time.perf_counter() - start)
+    result.rows.append(
+        Row("expert, plan one scenario (median)", 1e3 * float(np.median(times)), "ms", f"{len(times)} scenarios")
+    )

@@ -1,0 +1,835 @@
+"""The paper's whole experiment, regenerated: demonstrations, the seven FNNs and the
+plain network over several training seeds, each evaluated on the same random
+scenarios beside the expert and the reactive baselines; a summary, a report and
+the figures."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import platform
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nfarm.control import heuristics
+from nfarm.control.controllers import Greedy, PotentialField
+from nfarm.control.fuzzy import PRESETS, hidden_words, preset
+from nfarm.control.network import NeuroFuzzyController
+from nfarm.errors import InputError
+from nfarm.learning.card import with_evaluation
+from nfarm.learning.demos import DEFAULT_SAMPLES, Demonstrations, make_demos, record_demos
+from nfarm.learning.teachers import DEFAULT_TEACHER, check_teacher, make_teacher
+from nfarm.learning.train import DEFAULT_EPOCHS, TrainSettings, fit, versions
+from nfarm.running.evaluate import EvalResult, evaluate, expert_verdicts, heuristics_ablation
+from nfarm.running.parallel import process_map
+from nfarm.running.rollout import default_workers, load_trajectories, save_trajectories
+from nfarm.world.files import atomic_write, read_json, write_json
+from nfarm.world.noise import Noise
+from nfarm.world.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED, Scenarios, sample_scenarios, save_scenarios
+from nfarm.world.task import KELLY1996, OUTCOMES, SUCCESS, Task
+
+PAPER_PRESETS = tuple(PRESETS)  # fnn1 .. fnn7, mlp
+
+
+@dataclass(frozen=True)
+class ReproduceSettings:
+    """Everything that fixes the numbers of one ``nfarm reproduce`` run."""
+
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Training seeds (network initialisation) per controller."""
+    n_scenarios: int = EVALUATION_SCENARIOS
+    """Random evaluation scenarios, shared by every controller."""
+    scenario_seed: int = EVALUATION_SEED
+    samples: int = DEFAULT_SAMPLES
+    demo_seed: int = 0
+    epochs: int = DEFAULT_EPOCHS
+    presets: tuple[str, ...] = PAPER_PRESETS
+    workers: int = field(default_factory=default_workers)
+    flagship: bool = False
+    """Also train the flagship (``nfarm fit``'s defaults) and evaluate it on the same scenarios."""
+    rules: bool = False
+    """Also distil fnn7 (its first seed) and the flagship (with ``flagship``) into rule bases at each
+    budget of ``nfarm.rules.study.BUDGETS`` and measure them (``nfarm rules distill``'s defaults)."""
+    noise: tuple[float, float] | None = None
+    """Sensor noise (sigma_theta [rad], sigma_p [m]) of the evaluations of the controllers, the
+    baselines and the flagship (not of the expert's verdicts, the ablation or the rules study);
+    None: exact sensors."""
+    noise_seed: int = 0
+    teacher: str = DEFAULT_TEACHER
+    """Whose runs under the paper's protocol are the demonstrations (:data:`nfarm.learning.teachers.TEACHERS`):
+    the planner (default), the keyboard-like, the reactive one, or a hesitant variant (seeded with
+    ``demo_seed``). Only the default's files and report are those of a run before teachers existed:
+    another teacher is recorded in the settings, the demonstrations, the summary and the report."""
+
+    def __post_init__(self) -> None:
+        if not self.seeds:
+            raise ValueError("at least one training seed is needed")
+        for name in self.presets:
+            preset(name)
+        check_teacher(self.teacher)
+
+
+def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task, dict]) -> dict[str, Any]:
+    """Train one preset with one seed and evaluate it: a pure function of its arguments."""
+    import torch
+
+    torch.set_num_threads(1)
+    name, seed, demos, scenarios, solvable, epochs, task, sensors = args
+    model, report = fit(preset(name), demos, TrainSettings(epochs=epochs, seed=seed), task=task)
+    result, runs = evaluate(model, scenarios, solvable, task=task, **sensors)
+    return {
+        "preset": name,
+        "seed": seed,
+        "model": model,
+        "final_rms": report.final_rms,
+        "train_seconds": report.seconds,
+        "result": result,
+        "runs": runs,
+    }
+
+
+def reproduce(
+    out: str | Path = "results",
+    settings: ReproduceSettings = ReproduceSettings(),
+    *,
+    task: Task = KELLY1996,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the experiment and write ``out``: summary.json, REPORT.md, figures, models/."""
+    run = _Experiment(Path(out), settings, task, progress)
+    scenarios, solvable, expert_runs = run.expert_on_scenarios()
+    demos = run.demonstrations()
+    inputs = run.inputs_key(demos, scenarios)
+    per_seed = run.controllers(inputs, demos, scenarios, solvable)
+    baselines = run.baselines(scenarios, solvable, expert_runs)
+    flagship_card = None
+    if settings.flagship:
+        result, flagship_card = run.flagship(inputs, scenarios, solvable)
+        baselines = {"flagship": result, **baselines}
+
+    summary = _summary(settings, per_seed, baselines, demos, solvable)
+    if run.taught:
+        summary["teacher"] = _teacher_record(settings.teacher, demos, baselines[settings.teacher])
+    if flagship_card is not None:
+        summary["flagship"] = flagship_card
+    if settings.rules:
+        with run.timed("rules"):
+            summary["rules"] = _rules_section(run.out, settings, scenarios, solvable, task, run.log, progress)
+    run.timings["total"] = time.perf_counter() - run.started
+    summary["timings_seconds"] = run.timings
+    first_runs = {name: cells[0]["runs"] for name, cells in per_seed.items()}
+    run.write(summary, scenarios, expert_runs, first_runs)
+    return summary
+
+
+class _Experiment:
+    """One :func:`reproduce` run's folder, settings and task, its progress lines, clock and checkpoints,
+    and its steps, each writing its own files."""
+
+    def __init__(self, out: Path, settings: ReproduceSettings, task: Task, progress: bool):
+        self.out, self.settings, self.task, self.progress = out, settings, task, progress
+        self.started = time.perf_counter()
+        self.timings: dict[str, float] = {}
+        self.checkpoints = Checkpoints(out / "checkpoints")
+        self.taught = settings.teacher != DEFAULT_TEACHER  # the default's key, files and report are as before teachers
+        noise = settings.noise
+        self.noise_record = {} if noise is None else {"noise": list(noise), "noise_seed": settings.noise_seed}
+        self.sensors = {"noise": None if noise is None else Noise(*noise), "noise_seed": settings.noise_seed}
+        # the scenarios drawn, recorded with each model's evaluation
+        self.drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios, **self.noise_record}
+
+    def log(self, message: str) -> None:
+        if self.progress:
+            print(f"[{time.perf_counter() - self.started:6.1f}s] {message}", flush=True)
+
+    @contextlib.contextmanager
+    def timed(self, name: str) -> Iterator[None]:
+        """The block's wall time, as ``timings[name]``."""
+        start = time.perf_counter()
+        yield
+        self.timings[name] = time.perf_counter() - start
+
+    def expert_on_scenarios(self) -> tuple[Scenarios, np.ndarray, Any]:
+        """The evaluation scenarios and the expert's runs on them, both saved; which of them it solves."""
+        s, task = self.settings, self.task
+        scenarios = sample_scenarios(s.n_scenarios, rng=np.random.default_rng(s.scenario_seed), task=task)
+        save_scenarios(self.out / "scenarios.json", scenarios, task)
+        self.log(f"planning {len(scenarios)} scenarios with the expert")
+        with self.timed("expert"):
+            solvable, expert_runs = expert_verdicts(scenarios, task=task, workers=s.workers, progress=self.progress)
+        save_trajectories(self.out / "trajectories" / "expert.json", expert_runs, task)
+        return scenarios, solvable, expert_runs
+
+    def demonstrations(self) -> Demonstrations:
+        """An earlier run's demonstrations with the same settings, or new ones (the expert's, the teacher's), saved."""
+        s, path = self.settings, self.out / "demos.npz"
+        with self.timed("demos"):
+            teacher = {"teacher": s.teacher} if self.taught else {}
+            key = fingerprint(samples=s.samples, seed=s.demo_seed, task=self.task.name, **teacher)
+            if self.checkpoints.get("demos", key) is not None and path.exists():
+                self.log("reusing the demonstrations of an earlier run with the same settings")
+                return Demonstrations.load(path)
+            if self.taught:
+                self.log(f"recording {s.samples} demonstration samples from the teacher {s.teacher}")
+                demos = teacher_demos(s, self.task, self.progress)
+            else:
+                self.log(f"recording {s.samples} demonstration samples")
+                rng = np.random.default_rng(s.demo_seed)
+                demos = make_demos(s.samples, rng=rng, task=self.task, workers=s.workers, progress=self.progress)
+            demos.save(path)
+            self.checkpoints.put("demos", key, {})
+            return demos
+
+    def inputs_key(self, demos: Demonstrations, scenarios: Scenarios) -> str:
+        """The fingerprint of what every controller learns from and is judged on."""
+        return fingerprint(
+            demos=[demos.obs, demos.actions],
+            scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal],
+            **self.noise_record,
+        )
+
+    def cell_key(self, inputs: str, name: str, seed: int) -> str:
+        return fingerprint(inputs=inputs, preset=name, seed=seed, epochs=self.settings.epochs, task=self.task.name)
+
+    def controllers(
+        self, inputs: str, demos: Demonstrations, scenarios: Scenarios, solvable: np.ndarray
+    ) -> dict[str, list[dict[str, Any]]]:
+        """Every preset trained with every seed and evaluated (the cells an earlier run finished reused):
+        per preset, its cells in seed order."""
+        s = self.settings
+        cells: dict[tuple[str, int], dict[str, Any]] = {}
+        for name in s.presets:
+            for seed in s.seeds:
+                key = self.cell_key(inputs, name, seed)
+                cell = _finished_cell(self.checkpoints, self.out, name, seed, seed == s.seeds[0], key, self.task)
+                if cell is not None:
+                    cells[name, seed] = cell
+        jobs = [
+            (name, seed, demos, scenarios, solvable, s.epochs, self.task, self.sensors)
+            for name in s.presets
+            for seed in s.seeds
+            if (name, seed) not in cells
+        ]
+        self.log(
+            f"training and evaluating {len(jobs)} controllers ({len(s.presets)} presets x {len(s.seeds)} seeds"
+            + (f"; {len(cells)} reused from an earlier run with the same settings)" if cells else ")")
+        )
+        with self.timed("controllers"):
+            for cell in _run_cells(jobs, s.workers, self.progress):
+                self.keep(cell, self.cell_key(inputs, cell["preset"], cell["seed"]))
+                cells[cell["preset"], cell["seed"]] = cell
+        return {name: [cells[name, seed] for seed in s.seeds] for name in s.presets}
+
+    def keep(self, cell: dict[str, Any], key: str) -> None:
+        """A cell's model, its evaluation in its card, and its first seed's runs saved; then its checkpoint."""
+        name, seed = cell["preset"], cell["seed"]
+        first = seed == self.settings.seeds[0]
+        with_evaluation(cell["model"], cell["result"], self.drawn).save(_model_path(self.out, name, seed, first))
+        if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
+            save_trajectories(self.out / "trajectories" / f"{name}.json", cell["runs"], self.task)
+        self.checkpoints.put(f"{name}-seed{seed}", key, _cell_record(cell))  # last: the pieces above are complete
+
+    def baselines(self, scenarios: Scenarios, solvable: np.ndarray, expert_runs: Any) -> dict[str, EvalResult]:
+        """The expert's result (from its verdicts), the reactive baselines' and another teacher's own, on the
+        same scenarios; their runs saved."""
+        self.log("evaluating the expert and the reactive baselines")
+        steps = int(sum(len(x) - 1 for x in expert_runs.thetas))
+        counts = expert_runs.counts(), expert_runs.counts(solvable)
+        baselines = {"expert": EvalResult("expert", *counts, self.timings["expert"], steps)}
+        for policy in (Greedy(self.task), PotentialField(self.task)):
+            baselines[policy.name] = self.evaluated(policy, scenarios, solvable)
+        teacher = self.settings.teacher
+        if self.taught and teacher not in baselines:  # the teacher's own success on the same scenarios
+            self.log(f"evaluating the teacher {teacher}")
+            with self.timed("teacher"):
+                policy = make_teacher(teacher, self.task, seed=self.settings.demo_seed)
+                baselines[policy.name] = self.evaluated(policy, scenarios, solvable, workers=self.settings.workers)
+        return baselines
+
+    def evaluated(
+        self, policy: Any, scenarios: Scenarios, solvable: np.ndarray, name: str | None = None, **options
+    ) -> EvalResult:
+        """``policy`` evaluated on the scenarios with the run's sensors; its runs saved as trajectories/NAME.json
+        (NAME: ``policy.name`` unless given)."""
+        result, runs = evaluate(policy, scenarios, solvable, task=self.task, **options, **self.sensors)
+        save_trajectories(self.out / "trajectories" / f"{name or policy.name}.json", runs, self.task)
+        return result
+
+    def flagship(self, inputs: str, scenarios: Scenarios, solvable: np.ndarray) -> tuple[EvalResult, dict[str, Any]]:
+        """An earlier run's flagship with the same settings, or a new one trained, evaluated and saved: its
+        result and its card."""
+        from nfarm.learning.dagger import DaggerSettings, train_flagship
+
+        dagger = DaggerSettings(workers=self.settings.workers)
+        key = flagship_key(inputs, dagger, self.task)
+        record = self.checkpoints.get("flagship", key)
+        model = self.out / "models" / "flagship.npz"
+        with self.timed("flagship"):
+            if record is not None and model.exists() and (self.out / "trajectories" / "flagship.json").exists():
+                self.log("reusing the flagship of an earlier run with the same settings")
+                return EvalResult(**record["result"]), record["card"]
+            self.log("training the flagship (demonstrations + DAgger + heuristics)")
+            flagship, report = train_flagship(dagger, task=self.task, progress=self.progress)
+            result = self.evaluated(flagship, scenarios, solvable, name="flagship")
+            with_evaluation(flagship, result, self.drawn).save(model)
+            card = {
+                "train_seconds": report.seconds,
+                "expert_labels": report.expert_labels,
+                "rounds": report.rounds,
+                "heuristics": list(flagship.heuristics),
+                "spec": asdict(flagship.spec),
+                "decisions_per_second": result.steps / max(result.seconds, 1e-9),
+                "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=self.task),
+            }
+            self.checkpoints.put("flagship", key, {"result": _result_record(result), "card": card})
+            return result, card
+
+    def write(self, summary: dict[str, Any], scenarios: Scenarios, expert_runs: Any, first_runs: dict) -> None:
+        """summary.json, the figures and REPORT.md."""
+        write_json(self.out / "summary.json", summary, indent=2)
+        _figures(self.out, summary, scenarios, expert_runs, first_runs, self.task)
+        atomic_write(self.out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
+        self.log(f"done: {self.out}/REPORT.md")
+
+
+def teacher_demos(settings: ReproduceSettings, task: Task, progress: bool) -> Demonstrations:
+    """The demonstrations of ``settings.teacher``, drawn as the expert's are (the paper's protocol,
+    ``settings.samples`` moves, ``demo_seed``): every move of its successful runs, as a person's
+    recording holds the runs they brought to the goal (the studio's default). The settings record the
+    teacher and the outcomes of every protocol run it made, the failed ones too."""
+    teacher = make_teacher(settings.teacher, task, seed=settings.demo_seed)
+    recording = record_demos(
+        settings.samples,
+        rng=np.random.default_rng(settings.demo_seed),
+        expert=teacher,
+        task=task,
+        workers=settings.workers,
+        progress=progress,
+    )
+    demos = recording.demos
+    record = {**demos.settings, "teacher": teacher.name, "teacher_outcomes": recording.runs.counts()}
+    return Demonstrations(demos.obs, demos.actions, demos.episode, record)
+
+
+def _teacher_record(name: str, demos: Demonstrations, result: EvalResult) -> dict[str, Any]:
+    """The teacher's own success: over its runs under the paper's protocol and on the evaluation scenarios."""
+    outcomes = demos.settings.get("teacher_outcomes", {})
+    tried = sum(outcomes.values())
+    evaluation = result.to_json()
+    return {
+        "name": name,
+        "protocol": {
+            "runs": tried,
+            "outcomes": outcomes,
+            "success": outcomes.get("success", 0) / tried if tried else None,
+            "used_runs": demos.settings.get("runs"),
+        },
+        "evaluation": {"success": evaluation["rates"]["success"], "n": evaluation["n"]},
+    }
+
+
+class Checkpoints:
+    """One small JSON record per finished piece of a run, with the fingerprint of what made it.
+
+    A piece is reused only when its record exists and its fingerprint matches the
+    current settings and inputs; each record is written after the piece's own files,
+    so a record always stands for complete files.
+    """
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+
+    def get(self, name: str, key: str) -> dict[str, Any] | None:
+        path = self.folder / f"{name}.json"
+        if not path.exists():
+            return None
+        try:
+            record = read_json(path)
+        except InputError:
+            return None  # a damaged record only means the piece is made again
+        if not isinstance(record, dict) or record.get("key") != key or not isinstance(record.get("data"), dict):
+            return None
+        return record["data"]
+
+    def put(self, name: str, key: str, data: dict[str, Any]) -> None:
+        write_json(self.folder / f"{name}.json", {"key": key, "data": data}, indent=1)
+
+
+def flagship_key(inputs: str, dagger: Any, task: Task) -> str:
+    """The flagship's checkpoint fingerprint: its data, its recipe and its safety layers' constants."""
+    settings = {**asdict(dagger), "workers": None}
+    return fingerprint(inputs=inputs, dagger=settings, layers=heuristics.constants(), task=task.name)
+
+
+def fingerprint(**parts: Any) -> str:
+    """A digest of settings (JSON values) and arrays (their bytes): equal inputs, equal digests."""
+    h = hashlib.sha256()
+
+    def feed(value: Any) -> None:
+        if isinstance(value, np.ndarray):
+            h.update(f"array{value.dtype.str}{value.shape}".encode())
+            h.update(np.ascontiguousarray(value).tobytes())
+        elif isinstance(value, list | tuple):
+            h.update(b"[")
+            for item in value:
+                feed(item)
+            h.update(b"]")
+        else:
+            h.update(json.dumps(value, sort_keys=True).encode())
+
+    for name in sorted(parts):
+        h.update(name.encode())
+        feed(parts[name])
+    return h.hexdigest()
+
+
+def _cell_record(cell: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "final_rms": cell["final_rms"],
+        "train_seconds": cell["train_seconds"],
+        "result": _result_record(cell["result"]),
+    }
+
+
+def _result_record(result: EvalResult) -> dict[str, Any]:
+    """``EvalResult(**record)`` gives ``result`` back; the figures it does not hold (None) are left out."""
+    return {k: v for k, v in asdict(result).items() if v is not None}
+
+
+def _model_path(out: Path, name: str, seed: int, first: bool) -> Path:
+    """A cell's model file: the first seed's under the preset's name, the others' with their seed."""
+    return out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz")
+
+
+def _finished_cell(
+    checkpoints: Checkpoints, out: Path, name: str, seed: int, first: bool, key: str, task: Task
+) -> dict[str, Any] | None:
+    """A controller cell an earlier run finished with the same settings, or None."""
+    record = checkpoints.get(f"{name}-seed{seed}", key)
+    model = _model_path(out, name, seed, first)
+    runs_file = out / "trajectories" / f"{name}.json"
+    if record is None or not model.exists() or (first and not runs_file.exists()):
+        return None
+    try:
+        runs = load_trajectories(runs_file, task) if first else None
+        result = EvalResult(**record["result"])
+        return {
+            "preset": name,
+            "seed": seed,
+            "final_rms": record["final_rms"],
+            "train_seconds": record["train_seconds"],
+            "result": result,
+            "runs": runs,
+        }
+    except (InputError, KeyError, TypeError):
+        return None
+
+
+def _run_cells(jobs: list, workers: int, progress: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="controllers", unit="model", disable=not progress, leave=False)
+    if workers <= 1:
+        for job in jobs:
+            yield _cell(job)
+            bar.update()
+    else:
+        for cell in process_map(_cell, jobs, workers=workers):
+            yield cell
+            bar.update()
+    bar.close()
+
+
+def _rate_stats(results: list[EvalResult], solvable: bool = False) -> dict[str, dict[str, float]]:
+    """Mean and sample std over seeds of each outcome rate, and the pooled 95% interval."""
+    out = {}
+    for name in OUTCOMES:
+        values = np.array([r.rates(solvable)[name]["rate"] for r in results])
+        out[name] = {
+            "mean": float(values.mean()),
+            "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
+            "per_seed": values.tolist(),
+        }
+    return out
+
+
+def _summary(
+    settings: ReproduceSettings,
+    per_seed: dict[str, list[dict[str, Any]]],
+    baselines: dict[str, EvalResult],
+    demos: Demonstrations,
+    solvable: np.ndarray,
+) -> dict[str, Any]:
+    controllers = {}
+    for name, cells in per_seed.items():
+        spec = preset(name)
+        runs = [cell["result"] for cell in cells]
+        rms = [cell["final_rms"] for cell in cells]
+        controllers[name] = {
+            "n_sets": spec.n_sets,
+            "hidden": spec.hidden,
+            "concentrated": spec.concentrated,
+            "final_rms": {
+                "mean": float(np.mean(rms)),
+                "std": float(np.std(rms, ddof=1)) if len(rms) > 1 else 0.0,
+                "per_seed": rms,
+            },
+            "rates": _rate_stats(runs),
+            "solvable_rates": _rate_stats(runs, solvable=True),
+            "train_seconds_mean": float(np.mean([cell["train_seconds"] for cell in cells])),
+            "decisions_per_second": float(sum(r.steps for r in runs) / max(sum(r.seconds for r in runs), 1e-9)),
+        }
+    return {
+        "task": KELLY1996.name,
+        "settings": _settings_record(settings),
+        "versions": {**versions(), "python": platform.python_version()},
+        "scenarios": {"n": int(len(solvable)), "solvable": int(solvable.sum())},
+        "demos": {"samples": len(demos), **demos.settings},
+        "controllers": controllers,
+        "baselines": {name: r.to_json() for name, r in baselines.items()},
+        "claims": _claims(controllers),
+    }
+
+
+def _settings_record(settings: ReproduceSettings) -> dict[str, Any]:
+    """The settings as summary.json records them; the default teacher is left out, as before teachers."""
+    record = {**asdict(settings), "seeds": list(settings.seeds), "presets": list(settings.presets)}
+    if record["teacher"] == DEFAULT_TEACHER:
+        del record["teacher"]
+    return record
+
+
+def _claims(c: dict[str, Any]) -> dict[str, Any]:
+    """The paper's findings, checked against this run's numbers."""
+
+    def success(name: str) -> float:
+        return c[name]["rates"]["success"]["mean"]
+
+    def collision(name: str) -> float:
+        return c[name]["rates"]["collision"]["mean"]
+
+    out: dict[str, Any] = {}
+    fnns = [n for n in c if n.startswith("fnn")]
+    if fnns:
+        best = max(fnns, key=success)
+        out["best_controller"] = {
+            "name": best,
+            "success": success(best),
+            "collision": collision(best),
+            "paper_collision": 0.17,
+        }
+    if "fnn1" in c and any(n in c for n in ("fnn6", "fnn7")):
+        fine = min(c[n]["final_rms"]["mean"] for n in ("fnn6", "fnn7") if n in c)
+        coarse = c["fnn1"]["final_rms"]["mean"]
+        out["more_sets_lower_rms"] = {
+            "fnn1": coarse,
+            "best_15_sets": fine,
+            "reduction": 1 - fine / coarse,
+            "paper_reduction": 0.5,
+            "holds": bool(1 - fine / coarse >= 0.4),
+        }
+    pairs = [(u, k) for u, k in (("fnn2", "fnn3"), ("fnn4", "fnn5"), ("fnn6", "fnn7")) if u in c and k in c]
+    if pairs:
+        gains = {k: (success(k) - success(u)) / max(success(u), 1e-9) for u, k in pairs}
+        out["concentrated_sets_gain"] = {
+            "relative_success_gain": gains,
+            "paper_gain": 0.25,
+            "holds": bool(all(g > 0.25 for g in gains.values())),
+        }
+    if "mlp" in c and fnns:
+        best = max(fnns, key=success)
+        out["fuzzification_helps"] = {
+            "mlp_success": success("mlp"),
+            "best_fnn_success": success(best),
+            "holds": bool(success(best) > success("mlp")),
+        }
+    return out
+
+
+def _figures(
+    out: Path,
+    summary: dict[str, Any],
+    scenarios: Scenarios,
+    expert_runs: Any,
+    first_runs: dict[str, Any],
+    task: Task,
+) -> None:
+    """The figures; Figure 11 draws successful runs of the best preset's first seed (the saved model)."""
+    from nfarm.running import plots
+
+    figures = out / "figures"
+    c = summary["controllers"]
+    names = list(c)
+    plots.plot_rms(
+        names,
+        [c[n]["final_rms"]["mean"] for n in names],
+        [c[n]["final_rms"]["std"] for n in names],
+        figures / "fig10_rms_error.png",
+    )
+    plots.plot_outcomes(
+        names + list(summary["baselines"]),
+        *_outcome_rates(summary),
+        figures / "fig12_outcomes.png",
+        f"Outcomes over {summary['scenarios']['n']} random runs (mean ± std over seeds)",
+    )
+    for name in (n for n in names if preset(n).fuzzy):
+        plots.plot_memberships(preset(name), figures / f"mf_{name}.png")
+    best = summary["claims"].get("best_controller", {}).get("name")
+    shown = _shown_runs([(best, first_runs[best])] if best else [], expert_runs, scenarios)
+    if shown:
+        plots.plot_runs(shown, figures / "fig11_runs.png", task)
+
+
+def _outcome_rates(summary: dict[str, Any]) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Figure 12's bars, per outcome: each controller's mean rate over seeds (its std the spread), then each
+    baseline's rate (no spread)."""
+    c, b = summary["controllers"], summary["baselines"]
+    rates = {o: [c[n]["rates"][o]["mean"] for n in c] + [b[n]["rates"][o]["rate"] for n in b] for o in OUTCOMES}
+    spread = {o: [c[n]["rates"][o]["std"] for n in c] + [0.0] * len(b) for o in OUTCOMES}
+    return rates, spread
+
+
+def _shown_runs(best: list[tuple[str, Any]], expert_runs: Any, scenarios: Scenarios) -> list[tuple]:
+    """Figure 11's runs: the first two successful ones of the best preset (``best``: its name and runs, or
+    nothing), the expert's making up the two."""
+    shown: list[tuple] = []
+    for who, runs in [*best, ("expert", expert_runs)]:
+        for k in np.flatnonzero(runs.outcome == SUCCESS)[: 2 - len(shown)]:
+            steps = len(runs.thetas[k]) - 1
+            title = f"{who}, scenario {int(scenarios.ids[k])}: success in {steps} steps"
+            shown.append((runs.thetas[k], scenarios.obstacle[k], scenarios.goal[k], title))
+    return shown
+
+
+def _rules_section(
+    out: Path, settings: ReproduceSettings, scenarios: Scenarios, solvable: np.ndarray, task: Task, log, progress: bool
+) -> dict[str, Any]:
+    """Distil fnn7 and the flagship into rule bases at each budget; the study and its figure."""
+    from nfarm.rules.study import rules_study
+    from nfarm.running.plots import plot_rule_study
+
+    names = [n for n in ("fnn7",) if n in settings.presets] + (["flagship"] if settings.flagship else [])
+    teachers = {name: NeuroFuzzyController.load(out / "models" / f"{name}.npz", task) for name in names}
+    log(f"distilling {', '.join(names) or 'nothing'} into rule bases")
+    study = rules_study(teachers, scenarios, solvable, task=task, progress=progress)
+    plot_rule_study(study, out / "figures" / "rules_success.png")
+    return study
+
+
+def _noise_sentence(noise: list[float] | None, seed: int | None) -> str:
+    if noise is None:
+        return ""
+    return (
+        f" Every controller and baseline sees noisy sensors ({noise[0]:g} rad, {noise[1]:g} m, noise seed {seed});"
+        " the expert's verdicts are on exact sensors."
+    )
+
+
+def report_markdown(summary: dict[str, Any]) -> str:
+    """REPORT.md: tables of every controller and the paper's claims checked."""
+    teacher = summary.get("teacher")
+    lines = [*_report_opening(summary), *_report_table(summary)]
+    if teacher is not None:
+        lines += ["", *_teacher_lines(teacher)]
+    lines += ["", "## The paper's findings, checked" + (f" (teacher: {teacher['name']})" if teacher else ""), ""]
+    lines += _claim_lines(summary["claims"])
+    if "flagship" in summary:
+        lines.append(_flagship_line(summary["flagship"], summary["baselines"]["flagship"]["rates"]))
+    lines += _ablation_lines(summary.get("flagship", {}).get("runtime_ablation"))
+    if summary.get("rules"):
+        from nfarm.rules.study import study_markdown
+
+        lines += [
+            "",
+            "## Readable rules: the controllers distilled into rule bases",
+            "",
+            study_markdown(summary["rules"]),
+        ]
+        lines += ["Figure: `figures/rules_success.png`."]
+    return "\n".join(lines + _timing_lines(summary["timings_seconds"]))
+
+
+def _report_opening(summary: dict[str, Any]) -> list[str]:
+    """REPORT.md's title and the run in one paragraph: scenarios, demonstrations, seeds, sensors."""
+    s, settings, demos, teacher = summary["scenarios"], summary["settings"], summary["demos"], summary.get("teacher")
+    runs = f"{demos.get('runs', '?')} expert runs"
+    if teacher is not None:
+        runs = f"{demos.get('runs', '?')} successful runs of the teacher {teacher['name']}"
+    return [
+        "# nfarm reproduce: Kelly, Challoo et al. (1996) on the TASK.md task",
+        "",
+        f"{s['n']} random scenarios (seed {settings['scenario_seed']}); the expert solves "
+        f"{s['solvable']} of them. {demos['samples']} demonstration samples from "
+        f"{runs} under the paper's protocol. Training seeds {settings['seeds']}; "
+        "rates are mean ± std over seeds, in percent of all scenarios."
+        + _noise_sentence(settings.get("noise"), settings.get("noise_seed")),
+        "",
+    ]
+
+
+def _report_table(summary: dict[str, Any]) -> list[str]:
+    """REPORT.md's table: a row per controller (mean ± std over seeds), then a row per baseline."""
+    lines = [
+        "| controller | sets | hidden | final RMS | success | collision | joint_limit | timeout | success (solvable) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in summary["controllers"].items():
+        r, rs = row["rates"], row["solvable_rates"]
+        lines.append(
+            f"| {name} | {row['n_sets'] or 'crisp'}{' conc.' if row['concentrated'] else ''} | "
+            f"{row['hidden']} | {row['final_rms']['mean']:.4f} ± {row['final_rms']['std']:.4f} | "
+            + " | ".join(_pm(r[o]) for o in OUTCOMES)
+            + f" | {_pm(rs['success'])} |"
+        )
+    for name, row in summary["baselines"].items():
+        r, rs = row["rates"], row["solvable_rates"]
+        lines.append(
+            f"| {name} | - | - | - | "
+            + " | ".join(f"{100 * r[o]['rate']:.1f}" for o in OUTCOMES)
+            + f" | {100 * rs['success']['rate']:.1f} |"
+        )
+    return lines
+
+
+def _claim_lines(claims: dict[str, Any]) -> list[str]:
+    """A bullet per finding of the paper this run's presets can test, with its verdict."""
+    lines = []
+    if "best_controller" in claims:
+        x = claims["best_controller"]
+        lines.append(
+            f"- **Best controller collides in 17% of runs (paper).** Our best FNN by success is "
+            f"{x['name']}: {100 * x['success']:.1f}% success, {100 * x['collision']:.1f}% collisions. "
+            + ("Comparable." if collision_comparable(x) else "Not the same figure.")
+            + " The rest of its runs end at a joint limit or stall, as the paper reports for its failures."
+        )
+    if "more_sets_lower_rms" in claims:
+        x = claims["more_sets_lower_rms"]
+        lines.append(
+            f"- **More fuzzy sets lower the RMS training error by ~50% (paper).** fnn1 "
+            f"{x['fnn1']:.4f} -> best 15-set {x['best_15_sets']:.4f}: {100 * x['reduction']:.0f}% lower. "
+            + ("Confirmed." if x["holds"] else "Not confirmed.")
+        )
+    if "concentrated_sets_gain" in claims:
+        x = claims["concentrated_sets_gain"]
+        gains = ", ".join(f"{k} {100 * v:+.0f}%" for k, v in x["relative_success_gain"].items())
+        lines.append(
+            f"- **Problem-aware (concentrated) sets improve performance by >25% (paper).** Relative "
+            f"success gain over the uniform preset of the same size: {gains}. "
+            + ("Confirmed." if x["holds"] else "Not confirmed on every pair.")
+        )
+    if "fuzzification_helps" in claims:
+        x = claims["fuzzification_helps"]
+        lines.append(
+            f"- **A plain network without fuzzification fails to generalise (paper).** mlp "
+            f"{100 * x['mlp_success']:.1f}% success vs best FNN {100 * x['best_fnn_success']:.1f}%. "
+            + ("Confirmed." if x["holds"] else "Not confirmed.")
+        )
+    return lines
+
+
+def _flagship_line(f: dict[str, Any], r: dict[str, Any]) -> str:
+    """The findings' last bullet: the flagship (its summary record ``f``, its rates ``r``)."""
+    return (
+        f"- **Beyond the paper: the flagship** ({_network_words(f.get('spec', {}))}, "
+        f"DAgger with {f['expert_labels']} expert labels, the heuristics "
+        f"{', '.join(f.get('heuristics', []))}): {100 * r['success']['rate']:.1f}% success, "
+        f"{100 * r['collision']['rate']:.1f}% "
+        f"collisions, {100 * r['joint_limit']['rate']:.1f}% at a joint limit; "
+        f"trained in {f['train_seconds']:.0f} s."
+    )
+
+
+def _ablation_lines(ablation: dict[str, dict[str, float]] | None) -> list[str]:
+    """The flagship's heuristics, each removed at run time: a table, or nothing without an ablation."""
+    if not ablation:
+        return []
+    lines = [
+        "",
+        "## The flagship's heuristics, each removed at run time",
+        "",
+        "| heuristics | success | collision | joint_limit | timeout |",
+        "|---|---|---|---|---|",
+    ]
+    for label, fractions in ablation.items():
+        cells = " | ".join(f"{100 * fractions[k]:.1f}" for k in ("success", "collision", "joint_limit", "timeout"))
+        lines.append(f"| {label} | {cells} |")
+    return lines
+
+
+def _timing_lines(t: dict[str, float]) -> list[str]:
+    """REPORT.md's end: the wall time of each part, and where the figures and models are."""
+    return [
+        "",
+        "## Timings",
+        "",
+        f"expert on all scenarios {t['expert']:.1f} s, demonstrations {t['demos']:.1f} s, "
+        f"training and evaluating every controller {t['controllers']:.1f} s"
+        + (f", the teacher on all scenarios {t['teacher']:.1f} s" if "teacher" in t else "")
+        + (f", the flagship {t['flagship']:.1f} s" if "flagship" in t else "")
+        + f", total {t['total']:.1f} s.",
+        "",
+        "Figures: `figures/fig10_rms_error.png`, `figures/fig12_outcomes.png`, "
+        "`figures/fig11_runs.png`, `figures/mf_*.png`. Models: `models/`.",
+        "",
+    ]
+
+
+def _teacher_lines(teacher: dict[str, Any]) -> list[str]:
+    """REPORT.md's section on a teacher other than the planner: what it is and its own success."""
+    from nfarm.learning.teachers import describe
+
+    p, e = teacher["protocol"], teacher["evaluation"]["success"]
+    low, high = e["ci95"]
+    counts = ", ".join(f"{k} {p['outcomes'][k]}" for k in OUTCOMES if k in p["outcomes"])
+    own = (
+        f"{100 * p['success']:.1f}% of its {p['runs']} runs under the paper's protocol ({counts})"
+        if p["runs"]
+        else "no protocol runs recorded"
+    )
+    return [
+        f"## The teacher: {teacher['name']}",
+        "",
+        f"{describe(teacher['name'])} Its own success: {own}; only its successful runs are samples "
+        f"(the first {p['used_runs']} of them fill the sample budget). On the evaluation scenarios it succeeds in "
+        f"{100 * e['rate']:.1f}% [{100 * low:.1f}, {100 * high:.1f}] (its row above).",
+    ]
+
+
+COLLISION_TOLERANCE = 0.07  # the best FNN's collision rate within this of the paper's 17% is "comparable"
+
+
+def collision_comparable(best: dict[str, Any]) -> bool:
+    """The claims' ``best_controller`` record: does it collide about as often as the paper's (17%)?"""
+    return abs(best["collision"] - best["paper_collision"]) < COLLISION_TOLERANCE
+
+
+def claim_verdicts(claims: dict[str, Any]) -> dict[str, bool | None]:
+    """Each of the paper's four findings, as REPORT.md judges it: True, False, or None where this run's
+    presets cannot test it."""
+    return {
+        "more_sets_lower_rms": claims.get("more_sets_lower_rms", {}).get("holds"),
+        "concentrated_sets_gain": claims.get("concentrated_sets_gain", {}).get("holds"),
+        "fuzzification_helps": claims.get("fuzzification_helps", {}).get("holds"),
+        "best_collides_like_paper": collision_comparable(claims["best_controller"])
+        if "best_controller" in claims
+        else None,
+    }
+
+
+def _pm(rate: dict[str, float]) -> str:
+    return f"{100 * rate['mean']:.1f} ± {100 * rate['std']:.1f}"
+
+
+def _network_words(spec: dict[str, Any]) -> str:
+    """The flagship's network in words, from its spec (as recorded in the summary)."""
+    words = f"{spec.get('n_sets', 15)} concentrated sets, local-centroid defuzzifier, "
+    members, nodes = spec.get("members", 1), hidden_words(spec.get("hidden", 400), spec.get("layers", 1))
+    if members > 1:
+        return words + f"a committee of {members} rule bases of {nodes}"
+    return words + nodes

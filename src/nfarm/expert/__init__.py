@@ -1,0 +1,1 @@
+"""The expert: the resolution-complete grid planner and its search."""

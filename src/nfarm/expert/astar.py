@@ -1,0 +1,300 @@
+"""The planner's search (numba kernels): exact A* backwards from the goal toward the queried states.
+
+Used by ``nfarm.expert.planner``. Nodes live in a grid padded with a blocked border, so that
+neighbours are flat offsets. Every node has a state (unknown, open, closed, blocked) and,
+once touched, its cost factor and tentative cost-to-go; closed nodes hold their exact
+(optimal) cost-to-go. The heuristic is the joint-space distance to the queried state, a
+little shortened: every edge costs its joint-space length times a factor >= 1, so it is
+consistent and a closed node's cost is final. The search resumes where it stopped for the
+next state (the open nodes are re-keyed toward it), so one world is searched once, as far
+as all the questions asked of it need.
+
+A state's best move is the minimum over its legal neighbour nodes of move length x factor
++ cost-to-go; it is *proven* once the best of the closed neighbours is below the smallest
+key in the heap: no unclosed neighbour can then reach it (a key lower-bounds cost-to-go +
+distance for every node not closed yet), so the answer equals a full-grid Dijkstra's,
+ties included. Goal-reaching nodes whose final step is not evaluated yet wait in the heap
+under their lower bound (distance alone); the search returns to Python to evaluate a batch
+of them when one comes first.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from nfarm.world.geometry_kernels import nearest_on_segment
+
+OPEN, CLOSED, BLOCKED = 1, 2, 3  # node states (0: not touched yet)
+STATE = 3  # the bits holding the state
+PENDING = 4  # a goal-reaching node whose final step is not evaluated yet
+MARK = 8  # scratch bit while the heap is rebuilt
+DONE, NEED_SOURCES = 0, 1  # what the search returns
+HEURISTIC_SLACK = 1e-9  # the heuristic is (1 - this) x distance: consistent despite rounding
+PROOF_MARGIN = 1e-9  # a best move is proven when it is this much below every unclosed bound
+SEARCH_AHEAD = 1e-6  # the search goes this far past a proof, so that the states that follow
+# along the best path are proven without re-keying the heap (see ``search``)
+CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than the radius
+OBSTACLE_MARGIN = 0.15  # [m] soft margin around the obstacle surface
+OBSTACLE_WEIGHT = 3.0  # cost factor added at the obstacle surface
+MARGIN_WEIGHT = 30.0  # cost factor added inside the safety margin: the plan passes there only where it must
+
+
+@numba.njit(cache=True)
+def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no cover
+    """Cost factor of entering node ``n``: its limit term plus the soft-margin term of the nearest of the
+    ``obstacles`` (K, 2), plus MARGIN_WEIGHT inside the safety ``margin`` [m]; inf where a link is closer
+    to an obstacle than the radius plus the slack."""
+    best = np.inf
+    for o in range(obstacles.shape[0]):
+        ox, oy = obstacles[o, 0], obstacles[o, 1]
+        for s in range(3):
+            ax, ay, bx, by = points[n, s, 0], points[n, s, 1], points[n, s + 1, 0], points[n, s + 1, 1]
+            best = min(best, nearest_on_segment(ox, oy, ax, ay, bx, by)[2])
+    surface = best - radius
+    if surface < CLEARANCE_SLACK:
+        return np.inf
+    factor = limit_term[n] + OBSTACLE_WEIGHT * min(max(1.0 - surface / OBSTACLE_MARGIN, 0.0), 1.0)
+    return factor + MARGIN_WEIGHT if surface < margin else factor
+
+
+@numba.njit(cache=True)
+def goal_nodes(cells, tolerance, gx, gy, points, limit_term, obstacles, radius, margin):  # pragma: no cover
+    """The free nodes from which one step may reach the goal, in node order: (node indices,
+    end-effector distances to the goal [m], cost factors). Only the nodes whose end-effector
+    lies in the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
+    size, origin, shape, starts, order, end_effector, reach, most = cells
+    r = most + tolerance + 1e-9  # no node farther than this reaches the goal
+    i0, i1 = max(int(math.floor((gx - r - origin[0]) / size)), 0), int(math.floor((gx + r - origin[0]) / size))
+    j0, j1 = max(int(math.floor((gy - r - origin[1]) / size)), 0), int(math.floor((gy + r - origin[1]) / size))
+    found = np.empty(order.shape[0], np.int64)
+    count = 0
+    for i in range(i0, min(i1, shape[0] - 1) + 1):
+        for j in range(j0, min(j1, shape[1] - 1) + 1):
+            cell = i * shape[1] + j
+            for e in range(starts[cell], starts[cell + 1]):
+                dx, dy = end_effector[e, 0] - gx, end_effector[e, 1] - gy
+                if math.sqrt(dx * dx + dy * dy) <= reach[e] + tolerance:
+                    found[count] = order[e]
+                    count += 1
+    found = np.sort(found[:count])
+    near, factors = np.empty(count), np.empty(count)
+    keep = 0
+    for n in found:
+        f = factor_at(points, n, obstacles, radius, margin, limit_term)
+        if f < np.inf:
+            dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
+            found[keep], near[keep], factors[keep] = n, math.sqrt(dx * dx + dy * dy), f
+            keep += 1
+    return found[:keep].copy(), near[:keep].copy(), factors[:keep].copy()
+
+
+@numba.njit(cache=True)
+def _sift_up(keys, nodes, e):  # pragma: no cover
+    key, node = keys[e], nodes[e]
+    while e > 0:
+        parent = (e - 1) >> 1
+        if keys[parent] <= key:
+            break
+        keys[e], nodes[e] = keys[parent], nodes[parent]
+        e = parent
+    keys[e], nodes[e] = key, node
+
+
+@numba.njit(cache=True)
+def _sift_down(keys, nodes, e, size):  # pragma: no cover
+    key, node = keys[e], nodes[e]
+    while True:
+        child = 2 * e + 1
+        if child >= size:
+            break
+        if child + 1 < size and keys[child + 1] < keys[child]:
+            child += 1
+        if keys[child] >= key:
+            break
+        keys[e], nodes[e] = keys[child], nodes[child]
+        e = child
+    keys[e], nodes[e] = key, node
+
+
+@numba.njit(cache=True)
+def push(keys, nodes, size, key, node):  # pragma: no cover
+    """Push onto the binary heap (keys, nodes) of ``size`` entries, growing it when full;
+    returns (keys, nodes, size)."""
+    if size == keys.shape[0]:
+        keys = np.concatenate((keys, np.empty_like(keys)))
+        nodes = np.concatenate((nodes, np.empty_like(nodes)))
+    keys[size], nodes[size] = key, node
+    _sift_up(keys, nodes, size)
+    return keys, nodes, size + 1
+
+
+@numba.njit(cache=True)
+def push_all(keys, nodes, size, new_keys, new_nodes):  # pragma: no cover
+    for e in range(new_keys.shape[0]):
+        keys, nodes, size = push(keys, nodes, size, new_keys[e], new_nodes[e])
+    return keys, nodes, size
+
+
+@numba.njit(cache=True)
+def _pop(keys, nodes, size):  # pragma: no cover
+    size -= 1
+    if size > 0:
+        keys[0], nodes[0] = keys[size], nodes[size]
+        _sift_down(keys, nodes, 0, size)
+    return size
+
+
+@numba.njit(cache=True)
+def _distance(v, s, low, step, padded):  # pragma: no cover
+    """Joint-space distance from padded node ``v`` to the configuration ``s``, shortened by the slack."""
+    plane = padded[1] * padded[2]
+    i = v // plane
+    j = (v - i * plane) // padded[2]
+    k = v - i * plane - j * padded[2]
+    d0 = low[0] + (i - 1) * step[0] - s[0]
+    d1 = low[1] + (j - 1) * step[1] - s[1]
+    d2 = low[2] + (k - 1) * step[2] - s[2]
+    return (1.0 - HEURISTIC_SLACK) * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@numba.njit(cache=True)
+def _rekey(dist, status, keys, nodes, size, s, low, step, padded):  # pragma: no cover
+    """Rebuild the heap toward the state ``s``: one entry per open node (cost + distance) and
+    per goal node still pending (distance alone); returns the new size."""
+    kept = 0
+    for e in range(size):
+        code = nodes[e]
+        if code < 0:
+            v = -code - 1
+            if not status[v] & PENDING:
+                continue
+            key = _distance(v, s, low, step, padded)
+        else:
+            v = code
+            if (status[v] & STATE) != OPEN or status[v] & MARK:
+                continue
+            status[v] |= MARK
+            key = dist[v] + _distance(v, s, low, step, padded)
+        keys[kept], nodes[kept] = key, code
+        kept += 1
+    for e in range(kept):
+        if nodes[e] >= 0:
+            status[nodes[e]] &= ~MARK
+    for e in range(kept // 2 - 1, -1, -1):
+        _sift_down(keys, nodes, e, kept)
+    return kept
+
+
+@numba.njit(cache=True)
+def _known_best(t, dist, factor, status, cand, cand_length, cand_legal):  # pragma: no cover
+    """The best score of state ``t`` over its closed neighbour nodes (inf if none)."""
+    best = np.inf
+    for c in range(cand.shape[1]):
+        u = cand[t, c]
+        if cand_legal[t, c] and (status[u] & STATE) == CLOSED:
+            best = min(best, cand_length[t, c] * np.float64(np.float32(factor[u])) + dist[u])
+    return best
+
+
+@numba.njit(cache=True)
+def search(
+    dist,
+    factor,
+    status,
+    keys,
+    nodes,
+    size,
+    ref,
+    targets,
+    first,
+    cand,
+    cand_base,
+    cand_length,
+    cand_legal,
+    points,
+    limit_term,
+    obstacles,
+    radius,
+    margin,
+    low,
+    step,
+    shape,
+    padded,
+    offsets,
+    flat_offsets,
+    lengths,
+):  # pragma: no cover
+    """Search until the best moves of ``targets[first:]`` (m, 3) are proven.
+
+    ``cand`` (m, 125) holds each state's neighbour nodes (padded flat indices, the 5 x 5 x 5
+    block from padded index ``cand_base`` (m, 3)), ``cand_length`` the move lengths to them,
+    ``cand_legal`` which are legal moves; ``obstacles`` (K, 2) are the world's obstacle
+    centres. ``ref`` (3,) is the state the heap is keyed toward; it is updated in place. A
+    state is proven without re-keying when its best is below the keys toward ``ref`` less the
+    distance from ``ref`` (the triangle inequality); the search runs SEARCH_AHEAD past each
+    proof, so that along the best path from ``ref`` every later state is proven that way.
+    Returns (DONE or NEED_SOURCES, the target reached, keys, nodes, size); NEED_SOURCES when
+    a pending goal node tops the heap.
+    """
+    plane = padded[1] * padded[2]
+    for t in range(first, targets.shape[0]):
+        s = targets[t]
+        best = _known_best(t, dist, factor, status, cand, cand_length, cand_legal)
+        if size == 0:
+            continue  # every reachable node is closed
+        moved = (1.0 - HEURISTIC_SLACK) * math.sqrt((s[0] - ref[0]) ** 2 + (s[1] - ref[1]) ** 2 + (s[2] - ref[2]) ** 2)
+        if best + PROOF_MARGIN < keys[0] - moved - PROOF_MARGIN:
+            continue  # proven already: keys toward ref bound keys toward s within the distance moved
+        if not (s[0] == ref[0] and s[1] == ref[1] and s[2] == ref[2]):
+            size = _rekey(dist, status, keys, nodes, size, s, low, step, padded)
+            ref[:] = s
+        while size > 0 and keys[0] <= best + SEARCH_AHEAD:
+            code = nodes[0]
+            if code < 0:
+                if status[-code - 1] & PENDING:
+                    return NEED_SOURCES, t, keys, nodes, size
+                size = _pop(keys, nodes, size)
+                continue
+            size = _pop(keys, nodes, size)
+            u = code
+            if (status[u] & STATE) != OPEN:
+                continue  # a stale entry
+            status[u] = CLOSED
+            ui = u // plane
+            uj = (u - ui * plane) // padded[2]
+            uk = u - ui * plane - uj * padded[2]
+            di, dj, dk = ui - cand_base[t, 0], uj - cand_base[t, 1], uk - cand_base[t, 2]
+            if 0 <= di < 5 and 0 <= dj < 5 and 0 <= dk < 5:
+                c = (di * 5 + dj) * 5 + dk
+                if cand_legal[t, c]:
+                    best = min(best, cand_length[t, c] * np.float64(np.float32(factor[u])) + dist[u])
+            g, f = dist[u], factor[u]
+            x0 = low[0] + (ui - 1) * step[0] - s[0]
+            x1 = low[1] + (uj - 1) * step[1] - s[1]
+            x2 = low[2] + (uk - 1) * step[2] - s[2]
+            for o in range(flat_offsets.shape[0]):
+                v = u + flat_offsets[o]
+                state = status[v] & STATE
+                if state >= CLOSED:  # closed or blocked
+                    continue
+                candidate = g + lengths[o] * f  # the arm moves v -> u, entering u
+                if state == 0:
+                    vi, vj, vk = ui - 1 + offsets[o, 0], uj - 1 + offsets[o, 1], uk - 1 + offsets[o, 2]
+                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, obstacles, radius, margin, limit_term)
+                    if fv == np.inf:
+                        status[v] = BLOCKED
+                        continue
+                    factor[v] = fv
+                    status[v] = OPEN
+                elif candidate >= dist[v]:
+                    continue
+                dist[v] = candidate
+                d0 = x0 + offsets[o, 0] * step[0]
+                d1 = x1 + offsets[o, 1] * step[1]
+                d2 = x2 + offsets[o, 2] * step[2]
+                h = (1.0 - HEURISTIC_SLACK) * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                keys, nodes, size = push(keys, nodes, size, candidate + h, v)
+    return DONE, targets.shape[0], keys, nodes, size

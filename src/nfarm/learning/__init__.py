@@ -1,0 +1,1 @@
+"""Learning: demonstrations and their teachers, training, DAgger (the flagship), model cards, Minari."""

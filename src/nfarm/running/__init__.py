@@ -1,0 +1,1 @@
+"""Running policies: batched rollouts, checking runs, evaluation, plots and the worker pool."""

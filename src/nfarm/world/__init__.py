@@ -1,0 +1,1 @@
+"""The world: the task's rules and geometry, its scenarios, sensor noise, the guarded file readers and writers."""

@@ -1,0 +1,32 @@
+"""The task's geometry as scalar numba functions, for the compiled kernels of :mod:`nfarm.control.realtime`
+(the controller, its safety layers and the sensor filter) and :mod:`nfarm.expert.astar` (the planner).
+
+Each is the scalar twin of an array function of :mod:`nfarm.world.task` (which NumPy and the ONNX
+graph's torch share): numba runs loops over floats at speed, not broadcasting array
+expressions, so the kernels need a copy of their own. It does the same arithmetic in the same
+order, so its numbers are the array copy's; the parity tests (tests/test_realtime.py,
+tests/test_export.py, tests/test_planner.py) hold them together.
+
+numba's on-disk cache keys a kernel on its own file only (numba issue 1833): after editing this
+module, delete the cached kernels (``__pycache__/*.nbi``, ``*.nbc`` under ``src/nfarm``) or the
+kernels that call it keep the old code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+
+@numba.njit(cache=True, inline="always")
+def nearest_on_segment(px, py, ax, ay, bx, by):  # pragma: no cover
+    """(x, y, distance): the point of the segment a-b nearest to p, and its distance from p;
+    :func:`nfarm.world.task.nearest_on_segment` for one point and one segment."""
+    abx, aby = bx - ax, by - ay
+    length2 = abx * abx + aby * aby
+    t = ((px - ax) * abx + (py - ay) * aby) / (length2 if length2 > 0 else 1.0)
+    t = min(max(t, 0.0), 1.0)
+    nx, ny = ax + t * abx, ay + t * aby
+    dx, dy = nx - px, ny - py  # p to its nearest point: a caller's "away" from p is the same subtraction
+    return nx, ny, math.sqrt(dx * dx + dy * dy)
