@@ -354,6 +354,15 @@ def test_a_dataset_of_another_environment_or_malformed(made, tmp_path, capsys, c
     assert not out.exists()
 
 
+def test_a_dataset_written_before_the_layout(made, tmp_path):
+    """A dataset that records the environment's entry point before the package's layout is still read."""
+    data = _copy(made, tmp_path)
+    _edit_metadata(data, lambda m: _spec(m, entry_point="nfarm.env:ArmEnv"))
+    out = tmp_path / "m.npz"
+    assert run("train", "--preset", "fnn1", "--data", data.parent, "--epochs", 2, "--out", out, "--quiet") == 0
+    assert out.exists()
+
+
 def test_broken_episode_files(made, tmp_path, capsys):
     data = _copy(made, tmp_path)
     part = data / "0" / "part-0.arrow"

@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from nfarm.learning.dagger import DaggerData
 
 ENTRY_POINT = "nfarm.apps.env:ArmEnv"  # what nfarm registers for every id of ENV_IDS
+READ_ENTRY_POINTS = (ENTRY_POINT, "nfarm.env:ArmEnv")  # ... and what datasets written before the layout record
 DATA_FORMAT = "arrow"  # Minari's Arrow storage: pyarrow, which nfarm[parquet] uses already
 TASK_OF_ENV = {env_id: task for task, env_id in ENV_IDS.items()}
 _ROOT_LOCK = threading.Lock()  # minari reads its datasets root from the environment while it writes
@@ -356,7 +357,7 @@ def _check_metadata(data_path: Path, source: str | os.PathLike) -> Task:
         raise InputError(
             f"{source}: a dataset of {short(env_id)}, not of an nfarm environment ({', '.join(ENV_IDS.values())})"
         )
-    if spec.get("entry_point") != ENTRY_POINT:
+    if spec.get("entry_point") not in READ_ENTRY_POINTS:
         raise InputError(f"{source}: {env_id} with entry point {short(spec.get('entry_point'))}, not {ENTRY_POINT}")
     return task_named(TASK_OF_ENV[env_id])
 

@@ -63,13 +63,13 @@ def describe(name: str) -> str:
     """One sentence on the teacher called ``name``, with its numbers (REPORT.md, the benchmark)."""
     base, _, hesitant = check_teacher(name).partition("-")
     words = {
-        "expert": "The planner (nfarm.planner.Expert): the complete grid search's best move at every step.",
+        "expert": "The planner (nfarm.expert.planner.Expert): the complete grid search's best move at every step.",
         "keyboard": (
             f"The expert's intent as key presses: its mean move over its next {KEY_HORIZON} steps, of which"
             f" only the joint with the largest |dtheta| moves, by the full key step ({KELLY1996.max_step:g} rad)"
             " with its sign."
         ),
-        "field": "The reactive potential field (nfarm.controllers.PotentialField): damped least squares"
+        "field": "The reactive potential field (nfarm.control.controllers.PotentialField): damped least squares"
         " toward the goal plus a repulsion off the obstacle, stopping at the joint limits.",
     }[base]
     if not hesitant:

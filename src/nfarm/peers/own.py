@@ -29,7 +29,7 @@ def _expert(context: Context) -> dict[str, Any]:
         "files": [context.save(runs)],
         "used": {"expert_labels": 0},
         "planning_seconds_per_scenario": seconds / max(1, len(context.scenarios)),
-        "note": "the complete grid planner (nfarm.planner), planned afresh (not from the verdict cache) on "
+        "note": "the complete grid planner (nfarm.expert.planner), planned afresh (not from the verdict cache) on "
         f"{default_workers()} processes",
     }
 

@@ -93,7 +93,7 @@ def run(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]
         "seeds": per_seed,
         "curve_axis": "env_steps",
         "curve": sorted(curve, key=lambda p: (p["seed"], p["x"])),
-        "reward": "nfarm.env: 10 * (d(t) - d(t+1)) - 0.01, +10 on success, -10 on collision or joint_limit",
+        "reward": "nfarm.apps.env: 10 * (d(t) - d(t+1)) - 0.01, +10 on success, -10 on collision or joint_limit",
         "note": "actions rescaled to [-1, 1]; PPO with VecNormalize (observations and rewards); other settings "
         "SB3's defaults; evaluation deterministic",
     }
