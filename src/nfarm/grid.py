@@ -6,7 +6,10 @@ controller and evaluates it; a cell is a pure function of its settings and
 seed, so the numbers are the same whatever the backend, the worker count or
 the order. Each finished cell is written atomically as its own file under
 ``DIR/cells/``, so a rerun skips it; a cell that fails is recorded with its
-error and retried on the next run, without stopping the others.
+error and retried on the next run, without stopping the others. A spec that
+keeps its models also writes each cell's model (its evaluation in its card)
+under ``DIR/models/`` and its first seed's runs under ``DIR/trajectories/``, as
+``nfarm reproduce`` does: its controllers are this grid (``studies/paper.toml``).
 """
 
 from __future__ import annotations
@@ -34,7 +37,8 @@ from nfarm.files import atomic_write, read_json, write_json
 from nfarm.fuzzy import PRESETS, FuzzySpec, preset
 from nfarm.parallel import process_map_unordered
 from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED
-from nfarm.task import OUTCOMES
+from nfarm.task import KELLY1996, OUTCOMES, TASKS
+from nfarm.teachers import DEFAULT_TEACHER, TEACHERS
 
 RECIPES = ("plain", "heuristics", "learned", "dagger")
 """plain: the paper's training; heuristics: the same model run with all the heuristics;
@@ -87,6 +91,15 @@ class StudySpec:
     scenario_seed: int = EVALUATION_SEED
     figures: tuple[Figure, ...] = ()
     description: str = ""
+    task: str = KELLY1996.name
+    """The task (:data:`nfarm.task.TASKS`) the cells learn and are evaluated in."""
+    teacher: str = DEFAULT_TEACHER
+    """Whose runs are the demonstrations (:data:`nfarm.teachers.TEACHERS`; not the dagger recipe's)."""
+    noise: tuple[float, float] | None = None
+    """Sensor noise (sigma_theta [rad], sigma_p [m]) of the evaluations; None: exact sensors."""
+    noise_seed: int = 0
+    keep_models: bool = False
+    """Keep each cell's model in models/ and its first seed's runs in trajectories/."""
 
     @property
     def max_samples(self) -> int:
@@ -98,6 +111,27 @@ class StudySpec:
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "figures": [asdict(f) for f in self.figures]}
+
+    def sensors(self) -> dict[str, Any]:
+        """``evaluate``'s sensor options: the noise and its seed."""
+        from nfarm.noise import Noise
+
+        return {"noise": None if self.noise is None else Noise(*self.noise), "noise_seed": self.noise_seed}
+
+    def drawn(self) -> dict[str, Any]:
+        """The evaluation scenarios as a model's card records them: their seed, number and sensor noise."""
+        noise = {} if self.noise is None else {"noise": list(self.noise), "noise_seed": self.noise_seed}
+        return {"seed": self.scenario_seed, "n": self.n_scenarios, **noise}
+
+    def model_name(self, cell: Cell) -> str:
+        """A kept model's name: the preset, the recipe and sample count where the grid has several, then the
+        seed but for the first's (its runs are kept under the name without the seed)."""
+        parts = [cell.preset, *[cell.recipe] * (len(self.recipes) > 1), *[f"n{cell.samples}"] * (len(self.samples) > 1)]
+        return "-".join(parts) + ("" if cell.seed == self.seeds[0] else f"-seed{cell.seed}")
+
+
+WORLD_DEFAULTS = {"task": KELLY1996.name, "teacher": DEFAULT_TEACHER, "noise": None, "noise_seed": 0}
+"""Settings a cell's key holds only where they differ from these, so a key stays what it was before they existed."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +147,7 @@ class Cell:
         DAgger records its own demonstrations from the cell's seed, as ``nfarm fit`` does.
         """
         dagger = self.recipe == "dagger"
+        world = {k: getattr(spec, k) for k, default in WORLD_DEFAULTS.items() if getattr(spec, k) != default}
         return {
             **asdict(self),
             "demo_seed": self.seed if dagger or spec.demo_seed is None else spec.demo_seed,
@@ -120,12 +155,33 @@ class Cell:
             "train": spec.dagger if self.recipe == "dagger" else spec.train,
             "n_scenarios": spec.n_scenarios,
             "scenario_seed": spec.scenario_seed,
+            **{k: list(v) if isinstance(v, tuple) else v for k, v in world.items()},
         }
 
     def key(self, spec: StudySpec) -> str:
         """A readable, stable file name: the axes plus a digest of every setting."""
-        digest = hashlib.sha256(json.dumps(self.settings(spec), sort_keys=True).encode()).hexdigest()[:10]
-        return f"{self.preset}-{self.recipe}-n{self.samples}-s{self.seed}-{digest}"
+        return f"{self.preset}-{self.recipe}-n{self.samples}-s{self.seed}-{_digest(self.settings(spec))}"
+
+
+def _digest(settings: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def checkpoint(out: Path, name: str, settings: dict[str, Any]) -> Path:
+    """The record of a finished piece of a run in ``out`` (a cell, or a driver's own step such as
+    ``nfarm reproduce``'s demonstrations): cells/NAME-DIGEST.json, DIGEST of every setting that fixes it."""
+    return out / "cells" / f"{name}-{_digest(settings)}.json"
+
+
+def finished(path: Path) -> dict[str, Any] | None:
+    """A piece's saved record if it finished; failed, damaged or missing pieces are made again."""
+    if not path.exists():
+        return None
+    try:
+        row = read_json(path)
+    except InputError:
+        return None
+    return row if isinstance(row, dict) and row.get("status") == "ok" else None
 
 
 # --- the spec file -------------------------------------------------------------------------------------------------
@@ -165,13 +221,16 @@ def _grid(grid: dict[str, Any], fail: Any) -> tuple[tuple[str, ...], tuple[int, 
     return presets, samples, recipes, seeds
 
 
-def _demo_seed(table: dict[str, Any], fail: Any) -> int | None:
-    """``[data] demo_seed``: the demonstration set's seed, or None."""
-    _known(table, {"demo_seed"}, "[data]", fail)
+def _data(table: dict[str, Any], fail: Any) -> tuple[int | None, str]:
+    """``[data]``: the demonstration set's seed (or None) and its teacher."""
+    _known(table, {"demo_seed", "teacher"}, "[data]", fail)
     demo_seed = table.get("demo_seed")
     if demo_seed is not None and not _is(demo_seed, int):
         raise fail("[data] demo_seed", f"must be an integer, got {demo_seed!r}")
-    return demo_seed
+    teacher = table.get("teacher", DEFAULT_TEACHER)
+    if teacher not in TEACHERS:
+        raise fail("[data] teacher", f"unknown teacher {teacher!r}; choose from {', '.join(TEACHERS)}")
+    return demo_seed, teacher
 
 
 def _training(data: dict[str, Any], fail: Any) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -186,16 +245,26 @@ def _training(data: dict[str, Any], fail: Any) -> tuple[dict[str, Any], dict[str
     return train, dagger
 
 
-def _evaluation(evaluation: dict[str, Any], fail: Any) -> tuple[int, int]:
-    """``[evaluation]``: the number of scenarios and their seed."""
-    _known(evaluation, {"scenarios", "scenario_seed"}, "[evaluation]", fail)
+def _evaluation(evaluation: dict[str, Any], fail: Any) -> dict[str, Any]:
+    """``[evaluation]``: the number of scenarios, their seed and the sensor noise, as StudySpec fields."""
+    _known(evaluation, {"scenarios", "scenario_seed", "noise", "noise_seed"}, "[evaluation]", fail)
     n_scenarios = evaluation.get("scenarios", EVALUATION_SCENARIOS)
-    scenario_seed = evaluation.get("scenario_seed", EVALUATION_SEED)
     if not _is(n_scenarios, int) or n_scenarios < 1:
         raise fail("[evaluation] scenarios", f"must be a positive integer, got {n_scenarios!r}")
-    if not _is(scenario_seed, int):
-        raise fail("[evaluation] scenario_seed", f"must be an integer, got {scenario_seed!r}")
-    return n_scenarios, scenario_seed
+    for key in ("scenario_seed", "noise_seed"):
+        if not _is(evaluation.get(key, 0), int):
+            raise fail(f"[evaluation] {key}", f"must be an integer, got {evaluation[key]!r}")
+    noise = evaluation.get("noise")
+    if noise is not None and not (
+        isinstance(noise, list) and len(noise) == 2 and all(_is(x, float) and x >= 0 for x in noise)
+    ):
+        raise fail("[evaluation] noise", f"must be [sigma_theta, sigma_p], two numbers >= 0, got {noise!r}")
+    return {
+        "n_scenarios": n_scenarios,
+        "scenario_seed": evaluation.get("scenario_seed", EVALUATION_SEED),
+        "noise": None if noise is None else (float(noise[0]), float(noise[1])),
+        "noise_seed": evaluation.get("noise_seed", 0),
+    }
 
 
 def _figure_tables(data: dict[str, Any], fail: Any) -> list[dict[str, Any]]:
@@ -206,15 +275,21 @@ def _figure_tables(data: dict[str, Any], fail: Any) -> list[dict[str, Any]]:
     return figures
 
 
-def _naming(data: dict[str, Any], default_name: str, fail: Any) -> tuple[str, str]:
-    """The study's ``name`` (``default_name`` when absent) and ``description``."""
+def _top(data: dict[str, Any], default_name: str, fail: Any) -> dict[str, Any]:
+    """The study's ``name`` (``default_name`` when absent), ``description``, ``task`` and ``keep_models``."""
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_." for c in name):
         raise fail("name", f"must be a non-empty name of letters, digits, '-', '_' or '.', got {name!r}")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise fail("description", "must be a string")
-    return name, description
+    task = data.get("task", KELLY1996.name)
+    if task not in TASKS:
+        raise fail("task", f"unknown task {task!r}; choose from {', '.join(TASKS)}")
+    keep_models = data.get("keep_models", False)
+    if not isinstance(keep_models, bool):
+        raise fail("keep_models", "must be true or false")
+    return {"name": name, "description": description, "task": task, "keep_models": keep_models}
 
 
 def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: str = "study") -> StudySpec:
@@ -223,26 +298,24 @@ def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: s
     def fail(key: str, message: str) -> InputError:
         return InputError(f"{where}: {key}: {message}")
 
-    _known(data, {"name", "description", "grid", "data", "train", "dagger", "evaluation", "figures"}, "", fail)
+    tables = {"grid", "data", "train", "dagger", "evaluation", "figures"}
+    _known(data, {"name", "description", "task", "keep_models", *tables}, "", fail)
     presets, samples, recipes, seeds = _grid(_table(data, "grid", fail, required=True), fail)
-    demo_seed = _demo_seed(_table(data, "data", fail), fail)
+    demo_seed, teacher = _data(_table(data, "data", fail), fail)
     train, dagger = _training(data, fail)
-    n_scenarios, scenario_seed = _evaluation(_table(data, "evaluation", fail), fail)
     figures = _figure_tables(data, fail)
-    name, description = _naming(data, default_name, fail)
     return StudySpec(
-        name=name,
         presets=presets,
         samples=samples,
         recipes=recipes,
         seeds=seeds,
         demo_seed=demo_seed,
+        teacher=teacher,
         train=train,
         dagger=dagger,
-        n_scenarios=n_scenarios,
-        scenario_seed=scenario_seed,
+        **_evaluation(_table(data, "evaluation", fail), fail),
         figures=tuple(_figure(f, k, fail) for k, f in enumerate(figures)),
-        description=description,
+        **_top(data, default_name, fail),
     )
 
 
@@ -340,26 +413,54 @@ class Shared:
     """Which of them the expert solves, of shape (n_scenarios,)."""
     demos: dict[int, Any]
     """Demonstration set of ``max_samples`` per demonstration seed the cells use."""
+    task: Any = KELLY1996
+    """The spec's task."""
 
 
 def prepare(spec: StudySpec, cells: list[Cell], out: Path, workers: int, progress: bool) -> Shared:
     """Scenarios, the expert's verdicts (cached) and the demonstration sets (kept in ``out``/demos/)."""
-    from nfarm.demos import Demonstrations, make_demos
+    from nfarm.demos import Demonstrations
     from nfarm.evaluate import expert_verdicts
     from nfarm.scenarios import sample_scenarios
+    from nfarm.task import task_named
 
-    scenarios = sample_scenarios(spec.n_scenarios, rng=np.random.default_rng(spec.scenario_seed))
-    solvable, _ = expert_verdicts(scenarios, workers=workers, progress=progress)
+    task = task_named(spec.task)
+    scenarios = sample_scenarios(spec.n_scenarios, rng=np.random.default_rng(spec.scenario_seed), task=task)
+    solvable, _ = expert_verdicts(scenarios, task=task, workers=workers, progress=progress)
     demos = {}
+    teacher = "" if spec.teacher == DEFAULT_TEACHER else f"-{spec.teacher}"
     for seed in dict.fromkeys(c.settings(spec)["demo_seed"] for c in cells if c.recipe != "dagger"):
-        path = out / "demos" / f"seed{seed}-{spec.max_samples}.npz"
+        path = out / "demos" / f"seed{seed}-{spec.max_samples}{teacher}.npz"
         try:
             demos[seed] = Demonstrations.load(path)
         except InputError:  # missing or damaged: record it again
-            rng = np.random.default_rng(seed)
-            demos[seed] = make_demos(spec.max_samples, rng=rng, workers=workers, progress=progress)
+            demos[seed] = demonstrations(spec.max_samples, seed, task, spec.teacher, workers, progress)
             demos[seed].save(path)
-    return Shared(scenarios, solvable, demos)
+    return Shared(scenarios, solvable, demos, task)
+
+
+def demonstrations(samples: int, seed: int, task: Any, teacher: str, workers: int, progress: bool) -> Any:
+    """``samples`` moves under the paper's protocol, drawn with ``seed``: the expert's, or another teacher's."""
+    from nfarm.demos import make_demos
+
+    if teacher != DEFAULT_TEACHER:
+        return teacher_demos(teacher, samples, seed, task, workers, progress)
+    return make_demos(samples, rng=np.random.default_rng(seed), task=task, workers=workers, progress=progress)
+
+
+def teacher_demos(teacher: str, samples: int, seed: int, task: Any, workers: int = 1, progress: bool = False) -> Any:
+    """The demonstrations of ``teacher`` (seeded with ``seed``), drawn as the expert's are: every move of its
+    successful runs, as a person's recording holds the runs they brought to the goal (the studio's default).
+    The settings record the teacher and the outcomes of every protocol run it made, the failed ones too."""
+    from nfarm.demos import Demonstrations, record_demos
+    from nfarm.teachers import make_teacher
+
+    policy = make_teacher(teacher, task, seed=seed)
+    rng = np.random.default_rng(seed)
+    recording = record_demos(samples, rng=rng, expert=policy, task=task, workers=workers, progress=progress)
+    demos = recording.demos
+    record = {**demos.settings, "teacher": policy.name, "teacher_outcomes": recording.runs.counts()}
+    return Demonstrations(demos.obs, demos.actions, demos.episode, record)
 
 
 def _spec_of(name: str) -> FuzzySpec:
@@ -370,8 +471,9 @@ def _spec_of(name: str) -> FuzzySpec:
     return preset(name)
 
 
-def run_cell(cell: Cell, spec: StudySpec, shared: Shared) -> dict[str, Any]:
-    """Train and evaluate one cell with one torch thread: a pure function of its arguments."""
+def run_cell(cell: Cell, spec: StudySpec, shared: Shared) -> tuple[dict[str, Any], Any, Any]:
+    """Train and evaluate one cell with one torch thread: a pure function of its arguments. Its row, and with
+    ``keep_models`` its model (its evaluation in its card) and, for the first seed, its runs (else None)."""
     import torch
 
     from nfarm.evaluate import evaluate
@@ -382,15 +484,15 @@ def run_cell(cell: Cell, spec: StudySpec, shared: Shared) -> dict[str, Any]:
         started = time.perf_counter()
         settings = cell.settings(spec)
         if cell.recipe == "dagger":
-            model, expert_labels, resolved = _train_dagger(cell, spec)
+            model, expert_labels, resolved = _train_dagger(cell, spec, shared.task)
         else:
-            model, resolved = _train_on_demos(cell, spec, shared.demos[settings["demo_seed"]])
+            model, resolved = _train_on_demos(cell, spec, shared.demos[settings["demo_seed"]], shared.task)
             expert_labels = 0
         if not math.isfinite(model.card["final_rms"]):
             raise ValueError("training diverged: the final RMS error is not finite")
         trained = time.perf_counter()
-        result, _ = evaluate(model, shared.scenarios, shared.solvable)
-        return {
+        result, runs = evaluate(model, shared.scenarios, shared.solvable, task=shared.task, **spec.sensors())
+        row = {
             **_cell_row(cell, spec, settings, model, result, expert_labels, resolved),
             "train_seconds": trained - started,
             "eval_seconds": time.perf_counter() - trained,
@@ -399,9 +501,14 @@ def run_cell(cell: Cell, spec: StudySpec, shared: Shared) -> dict[str, Any]:
         }
     finally:
         torch.set_num_threads(threads)
+    if not spec.keep_models:
+        return row, None, None
+    from nfarm.card import with_evaluation
+
+    return row, with_evaluation(model, result, spec.drawn()), runs if cell.seed == spec.seeds[0] else None
 
 
-def _train_dagger(cell: Cell, spec: StudySpec) -> tuple[Any, int, dict[str, Any]]:
+def _train_dagger(cell: Cell, spec: StudySpec, task: Any) -> tuple[Any, int, dict[str, Any]]:
     """The dagger recipe: the model, the expert labels it asked for and its resolved settings."""
     from nfarm.dagger import DaggerSettings, train_flagship
 
@@ -412,11 +519,11 @@ def _train_dagger(cell: Cell, spec: StudySpec) -> tuple[Any, int, dict[str, Any]
         seed=cell.seed,
         workers=1,
     )
-    model, report = train_flagship(dagger)
+    model, report = train_flagship(dagger, task=task)
     return model, report.expert_labels, {**asdict(dagger), "spec": asdict(dagger.spec)}
 
 
-def _train_on_demos(cell: Cell, spec: StudySpec, demos: Any) -> tuple[Any, dict[str, Any]]:
+def _train_on_demos(cell: Cell, spec: StudySpec, demos: Any, task: Any) -> tuple[Any, dict[str, Any]]:
     """The other recipes: fit on the first ``cell.samples`` demonstrations; the model and its resolved settings."""
     from nfarm.demos import Demonstrations
     from nfarm.train import TrainSettings, fit
@@ -425,7 +532,7 @@ def _train_on_demos(cell: Cell, spec: StudySpec, demos: Any) -> tuple[Any, dict[
         demos.obs[: cell.samples], demos.actions[: cell.samples], demos.episode[: cell.samples], demos.settings
     )
     train = TrainSettings(**spec.train, seed=cell.seed, learn_centres=cell.recipe == "learned")
-    model, _ = fit(_spec_of(cell.preset), subset, train)
+    model, _ = fit(_spec_of(cell.preset), subset, train, task=task)
     if cell.recipe == "heuristics":
         from nfarm.heuristics import HEURISTICS
 
@@ -473,14 +580,14 @@ def _tuples(table: dict[str, Any]) -> dict[str, Any]:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
 
 
-def guarded_cell(cell: Cell, spec: StudySpec, shared: Shared) -> dict[str, Any]:
+def guarded_cell(cell: Cell, spec: StudySpec, shared: Shared) -> tuple[dict[str, Any], Any, Any]:
     """:func:`run_cell`, with any exception turned into a failed row that carries the error."""
     started = time.perf_counter()
     try:
         return run_cell(cell, spec, shared)
     except Exception as exc:  # a failing cell is reported, the others go on
         message = " ".join(str(exc).split()) or type(exc).__name__
-        return {
+        row = {
             "cell": cell.key(spec),
             **asdict(cell),
             "demo_seed": cell.settings(spec)["demo_seed"],
@@ -492,6 +599,7 @@ def guarded_cell(cell: Cell, spec: StudySpec, shared: Shared) -> dict[str, Any]:
             "eval_seconds": 0.0,
             "host": platform.node(),
         }
+        return row, None, None
 
 
 # --- running a study -----------------------------------------------------------------------------------------------
@@ -512,16 +620,25 @@ class StudyResult:
         return [r for r in self.rows if r["status"] != "ok"]
 
 
-def run_study(
+def run_study(spec: StudySpec, out: str | Path, **options: Any) -> StudyResult:
+    """:func:`run_cells` (``options`` are its own), then write ``out``: results.csv, the table and the figures."""
+    result = run_cells(spec, out, **options)
+    write_outputs(spec, Path(out), result)
+    return result
+
+
+def run_cells(
     spec: StudySpec,
     out: str | Path,
     *,
+    shared: Shared | None = None,
     backend: str = "local",
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
 ) -> StudyResult:
-    """Run every unfinished cell of ``spec`` and write ``out``: cells/, results.csv, table, figures."""
+    """Run every unfinished cell of ``spec``, each recorded in ``out``/cells/ (and its kept files written);
+    ``shared``: what the cells share when the driver made it (it must be what the spec names), else prepared."""
     from nfarm.rollout import default_workers
 
     if backend not in ("local", "ray"):
@@ -532,60 +649,72 @@ def run_study(
     started = time.perf_counter()
     workers = workers or default_workers()
     cells = spec.cells()
-    done = {}
-    for cell in cells:
-        row = _finished(out / "cells" / f"{cell.key(spec)}.json")
-        if row is not None:
-            done[cell] = row
+    done = {cell: row for cell in cells if (row := _finished_cell(out, spec, cell)) is not None}
     todo = [c for c in cells if c not in done]
     skipped = len(done)
     if todo:
-        shared = prepare(spec, todo, out, workers, progress)
+        shared = shared or prepare(spec, todo, out, workers, progress)
         runner = _ray_rows if backend == "ray" else _local_rows
-        for cell, row in _with_progress(
+        for cell, (row, model, runs) in _with_progress(
             runner(todo, spec, shared, workers, address), todo, spec, skipped, workers, progress
         ):
-            write_json(out / "cells" / f"{cell.key(spec)}.json", row, indent=2)
+            if model is not None:
+                row["files"] = _keep(out, spec, cell, model, runs, shared.task)
+            write_json(out / "cells" / f"{cell.key(spec)}.json", row, indent=2)  # last: its files are complete
             done[cell] = row
     rows = [done[c] for c in cells]
-    result = StudyResult(rows, aggregate(rows), len(todo), skipped, time.perf_counter() - started)
-    write_outputs(spec, out, result)
-    return result
+    return StudyResult(rows, aggregate(rows), len(todo), skipped, time.perf_counter() - started)
 
 
-def _finished(path: Path) -> dict[str, Any] | None:
-    """A cell's saved row if it finished; failed, damaged or missing cells are run again."""
-    if not path.exists():
+def _keep(out: Path, spec: StudySpec, cell: Cell, model: Any, runs: Any, task: Any) -> dict[str, str]:
+    """A cell's kept model (and its first seed's runs) written; each file's path in ``out`` and its digest."""
+    from nfarm.rollout import save_trajectories
+
+    name = spec.model_name(cell)
+    model.save(out / "models" / f"{name}.npz")
+    files = [f"models/{name}.npz"]
+    if runs is not None:  # the first seed's runs: written out, and drawn by nfarm reproduce's Figure 11
+        save_trajectories(out / "trajectories" / f"{name}.json", runs, task)
+        files.append(f"trajectories/{name}.json")
+    return {file: _file_digest(out / file) for file in files}
+
+
+def _file_digest(path: Path) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else None
+
+
+def _finished_cell(out: Path, spec: StudySpec, cell: Cell) -> dict[str, Any] | None:
+    """A cell's saved row if it finished and the files it kept are still the ones it wrote, else None."""
+    row = finished(out / "cells" / f"{cell.key(spec)}.json")
+    if row is None or (spec.keep_models and not isinstance(row.get("files"), dict)):
         return None
-    try:
-        row = read_json(path)
-    except InputError:
-        return None
-    return row if isinstance(row, dict) and row.get("status") == "ok" else None
+    files = row.get("files", {})
+    return row if all(_file_digest(out / file) == digest for file, digest in files.items()) else None
 
 
 def _with_progress(
-    rows: Iterator[tuple[Cell, dict]], todo: list[Cell], spec: StudySpec, skipped: int, workers: int, progress: bool
-) -> Iterator[tuple[Cell, dict]]:
+    rows: Iterator[tuple[Cell, tuple]], todo: list[Cell], spec: StudySpec, skipped: int, workers: int, progress: bool
+) -> Iterator[tuple[Cell, tuple]]:
     from tqdm import tqdm
 
     total = skipped + len(todo)
     bar = tqdm(total=total, initial=skipped, desc=f"study {spec.name}", unit="cell", disable=not progress)
     failed = 0
     bar.set_postfix(running=min(workers, len(todo)), failed=0, skipped=skipped)
-    for finished, (cell, row) in enumerate(rows, start=1):
+    for finished_cells, (cell, outcome) in enumerate(rows, start=1):
+        row = outcome[0]
         failed += row["status"] != "ok"
         if row["status"] != "ok":
             bar.write(f"cell {row['cell']} failed: {row['error']}")
         bar.update()
-        bar.set_postfix(running=min(workers, len(todo) - finished), failed=failed, skipped=skipped)
-        yield cell, row
+        bar.set_postfix(running=min(workers, len(todo) - finished_cells), failed=failed, skipped=skipped)
+        yield cell, outcome
     bar.close()
 
 
 def _local_rows(
     todo: list[Cell], spec: StudySpec, shared: Shared, workers: int, address: str | None
-) -> Iterator[tuple[Cell, dict[str, Any]]]:
+) -> Iterator[tuple[Cell, tuple]]:
     if workers <= 1 or len(todo) <= 1:
         for cell in todo:
             yield cell, guarded_cell(cell, spec, shared)
@@ -597,7 +726,7 @@ def _local_rows(
 
 def _ray_rows(
     todo: list[Cell], spec: StudySpec, shared: Shared, workers: int, address: str | None
-) -> Iterator[tuple[Cell, dict[str, Any]]]:
+) -> Iterator[tuple[Cell, tuple]]:
     """Cells as Ray tasks of one CPU each: a local instance of ``workers`` CPUs, or the cluster at ``address``."""
     try:
         import ray

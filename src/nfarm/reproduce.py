@@ -1,13 +1,13 @@
 """The paper's whole experiment, regenerated: demonstrations, the seven FNNs and the
 plain network over several training seeds, each evaluated on the same random
 scenarios beside the expert and the reactive baselines; a summary, a report and
-the figures."""
+the figures. The controllers are a study grid (:meth:`ReproduceSettings.to_spec`,
+``studies/paper.toml`` over ten seeds), run and resumed by :mod:`nfarm.grid`; this
+module adds the expert, the baselines, the flagship and the report."""
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import json
 import platform
 import time
 from collections.abc import Iterator
@@ -20,19 +20,18 @@ import numpy as np
 from nfarm import heuristics
 from nfarm.card import with_evaluation
 from nfarm.controllers import Greedy, PotentialField
-from nfarm.demos import DEFAULT_SAMPLES, Demonstrations, make_demos, record_demos
-from nfarm.errors import InputError
+from nfarm.demos import DEFAULT_SAMPLES, Demonstrations
+from nfarm.errors import NfarmError
 from nfarm.evaluate import EvalResult, evaluate, expert_verdicts, heuristics_ablation
-from nfarm.files import atomic_write, read_json, write_json
+from nfarm.files import atomic_write, write_json
 from nfarm.fuzzy import PRESETS, hidden_words, preset
+from nfarm.grid import Shared, StudySpec, checkpoint, demonstrations, finished, mean_ci, run_cells
 from nfarm.network import NeuroFuzzyController
-from nfarm.noise import Noise
-from nfarm.parallel import process_map
 from nfarm.rollout import default_workers, load_trajectories, save_trajectories
 from nfarm.scenarios import EVALUATION_SCENARIOS, EVALUATION_SEED, Scenarios, sample_scenarios, save_scenarios
 from nfarm.task import KELLY1996, OUTCOMES, SUCCESS, Task
 from nfarm.teachers import DEFAULT_TEACHER, check_teacher, make_teacher
-from nfarm.train import DEFAULT_EPOCHS, TrainSettings, fit, versions
+from nfarm.train import DEFAULT_EPOCHS, versions
 
 PAPER_PRESETS = tuple(PRESETS)  # fnn1 .. fnn7, mlp
 
@@ -74,24 +73,24 @@ class ReproduceSettings:
             preset(name)
         check_teacher(self.teacher)
 
-
-def _cell(args: tuple[str, int, Demonstrations, Scenarios, np.ndarray, int, Task, dict]) -> dict[str, Any]:
-    """Train one preset with one seed and evaluate it: a pure function of its arguments."""
-    import torch
-
-    torch.set_num_threads(1)
-    name, seed, demos, scenarios, solvable, epochs, task, sensors = args
-    model, report = fit(preset(name), demos, TrainSettings(epochs=epochs, seed=seed), task=task)
-    result, runs = evaluate(model, scenarios, solvable, task=task, **sensors)
-    return {
-        "preset": name,
-        "seed": seed,
-        "model": model,
-        "final_rms": report.final_rms,
-        "train_seconds": report.seconds,
-        "result": result,
-        "runs": runs,
-    }
+    def to_spec(self, task: Task = KELLY1996) -> StudySpec:
+        """The controllers as a study grid, keeping their models and runs (``studies/paper.toml`` is this
+        grid over ten seeds): every preset x seed trained on the same demonstrations."""
+        return StudySpec(
+            name="paper",
+            presets=self.presets,
+            samples=(self.samples,),
+            seeds=self.seeds,
+            demo_seed=self.demo_seed,
+            train={"epochs": self.epochs},
+            n_scenarios=self.n_scenarios,
+            scenario_seed=self.scenario_seed,
+            task=task.name,
+            teacher=self.teacher,
+            noise=self.noise,
+            noise_seed=self.noise_seed,
+            keep_models=True,
+        )
 
 
 def reproduce(
@@ -105,12 +104,11 @@ def reproduce(
     run = _Experiment(Path(out), settings, task, progress)
     scenarios, solvable, expert_runs = run.expert_on_scenarios()
     demos = run.demonstrations()
-    inputs = run.inputs_key(demos, scenarios)
-    per_seed = run.controllers(inputs, demos, scenarios, solvable)
+    per_seed = run.controllers(Shared(scenarios, solvable, {settings.demo_seed: demos}, task))
     baselines = run.baselines(scenarios, solvable, expert_runs)
     flagship_card = None
     if settings.flagship:
-        result, flagship_card = run.flagship(inputs, scenarios, solvable)
+        result, flagship_card = run.flagship(scenarios, solvable)
         baselines = {"flagship": result, **baselines}
 
     summary = _summary(settings, per_seed, baselines, demos, solvable)
@@ -123,26 +121,20 @@ def reproduce(
             summary["rules"] = _rules_section(run.out, settings, scenarios, solvable, task, run.log, progress)
     run.timings["total"] = time.perf_counter() - run.started
     summary["timings_seconds"] = run.timings
-    first_runs = {name: cells[0]["runs"] for name, cells in per_seed.items()}
-    run.write(summary, scenarios, expert_runs, first_runs)
+    run.write(summary, scenarios, expert_runs)
     return summary
 
 
 class _Experiment:
-    """One :func:`reproduce` run's folder, settings and task, its progress lines, clock and checkpoints,
-    and its steps, each writing its own files."""
+    """One :func:`reproduce` run's folder, settings, task and grid, its progress lines and clock, and its
+    steps, each writing its own files and recording itself with the grid's checkpoints."""
 
     def __init__(self, out: Path, settings: ReproduceSettings, task: Task, progress: bool):
         self.out, self.settings, self.task, self.progress = out, settings, task, progress
+        self.spec = settings.to_spec(task)
         self.started = time.perf_counter()
         self.timings: dict[str, float] = {}
-        self.checkpoints = Checkpoints(out / "checkpoints")
         self.taught = settings.teacher != DEFAULT_TEACHER  # the default's key, files and report are as before teachers
-        noise = settings.noise
-        self.noise_record = {} if noise is None else {"noise": list(noise), "noise_seed": settings.noise_seed}
-        self.sensors = {"noise": None if noise is None else Noise(*noise), "noise_seed": settings.noise_seed}
-        # the scenarios drawn, recorded with each model's evaluation
-        self.drawn = {"seed": settings.scenario_seed, "n": settings.n_scenarios, **self.noise_record}
 
     def log(self, message: str) -> None:
         if self.progress:
@@ -171,69 +163,35 @@ class _Experiment:
         s, path = self.settings, self.out / "demos.npz"
         with self.timed("demos"):
             teacher = {"teacher": s.teacher} if self.taught else {}
-            key = fingerprint(samples=s.samples, seed=s.demo_seed, task=self.task.name, **teacher)
-            if self.checkpoints.get("demos", key) is not None and path.exists():
+            record = checkpoint(
+                self.out, "demos", {"samples": s.samples, "seed": s.demo_seed, "task": self.task.name, **teacher}
+            )
+            if finished(record) is not None and path.exists():
                 self.log("reusing the demonstrations of an earlier run with the same settings")
                 return Demonstrations.load(path)
-            if self.taught:
-                self.log(f"recording {s.samples} demonstration samples from the teacher {s.teacher}")
-                demos = teacher_demos(s, self.task, self.progress)
-            else:
-                self.log(f"recording {s.samples} demonstration samples")
-                rng = np.random.default_rng(s.demo_seed)
-                demos = make_demos(s.samples, rng=rng, task=self.task, workers=s.workers, progress=self.progress)
+            self.log(
+                f"recording {s.samples} demonstration samples"
+                + (f" from the teacher {s.teacher}" if self.taught else "")
+            )
+            demos = demonstrations(s.samples, s.demo_seed, self.task, s.teacher, s.workers, self.progress)
             demos.save(path)
-            self.checkpoints.put("demos", key, {})
+            write_json(record, {"status": "ok"}, indent=2)
             return demos
 
-    def inputs_key(self, demos: Demonstrations, scenarios: Scenarios) -> str:
-        """The fingerprint of what every controller learns from and is judged on."""
-        return fingerprint(
-            demos=[demos.obs, demos.actions],
-            scenarios=[scenarios.theta0, scenarios.obstacle, scenarios.goal],
-            **self.noise_record,
-        )
-
-    def cell_key(self, inputs: str, name: str, seed: int) -> str:
-        return fingerprint(inputs=inputs, preset=name, seed=seed, epochs=self.settings.epochs, task=self.task.name)
-
-    def controllers(
-        self, inputs: str, demos: Demonstrations, scenarios: Scenarios, solvable: np.ndarray
-    ) -> dict[str, list[dict[str, Any]]]:
-        """Every preset trained with every seed and evaluated (the cells an earlier run finished reused):
-        per preset, its cells in seed order."""
+    def controllers(self, shared: Shared) -> dict[str, list[dict[str, Any]]]:
+        """Every preset trained with every seed and evaluated, as the grid's cells (those an earlier run
+        finished reused): per preset, its cells' rows in seed order."""
         s = self.settings
-        cells: dict[tuple[str, int], dict[str, Any]] = {}
-        for name in s.presets:
-            for seed in s.seeds:
-                key = self.cell_key(inputs, name, seed)
-                cell = _finished_cell(self.checkpoints, self.out, name, seed, seed == s.seeds[0], key, self.task)
-                if cell is not None:
-                    cells[name, seed] = cell
-        jobs = [
-            (name, seed, demos, scenarios, solvable, s.epochs, self.task, self.sensors)
-            for name in s.presets
-            for seed in s.seeds
-            if (name, seed) not in cells
-        ]
-        self.log(
-            f"training and evaluating {len(jobs)} controllers ({len(s.presets)} presets x {len(s.seeds)} seeds"
-            + (f"; {len(cells)} reused from an earlier run with the same settings)" if cells else ")")
-        )
+        self.log(f"training and evaluating {len(s.presets)} presets x {len(s.seeds)} seeds")
         with self.timed("controllers"):
-            for cell in _run_cells(jobs, s.workers, self.progress):
-                self.keep(cell, self.cell_key(inputs, cell["preset"], cell["seed"]))
-                cells[cell["preset"], cell["seed"]] = cell
-        return {name: [cells[name, seed] for seed in s.seeds] for name in s.presets}
-
-    def keep(self, cell: dict[str, Any], key: str) -> None:
-        """A cell's model, its evaluation in its card, and its first seed's runs saved; then its checkpoint."""
-        name, seed = cell["preset"], cell["seed"]
-        first = seed == self.settings.seeds[0]
-        with_evaluation(cell["model"], cell["result"], self.drawn).save(_model_path(self.out, name, seed, first))
-        if first:  # the first seed's runs are kept: written out, and drawn in Figure 11
-            save_trajectories(self.out / "trajectories" / f"{name}.json", cell["runs"], self.task)
-        self.checkpoints.put(f"{name}-seed{seed}", key, _cell_record(cell))  # last: the pieces above are complete
+            result = run_cells(self.spec, self.out, shared=shared, workers=s.workers, progress=self.progress)
+        if result.skipped:
+            self.log(f"{result.skipped} of them reused from an earlier run with the same settings")
+        if result.failed:
+            first = result.failed[0]
+            raise NfarmError(f"{len(result.failed)} controller(s) failed, first {first['cell']}: {first['error']}")
+        rows = {(row["preset"], row["seed"]): row for row in result.rows}
+        return {name: [rows[name, seed] for seed in s.seeds] for name in s.presets}
 
     def baselines(self, scenarios: Scenarios, solvable: np.ndarray, expert_runs: Any) -> dict[str, EvalResult]:
         """The expert's result (from its verdicts), the reactive baselines' and another teacher's own, on the
@@ -257,27 +215,27 @@ class _Experiment:
     ) -> EvalResult:
         """``policy`` evaluated on the scenarios with the run's sensors; its runs saved as trajectories/NAME.json
         (NAME: ``policy.name`` unless given)."""
-        result, runs = evaluate(policy, scenarios, solvable, task=self.task, **options, **self.sensors)
+        result, runs = evaluate(policy, scenarios, solvable, task=self.task, **options, **self.spec.sensors())
         save_trajectories(self.out / "trajectories" / f"{name or policy.name}.json", runs, self.task)
         return result
 
-    def flagship(self, inputs: str, scenarios: Scenarios, solvable: np.ndarray) -> tuple[EvalResult, dict[str, Any]]:
+    def flagship(self, scenarios: Scenarios, solvable: np.ndarray) -> tuple[EvalResult, dict[str, Any]]:
         """An earlier run's flagship with the same settings, or a new one trained, evaluated and saved: its
         result and its card."""
         from nfarm.dagger import DaggerSettings, train_flagship
 
         dagger = DaggerSettings(workers=self.settings.workers)
-        key = flagship_key(inputs, dagger, self.task)
-        record = self.checkpoints.get("flagship", key)
+        record = checkpoint(self.out, "flagship", flagship_settings(dagger, self.spec))
         model = self.out / "models" / "flagship.npz"
         with self.timed("flagship"):
-            if record is not None and model.exists() and (self.out / "trajectories" / "flagship.json").exists():
+            done = finished(record)
+            if done is not None and model.exists() and (self.out / "trajectories" / "flagship.json").exists():
                 self.log("reusing the flagship of an earlier run with the same settings")
-                return EvalResult(**record["result"]), record["card"]
+                return EvalResult(**done["result"]), done["card"]
             self.log("training the flagship (demonstrations + DAgger + heuristics)")
             flagship, report = train_flagship(dagger, task=self.task, progress=self.progress)
             result = self.evaluated(flagship, scenarios, solvable, name="flagship")
-            with_evaluation(flagship, result, self.drawn).save(model)
+            with_evaluation(flagship, result, self.spec.drawn()).save(model)
             card = {
                 "train_seconds": report.seconds,
                 "expert_labels": report.expert_labels,
@@ -287,34 +245,24 @@ class _Experiment:
                 "decisions_per_second": result.steps / max(result.seconds, 1e-9),
                 "runtime_ablation": heuristics_ablation(flagship, scenarios, solvable, task=self.task),
             }
-            self.checkpoints.put("flagship", key, {"result": _result_record(result), "card": card})
+            kept = {k: v for k, v in asdict(result).items() if v is not None}  # EvalResult(**kept) is result
+            write_json(record, {"status": "ok", "result": kept, "card": card}, indent=2)
             return result, card
 
-    def write(self, summary: dict[str, Any], scenarios: Scenarios, expert_runs: Any, first_runs: dict) -> None:
+    def write(self, summary: dict[str, Any], scenarios: Scenarios, expert_runs: Any) -> None:
         """summary.json, the figures and REPORT.md."""
         write_json(self.out / "summary.json", summary, indent=2)
-        _figures(self.out, summary, scenarios, expert_runs, first_runs, self.task)
+        _figures(self.out, summary, scenarios, expert_runs, self.task)
         atomic_write(self.out / "REPORT.md", lambda f: f.write(report_markdown(summary)))
         self.log(f"done: {self.out}/REPORT.md")
 
 
-def teacher_demos(settings: ReproduceSettings, task: Task, progress: bool) -> Demonstrations:
-    """The demonstrations of ``settings.teacher``, drawn as the expert's are (the paper's protocol,
-    ``settings.samples`` moves, ``demo_seed``): every move of its successful runs, as a person's
-    recording holds the runs they brought to the goal (the studio's default). The settings record the
-    teacher and the outcomes of every protocol run it made, the failed ones too."""
-    teacher = make_teacher(settings.teacher, task, seed=settings.demo_seed)
-    recording = record_demos(
-        settings.samples,
-        rng=np.random.default_rng(settings.demo_seed),
-        expert=teacher,
-        task=task,
-        workers=settings.workers,
-        progress=progress,
-    )
-    demos = recording.demos
-    record = {**demos.settings, "teacher": teacher.name, "teacher_outcomes": recording.runs.counts()}
-    return Demonstrations(demos.obs, demos.actions, demos.episode, record)
+def flagship_settings(dagger: Any, spec: StudySpec) -> dict[str, Any]:
+    """What fixes the flagship's checkpoint: its recipe (not its worker count), its safety layers'
+    constants, the task and the scenarios and sensors it is evaluated on."""
+    scenarios = {k: getattr(spec, k) for k in ("task", "n_scenarios", "scenario_seed", "noise", "noise_seed")}
+    dagger = {**asdict(dagger), "workers": None}
+    return {"dagger": dagger, "layers": heuristics.constants(), **scenarios}
 
 
 def _teacher_record(name: str, demos: Demonstrations, result: EvalResult) -> dict[str, Any]:
@@ -334,129 +282,18 @@ def _teacher_record(name: str, demos: Demonstrations, result: EvalResult) -> dic
     }
 
 
-class Checkpoints:
-    """One small JSON record per finished piece of a run, with the fingerprint of what made it.
-
-    A piece is reused only when its record exists and its fingerprint matches the
-    current settings and inputs; each record is written after the piece's own files,
-    so a record always stands for complete files.
-    """
-
-    def __init__(self, folder: Path):
-        self.folder = folder
-
-    def get(self, name: str, key: str) -> dict[str, Any] | None:
-        path = self.folder / f"{name}.json"
-        if not path.exists():
-            return None
-        try:
-            record = read_json(path)
-        except InputError:
-            return None  # a damaged record only means the piece is made again
-        if not isinstance(record, dict) or record.get("key") != key or not isinstance(record.get("data"), dict):
-            return None
-        return record["data"]
-
-    def put(self, name: str, key: str, data: dict[str, Any]) -> None:
-        write_json(self.folder / f"{name}.json", {"key": key, "data": data}, indent=1)
+def _stats(values: list[float]) -> dict[str, Any]:
+    """Mean over seeds, the half-width of its 95% t interval (:func:`nfarm.grid.mean_ci`), the sample std
+    (the spread the report and the figures show) and the values."""
+    mean, ci95 = mean_ci(values)
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+    return {"mean": mean, "std": std, "ci95": ci95, "per_seed": values}
 
 
-def flagship_key(inputs: str, dagger: Any, task: Task) -> str:
-    """The flagship's checkpoint fingerprint: its data, its recipe and its safety layers' constants."""
-    settings = {**asdict(dagger), "workers": None}
-    return fingerprint(inputs=inputs, dagger=settings, layers=heuristics.constants(), task=task.name)
-
-
-def fingerprint(**parts: Any) -> str:
-    """A digest of settings (JSON values) and arrays (their bytes): equal inputs, equal digests."""
-    h = hashlib.sha256()
-
-    def feed(value: Any) -> None:
-        if isinstance(value, np.ndarray):
-            h.update(f"array{value.dtype.str}{value.shape}".encode())
-            h.update(np.ascontiguousarray(value).tobytes())
-        elif isinstance(value, list | tuple):
-            h.update(b"[")
-            for item in value:
-                feed(item)
-            h.update(b"]")
-        else:
-            h.update(json.dumps(value, sort_keys=True).encode())
-
-    for name in sorted(parts):
-        h.update(name.encode())
-        feed(parts[name])
-    return h.hexdigest()
-
-
-def _cell_record(cell: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "final_rms": cell["final_rms"],
-        "train_seconds": cell["train_seconds"],
-        "result": _result_record(cell["result"]),
-    }
-
-
-def _result_record(result: EvalResult) -> dict[str, Any]:
-    """``EvalResult(**record)`` gives ``result`` back; the figures it does not hold (None) are left out."""
-    return {k: v for k, v in asdict(result).items() if v is not None}
-
-
-def _model_path(out: Path, name: str, seed: int, first: bool) -> Path:
-    """A cell's model file: the first seed's under the preset's name, the others' with their seed."""
-    return out / "models" / (f"{name}.npz" if first else f"{name}-seed{seed}.npz")
-
-
-def _finished_cell(
-    checkpoints: Checkpoints, out: Path, name: str, seed: int, first: bool, key: str, task: Task
-) -> dict[str, Any] | None:
-    """A controller cell an earlier run finished with the same settings, or None."""
-    record = checkpoints.get(f"{name}-seed{seed}", key)
-    model = _model_path(out, name, seed, first)
-    runs_file = out / "trajectories" / f"{name}.json"
-    if record is None or not model.exists() or (first and not runs_file.exists()):
-        return None
-    try:
-        runs = load_trajectories(runs_file, task) if first else None
-        result = EvalResult(**record["result"])
-        return {
-            "preset": name,
-            "seed": seed,
-            "final_rms": record["final_rms"],
-            "train_seconds": record["train_seconds"],
-            "result": result,
-            "runs": runs,
-        }
-    except (InputError, KeyError, TypeError):
-        return None
-
-
-def _run_cells(jobs: list, workers: int, progress: bool):
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(jobs), desc="controllers", unit="model", disable=not progress, leave=False)
-    if workers <= 1:
-        for job in jobs:
-            yield _cell(job)
-            bar.update()
-    else:
-        for cell in process_map(_cell, jobs, workers=workers):
-            yield cell
-            bar.update()
-    bar.close()
-
-
-def _rate_stats(results: list[EvalResult], solvable: bool = False) -> dict[str, dict[str, float]]:
-    """Mean and sample std over seeds of each outcome rate, and the pooled 95% interval."""
-    out = {}
-    for name in OUTCOMES:
-        values = np.array([r.rates(solvable)[name]["rate"] for r in results])
-        out[name] = {
-            "mean": float(values.mean()),
-            "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
-            "per_seed": values.tolist(),
-        }
-    return out
+def _rate_stats(rows: list[dict[str, Any]], counts: str = "counts") -> dict[str, dict[str, Any]]:
+    """:func:`_stats` of each outcome rate over the cells' rows, over all scenarios (or ``solvable_counts``)."""
+    totals = [(row[counts], sum(row[counts].values())) for row in rows]
+    return {o: _stats([c[o] / n if n else 0.0 for c, n in totals]) for o in OUTCOMES}
 
 
 def _summary(
@@ -467,23 +304,19 @@ def _summary(
     solvable: np.ndarray,
 ) -> dict[str, Any]:
     controllers = {}
-    for name, cells in per_seed.items():
+    for name, rows in per_seed.items():
         spec = preset(name)
-        runs = [cell["result"] for cell in cells]
-        rms = [cell["final_rms"] for cell in cells]
         controllers[name] = {
             "n_sets": spec.n_sets,
             "hidden": spec.hidden,
             "concentrated": spec.concentrated,
-            "final_rms": {
-                "mean": float(np.mean(rms)),
-                "std": float(np.std(rms, ddof=1)) if len(rms) > 1 else 0.0,
-                "per_seed": rms,
-            },
-            "rates": _rate_stats(runs),
-            "solvable_rates": _rate_stats(runs, solvable=True),
-            "train_seconds_mean": float(np.mean([cell["train_seconds"] for cell in cells])),
-            "decisions_per_second": float(sum(r.steps for r in runs) / max(sum(r.seconds for r in runs), 1e-9)),
+            "final_rms": _stats([row["final_rms"] for row in rows]),
+            "rates": _rate_stats(rows),
+            "solvable_rates": _rate_stats(rows, "solvable_counts"),
+            "train_seconds_mean": float(np.mean([row["train_seconds"] for row in rows])),
+            "decisions_per_second": float(
+                sum(row["decisions"] for row in rows) / max(sum(row["eval_seconds"] for row in rows), 1e-9)
+            ),
         }
     return {
         "task": KELLY1996.name,
@@ -557,7 +390,6 @@ def _figures(
     summary: dict[str, Any],
     scenarios: Scenarios,
     expert_runs: Any,
-    first_runs: dict[str, Any],
     task: Task,
 ) -> None:
     """The figures; Figure 11 draws successful runs of the best preset's first seed (the saved model)."""
@@ -581,7 +413,8 @@ def _figures(
     for name in (n for n in names if preset(n).fuzzy):
         plots.plot_memberships(preset(name), figures / f"mf_{name}.png")
     best = summary["claims"].get("best_controller", {}).get("name")
-    shown = _shown_runs([(best, first_runs[best])] if best else [], expert_runs, scenarios)
+    best_runs = [(best, load_trajectories(out / "trajectories" / f"{best}.json", task))] if best else []
+    shown = _shown_runs(best_runs, expert_runs, scenarios)
     if shown:
         plots.plot_runs(shown, figures / "fig11_runs.png", task)
 
