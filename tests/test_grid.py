@@ -52,6 +52,11 @@ def test_shipped_specs_load_with_their_grids():
     paper = load_spec(STUDIES / "paper.toml")
     assert len(paper.cells()) == 8 * 10 and paper.demo_seed == 0 and paper.n_scenarios == 1000
     assert set(paper.presets) == {"fnn1", "fnn2", "fnn3", "fnn4", "fnn5", "fnn6", "fnn7", "mlp"}
+    from nfarm.reproduce import ReproduceSettings
+
+    reproduced = ReproduceSettings(seeds=tuple(range(10))).to_spec()  # nfarm reproduce --seeds 10
+    assert [c.key(paper) for c in paper.cells()] == [c.key(reproduced) for c in reproduced.cells()]
+    assert paper.keep_models and reproduced.keep_models and paper.name == reproduced.name
     samples = load_spec(STUDIES / "samples.toml")
     from nfarm.study import SampleStudySettings
 
@@ -82,6 +87,11 @@ def test_shipped_specs_load_with_their_grids():
         ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[dagger]\nheuristics = ["x"]', "unknown heuristic"),
         ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[evaluation]\nscenarios = -1', "[evaluation] scenarios"),
         ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[[figures]]\nfile = "../x.png"', "[[figures]] 1 file"),
+        ('task = "mars"\n[grid]\npresets = ["fnn1"]\nsamples = [10]', "task: unknown task 'mars'"),
+        ('keep_models = 1\n[grid]\npresets = ["fnn1"]\nsamples = [10]', "keep_models: must be true or false"),
+        ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[data]\nteacher = "person"', "unknown teacher 'person'"),
+        ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[evaluation]\nnoise = [0.01]', "[evaluation] noise"),
+        ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[evaluation]\nnoise_seed = 0.5', "[evaluation] noise_seed"),
         ('[grid]\npresets = ["fnn1"]\nsamples = [10]\n[[figures]]\nfile = "a.png"\ny = ["speed"]', "1 y: must be"),
     ],
 )
@@ -107,6 +117,34 @@ def test_cell_keys_change_with_any_setting():
     other = spec_from_dict({"grid": {"presets": ["fnn1"], "samples": [10]}, "train": {"epochs": 3}})
     cell = Cell("fnn1", "plain", 10, 0)
     assert cell.key(spec).startswith("fnn1-plain-n10-s0-") and cell.key(spec) != cell.key(other)
+    grid_only = {"grid": {"presets": ["fnn1"], "samples": [10]}}
+    defaults = spec_from_dict({**grid_only, "task": "kelly1996", "data": {"teacher": "expert"}})
+    assert cell.key(defaults) == cell.key(spec), "a setting at its default leaves the key as it was"
+    worlds = [
+        {**grid_only, "task": "kelly1996-clutter"},
+        {**grid_only, "data": {"teacher": "keyboard"}},
+        {**grid_only, "evaluation": {"noise": [0.01, 0.02]}},
+        {**grid_only, "evaluation": {"noise": [0.01, 0.02], "noise_seed": 1}},
+    ]
+    keys = {cell.key(spec_from_dict(world)) for world in worlds}
+    assert len(keys) == len(worlds) and cell.key(spec) not in keys
+
+
+def test_a_grid_that_keeps_its_models_writes_them_and_redoes_a_cell_whose_files_changed(tmp_path):
+    text = "keep_models = true" + TINY.replace("scenario_seed = 7", "scenario_seed = 7\nnoise = [0.01, 0.02]")
+    spec, out = tiny(tmp_path, text), tmp_path / "out"
+    assert spec.keep_models and spec.noise == (0.01, 0.02)
+    run_study(spec, out, workers=1, progress=False)
+    models = sorted(p.name for p in (out / "models").iterdir())
+    assert models == ["fnn1-seed1.npz", "fnn1.npz", "fnn2-seed1.npz", "fnn2.npz"]
+    assert sorted(p.name for p in (out / "trajectories").iterdir()) == ["fnn1.json", "fnn2.json"]
+    from nfarm.network import NeuroFuzzyController
+
+    card = NeuroFuzzyController.load(out / "models" / "fnn2.npz").card["evaluation"]
+    assert card["scenarios"] == {"seed": 7, "n": 3, "noise": [0.01, 0.02], "noise_seed": 0}
+    (out / "trajectories" / "fnn1.json").write_text("{}")
+    redo = run_study(spec, out, workers=1, progress=False)
+    assert (redo.ran, redo.skipped) == (1, 3) and (out / "trajectories" / "fnn1.json").stat().st_size > 2
 
 
 def test_a_study_writes_one_row_per_cell_and_a_rerun_skips_finished_cells(tmp_path):

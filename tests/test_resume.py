@@ -6,10 +6,11 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
-from nfarm import reproduce as reproduce_module
+from nfarm import grid
 from nfarm.cli import main
 from nfarm.reproduce import ReproduceSettings, reproduce
 
@@ -31,16 +32,21 @@ def _files(folder):
 
 def _counting_cells(monkeypatch, fail_at=None):
     calls = []
-    real = reproduce_module._cell
+    real = grid.run_cell
 
-    def cell(job):
-        calls.append(job[:2])
+    def cell(cell, spec, shared):
+        calls.append((cell.preset, cell.seed))
         if len(calls) == fail_at:
             raise KeyboardInterrupt
-        return real(job)
+        return real(cell, spec, shared)
 
-    monkeypatch.setattr(reproduce_module, "_cell", cell)
+    monkeypatch.setattr(grid, "run_cell", cell)
     return calls
+
+
+def _records(out):
+    """The grid's checkpoints of a run, each without its settings' digest."""
+    return {p.name.rsplit("-", 1)[0] for p in (out / "cells").iterdir()}
 
 
 def test_interrupted_reproduce_resumes_to_the_same_results(tmp_path, monkeypatch):
@@ -53,7 +59,7 @@ def test_interrupted_reproduce_resumes_to_the_same_results(tmp_path, monkeypatch
         reproduce(out, TINY, progress=False)
     assert calls == [("fnn1", 0), ("fnn1", 1), ("mlp", 0)]
     assert not list(out.rglob("*.tmp")) and not (out / "summary.json").exists()
-    assert {p.name for p in (out / "checkpoints").iterdir()} == {"demos.json", "fnn1-seed0.json", "fnn1-seed1.json"}
+    assert _records(out) == {"demos", "fnn1-plain-n30-s0", "fnn1-plain-n30-s1"}
 
     calls = _counting_cells(monkeypatch)
     summary = reproduce(out, TINY, progress=False)
@@ -70,12 +76,18 @@ def test_interrupted_reproduce_resumes_to_the_same_results(tmp_path, monkeypatch
     )
     assert calls == [("fnn1", 0)], "a finished controller trained with other settings must be trained again"
 
+    calls = _counting_cells(monkeypatch)
+    assert _without_timings(reproduce(out, TINY, progress=False)) == _without_timings(summary)
+    assert calls == [("fnn1", 0)], "a kept model that another run overwrote must be made again"
+    assert (out / "models" / "fnn1.npz").read_bytes() == ref["models/fnn1.npz"]
+
 
 def test_a_damaged_checkpoint_is_recomputed(tmp_path, monkeypatch):
     out = tmp_path / "results"
     settings = ReproduceSettings(**{**TINY.__dict__, "seeds": (0,), "presets": ("fnn1",)})
     reproduce(out, settings, progress=False)
-    (out / "checkpoints" / "fnn1-seed0.json").write_text("{ truncated")
+    (record,) = (out / "cells").glob("fnn1-plain-*-s0-*.json")
+    record.write_text("{ truncated")
     (out / "trajectories" / "fnn1.json").unlink()
     calls = _counting_cells(monkeypatch)
     reproduce(out, settings, progress=False)
@@ -93,9 +105,8 @@ def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
         text=True,
         env={**os.environ},
     )
-    first = out / "checkpoints" / "fnn1-seed0.json"
     deadline = time.monotonic() + 240
-    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+    while not list(out.glob("cells/fnn1-plain-*-s0-*.json")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert proc.poll() is None, "reproduce ended before it could be interrupted: " + proc.stderr.read()
     proc.send_signal(signal.SIGTERM)
@@ -112,13 +123,17 @@ def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
     """A rerun after a change to a layer's constant trains the flagship again, not reuses it."""
     from nfarm import heuristics, reactive
     from nfarm.dagger import DaggerSettings
-    from nfarm.reproduce import flagship_key
-    from nfarm.task import KELLY1996
+    from nfarm.reproduce import flagship_settings
 
-    before = flagship_key("inputs", DaggerSettings(), KELLY1996)
-    assert flagship_key("inputs", DaggerSettings(workers=7), KELLY1996) == before
+    spec = TINY.to_spec()
+
+    def key(dagger):
+        return grid.checkpoint(Path("out"), "flagship", flagship_settings(dagger, spec))
+
+    before = key(DaggerSettings())
+    assert key(DaggerSettings(workers=7)) == before
     monkeypatch.setattr(heuristics, "SLIDE_CLEARANCE", heuristics.SLIDE_CLEARANCE * 2)
-    changed = flagship_key("inputs", DaggerSettings(), KELLY1996)
+    changed = key(DaggerSettings())
     assert changed != before
     monkeypatch.setattr(reactive, "REPULSION_GAIN", reactive.REPULSION_GAIN * 2)  # the layers' reactive step
-    assert flagship_key("inputs", DaggerSettings(), KELLY1996) != changed
+    assert key(DaggerSettings()) != changed

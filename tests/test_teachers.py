@@ -7,7 +7,8 @@ import pytest
 
 from nfarm.cli import main
 from nfarm.demos import make_demos, paper_scenarios, record_demos
-from nfarm.reproduce import ReproduceSettings, fingerprint, reproduce, teacher_demos
+from nfarm.grid import checkpoint, teacher_demos
+from nfarm.reproduce import ReproduceSettings, reproduce
 from nfarm.rollout import rollout
 from nfarm.scenarios import sample_scenarios
 from nfarm.task import KELLY1996
@@ -83,8 +84,7 @@ def test_hesitant_pauses_repeats_and_jitters_at_its_rates():
 
 
 def test_the_teacher_path_gives_the_default_demonstrations_for_the_expert():
-    settings = ReproduceSettings(samples=40, workers=1)
-    demos = teacher_demos(settings, KELLY1996, progress=False)
+    demos = teacher_demos("expert", 40, 0, KELLY1996)
     default = make_demos(40, rng=np.random.default_rng(0))
     np.testing.assert_array_equal(demos.obs, default.obs)
     np.testing.assert_array_equal(demos.actions, default.actions)
@@ -141,8 +141,8 @@ def test_the_default_teacher_writes_what_reproduce_wrote_before(tmp_path):
     assert list(summary["settings"]) == SETTINGS_BEFORE and "teacher" not in summary
     assert set(summary["demos"]) == {"samples", "protocol", "expert", "runs", "task"}
     assert set(summary["baselines"]) == {"expert", "greedy", "field"}
-    record = json.loads((tmp_path / "default" / "checkpoints" / "demos.json").read_text())
-    assert record["key"] == fingerprint(samples=30, seed=0, task=KELLY1996.name)  # the key before teachers
+    record = checkpoint(tmp_path / "default", "demos", {"samples": 30, "seed": 0, "task": KELLY1996.name})
+    assert list((tmp_path / "default" / "cells").glob("demos-*")) == [record]  # no teacher in the key
     report = (tmp_path / "default" / "REPORT.md").read_text()
     assert "teacher" not in report and "30 demonstration samples from" in report and "expert runs under" in report
     explicit = reproduce(

@@ -500,7 +500,8 @@ def _report_opening(summary: dict[str, Any]) -> list[str]:
         f"{s['n']} random scenarios (seed {settings['scenario_seed']}); the expert solves "
         f"{s['solvable']} of them. {demos['samples']} demonstration samples from "
         f"{runs} under the paper's protocol. Training seeds {settings['seeds']}; "
-        "rates are mean ± std over seeds, in percent of all scenarios."
+        "rates are mean ± std over seeds, in percent of all scenarios (summary.json adds each mean's "
+        "95% t interval over seeds, `ci95`, as `nfarm study` reports it)."
         + _noise_sentence(settings.get("noise"), settings.get("noise_seed")),
         "",
     ]
