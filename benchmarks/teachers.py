@@ -13,7 +13,6 @@ table is written to `OUT/teachers.md` (for docs/peers.md) and `OUT/teachers.json
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +20,8 @@ import numpy as np
 
 from nfarm.evaluate import wilson
 from nfarm.files import atomic_write, read_json, write_json
-from nfarm.reproduce import PAPER_PRESETS, ReproduceSettings, claim_verdicts, reproduce, teacher_demos
+from nfarm.grid import teacher_demos
+from nfarm.reproduce import PAPER_PRESETS, ReproduceSettings, claim_verdicts, reproduce
 from nfarm.rollout import default_workers
 from nfarm.task import KELLY1996
 from nfarm.teachers import DEFAULT_TEACHER, TEACHERS, check_teacher
@@ -99,7 +99,7 @@ def expert_protocol(settings: ReproduceSettings, folder: Path) -> dict[str, Any]
     cache = folder / "expert_protocol.json"
     if cache.exists():
         return read_json(cache)
-    demos = teacher_demos(dataclasses.replace(settings, teacher=DEFAULT_TEACHER), KELLY1996, progress=False)
+    demos = teacher_demos(DEFAULT_TEACHER, settings.samples, settings.demo_seed, KELLY1996, settings.workers)
     from nfarm.demos import Demonstrations
 
     recorded = Demonstrations.load(folder / "demos.npz")
