@@ -132,9 +132,14 @@ def test_cell_keys_change_with_any_setting():
 
 def test_a_grid_that_keeps_its_models_writes_them_and_redoes_a_cell_whose_files_changed(tmp_path):
     text = "keep_models = true" + TINY.replace("scenario_seed = 7", "scenario_seed = 7\nnoise = [0.01, 0.02]")
+    text = text.replace("[train]", '[data]\nteacher = "field"\n[train]')
     spec, out = tiny(tmp_path, text), tmp_path / "out"
-    assert spec.keep_models and spec.noise == (0.01, 0.02)
+    assert spec.keep_models and spec.noise == (0.01, 0.02) and spec.teacher == "field"
     run_study(spec, out, workers=1, progress=False)
+    from nfarm.demos import Demonstrations
+
+    for seed in (0, 1):  # each cell's own seed draws its set, from the teacher's successful runs
+        assert Demonstrations.load(out / "demos" / f"seed{seed}-40-field.npz").settings["teacher"] == "field"
     models = sorted(p.name for p in (out / "models").iterdir())
     assert models == ["fnn1-seed1.npz", "fnn1.npz", "fnn2-seed1.npz", "fnn2.npz"]
     assert sorted(p.name for p in (out / "trajectories").iterdir()) == ["fnn1.json", "fnn2.json"]
