@@ -13,13 +13,13 @@ table is written to `OUT/teachers.md` (for docs/peers.md) and `OUT/teachers.json
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nfarm.experiments.reproduce import PAPER_PRESETS, ReproduceSettings, claim_verdicts, reproduce, teacher_demos
+from nfarm.experiments.engine import teacher_demos
+from nfarm.experiments.reproduce import PAPER_PRESETS, ReproduceSettings, claim_verdicts, reproduce
 from nfarm.learning.teachers import DEFAULT_TEACHER, TEACHERS, check_teacher
 from nfarm.learning.train import DEFAULT_EPOCHS, versions
 from nfarm.running.evaluate import wilson
@@ -99,7 +99,7 @@ def expert_protocol(settings: ReproduceSettings, folder: Path) -> dict[str, Any]
     cache = folder / "expert_protocol.json"
     if cache.exists():
         return read_json(cache)
-    demos = teacher_demos(dataclasses.replace(settings, teacher=DEFAULT_TEACHER), KELLY1996, progress=False)
+    demos = teacher_demos(DEFAULT_TEACHER, settings.samples, settings.demo_seed, KELLY1996, settings.workers)
     from nfarm.learning.demos import Demonstrations
 
     recorded = Demonstrations.load(folder / "demos.npz")
