@@ -3,6 +3,13 @@ site_name: nfarm
 site_description: Neuro-fuzzy control of a three-link robotic arm past an obstacle (Kelly, Challoo et al., 1996), reproduced and extended
 docs_dir: docs
 site_dir: site
+# results tables rendered from benchmarks/results/*.json at build time: <!-- results-table: NAME PATH --> markers
+hooks:
+  - docs/hooks.py
+exclude_docs: |
+  hooks.py
+watch:
+  - benchmarks/results
 theme:
   name: material
   features:

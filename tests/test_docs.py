@@ -214,3 +214,78 @@ def test_every_page_is_in_the_nav_and_every_image_exists():
             assert (page.parent / image).is_file(), (page.name, image)
     for image in re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", README.read_text(encoding="utf-8")):
         assert (ROOT / image).is_file(), image
+
+
+def _hooks():
+    """docs/hooks.py (mkdocs.yml's hook) as a module."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "docs" / "hooks.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+PAGES = sorted((ROOT / "docs").glob("*.md"))
+RENDERED = {  # page: a figure its table shows, from the committed results file its marker names
+    "results.md": "| fnn7 | 15 conc. | 100 | 0.0258 ± 0.0017 | 7.3 ± 0.5 | 13.0 ± 0.4 | 41.0 ± 4.1 | 38.7 ± 4.4 |",
+    "noise.md": "| expert_filtered | 2x reference | 99.6 [99.0, 99.8] | 0.0 | 0.0 | 0.4 | +0.063 |",
+    "worlds.md": "| kelly1996-clutter | flagship | 96.2 [94.8, 97.2] | 0.0 | 0.0 | 3.8 | +0.020 | 1.18 |",
+    "rules.md": "| fnn7 itself | — | — | — | **7.5** [6.0, 9.3] | 12.5 | 36.3 | 43.7 | **86.1** [83.8, 88.1] | 0.0 | 13.9 |",
+    "studies.md": "| fnn7 | 20000 | 7.1 ± 1.1 | 11.0 ± 1.9 | 77.3 ± 2.7 | 4.6 ± 1.5 | 0.0601 ± 0.0027 |",
+    "peers.md": "| `field-hesitant` | 66.3 (57 of 86) | 72.2 [69.3, 74.9] |",
+}
+
+
+def test_results_tables_render_from_their_files():
+    hooks = _hooks()
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        expanded = hooks.expand(text, page.name)
+        assert hooks.MARKER.search(expanded) is None, page.name
+        if page.name in RENDERED:
+            assert "<!-- results-table:" in text, f"{page.name} lost its marker"
+            assert RENDERED[page.name] in expanded, page.name
+            assert RENDERED[page.name] not in text, f"{page.name} types the rendered table by hand"
+    results = hooks.expand((ROOT / "docs" / "results.md").read_text(encoding="utf-8"))
+    table = [line for line in results.splitlines() if line.startswith("|")]
+    assert table[0].endswith("| timeout |") and len(table) == 2 + 8 + 3 + 1  # controllers, baselines, flagship
+    assert table[-1].startswith("| **flagship**") and "| greedy | - | - | - | 77.5 | 9.6 | 0.0 | 12.9 |" in table
+
+
+def test_a_results_marker_that_cannot_render_says_why():
+    hooks = _hooks()
+    with pytest.raises(hooks.TableError, match=r"page\.md: .*unknown table 'nope' \(known: reproduce"):
+        hooks.expand("text\n<!-- results-table: nope benchmarks/results/rules.json -->\n", "page.md")
+    with pytest.raises(hooks.TableError, match=r"no results file benchmarks/results/missing\.json"):
+        hooks.expand("<!-- results-table: rules benchmarks/results/missing.json -->", "page.md")
+    with pytest.raises(hooks.TableError, match=r"no baseline teacher in the file"):
+        hooks.render("reproduce benchmarks/results/reproduce_summary.json baselines=teacher")
+    with pytest.raises(hooks.TableError, match=r"table 'worlds': .*unexpected keyword argument 'solvable'"):
+        hooks.render("worlds benchmarks/results/worlds_table.json solvable=no")
+    with pytest.raises(hooks.TableError, match=r"is not a 'samples' results file"):
+        hooks.render("samples benchmarks/results/rules.json")
+
+
+def test_readme_results_table_is_the_reproduce_summarys():
+    """The README's table against ``nfarm reproduce``'s table of the committed summary.json, cell for cell: every
+    controller row and the expert's, greedy's and field's; the README names mlp and the expert in words, marks mlp's
+    RMS with a footnote's ``*`` and writes a long dash. Its flagship row is today's flagship (``nfarm evaluate``),
+    not the summary's (a flagship of before the margin), and is not checked."""
+    import json
+
+    from nfarm.experiments.reproduce import report_table
+
+    summary = json.loads((ROOT / "benchmarks" / "results" / "reproduce_summary.json").read_text(encoding="utf-8"))
+    rendered = report_table(summary, solvable=False, baselines=["expert", "greedy", "field"])
+    lines = README.read_text(encoding="utf-8").splitlines()
+    start = lines.index(rendered[0])  # the same header
+    table = lines[start : start + len(rendered) + 1]
+    assert [r for r in table if r.startswith("| **flagship**")], "the README's table lost its flagship row"
+    table = [r for r in table if not r.startswith("| **flagship**")]
+
+    def cells(row: str) -> list[str]:
+        words = [c.strip().replace("—", "-").removesuffix(" *") for c in row.strip().strip("|").split("|")]
+        return [{"mlp (plain network)": "mlp", "expert (planner)": "expert"}.get(words[0], words[0]), *words[1:]]
+
+    assert [cells(r) for r in table] == [cells(r) for r in rendered]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import platform
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -467,7 +467,7 @@ def _noise_sentence(noise: list[float] | None, seed: int | None) -> str:
 def report_markdown(summary: dict[str, Any]) -> str:
     """REPORT.md: tables of every controller and the paper's claims checked."""
     teacher = summary.get("teacher")
-    lines = [*_report_opening(summary), *_report_table(summary)]
+    lines = [*_report_opening(summary), *report_table(summary)]
     if teacher is not None:
         lines += ["", *_teacher_lines(teacher)]
     lines += ["", "## The paper's findings, checked" + (f" (teacher: {teacher['name']})" if teacher else ""), ""]
@@ -507,11 +507,17 @@ def _report_opening(summary: dict[str, Any]) -> list[str]:
     ]
 
 
-def _report_table(summary: dict[str, Any]) -> list[str]:
-    """REPORT.md's table: a row per controller (mean ± std over seeds), then a row per baseline."""
+def report_table(summary: dict[str, Any], solvable: bool = True, baselines: Sequence[str] | None = None) -> list[str]:
+    """REPORT.md's table: a row per controller (mean ± std over seeds), then a row per baseline.
+
+    ``solvable=False`` leaves out the last column (success over the expert-solvable scenarios), ``baselines``
+    names the baseline rows to show, in the summary's order (default: all); the docs site's results page renders
+    its table from a committed summary.json with these (docs/hooks.py).
+    """
     lines = [
-        "| controller | sets | hidden | final RMS | success | collision | joint_limit | timeout | success (solvable) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| controller | sets | hidden | final RMS | success | collision | joint_limit | timeout "
+        + ("| success (solvable) |" if solvable else "|"),
+        "|---|---|---|---|---|---|---|---|" + ("---|" if solvable else ""),
     ]
     for name, row in summary["controllers"].items():
         r, rs = row["rates"], row["solvable_rates"]
@@ -519,14 +525,16 @@ def _report_table(summary: dict[str, Any]) -> list[str]:
             f"| {name} | {row['n_sets'] or 'crisp'}{' conc.' if row['concentrated'] else ''} | "
             f"{row['hidden']} | {row['final_rms']['mean']:.4f} ± {row['final_rms']['std']:.4f} | "
             + " | ".join(_pm(r[o]) for o in OUTCOMES)
-            + f" | {_pm(rs['success'])} |"
+            + (f" | {_pm(rs['success'])} |" if solvable else " |")
         )
     for name, row in summary["baselines"].items():
+        if baselines is not None and name not in baselines:
+            continue
         r, rs = row["rates"], row["solvable_rates"]
         lines.append(
             f"| {name} | - | - | - | "
             + " | ".join(f"{100 * r[o]['rate']:.1f}" for o in OUTCOMES)
-            + f" | {100 * rs['success']['rate']:.1f} |"
+            + (f" | {100 * rs['success']['rate']:.1f} |" if solvable else " |")
         )
     return lines
 

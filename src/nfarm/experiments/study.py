@@ -100,14 +100,10 @@ def _answer(table: list[dict[str, Any]], settings: SampleStudySettings) -> dict[
     return answer
 
 
-def _markdown(summary: dict[str, Any]) -> str:
-    s = summary["settings"]
+def samples_table(summary: dict[str, Any]) -> list[str]:
+    """SAMPLES.md's table: a row per preset and sample count, mean ± 95% interval over seeds (percent of runs);
+    docs/studies.md renders its tables from the committed summaries with it (docs/hooks.py)."""
     lines = [
-        "# How many demonstration samples are enough?",
-        "",
-        f"{s['n_scenarios']} evaluation scenarios (seed {s['scenario_seed']}), seeds {s['seeds']}, "
-        f"{s['epochs']} full-batch epochs; mean ± 95% interval over seeds (percent of runs).",
-        "",
         "| preset | samples | success | collision | joint_limit | timeout | final RMS |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -120,7 +116,22 @@ def _markdown(summary: dict[str, Any]) -> str:
             )
             + f" | {r['final_rms']:.4f} ± {r['final_rms_ci']:.4f} |"
         )
-    lines += ["", "## Answer", ""]
+    return lines
+
+
+def _markdown(summary: dict[str, Any]) -> str:
+    s = summary["settings"]
+    lines = [
+        "# How many demonstration samples are enough?",
+        "",
+        f"{s['n_scenarios']} evaluation scenarios (seed {s['scenario_seed']}), seeds {s['seeds']}, "
+        f"{s['epochs']} full-batch epochs; mean ± 95% interval over seeds (percent of runs).",
+        "",
+        *samples_table(summary),
+        "",
+        "## Answer",
+        "",
+    ]
     for name, a in summary["answer"].items():
         lines.append(
             f"- {name}: success stops improving (within the 95% interval of the best, "
