@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from nfarm.control import heuristics
+from nfarm.control import heuristics, reactive
 from nfarm.control.heuristics import LAYERS
 from nfarm.control.network import NeuroFuzzyController
 from nfarm.running.rollout import rollout
@@ -24,7 +24,8 @@ from nfarm.world.files import atomic_write
 from nfarm.world.scenarios import sample_scenarios
 from nfarm.world.task import SUCCESS
 
-SWEEP = [{"STUCK_STEPS": s} for s in (25, 30, 50)] + [{"PROGRESS": p} for p in (0.01, 0.04)]
+SWEEP = [{"stuck_steps": s} for s in (25, 30, 50)] + [{"progress": p} for p in (0.01, 0.04)]
+"""Changes to the layers' settings (nfarm.control.reactive.LayerSettings), one run each."""
 
 
 class Counting:
@@ -92,14 +93,13 @@ def main() -> None:
     print("drivers", report["drivers"], flush=True)
     report["sweep"] = {}
     for change in SWEEP:
-        saved = {name: getattr(heuristics, name) for name in change}
-        for name, value in change.items():
-            setattr(heuristics, name, value)
-        try:
-            report["sweep"][", ".join(f"{k}={v}" for k, v in change.items())] = successes(model)
+        saved = reactive.LAYER_SETTINGS
+        reactive.LAYER_SETTINGS = replace(saved, **change)
+        try:  # the model packed anew for its kernels, with the changed settings
+            swept = model.with_(heuristics=model.heuristics)
+            report["sweep"][", ".join(f"{k.upper()}={v}" for k, v in change.items())] = successes(swept)
         finally:
-            for name, value in saved.items():
-                setattr(heuristics, name, value)
+            reactive.LAYER_SETTINGS = saved
         print("sweep", change, list(report["sweep"].values())[-1], flush=True)
     first = sets[args.seeds[0]]
     report["others"] = {}

@@ -14,7 +14,8 @@ import argparse
 import numpy as np
 
 from nfarm.control.controllers import with_heuristics
-from nfarm.control.heuristics import LAYERS, MARGIN
+from nfarm.control.heuristics import LAYERS
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.expert.planner import Expert
 from nfarm.running.rollout import default_workers, rollout
 from nfarm.world.files import write_json
@@ -38,7 +39,7 @@ def main() -> None:
         rows.append({"layers": list(names), **runs.counts(), "failed_ids": failed.tolist()})
         print(f"{'+'.join(names) or 'none':<48} {runs.counts()}", flush=True)
     if args.out:
-        report = {"scenarios": args.n, "seed": args.seed, "margin": MARGIN, "rows": rows}
+        report = {"scenarios": args.n, "seed": args.seed, "margin": LAYER_SETTINGS.margin, "rows": rows}
         write_json(args.out, report, indent=1)
 
 

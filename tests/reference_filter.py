@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from nfarm.control.heuristics import SHORTER, within_limits
+from nfarm.control.heuristics import within_limits
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.world.noise import FILTER_COLUMNS, LIMIT_SIGMAS, PRIOR, SETTLE_READINGS, SensorFilter
 from nfarm.world.task import check_obs
 
@@ -48,7 +49,7 @@ class NumpyFilter(SensorFilter):
         unsure = seen[:, 0] < SETTLE_READINGS
         margin = (LIMIT_SIGMAS * np.sqrt(variance / seen))[:, 0]
         radius = self.task.obstacle_radius + self.margin
-        fractions = np.array([0.0, 1.0, *SHORTER, 0.0])
+        fractions = np.array([0.0, 1.0, *LAYER_SETTINGS.shorter, 0.0])
         probes = theta[:, None, :] + fractions[None, :, None] * action[:, None, :]
         clear = self.task.clearance(probes, obstacle[:, None, :])
         now, after = clear[:, :1], clear[:, 1:]

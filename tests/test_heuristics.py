@@ -8,14 +8,12 @@ from nfarm.control.controllers import Greedy
 from nfarm.control.heuristics import (
     HEURISTICS,
     LAYERS,
-    MARGIN,
-    PROGRESS,
-    STUCK_STEPS,
     check_heuristics,
     drive,
     guard,
     start_runs,
 )
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.running.rollout import rollout
 from nfarm.world.scenarios import Scenarios, sample_scenarios
 from nfarm.world.task import COLLISION, JOINT_LIMIT, SUCCESS, TIMEOUT
@@ -113,12 +111,12 @@ def test_the_layers_let_the_expert_through_where_it_keeps_the_margin_and_hold_it
     plain = rollout(expert, scenarios)
     paths = zip(plain.thetas, scenarios.obstacle, strict=True)
     closest = np.array([np.min(T.clearance(t, o)) for t, o in paths]) - T.obstacle_radius
-    assert np.all(closest[:2] >= MARGIN) and closest[2] < 0.005
+    assert np.all(closest[:2] >= LAYER_SETTINGS.margin) and closest[2] < 0.005
     guarded = rollout(Guarded(expert.act, HEURISTICS), scenarios)
     assert np.all(plain.outcome == SUCCESS)
     np.testing.assert_array_equal(guarded.outcome, [SUCCESS, SUCCESS, TIMEOUT])
     held = [np.min(T.clearance(t, o)) for t, o in zip(guarded.thetas, scenarios.obstacle, strict=True)]
-    assert np.min(held) - T.obstacle_radius >= MARGIN
+    assert np.min(held) - T.obstacle_radius >= LAYER_SETTINGS.margin
 
 
 def test_from_inside_the_margin_a_command_may_only_move_away():
@@ -139,16 +137,20 @@ def test_escape_hands_a_run_that_stops_getting_closer_to_the_next_driver_in_turn
     obs[:, 5] = 3.0  # both 3 m from the goal
     memory = start_runs(2)
     acted = []
-    for t in range(3 * STUCK_STEPS + 1):
-        obs[1, 5] = 3.0 - PROGRESS * 1.01 * t  # run 1 comes closer at every decision
+    for t in range(3 * LAYER_SETTINGS.stuck_steps + 1):
+        obs[1, 5] = 3.0 - LAYER_SETTINGS.progress * 1.01 * t  # run 1 comes closer at every decision
         step, memory = drive(drivers, obs, memory)
         acted.append(step[:, 0].copy())
     acted = np.array(acted)
-    # run 0 never gets closer after its first decision: each STUCK_STEPS decisions the next driver takes over
-    expected = [0] * STUCK_STEPS + [1] * STUCK_STEPS + [2] * STUCK_STEPS + [0]
+    # run 0 never gets closer after its first decision: each LAYER_SETTINGS.stuck_steps decisions the next driver takes over
+    expected = (
+        [0] * LAYER_SETTINGS.stuck_steps + [1] * LAYER_SETTINGS.stuck_steps + [2] * LAYER_SETTINGS.stuck_steps + [0]
+    )
     np.testing.assert_array_equal(acted[:, 0], expected)
     np.testing.assert_array_equal(acted[:, 1], 0)  # run 1 keeps the first driver
-    assert memory[0, 0] == 3.0 and memory[1, 0] == pytest.approx(3.0 - PROGRESS * 1.01 * 3 * STUCK_STEPS)
+    assert memory[0, 0] == 3.0 and memory[1, 0] == pytest.approx(
+        3.0 - LAYER_SETTINGS.progress * 1.01 * 3 * LAYER_SETTINGS.stuck_steps
+    )
     with pytest.raises(ValueError, match="memory must be"):
         drive(drivers, obs, start_runs(3))
     with pytest.raises(ValueError, match="driver numbers 0..2"):
@@ -162,10 +164,10 @@ def test_escape_frees_a_controller_that_stands_still(tiny_model):
     assert np.all(still.with_(heuristics=LAYERS).act(sc_obs(sc)) == 0)
     stuck = rollout(still.with_(heuristics=LAYERS), sc)
     assert stuck.outcome[0] == TIMEOUT and np.all(stuck.thetas[0] == sc.theta0[0])
-    freed = rollout(still, sc)  # the reactive step takes over after STUCK_STEPS decisions standing still
+    freed = rollout(still, sc)  # the reactive step takes over after LAYER_SETTINGS.stuck_steps decisions standing still
     assert freed.outcome[0] == SUCCESS
-    assert np.all(freed.thetas[0][: STUCK_STEPS + 1] == sc.theta0[0]) and np.any(
-        freed.thetas[0][STUCK_STEPS + 1] != sc.theta0[0]
+    assert np.all(freed.thetas[0][: LAYER_SETTINGS.stuck_steps + 1] == sc.theta0[0]) and np.any(
+        freed.thetas[0][LAYER_SETTINGS.stuck_steps + 1] != sc.theta0[0]
     )
 
 

@@ -4,15 +4,19 @@ The compiled rule bases run in float32: their commands agree with the float64 so
 the compiled heuristics agree with the NumPy layers over the same commands to 1e-9.
 """
 
+from dataclasses import fields, replace
+
 import numpy as np
 import pytest
 import torch
 
+from nfarm.control import reactive, realtime
 from nfarm.control.controllers import PotentialField
 from nfarm.control.export import random_memories
 from nfarm.control.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.control.heuristics import HEURISTICS, drive, guard, start_runs
 from nfarm.control.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
+from nfarm.control.reactive import LAYER_SETTINGS, LayerSettings
 from nfarm.control.realtime import PARALLEL_ROWS
 from nfarm.learning.train import torch_triangular
 from nfarm.world.task import KELLY1996 as T
@@ -166,22 +170,27 @@ def test_batches_rows_and_threads_agree(rng):
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)
 
 
-def test_the_kernels_take_the_heuristics_constants_as_they_are_now(rng, monkeypatch):
-    """Constants travel in the parameter vector: a changed one reaches the cached kernels."""
-    from nfarm.control import heuristics, reactive
-
+def test_the_kernels_take_the_layers_settings_as_they_are_now(rng, monkeypatch):
+    """The settings travel in the parameter vector: a changed one reaches the cached kernels."""
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, 300)
     before = model.act(obs)
-    monkeypatch.setattr(heuristics, "SLIDE_CLEARANCE", 0.02)
-    monkeypatch.setattr(reactive, "REPULSION_GAIN", 0.3)
-    changed = model.with_(heuristics=HEURISTICS)  # packed anew, with the constants of now
+    monkeypatch.setattr(reactive, "LAYER_SETTINGS", replace(LAYER_SETTINGS, slide_clearance=0.02, repulsion_gain=0.3))
+    changed = model.with_(heuristics=HEURISTICS)  # packed anew, with the settings of now
     after = changed.act(obs)
     np.testing.assert_allclose(after, guard(changed.raw_act, obs, HEURISTICS), rtol=1e-9, atol=1e-12)
     assert np.any(np.abs(after - before) > 1e-6, axis=1).sum() >= 10
     np.testing.assert_allclose(
         changed.reactive_act(obs), guard(PotentialField().act, obs, HEURISTICS), rtol=1e-9, atol=1e-12
     )
+
+
+def test_the_kernels_positions_are_the_settings_fields_in_order():
+    """realtime's named positions (constants numba can freeze) are LayerSettings' fields in field
+    order, so that the packed vector and the kernels' reading of it cannot drift apart."""
+    names = [f.name for f in fields(LayerSettings)]
+    assert [getattr(realtime, name.upper()) for name in names] == list(range(len(names)))
+    assert names[-1] == "shorter"  # the one tuple, to the end of the vector
 
 
 def test_a_controller_keeps_its_own_margin_in_the_kernels_as_in_numpy(rng):

@@ -1,5 +1,6 @@
 """Interrupted long commands: nothing half-written, and a rerun reuses what was finished."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -121,7 +122,7 @@ def test_sigterm_stops_reproduce_cleanly_and_a_rerun_finishes(tmp_path):
 
 def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
     """A rerun after a change to a layer's constant trains the flagship again, not reuses it."""
-    from nfarm.control import heuristics, reactive
+    from nfarm.control import reactive
     from nfarm.experiments.reproduce import flagship_settings
     from nfarm.learning.dagger import DaggerSettings
 
@@ -132,8 +133,14 @@ def test_the_flagship_checkpoint_changes_with_the_safety_layers(monkeypatch):
 
     before = key(DaggerSettings())
     assert key(DaggerSettings(workers=7)) == before
-    monkeypatch.setattr(heuristics, "SLIDE_CLEARANCE", heuristics.SLIDE_CLEARANCE * 2)
+    layers = reactive.LAYER_SETTINGS
+    monkeypatch.setattr(
+        reactive, "LAYER_SETTINGS", dataclasses.replace(layers, slide_clearance=layers.slide_clearance * 2)
+    )
     changed = key(DaggerSettings())
     assert changed != before
-    monkeypatch.setattr(reactive, "REPULSION_GAIN", reactive.REPULSION_GAIN * 2)  # the layers' reactive step
+    layers = reactive.LAYER_SETTINGS  # then the layers' reactive step
+    monkeypatch.setattr(
+        reactive, "LAYER_SETTINGS", dataclasses.replace(layers, repulsion_gain=layers.repulsion_gain * 2)
+    )
     assert key(DaggerSettings()) != changed

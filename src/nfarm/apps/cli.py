@@ -127,7 +127,7 @@ def _add_sensor_noise(p: argparse.ArgumentParser) -> None:
 
 
 def _add_noise(p: argparse.ArgumentParser) -> None:
-    from nfarm.control.heuristics import MARGIN
+    from nfarm.control.reactive import LAYER_SETTINGS
 
     _add_sensor_noise(p)
     p.add_argument(
@@ -143,7 +143,7 @@ def _add_noise(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="METRES",
         help="the safety margin: the clearance the expert plans with and the safety layers keep (default: a"
-        f" model's own, else {MARGIN:g})",
+        f" model's own, else {LAYER_SETTINGS.margin:g})",
     )
 
 

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.control.heuristics import LAYERS, MARGIN, check_heuristics, check_margin, drive, guard, start_runs
+from nfarm.control.heuristics import LAYERS, check_heuristics, check_margin, drive, guard, start_runs
 from nfarm.control.network import NeuroFuzzyController, check_obs
-from nfarm.control.reactive import reactive_step
+from nfarm.control.reactive import LAYER_SETTINGS, reactive_step
 from nfarm.errors import InputError
 from nfarm.expert.planner import Expert
 from nfarm.world.task import KELLY1996, Task
@@ -68,7 +68,9 @@ class Guarded:
     layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
     policy then the reactive step as drivers."""
 
-    def __init__(self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = MARGIN):
+    def __init__(
+        self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = LAYER_SETTINGS.margin
+    ):
         self.policy, self.task, self.margin = policy, task, check_margin(margin)
         self.heuristics = check_heuristics(tuple(heuristics))
         self.layers = tuple(h for h in self.heuristics if h in LAYERS)
@@ -93,9 +95,9 @@ class Guarded:
 
 def with_heuristics(policy, heuristics: tuple[str, ...], margin: float | None = None):
     """``policy`` with exactly these heuristics, keeping ``margin`` [m] (None: the policy's own, or
-    ``MARGIN``): a model's own compiled ones replaced, any other policy (a rule base, a baseline,
-    the expert) wrapped in :class:`Guarded`; none: the bare policy."""
-    margin = getattr(policy, "margin", MARGIN) if margin is None else margin
+    ``LAYER_SETTINGS.margin``): a model's own compiled ones replaced, any other policy (a rule base,
+    a baseline, the expert) wrapped in :class:`Guarded`; none: the bare policy."""
+    margin = getattr(policy, "margin", LAYER_SETTINGS.margin) if margin is None else margin
     if isinstance(policy, Guarded):
         policy = policy.policy
     if isinstance(policy, NeuroFuzzyController):

@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.control.heuristics import MEMORY, STUCK_STEPS
+from nfarm.control.heuristics import MEMORY
 from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.errors import NfarmError
 from nfarm.world.files import atomic_write
 from nfarm.world.scenarios import sample_scenarios
@@ -153,7 +154,7 @@ def random_memories(n: int, drivers: int, *, rng: np.random.Generator) -> np.nda
     """escape's memories (n, 3): closest distances so far (a tenth of them not yet set), decisions
     since, drivers, some of them about to hand over."""
     best = np.where(rng.random(n) < 0.1, np.inf, rng.uniform(0.0, 3.0, n))
-    since = rng.integers(0, STUCK_STEPS + 1, n).astype(float)
+    since = rng.integers(0, LAYER_SETTINGS.stuck_steps + 1, n).astype(float)
     return np.column_stack([best, since, rng.integers(0, drivers, n).astype(float)])
 
 

@@ -8,22 +8,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from nfarm.control import reactive
 from nfarm.control.fuzzy import input_normalizer, output_normalizer
-from nfarm.control.heuristics import (
-    APPROACH_GAIN,
-    APPROACH_ITERATIONS,
-    APPROACH_RADIUS,
-    GRADIENT_STEP,
-    LIMIT_MARGIN,
-    PROGRESS,
-    REVERSAL,
-    SHORTER,
-    SLIDE_CLEARANCE,
-    SLIDE_ITERATIONS,
-    STUCK_STEPS,
-)
 from nfarm.control.network import NeuroFuzzyController
-from nfarm.control.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
 from nfarm.world.task import nearest_on_segment, segment_distance
 
 
@@ -37,6 +24,7 @@ class Controller(torch.nn.Module):
         self.members, self.drivers = spec.members, len(model.drivers)
         self.max_step, self.radius = task.max_step, task.obstacle_radius
         self.keep = task.obstacle_radius + model.margin  # the clearance the layers keep
+        self.settings = reactive.LAYER_SETTINGS  # their other settings, as they are now
         self.register_all(self.rule_bases(model), np.float32)
         self.width, self.per = self.w2t.shape[1], self.w2t.shape[2]  # each rule base's last hidden layer, outputs
         self.register_all(self.constants(model), np.float64)
@@ -83,10 +71,10 @@ class Controller(torch.nn.Module):
         # -- escape (nfarm.control.heuristics.drive) --
         best, since, driver = memory.unbind(-1)
         distance = torch.sqrt(obs[:, 5] ** 2 + obs[:, 6] ** 2)
-        closer = distance < best - PROGRESS
+        closer = distance < best - self.settings.progress
         best = torch.where(closer, distance, best)
         since = torch.where(closer, torch.zeros_like(since), since + 1)
-        stuck = since >= STUCK_STEPS
+        stuck = since >= self.settings.stuck_steps
         driver = torch.where(stuck, torch.remainder(driver + 1, self.drivers), driver)
         since = torch.where(stuck, torch.zeros_like(since), since)
         return self.guard(obs, driver), torch.stack([best, since, driver], dim=-1)
@@ -130,7 +118,7 @@ class Controller(torch.nn.Module):
             after = self.raw(self.observe(theta + step, obstacle, goal), driver)
             dot = torch.sum(step * after, dim=-1)
             norms = torch.linalg.vector_norm(step, dim=-1) * torch.linalg.vector_norm(after, dim=-1)
-            reverses = dot < REVERSAL * torch.clamp(norms, min=1e-12)
+            reverses = dot < self.settings.reversal * torch.clamp(norms, min=1e-12)
             if reactive is not None:  # the reactive step's way out of a reversal is itself
                 reverses = reverses & ~reactive
             escape = self.reactive_step(theta, obstacle, goal)
@@ -154,18 +142,18 @@ class Controller(torch.nn.Module):
 
     def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
         distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
-        direct = self.step_onto_goal(theta, goal, APPROACH_ITERATIONS)
+        direct = self.step_onto_goal(theta, goal, self.settings.approach_iterations)
         after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
-        closer = (distance < APPROACH_RADIUS) & (after < distance - APPROACH_GAIN)
+        closer = (distance < self.settings.approach_radius) & (after < distance - self.settings.approach_gain)
         take = closer & self.safe(theta, direct, obstacle, now)
         return torch.where(take[:, None], direct, step)
 
     def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
-        goalward = self.step_onto_goal(theta, goal, SLIDE_ITERATIONS)
+        goalward = self.step_onto_goal(theta, goal, self.settings.slide_iterations)
         normal = self.clearance_gradient(theta, obstacle)
         unit = normal / torch.clamp(torch.sum(normal * normal, -1, keepdim=True), min=1e-12)
         into = torch.clamp(torch.sum(goalward * normal, -1, keepdim=True), max=0.0)
-        deficit = self.keep + SLIDE_CLEARANCE - now
+        deficit = self.keep + self.settings.slide_clearance - now
         slide = goalward - into * unit + torch.clamp(deficit, min=0.0)[:, None] * unit
         largest = torch.amax(torch.abs(slide), dim=-1, keepdim=True)
         slide = slide * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
@@ -175,20 +163,22 @@ class Controller(torch.nn.Module):
         return torch.where(take[:, None], slide, step)
 
     def clearance_gradient(self, theta: Any, obstacle: Any) -> Any:
-        moved = theta[:, None, :] + GRADIENT_STEP * torch.eye(3, dtype=theta.dtype)
+        delta = self.settings.gradient_step
+        moved = theta[:, None, :] + delta * torch.eye(3, dtype=theta.dtype)
         probes = torch.cat([moved, theta[:, None, :]], dim=1)
         clear = self.clearance(probes, obstacle[:, None, :])
-        return (clear[:, :3] - clear[:, 3:4]) / GRADIENT_STEP
+        return (clear[:, :3] - clear[:, 3:4]) / delta
 
     def within_limits(self, theta: Any, step: Any) -> Any:
-        low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
+        margin = self.settings.limit_margin
+        low, high = self.qlim[:, 0] + margin, self.qlim[:, 1] - margin
         floor, ceiling = torch.minimum(low, theta), torch.maximum(high, theta)
         return torch.minimum(torch.maximum(theta + step, floor), ceiling) - theta
 
     def avoid_contact(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
         # every candidate of the NumPy cascade is judged at once: the command, its shorter
         # versions, and the step away from the obstacle
-        fractions = (1.0, *SHORTER)
+        fractions = (1.0, *self.settings.shorter)
         probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in fractions], dim=1)
         clear = self.clearance(probes, obstacle[:, None, :])
         grad = self.clearance_gradient(theta, obstacle)
@@ -206,18 +196,19 @@ class Controller(torch.nn.Module):
     # -- the reactive steps (nfarm.control.reactive) ----------------------------
 
     def step_onto_goal(self, theta: Any, goal: Any, iterations: int) -> Any:
-        low, high = self.qlim[:, 0] + LIMIT_MARGIN, self.qlim[:, 1] - LIMIT_MARGIN
+        margin = self.settings.limit_margin
+        low, high = self.qlim[:, 0] + margin, self.qlim[:, 1] - margin
         step = torch.zeros_like(theta)
         for _ in range(iterations):
             points = self.fkine_all(theta + step)
-            pull = self.damped_step(points, goal, ONTO_GOAL_DAMPING)
+            pull = self.damped_step(points, goal, self.settings.onto_goal_damping)
             step = torch.clamp(step + pull, -self.max_step, self.max_step)
             step = torch.minimum(torch.maximum(theta + step, low), high) - theta
         return step
 
     def reactive_step(self, theta: Any, obstacle: Any, goal: Any) -> Any:
         points = self.fkine_all(theta)
-        step = self.damped_step(points, goal, DAMPING) + self.repulsion(points, theta, obstacle)
+        step = self.damped_step(points, goal, self.settings.damping) + self.repulsion(points, theta, obstacle)
         largest = torch.amax(torch.abs(step), dim=-1, keepdim=True)
         step = step * torch.clamp(self.max_step / torch.clamp(largest, min=1e-12), max=1.0)
         return torch.minimum(torch.maximum(theta + step, self.qlim[:, 0]), self.qlim[:, 1]) - theta
@@ -235,14 +226,15 @@ class Controller(torch.nn.Module):
         return jx * vx[:, None] + jy * vy[:, None]
 
     def repulsion(self, points: Any, theta: Any, obstacle: Any) -> Any:
+        reach, strength = self.settings.repulsion_range, self.settings.repulsion_gain
         push = [torch.zeros_like(theta[:, 0]) for _ in range(3)]
         for link in range(3):
             nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1], torch)
             away = nearest - obstacle
             surface = torch.clamp(distance - self.radius, min=1e-3)
             gain = torch.where(
-                surface < REPULSION_RANGE,
-                REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE),
+                surface < reach,
+                strength * (1 / surface - 1 / reach),
                 torch.zeros_like(surface),
             )
             direction = away / torch.clamp(distance, min=1e-9)[:, None]

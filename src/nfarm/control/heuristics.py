@@ -4,7 +4,7 @@
   at a joint limit;
 - ``collisions``: a command whose next configuration would come closer to the
   obstacle than the safety margin (``margin``, metres of clearance, default
-  ``MARGIN``) is shortened, and failing that replaced by a step that moves the arm
+  the settings' ``margin``) is shortened, and failing that replaced by a step that moves the arm
   away from the obstacle, or by no move at all; inside the margin (a run that
   starts there, a noisy reading) a command is let through when it comes no closer;
 - ``oscillation``: a two-step look-ahead spots a command the policy would undo
@@ -19,7 +19,7 @@
   instead of pressing on it; what ``slide`` cannot fix, ``collisions`` still does;
 - ``escape``: the one heuristic with memory, for the cycles the others leave (the
   learned policy going round a loop until the run times out): a run that has not
-  come ``PROGRESS`` closer to the goal in ``STUCK_STEPS`` decisions hands control
+  come ``progress`` closer to the goal in ``stuck_steps`` decisions hands control
   to the controller's next driver (the committee, each of its rule bases alone,
   then the reactive step), and so on round; every driver's command passes
   through the stateless layers.
@@ -29,6 +29,9 @@ it), so they give the same answer through a rollout, an environment or an
 exported model. ``escape`` keeps one row of memory per run (:func:`start_runs`,
 :func:`drive`); ``nfarm``'s rollouts carry it, and a single decision (``act``)
 is the first driver's.
+
+Their constants are one object, :class:`nfarm.control.reactive.LayerSettings`; every back-end
+reads its default instance, ``reactive.LAYER_SETTINGS``.
 """
 
 from __future__ import annotations
@@ -38,31 +41,12 @@ from collections.abc import Callable
 import numpy as np
 
 from nfarm.control import reactive
-from nfarm.control.reactive import LIMIT_MARGIN, reactive_step, step_onto_goal
+from nfarm.control.reactive import reactive_step, step_onto_goal
 from nfarm.world.task import KELLY1996, Task
 
 LAYERS = ("limits", "collisions", "oscillation", "approach", "slide")
 """The stateless layers, applied to every decision."""
 HEURISTICS = (*LAYERS, "escape")
-MARGIN = 0.02  # [m] default safety margin: the clearance every command keeps (one reference-noise sigma_p)
-APPROACH_RADIUS = 0.25  # [m] end-effector this close to the goal: step onto it directly
-APPROACH_GAIN = 0.005  # [m] ... when the direct step gets at least this much closer
-APPROACH_ITERATIONS = 10  # iterations of the constrained step onto the goal
-SLIDE_ITERATIONS = 3  # ... of the goalward step that slide projects
-MAX_MARGIN = 0.15  # [m] largest margin: the goal may lie this close to the obstacle's surface
-SLIDE_CLEARANCE = 0.003  # [m] slide pushes the arm out to this much beyond the margin
-GRADIENT_STEP = 1e-4  # [rad] finite-difference step of the clearance gradient
-SHORTER = (0.5, 0.25)  # fractions of a command tried before giving up on it
-REVERSAL = -0.5  # cosine between consecutive commands below which they oscillate
-STUCK_STEPS = 40  # decisions without progress after which escape hands control to the next driver
-PROGRESS = 0.02  # [m] ... progress: coming this much closer to the goal than ever before in the run
-
-
-def constants() -> dict[str, int | float | tuple]:
-    """The heuristics' tuning constants by name, the reactive step's among them: what makes two
-    runs of the same heuristics the same."""
-    tuning = sorted({**vars(reactive), **globals()}.items())
-    return {name: value for name, value in tuning if name.isupper() and isinstance(value, int | float | tuple)}
 
 
 def parse_heuristics(text: str) -> tuple[str, ...]:
@@ -86,7 +70,7 @@ def guard(
     obs: np.ndarray,
     names: tuple[str, ...],
     task: Task = KELLY1996,
-    margin: float = MARGIN,
+    margin: float = reactive.LAYER_SETTINGS.margin,
 ) -> np.ndarray:
     """``policy(obs)`` passed through the named heuristics, keeping ``margin`` [m] of clearance;
     obs (n, 7) -> (n, 3)."""
@@ -110,17 +94,19 @@ def guard(
 
 
 def check_margin(margin: float) -> float:
-    """``margin`` as a float, or a ValueError unless it is a finite number of metres in [0, MAX_MARGIN]."""
+    """``margin`` as a float, or a ValueError unless it is a finite number of metres in [0, the
+    settings' ``max_margin``]."""
+    largest = reactive.LAYER_SETTINGS.max_margin
     if isinstance(margin, bool) or not isinstance(margin, int | float | np.integer | np.floating):
         raise ValueError(f"margin must be a number of metres, got {type(margin).__name__}")
-    if not np.isfinite(margin) or not 0 <= margin <= MAX_MARGIN:
-        raise ValueError(f"margin must be in [0, {MAX_MARGIN:g}] m, got {float(margin):g}")
+    if not np.isfinite(margin) or not 0 <= margin <= largest:
+        raise ValueError(f"margin must be in [0, {largest:g}] m, got {float(margin):g}")
     return float(margin)
 
 
 MEMORY = ("best", "since", "driver")
 """escape's memory, one row per run: the closest it has come to the goal [m], decisions since it
-last came ``PROGRESS`` closer, and which driver acts."""
+last came the settings' ``progress`` closer, and which driver acts."""
 
 
 def start_runs(n: int) -> np.ndarray:
@@ -137,12 +123,13 @@ def drive(
     check_memory(memory, len(obs), len(drivers))
     memory = memory.copy()
     best, since, driver = memory.T  # views into the copy
+    settings = reactive.LAYER_SETTINGS
     distance = np.hypot(obs[:, 5], obs[:, 6])
-    closer = distance < best - PROGRESS
+    closer = distance < best - settings.progress
     best[closer] = distance[closer]
     since += 1
     since[closer] = 0
-    stuck = since >= STUCK_STEPS
+    stuck = since >= settings.stuck_steps
     if stuck.any():
         driver[stuck] = (driver[stuck] + 1) % len(drivers)
         since[stuck] = 0
@@ -166,10 +153,12 @@ def check_memory(memory: np.ndarray, n: int, drivers: int) -> None:
 
 
 def within_limits(
-    theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996, margin: float | np.ndarray = LIMIT_MARGIN
+    theta: np.ndarray, step: np.ndarray, task: Task = KELLY1996, margin: float | np.ndarray | None = None
 ) -> np.ndarray:
-    """The step clipped so that theta + step stays ``margin`` [rad] (a number, or one per row (n, 1))
-    inside the joint limits; a joint already closer is not pushed, only kept from going further."""
+    """The step clipped so that theta + step stays ``margin`` [rad] (a number, or one per row (n, 1);
+    default the settings' ``limit_margin``) inside the joint limits; a joint already closer is not
+    pushed, only kept from going further."""
+    margin = reactive.LAYER_SETTINGS.limit_margin if margin is None else margin
     low, high = task.qlim[:, 0] + margin, task.qlim[:, 1] - margin
     return np.clip(theta + step, np.minimum(low, theta), np.maximum(high, theta)) - theta
 
@@ -186,7 +175,7 @@ def _avoid_contact(theta: np.ndarray, step: np.ndarray, world: tuple, keep_limit
     obstacle, task = world[:2]
     step = step.copy()
     bad = ~_safe(theta, step, world)
-    for fraction in SHORTER:
+    for fraction in reactive.LAYER_SETTINGS.shorter:
         if not bad.any():
             return step
         rows = np.flatnonzero(bad)
@@ -211,9 +200,10 @@ def _rows(world: tuple, rows: np.ndarray) -> tuple:
 
 def _clearance_gradient(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
     """d clearance / d theta by forward differences, (n, 3)."""
+    delta = reactive.LAYER_SETTINGS.gradient_step
     base = task.clearance(theta, obstacle)
-    moved = theta[:, None, :] + GRADIENT_STEP * np.eye(3)
-    return (task.clearance(moved, obstacle[:, None, :]) - base[:, None]) / GRADIENT_STEP
+    moved = theta[:, None, :] + delta * np.eye(3)
+    return (task.clearance(moved, obstacle[:, None, :]) - base[:, None]) / delta
 
 
 def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
@@ -224,14 +214,14 @@ def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> 
 
 
 def _approach(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple) -> np.ndarray:
-    task = world[1]
+    task, settings = world[1], reactive.LAYER_SETTINGS
     distance = np.linalg.norm(task.fkine(theta) - goal, axis=-1)
-    near = np.flatnonzero(distance < APPROACH_RADIUS)
+    near = np.flatnonzero(distance < settings.approach_radius)
     if not len(near):
         return step
-    direct = step_onto_goal(theta[near], goal[near], APPROACH_ITERATIONS, task)
+    direct = step_onto_goal(theta[near], goal[near], settings.approach_iterations, task)
     after = np.linalg.norm(task.fkine(theta[near] + direct) - goal[near], axis=-1)
-    take = (after < distance[near] - APPROACH_GAIN) & _safe(theta[near], direct, _rows(world, near))
+    take = (after < distance[near] - settings.approach_gain) & _safe(theta[near], direct, _rows(world, near))
     step = step.copy()
     step[near[take]] = direct[take]
     return step
@@ -242,12 +232,12 @@ def _slide(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple, 
     if not len(bad):
         return step
     obstacle, task, keep, now = _rows(world, bad)
-    theta_b = theta[bad]
-    goalward = step_onto_goal(theta_b, goal[bad], SLIDE_ITERATIONS, task)
+    theta_b, settings = theta[bad], reactive.LAYER_SETTINGS
+    goalward = step_onto_goal(theta_b, goal[bad], settings.slide_iterations, task)
     normal = _clearance_gradient(theta_b, obstacle, task)
     unit = normal / np.maximum(np.sum(normal * normal, axis=-1, keepdims=True), 1e-12)  # normal / |normal|^2
     into = np.minimum(np.sum(goalward * normal, axis=-1, keepdims=True), 0.0)
-    deficit = keep + SLIDE_CLEARANCE - now
+    deficit = keep + settings.slide_clearance - now
     slide = goalward - into * unit + np.maximum(deficit, 0.0)[:, None] * unit
     largest = np.max(np.abs(slide), axis=-1, keepdims=True)
     slide = slide * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
@@ -270,7 +260,7 @@ def _avoid_reversal(
     after = policy(task.observe(theta + step, obstacle, goal))
     dot = np.sum(step * after, axis=-1)
     norms = np.linalg.norm(step, axis=-1) * np.linalg.norm(after, axis=-1)
-    reverses = dot < REVERSAL * np.maximum(norms, 1e-12)
+    reverses = dot < reactive.LAYER_SETTINGS.reversal * np.maximum(norms, 1e-12)
     if not reverses.any():
         return step
     # the way out: a reactive step toward the goal and off the obstacle

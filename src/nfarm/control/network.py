@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from nfarm.control.fuzzy import DEFUZZIFIERS, FuzzySpec, input_normalizer, output_normalizer, triangular
-from nfarm.control.heuristics import MARGIN, check_heuristics, check_margin, guard, start_runs
+from nfarm.control.heuristics import check_heuristics, check_margin, guard, start_runs
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.control.realtime import CompiledController, compile_controller
 from nfarm.errors import InputError
 from nfarm.world.files import read_npz, short, write_npz
@@ -50,7 +51,7 @@ class NeuroFuzzyController:
     card: dict[str, Any] = field(default_factory=dict)
     """What made the model: preset, data, seed, training figures, versions."""
     heuristics: tuple[str, ...] = ()
-    margin: float = MARGIN
+    margin: float = LAYER_SETTINGS.margin
     sensor_filter: bool = False
     """Filter the sensors over each run before deciding (:class:`nfarm.world.noise.SensorFilter`), in
     ``start_runs`` / ``act_with_memory``; a single decision (``act``) has one reading and is unchanged."""
@@ -265,7 +266,7 @@ class NeuroFuzzyController:
                 task=trained,
                 card=card,
                 heuristics=tuple(heuristics),
-                margin=meta.get("margin", MARGIN),
+                margin=meta.get("margin", LAYER_SETTINGS.margin),
                 sensor_filter=meta.get("sensor_filter", False),
                 input_centres=arrays.get("input_centres"),
                 **{k: np.asarray(arrays[k], dtype=float) for k in DEEP_WEIGHTS if k in arrays},

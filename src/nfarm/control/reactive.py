@@ -5,19 +5,70 @@ approach and slide heuristics the constrained step onto the goal."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from nfarm.world.task import KELLY1996, Task, nearest_on_segment
 
-DAMPING = 0.05  # [m] damped least squares: J^T (J J^T + DAMPING^2 I)^-1
-REPULSION_RANGE = 0.25  # [m] links closer than this to the obstacle surface are pushed away
-REPULSION_GAIN = 0.1  # repulsive step per unit of (1/clearance - 1/range) [rad m]
-ONTO_GOAL_DAMPING = 0.01  # [m] damping of the constrained step onto the goal (near-exact)
-LIMIT_MARGIN = 1e-6  # [rad] constrained steps stop this far inside the joint limits
+
+@dataclass(frozen=True)
+class LayerSettings:
+    """The safety layers' constants (:mod:`nfarm.control.heuristics`), the reactive steps' among
+    them: what makes two runs of the same heuristics the same. Every back-end reads the default
+    instance, :data:`LAYER_SETTINGS`: the NumPy layers and steps when they run, the compiled
+    kernels and the torch graph when a controller is packed for them, and ``nfarm reproduce``'s
+    flagship checkpoint (``dataclasses.asdict``). The kernels' parameter vector holds the fields in
+    this order (:mod:`nfarm.control.realtime`), ``shorter`` last."""
+
+    margin: float = 0.02
+    """[m] default safety margin: the clearance every command keeps (one reference-noise sigma_p),
+    where a policy has none of its own."""
+    max_margin: float = 0.15
+    """[m] largest margin: the goal may lie this close to the obstacle's surface."""
+    limit_margin: float = 1e-6
+    """[rad] constrained steps stop this far inside the joint limits."""
+    damping: float = 0.05
+    """[m] damped least squares: J^T (J J^T + damping^2 I)^-1."""
+    onto_goal_damping: float = 0.01
+    """[m] damping of the constrained step onto the goal (near-exact)."""
+    repulsion_range: float = 0.25
+    """[m] links closer than this to the obstacle surface are pushed away."""
+    repulsion_gain: float = 0.1
+    """[rad m] repulsive step per unit of (1/clearance - 1/range)."""
+    gradient_step: float = 1e-4
+    """[rad] finite-difference step of the clearance gradient."""
+    approach_radius: float = 0.25
+    """[m] end-effector this close to the goal: ``approach`` steps onto it directly ..."""
+    approach_gain: float = 0.005
+    """[m] ... when the direct step gets at least this much closer."""
+    approach_iterations: int = 10
+    """[iterations] of the constrained step onto the goal that ``approach`` takes."""
+    slide_iterations: int = 3
+    """[iterations] of the goalward step that ``slide`` projects."""
+    slide_clearance: float = 0.003
+    """[m] ``slide`` pushes the arm out to this much beyond the margin."""
+    reversal: float = -0.5
+    """[cosine] between consecutive commands below which ``oscillation`` takes them for a cycle."""
+    progress: float = 0.02
+    """[m] ``escape``'s progress: coming this much closer to the goal than ever before in the run ..."""
+    stuck_steps: int = 40
+    """[decisions] ... without which ``escape`` hands control to the next driver."""
+    shorter: tuple[float, ...] = (0.5, 0.25)
+    """[fractions] of a command that ``collisions`` (and the sensor filter) try before giving up on it."""
 
 
-def toward_goal(theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996, damping: float = DAMPING) -> np.ndarray:
-    """The damped-least-squares joint step that moves the end-effector onto the goal; (n, 3)."""
+LAYER_SETTINGS = LayerSettings()
+"""The settings every back-end reads (see :class:`LayerSettings`); a study of other constants
+puts a ``dataclasses.replace`` of it here."""
+
+
+def toward_goal(
+    theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996, damping: float | None = None
+) -> np.ndarray:
+    """The damped-least-squares joint step that moves the end-effector onto the goal, damped by
+    ``damping`` [m] (default the settings' ``damping``); (n, 3)."""
+    damping = LAYER_SETTINGS.damping if damping is None else damping
     jac = task.jacobian(theta)
     error = goal - task.fkine(theta)
     jjt = jac @ np.swapaxes(jac, -1, -2) + damping**2 * np.eye(2)
@@ -26,13 +77,14 @@ def toward_goal(theta: np.ndarray, goal: np.ndarray, task: Task = KELLY1996, dam
 
 def repulsion(theta: np.ndarray, obstacle: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
     """Joint step pushing each link's nearest point off the obstacle, inside the range; (n, 3)."""
+    reach, strength = LAYER_SETTINGS.repulsion_range, LAYER_SETTINGS.repulsion_gain
     points = task.fkine_all(theta)  # (n, 4, 2)
     push = np.zeros_like(theta)
     for link in range(3):
         nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1])
         away = nearest - obstacle
         surface = np.maximum(distance - task.obstacle_radius, 1e-3)
-        gain = np.where(surface < REPULSION_RANGE, REPULSION_GAIN * (1 / surface - 1 / REPULSION_RANGE), 0.0)
+        gain = np.where(surface < reach, strength * (1 / surface - 1 / reach), 0.0)
         direction = away / np.maximum(distance, 1e-9)[:, None]
         for joint in range(link + 1):  # joints up to this link move the nearest point
             lever = nearest - points[:, joint]
@@ -59,10 +111,11 @@ def step_onto_goal(theta: np.ndarray, goal: np.ndarray, iterations: int, task: T
 
     Where a joint is held at its limit the others take over its share of the motion.
     """
-    low, high = task.qlim[:, 0] + LIMIT_MARGIN, task.qlim[:, 1] - LIMIT_MARGIN
+    settings = LAYER_SETTINGS
+    low, high = task.qlim[:, 0] + settings.limit_margin, task.qlim[:, 1] - settings.limit_margin
     step = np.zeros_like(theta)
     for _ in range(iterations):
-        pull = toward_goal(theta + step, goal, task, ONTO_GOAL_DAMPING)
+        pull = toward_goal(theta + step, goal, task, settings.onto_goal_damping)
         step = np.clip(step + pull, -task.max_step, task.max_step)
         step = np.clip(theta + step, low, high) - theta
     return step

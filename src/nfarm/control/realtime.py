@@ -12,9 +12,9 @@ spread over the cores (``prange``). (Float32 matrix products through NumPy's BLA
 in their place and were not faster on the 2-core machine: docs/performance.md.) Kernels are
 cached on disk (``cache=True``): only the very first run compiles. Their point-to-segment
 distance is :mod:`nfarm.world.geometry_kernels`' (shared with the planner's), whose edits their cache
-does not see (see there). The heuristics' constants travel in the parameter vector, not as
-globals, so that a cached kernel never keeps a constant that has since changed (numba's cache
-freezes the globals it read). The sensor filter
+does not see (see there). The safety layers' settings (:class:`nfarm.control.reactive.LayerSettings`)
+travel in the parameter vector, not as globals, so that a cached kernel never keeps a setting that
+has since changed (numba's cache freezes the globals it read). The sensor filter
 (:class:`nfarm.world.noise.SensorFilter`) has its kernels here too, on the same geometry, its
 constants in a vector of their own (:func:`filter_settings`); behind a controller, filter and
 controller are one call (:meth:`CompiledController.act_filtered`).
@@ -23,13 +23,13 @@ controller are one call (:meth:`CompiledController.act_filtered`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass, replace
 
 import numba
 import numpy as np
 
-from nfarm.control.heuristics import MARGIN as DEFAULT_MARGIN
-from nfarm.control.heuristics import check_memory, constants
+from nfarm.control import reactive
+from nfarm.control.heuristics import check_memory
 from nfarm.world.geometry_kernels import nearest_on_segment
 from nfarm.world.task import KELLY1996, Task
 
@@ -38,44 +38,29 @@ TILE = 4  # rows the kernels take through the rule bases together, each weight r
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
-TUNING = (
-    "MARGIN",
-    "LIMIT_MARGIN",
-    "DAMPING",
-    "REPULSION_GAIN",
-    "REPULSION_RANGE",
-    "GRADIENT_STEP",
-    "ONTO_GOAL_DAMPING",
-    "APPROACH_RADIUS",
-    "APPROACH_ITERATIONS",
-    "APPROACH_GAIN",
-    "SLIDE_ITERATIONS",
-    "SLIDE_CLEARANCE",
-    "REVERSAL",
-    "PROGRESS",
-    "STUCK_STEPS",
-)
-"""The constants of nfarm.control.heuristics and nfarm.control.reactive the kernels use, in the parameter vector's
-order (then heuristics.SHORTER, to the end); the kernels index them by these positions. MARGIN's
-place holds the controller's own margin."""
 (
     MARGIN,
+    MAX_MARGIN,
     LIMIT_MARGIN,
     DAMPING,
-    REPULSION_GAIN,
-    REPULSION_RANGE,
-    GRADIENT_STEP,
     ONTO_GOAL_DAMPING,
+    REPULSION_RANGE,
+    REPULSION_GAIN,
+    GRADIENT_STEP,
     APPROACH_RADIUS,
-    APPROACH_ITERATIONS,
     APPROACH_GAIN,
+    APPROACH_ITERATIONS,
     SLIDE_ITERATIONS,
     SLIDE_CLEARANCE,
     REVERSAL,
     PROGRESS,
     STUCK_STEPS,
-) = range(len(TUNING))
-SHORTER = len(TUNING)
+    SHORTER,
+) = range(17)
+"""Where each field of :class:`nfarm.control.reactive.LayerSettings` lies in the parameter vector's
+tuning part, which holds them in field order (SHORTER's fractions to the end); MARGIN's place holds
+the controller's own margin. Written out rather than derived: numba's cache keeps the globals a
+kernel read, and sees edits to this file only; tests/test_realtime.py holds them to the fields."""
 
 
 @dataclass(frozen=True)
@@ -86,8 +71,8 @@ class CompiledController:
 
     params: np.ndarray
     """in_low (7), in_span (7), in_centres (7 S), out_centres (3 S), out_low (3), out_span (3),
-    link lengths (3), qlim (6), radius, max step, the heuristics' constants (``TUNING``, then
-    ``SHORTER``)."""
+    link lengths (3), qlim (6), radius, max step, the layers' settings (``LayerSettings``' fields
+    in order, the controller's margin in ``margin``'s place, ``shorter`` to the end)."""
     weights: np.ndarray
     """float32: w1t (n_in, H), b1 (H), wh (L-1, M, W, W), bh (L-1, H), w2 (M, P, W), b2 (M P), with
     M rule bases of W hidden nodes (H = M W) and P output memberships each; each member's blocks
@@ -154,7 +139,7 @@ def compile_controller(
     *,
     defuzzifier: str,
     heuristics: tuple[str, ...],
-    margin: float = DEFAULT_MARGIN,
+    margin: float = reactive.LAYER_SETTINGS.margin,
     task: Task = KELLY1996,
 ) -> CompiledController:
     """Pack a controller's set centres (7, S) and (3, S) (S = 0: the plain network) and weights
@@ -196,7 +181,8 @@ def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float,
     """The normalisers, set centres, task and tuning constants as one float64 vector (see :func:`_unpack`)."""
     from nfarm.control.fuzzy import input_normalizer, output_normalizer
 
-    tuning = {**constants(), "MARGIN": margin}  # as they are now: the kernels read them from params, never a cache
+    # the settings as they are now: the kernels read them from params, never a cache
+    *tuning, shorter = astuple(replace(reactive.LAYER_SETTINGS, margin=margin))
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
         inputs.low,
@@ -208,8 +194,8 @@ def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float,
         task.link_lengths,
         task.qlim,
         [task.obstacle_radius, task.max_step],
-        [tuning[name] for name in TUNING],
-        tuning["SHORTER"],
+        tuning,
+        shorter,
     )
     return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
 
@@ -232,7 +218,7 @@ def _unpack(params, layout):  # pragma: no cover
         params[at[7] : at[8]].reshape(3, 2),
         params[at[8]],
         params[at[8] + 1],
-        params[at[8] + 2 :],  # the heuristics' constants
+        params[at[8] + 2 :],  # the layers' settings
     )
     return net, world
 
@@ -704,9 +690,9 @@ def filter_settings(
     (6), the step bound, ``columns`` (of its memory, noise.FILTER_COLUMNS: the layout of
     :func:`_estimate`'s), ``keep`` (the obstacle's radius plus the policy's margin [m]),
     ``limit_sigmas``, ``prior_variance`` (of an obstacle reading, at the first one [m^2]),
-    ``settle_readings``, then heuristics.SHORTER (as it is now: never a cache's)."""
+    ``settle_readings``, then the layers' settings' ``shorter`` (as it is now: never a cache's)."""
     numbers = [task.max_step, columns, keep, limit_sigmas, prior_variance, settle_readings]
-    parts = (task.link_lengths, task.qlim, numbers, constants()["SHORTER"])
+    parts = (task.link_lengths, task.qlim, numbers, reactive.LAYER_SETTINGS.shorter)
     return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
 
 

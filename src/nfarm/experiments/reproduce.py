@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.control import heuristics
+from nfarm.control import heuristics, reactive
 from nfarm.control.controllers import Greedy, PotentialField
 from nfarm.control.fuzzy import PRESETS, hidden_words, preset
 from nfarm.control.network import NeuroFuzzyController
@@ -258,11 +258,16 @@ class _Experiment:
 
 
 def flagship_settings(dagger: Any, spec: StudySpec) -> dict[str, Any]:
-    """What fixes the flagship's checkpoint: its recipe (not its worker count), its safety layers'
-    constants, the task and the scenarios and sensors it is evaluated on."""
+    """What fixes the flagship's checkpoint: its recipe (not its worker count), its safety layers
+    (their names, escape's memory and their settings), the task and the scenarios and sensors it is
+    evaluated on."""
     scenarios = {k: getattr(spec, k) for k in ("task", "n_scenarios", "scenario_seed", "noise", "noise_seed")}
     dagger = {**asdict(dagger), "workers": None}
-    return {"dagger": dagger, "layers": heuristics.constants(), **scenarios}
+    # the settings' fields under the upper-case names they had as module constants, so that an
+    # earlier run's flagship checkpoint keeps its digest
+    layers = {name.upper(): value for name, value in asdict(reactive.LAYER_SETTINGS).items()}
+    names = {"HEURISTICS": heuristics.HEURISTICS, "LAYERS": heuristics.LAYERS, "MEMORY": heuristics.MEMORY}
+    return {"dagger": dagger, "layers": {**layers, **names}, **scenarios}
 
 
 def _teacher_record(name: str, demos: Demonstrations, result: EvalResult) -> dict[str, Any]:

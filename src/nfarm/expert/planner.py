@@ -32,7 +32,8 @@ from functools import cached_property
 import numba
 import numpy as np
 
-from nfarm.control.heuristics import MARGIN, check_margin
+from nfarm.control.heuristics import check_margin
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.expert import astar
 from nfarm.expert.astar import CLEARANCE_SLACK
 from nfarm.world.task import KELLY1996, Task, check_obs
@@ -89,7 +90,7 @@ class Expert:
         *,
         spacing: float | None = None,
         cache_size: int = 64,
-        margin: float = MARGIN,
+        margin: float = LAYER_SETTINGS.margin,
         world_digits: int = ROUND_DIGITS,
         replan_every: int = REPLAN_EVERY,
     ):

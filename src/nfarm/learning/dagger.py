@@ -28,8 +28,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from nfarm.control.fuzzy import FuzzySpec
-from nfarm.control.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
+from nfarm.control.heuristics import HEURISTICS, check_heuristics, check_margin
 from nfarm.control.network import NeuroFuzzyController, committee
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.expert.planner import REPLAN_EVERY, Expert
 from nfarm.learning.demos import DEFAULT_SAMPLES, Demonstrations, Recording, record_demos, samples_from_runs
 from nfarm.learning.train import TrainSettings, fit, versions
@@ -64,7 +65,7 @@ class DaggerSettings:
     heuristics: tuple[str, ...] = HEURISTICS
     """Heuristics of the deployed controller; the learner collects its states with the stateless
     ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
-    margin: float = MARGIN
+    margin: float = LAYER_SETTINGS.margin
     """The safety margin [m]: the clearance the expert plans with and the controller's layers keep."""
     sensor_filter: bool = True
     """The deployed controller filters its sensors over each run (nfarm.world.noise.SensorFilter). The filter
@@ -596,7 +597,12 @@ def failures_first(runs: Trajectories, n: int) -> np.ndarray:
 
 
 def label_visited(
-    runs: Trajectories, scenarios: Scenarios, *, task: Task = KELLY1996, workers: int = 1, margin: float = MARGIN
+    runs: Trajectories,
+    scenarios: Scenarios,
+    *,
+    task: Task = KELLY1996,
+    workers: int = 1,
+    margin: float = LAYER_SETTINGS.margin,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The expert's (smoothed) best move at the states the runs visited before they ended.
 

@@ -31,7 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from nfarm.control.heuristics import MARGIN
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.errors import InputError, NfarmError
 from nfarm.running.parallel import process_map
 from nfarm.world.files import atomic_write, read_json, short
@@ -235,7 +235,7 @@ def mind_every_obstacle(
     sensed_theta = obs[:, :3]
     e = task.fkine(sensed_theta)
     sensed = obstacles + (obs[:, 3:5] + e - shown)[:, None, :]
-    reach = task.obstacle_radius + getattr(policy, "margin", MARGIN)
+    reach = task.obstacle_radius + getattr(policy, "margin", LAYER_SETTINGS.margin)
     now = task.clearance(sensed_theta[:, None, :], sensed)
     action = action.copy()
     for attempt in range(obstacles.shape[1] + 1):

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from nfarm.control.heuristics import MARGIN
 from nfarm.control.heuristics import MEMORY as ESCAPE_MEMORY
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.errors import InputError
 from nfarm.world.files import short
 from nfarm.world.task import KELLY1996, Task, check_obs
@@ -129,7 +129,7 @@ class SensorFilter:
     so its error shrinks as 1 / sqrt(t + 1) and its safety layers work from it. The filter also
     estimates the noise from the readings and keeps the commands ``LIMIT_SIGMAS`` standard errors of
     its estimate from the joint limits (without noise: stopped at them) and from the obstacle's
-    surface (without noise: not at all): the commands, shortened (by the layers' ``SHORTER``
+    surface (without noise: not at all): the commands, shortened (by the layers' ``shorter``
     fractions, then to no move) where they would bring a link closer than the policy's margin plus
     LIMIT_SIGMAS standard errors of the obstacle's estimated position to its surface, unless they
     move away from it (after SETTLE_READINGS readings: before, too few tell away from toward, and
@@ -143,7 +143,7 @@ class SensorFilter:
 
     def __init__(self, policy, task: Task = KELLY1996) -> None:
         self.policy, self.task = policy, task
-        self.margin = getattr(policy, "margin", MARGIN)  # the policy's own safety margin [m]
+        self.margin = getattr(policy, "margin", LAYER_SETTINGS.margin)  # the policy's own safety margin [m]
         if hasattr(policy, "chunk_size"):  # the expert: as many runs at once as it caches worlds for
             self.chunk_size = policy.chunk_size
         self.name = f"{policy.name}_filtered"
