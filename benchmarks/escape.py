@@ -18,7 +18,7 @@ import numpy as np
 
 from nfarm.control import heuristics
 from nfarm.control.heuristics import LAYERS
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.running.rollout import rollout
 from nfarm.world.files import atomic_write
 from nfarm.world.scenarios import sample_scenarios

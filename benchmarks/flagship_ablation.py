@@ -31,7 +31,7 @@ import numpy as np
 
 from nfarm.control.fuzzy import centroid, local_centroid, preset
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.expert.planner import Expert
 from nfarm.learning.dagger import FLAGSHIP, DaggerSettings, train_flagship
 from nfarm.learning.demos import make_demos

@@ -16,7 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import InputError
 from nfarm.learning.demos import Demonstrations
 from nfarm.running.rollout import load_trajectories

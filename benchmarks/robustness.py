@@ -21,7 +21,7 @@ import numpy as np
 
 from nfarm.control.controllers import load_policy, with_heuristics
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.expert.planner import Expert
 from nfarm.learning.train import versions
 from nfarm.running.evaluate import evaluate, expert_verdicts

@@ -23,7 +23,8 @@ import numpy as np
 
 from nfarm.control.fuzzy import PRESETS
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import NeuroFuzzyController, n_inputs, n_outputs
+from nfarm.control.network import n_inputs, n_outputs
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.experiments.bench import BenchSettings, Timer
 from nfarm.world.files import write_json
 from nfarm.world.scenarios import sample_scenarios, save_scenarios

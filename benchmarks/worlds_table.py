@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 
 from nfarm.control.controllers import load_policy
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.learning.train import versions
 from nfarm.running.evaluate import evaluate, expert_verdicts, run_clearances
 from nfarm.world.files import write_json

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nfarm.control.fuzzy import preset
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.world.scenarios import sample_scenarios
 
 MARKER = "payload-ran"

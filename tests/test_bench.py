@@ -7,7 +7,8 @@ import pytest
 from nfarm.apps.cli import main
 from nfarm.control.fuzzy import preset
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import NeuroFuzzyController, n_inputs, n_outputs
+from nfarm.control.network import n_inputs, n_outputs
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.experiments.bench import BenchResult, BenchSettings, Timer, peer_rows, peer_rules, run_bench
 
 TINY = BenchSettings(rollout_scenarios=4, expert_scenarios=1, repeats=1, min_seconds=0.0, batches=(10, 100))

@@ -6,7 +6,7 @@ from contract import judge_file
 
 from nfarm.control.fuzzy import FuzzySpec
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.expert.planner import Expert
 from nfarm.learning.dagger import DaggerSettings, label_visited, train_flagship
 from nfarm.running.rollout import rollout

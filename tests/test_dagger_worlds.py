@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nfarm.apps.cli import main
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import InputError
 from nfarm.expert.planner import REPLAN_EVERY, Expert
 from nfarm.learning.dagger import (

@@ -143,7 +143,7 @@ def test_a_grid_that_keeps_its_models_writes_them_and_redoes_a_cell_whose_files_
     models = sorted(p.name for p in (out / "models").iterdir())
     assert models == ["fnn1-seed1.npz", "fnn1.npz", "fnn2-seed1.npz", "fnn2.npz"]
     assert sorted(p.name for p in (out / "trajectories").iterdir()) == ["fnn1.json", "fnn2.json"]
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     card = NeuroFuzzyController.load(out / "models" / "fnn2.npz").card["evaluation"]
     assert card["scenarios"] == {"seed": 7, "n": 3, "noise": [0.01, 0.02], "noise_seed": 0}

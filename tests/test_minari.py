@@ -100,7 +100,7 @@ def test_a_relative_datasets_root(tmp_path, monkeypatch):
 
 
 def test_train_on_a_minari_dataset(made, root, capsys):
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     for data, out in ((DATASET, "m.npz"), (made / "d.npz", "n.npz")):
         assert run("train", "--preset", "fnn1", "--data", data, "--out", made / out, "--epochs", 2, "--quiet") == 0
@@ -243,7 +243,7 @@ def test_dagger_episodes_are_the_runs_with_the_labels_trained_on(dagger_root):
 
 
 def test_train_on_the_dagger_dataset(fitted, dagger_root):
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     for data, out in ((DAGGER, "t.npz"), (fitted / "d.npz", "u.npz")):
         assert run("train", "--preset", "fnn1", "--data", data, "--out", fitted / out, "--epochs", 1, "--quiet") == 0

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from nfarm.control.fuzzy import preset
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import InputError
 from nfarm.learning.demos import Demonstrations
 from nfarm.learning.train import TrainSettings, fit

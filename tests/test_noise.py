@@ -442,7 +442,7 @@ def test_the_expert_plans_with_the_margin_it_is_given():
 
 
 def test_a_model_keeps_its_margin_and_its_filter_in_its_file(tiny_model, tmp_path):
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.world.noise import SensorFilter
 
     model = tiny_model.with_(margin=0.04, sensor_filter=True)

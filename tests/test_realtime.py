@@ -12,7 +12,8 @@ from nfarm.control.controllers import PotentialField
 from nfarm.control.export import random_memories
 from nfarm.control.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.control.heuristics import HEURISTICS, drive, guard, start_runs
-from nfarm.control.network import NeuroFuzzyController, committee, decode_outputs, n_inputs, n_outputs
+from nfarm.control.network import committee, decode_outputs, n_inputs, n_outputs
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.realtime import PARALLEL_ROWS
 from nfarm.learning.train import torch_triangular
 from nfarm.world.task import KELLY1996 as T

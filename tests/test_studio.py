@@ -459,7 +459,7 @@ def test_a_variant_recording_names_its_world_and_trains_only_there(data):
         assert r.status_code == 202, r.text
         status = finished(client, r.json()["id"])
         assert status["state"] == "done", status
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     assert NeuroFuzzyController.load(data / "models" / "mc.npz", CLUTTER).task is CLUTTER
     with TestClient(create_app(data), base_url=BASE, raise_server_exceptions=False) as client:

@@ -354,7 +354,7 @@ def test_animate_draws_every_obstacle_where_it_stands(tmp_path, task):
 
 
 def test_train_on_a_variant_dataset_makes_a_model_of_that_world(tmp_path):
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.learning.demos import Demonstrations
 
     data, model = tmp_path / "clutter.npz", tmp_path / "m.npz"

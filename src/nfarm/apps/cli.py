@@ -852,7 +852,7 @@ def _policy(args: argparse.Namespace, task=None):
     """The ``--policy`` of a command in its world, with its ``--heuristics``, ``--margin`` and
     ``--filter`` where they were given."""
     from nfarm.control.controllers import load_policy, with_heuristics
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.expert.planner import Expert
     from nfarm.world.task import KELLY1996
 
@@ -875,7 +875,7 @@ def _own_task(policy: str) -> str:
     """The world a policy names as its own: a model file's (the task it was trained for), else the
     default task (a rule base file and the baselines record none)."""
     from nfarm.control.controllers import BASELINES, load_policy
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.world.task import KELLY1996
 
     loaded = None if policy in BASELINES or policy.lower().endswith(".fll") else load_policy(policy)
@@ -885,7 +885,7 @@ def _own_task(policy: str) -> str:
 def _filtered(args: argparse.Namespace, policy, task):
     """The policy with its sensor filter as ``--filter`` / ``--no-filter`` say (default: its own); a
     model's own filter averages one still obstacle, so it is off in the other worlds."""
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.world.noise import SensorFilter
     from nfarm.world.task import KELLY1996
 
@@ -898,7 +898,7 @@ def _filtered(args: argparse.Namespace, policy, task):
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.running.evaluate import evaluate, expert_verdicts, read_verdicts
     from nfarm.world.files import write_json
     from nfarm.world.scenarios import load_scenarios, sample_scenarios
@@ -1064,7 +1064,7 @@ def _export(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from nfarm.control.export import check_onnx, export_onnx
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.errors import InputError
 
     if args.model.lower().endswith(".fll"):
@@ -1166,7 +1166,7 @@ def _animate(args: argparse.Namespace) -> int:
 def _info(args: argparse.Namespace) -> int:
     import json
 
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.learning.card import card_text
 
     model = NeuroFuzzyController.load(args.model)
@@ -1175,7 +1175,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
     from nfarm.experiments.bench import BenchSettings, run_bench
     from nfarm.world.files import write_json
 

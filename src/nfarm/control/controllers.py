@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from nfarm.control.heuristics import LAYERS, MARGIN, check_heuristics, check_margin, drive, guard, start_runs
-from nfarm.control.network import NeuroFuzzyController, check_obs
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import reactive_step
 from nfarm.errors import InputError
 from nfarm.expert.planner import Expert
-from nfarm.world.task import KELLY1996, Task
+from nfarm.world.task import KELLY1996, Task, check_obs
 
 
 class Greedy:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.control.heuristics import MEMORY, STUCK_STEPS
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import NfarmError
 from nfarm.world.files import atomic_write
 from nfarm.world.scenarios import sample_scenarios

@@ -22,7 +22,7 @@ from nfarm.control.heuristics import (
     SLIDE_ITERATIONS,
     STUCK_STEPS,
 )
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import DAMPING, ONTO_GOAL_DAMPING, REPULSION_GAIN, REPULSION_RANGE
 from nfarm.world.task import nearest_on_segment, segment_distance
 

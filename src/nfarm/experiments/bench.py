@@ -30,7 +30,8 @@ import numpy as np
 
 from nfarm.control.fuzzy import preset
 from nfarm.control.heuristics import HEURISTICS, LAYERS, start_runs
-from nfarm.control.network import NeuroFuzzyController, encode_inputs
+from nfarm.control.network import encode_inputs
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.learning.demos import DEFAULT_SAMPLES, make_demos
 from nfarm.learning.train import DEFAULT_EPOCHS, TrainSettings, fit
 from nfarm.world.scenarios import EVALUATION_SEED, sample_scenarios, save_scenarios
@@ -356,7 +357,7 @@ def _torch_rows(
 ) -> None:
     import torch
 
-    net = model.module()
+    net = model.network.module()
     x = torch.from_numpy(encode_inputs(model.spec, obs, centres=model.input_centres))
     with torch.no_grad():
         result.rows.append(
@@ -411,7 +412,7 @@ def _peak_row(result: BenchResult, timer: Timer) -> float:
 def multiply_adds(model: NeuroFuzzyController) -> int:
     """Multiply-adds of one pass of the rule bases: the first layer sums two weight rows per input
     (one for the plain network), a committee's later layers are its members' blocks."""
-    members, width, per = model.spec.members, model.spec.hidden, model.n_outputs
+    members, width, per = model.spec.members, model.spec.hidden, model.network.n_outputs
     rows = 14 if model.spec.fuzzy else 7
     return members * width * (rows + (model.spec.layers - 1) * width + per)
 

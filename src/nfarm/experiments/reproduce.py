@@ -20,7 +20,7 @@ import numpy as np
 from nfarm.control import heuristics
 from nfarm.control.controllers import Greedy, PotentialField
 from nfarm.control.fuzzy import PRESETS, hidden_words, preset
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import NfarmError
 from nfarm.experiments.engine import Shared, StudySpec, checkpoint, demonstrations, finished, mean_ci, run_cells
 from nfarm.learning.card import with_evaluation

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.running.evaluate import EvalResult
 from nfarm.world.task import OUTCOMES, TASKS
 

@@ -29,7 +29,8 @@ import numpy as np
 
 from nfarm.control.fuzzy import FuzzySpec
 from nfarm.control.heuristics import HEURISTICS, MARGIN, check_heuristics, check_margin
-from nfarm.control.network import NeuroFuzzyController, committee
+from nfarm.control.network import committee
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.expert.planner import REPLAN_EVERY, Expert
 from nfarm.learning.demos import DEFAULT_SAMPLES, Demonstrations, Recording, record_demos, samples_from_runs
 from nfarm.learning.train import TrainSettings, fit, versions
@@ -222,7 +223,7 @@ def train_flagship(
         for k in range(runs)
     ]
     models, reports = zip(*trained, strict=True)
-    joined = committee([model.member(i) for model in models for i in range(model.spec.members)])
+    joined = committee([model.network.member(i) for model in models for i in range(model.spec.members)])
     rounds = [{**r, "run": k + 1} for k, report in enumerate(reports) for r in report.rounds]
     labels = sum(report.expert_labels for report in reports)
     first = models[0].card
@@ -235,7 +236,7 @@ def train_flagship(
     }
     data = DaggerData.join([report.data for report in reports]) if keep_data else None
     report = DaggerReport(rounds, labels, time.perf_counter() - start, data)
-    return joined.with_(card=card), report
+    return models[0].with_(network=joined, card=card), report
 
 
 def train_run(
@@ -436,7 +437,7 @@ class _DaggerRun:
                     if pool is not None
                     else [_member(self.single, self.data, s, i, self.task, self.progress) for i in extra]
                 )
-                self.model = committee([self.model, *fresh])
+                self.model = self.model.with_(network=committee([m.network for m in (self.model, *fresh)]))
         self.model = self.model.with_(heuristics=s.heuristics, margin=s.margin, sensor_filter=s.sensor_filter)
 
     def result(self) -> tuple[NeuroFuzzyController, DaggerReport]:

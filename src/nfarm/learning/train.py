@@ -12,15 +12,8 @@ from typing import Any
 import numpy as np
 
 from nfarm.control.fuzzy import FuzzySpec, input_normalizer
-from nfarm.control.network import (
-    NeuroFuzzyController,
-    committee,
-    encode_inputs,
-    encode_outputs,
-    n_inputs,
-    n_outputs,
-    rule_base,
-)
+from nfarm.control.network import RuleNetwork, committee, encode_inputs, encode_outputs, n_inputs, n_outputs, rule_base
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.learning.demos import Demonstrations
 from nfarm.world.task import KELLY1996, Task
 
@@ -89,11 +82,11 @@ def fit(
             fit(single, demos, dataclasses.replace(settings, seed=settings.seed + i), task=task, progress=progress)
             for i in range(spec.members)
         ]
-        model = committee([m for m, _ in trained])
+        first = trained[0][0]
+        joined = committee([m.network for m, _ in trained])
+        model = first.with_(network=joined, card={**first.card, "members": spec.members})
         history = np.mean([r.rms_history for _, r in trained], axis=0)
-        return model.with_(card={**model.card, "members": spec.members}), TrainReport(
-            history, sum(r.seconds for _, r in trained)
-        )
+        return model, TrainReport(history, sum(r.seconds for _, r in trained))
     threads = torch.get_num_threads()
     torch.set_num_threads(TRAIN_THREADS)
     try:
@@ -164,8 +157,8 @@ def _start_net(spec: FuzzySpec, settings: TrainSettings, init: NeuroFuzzyControl
 
     if init is not None:
         if init.spec.members > 1:
-            raise ValueError("a committee's rule bases are trained one by one (model.member(i))")
-        net = init.module()
+            raise ValueError("a committee's rule bases are trained one by one (model.network.member(i))")
+        net = init.network.module()
     else:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(settings.seed)
@@ -249,13 +242,12 @@ def _model(
         "final_rms": final_rms,
         "versions": versions(),
     }
-    model = NeuroFuzzyController.from_module(spec, net, task, card)
     if data.gaps is not None:
         card["learned_centres"] = True
-        return model.with_(input_centres=centres_from(data.gaps).detach().numpy().copy(), card=card)
-    if init is not None and init.input_centres is not None:
-        return model.with_(input_centres=init.input_centres)
-    return model
+        centres = centres_from(data.gaps).detach().numpy().copy()
+    else:
+        centres = init.input_centres if init is not None else None
+    return NeuroFuzzyController(RuleNetwork.from_module(spec, net, centres), task, card)
 
 
 def _in_parts(encode: Callable[[np.ndarray], np.ndarray], values: np.ndarray) -> np.ndarray:

@@ -186,7 +186,8 @@ def network_labels(n: int) -> tuple[str, ...]:
 def input_terms(policy: Any, obs: np.ndarray, task: Task = KELLY1996) -> list[list[dict[str, Any]]] | None:
     """Per input, its terms with membership > 0 ({term, membership}), in the policy's own partition
     (a rule base's terms, a neural controller's sets); None for a policy without one."""
-    from nfarm.control.network import NeuroFuzzyController, encode_inputs
+    from nfarm.control.network import encode_inputs
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     obs = np.asarray(obs, dtype=float).reshape(1, len(INPUTS))
     if isinstance(policy, RuleBase):
@@ -227,7 +228,7 @@ def explain(policy: Any, seed: int, step: int, top: int = EXPLAIN_TOP, task: Tas
 
 def _decision(policy: Any, x: np.ndarray, scenario: Scenarios, step: int, top: int, task: Task) -> dict[str, Any]:
     """How ``policy`` decides on the observation ``x`` (1, 7): its kind, what fired in it and its output."""
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     if isinstance(policy, RuleBase):
         return _rule_base_decision(policy, x, top)
@@ -264,7 +265,7 @@ def _network_decision(policy: Any, x: np.ndarray, top: int, task: Task) -> dict[
     """A neural rule base's strongest output sets per joint (the ``top`` of them, low to high) and its output."""
     from nfarm.control.network import decode_outputs
 
-    mu = policy.memberships(x)
+    mu = policy.network.memberships(x, policy.task)
     n_sets = policy.spec.n_sets
     names = network_labels(n_sets)
     per_joint = mu.reshape(len(OUTPUTS), n_sets)

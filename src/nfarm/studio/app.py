@@ -151,7 +151,7 @@ class _Studio:
     def policy(self, name: str) -> Any:
         """A baseline (made once), or a model or rule base (NAME.fll) of the data folder."""
         from nfarm.control.controllers import load_policy
-        from nfarm.control.network import NeuroFuzzyController
+        from nfarm.control.neurofuzzy import NeuroFuzzyController
 
         if name in BASELINE_POLICIES:
             return self.baselines.setdefault(name, load_policy(name, self.task))
@@ -437,7 +437,7 @@ def _describe_dataset(path: Path, task: Task) -> dict[str, Any]:
 
 
 def _describe_model(path: Path, task: Task) -> dict[str, Any]:
-    from nfarm.control.network import NeuroFuzzyController
+    from nfarm.control.neurofuzzy import NeuroFuzzyController
 
     try:
         model = NeuroFuzzyController.load(path, task)

@@ -197,7 +197,7 @@ class SensorFilter:
     def _controller(self) -> tuple[Any, bool] | None:
         """A neuro-fuzzy policy's compiled form and whether it keeps escape's memory (filter and
         policy then run as one kernel), or None."""
-        from nfarm.control.network import NeuroFuzzyController
+        from nfarm.control.neurofuzzy import NeuroFuzzyController
 
         policy = self.policy
         if isinstance(policy, NeuroFuzzyController) and not policy.sensor_filter and policy.task is self.task:
