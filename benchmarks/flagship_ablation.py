@@ -49,7 +49,7 @@ def bimodality(model, runs, scenarios, limit=20000):
         [T.observe(t[:-1], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(runs.thetas)]
     )
     obs = obs[np.random.default_rng(0).permutation(len(obs))[:limit]]
-    y = model.memberships(obs).reshape(len(obs), 3, -1)
+    y = model.network.memberships(obs, model.task).reshape(len(obs), 3, -1)
     peak = y.argmax(-1)
     far = np.abs(np.arange(y.shape[-1]) - peak[..., None]) >= 3
     second = np.where(far, y, 0).max(-1)

@@ -23,7 +23,7 @@ import numpy as np
 
 from nfarm.control.fuzzy import PRESETS
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import n_inputs, n_outputs
+from nfarm.control.network import RuleNetwork, n_inputs, n_outputs
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.experiments.bench import BenchSettings, Timer
 from nfarm.world.files import write_json
@@ -63,13 +63,14 @@ def latency_by_preset(quick: bool) -> list[dict]:
     obs = KELLY1996.observe(sc.theta0, sc.obstacle, sc.goal)
     rows = []
     for name, spec in PRESETS.items():
-        model = NeuroFuzzyController(
+        network = RuleNetwork(
             spec,
             rng.normal(0, 1, (spec.hidden, n_inputs(spec))),
             rng.normal(0, 1, spec.hidden),
             rng.normal(0, 1, (n_outputs(spec), spec.hidden)),
             rng.normal(0, 1, n_outputs(spec)),
         )
+        model = NeuroFuzzyController(network)
         guarded = model.with_(heuristics=HEURISTICS)
         rows.append(
             {

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -28,4 +30,4 @@ def tiny_model():
     spec = FuzzySpec("tiny", 5, 16, concentrated=True, defuzzifier="local")
     model, _ = fit(spec, Demonstrations(obs, actions, np.arange(300) // 30), TrainSettings(epochs=40, seed=1))
     centres = np.tile([0.0, 0.2, 0.45, 0.7, 1.0], (7, 1))
-    return model.with_(heuristics=HEURISTICS, input_centres=centres)
+    return model.with_(heuristics=HEURISTICS, network=dataclasses.replace(model.network, input_centres=centres))

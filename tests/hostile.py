@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nfarm.control.fuzzy import preset
+from nfarm.control.network import RuleNetwork
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.world.scenarios import sample_scenarios
 
@@ -41,11 +42,13 @@ def valid_model(seed: int = 0) -> NeuroFuzzyController:
     spec = preset("fnn1")
     rng = np.random.default_rng(seed)
     return NeuroFuzzyController(
-        spec,
-        rng.normal(size=(spec.hidden, 21)),
-        rng.normal(size=spec.hidden),
-        rng.normal(size=(9, spec.hidden)),
-        rng.normal(size=9),
+        RuleNetwork(
+            spec,
+            rng.normal(size=(spec.hidden, 21)),
+            rng.normal(size=spec.hidden),
+            rng.normal(size=(9, spec.hidden)),
+            rng.normal(size=9),
+        )
     )
 
 

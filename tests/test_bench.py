@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import sys
 
@@ -7,7 +8,7 @@ import pytest
 from nfarm.apps.cli import main
 from nfarm.control.fuzzy import preset
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import n_inputs, n_outputs
+from nfarm.control.network import RuleNetwork, n_inputs, n_outputs
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.experiments.bench import BenchResult, BenchSettings, Timer, peer_rows, peer_rules, run_bench
 
@@ -19,11 +20,13 @@ def fnn1():
     rng = np.random.default_rng(3)
     spec = preset("fnn1")
     return NeuroFuzzyController(
-        spec,
-        rng.normal(0, 1, (spec.hidden, n_inputs(spec))),
-        rng.normal(0, 1, spec.hidden),
-        rng.normal(0, 1, (n_outputs(spec), spec.hidden)),
-        rng.normal(0, 1, n_outputs(spec)),
+        RuleNetwork(
+            spec,
+            rng.normal(0, 1, (spec.hidden, n_inputs(spec))),
+            rng.normal(0, 1, spec.hidden),
+            rng.normal(0, 1, (n_outputs(spec), spec.hidden)),
+            rng.normal(0, 1, n_outputs(spec)),
+        )
     )
 
 
@@ -87,7 +90,8 @@ def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
     from nfarm.control.network import committee
     from nfarm.experiments import bench
 
-    flagship = committee([tiny_model.with_(heuristics=(), input_centres=None)] * 2).with_(heuristics=HEURISTICS)
+    preset_sets = dataclasses.replace(tiny_model.network, input_centres=None)
+    flagship = tiny_model.with_(network=committee([preset_sets] * 2), heuristics=HEURISTICS)
     assert bench.multiply_adds(flagship) == 2 * 16 * (14 + 0 + 15)  # two members: 14 input rows, 15 outputs
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
     result = BenchResult({}, {})

@@ -72,7 +72,9 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
     assert len(report.rounds) == 2 and report.expert_labels > 0
     assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80
     assert model.heuristics == HEURISTICS and model.spec.members == 2
-    assert not np.array_equal(model.member(0).w1, model.member(1).w1)  # the DAgger rule base and a fresh one
+    assert not np.array_equal(
+        model.network.member(0).w1, model.network.member(1).w1
+    )  # the DAgger rule base and a fresh one
     model.save(tmp_path / "f.npz")
     back = NeuroFuzzyController.load(tmp_path / "f.npz")
     assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels
@@ -134,9 +136,9 @@ def test_dagger_gives_the_same_model_whatever_the_worker_count():
     spec = dataclasses.replace(TINY, members=2, layers=2)
     one, _ = train_flagship(tiny_dagger(spec=spec, round_samples=100, member_epochs=4, workers=1))
     two, _ = train_flagship(tiny_dagger(spec=spec, round_samples=100, member_epochs=4, workers=2))
-    assert one.spec.members == 2 and one.wh.shape == (1, 40, 40)
+    assert one.spec.members == 2 and one.network.wh.shape == (1, 40, 40)
     for name in ("w1", "b1", "wh", "bh", "w2", "b2"):
-        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+        np.testing.assert_array_equal(getattr(one.network, name), getattr(two.network, name))
 
 
 def test_learned_centres_need_a_single_rule_base():
@@ -196,10 +198,10 @@ def test_joined_runs_are_the_committee_of_each_runs_rule_bases(tmp_path):
     settings = tiny_dagger(spec=dataclasses.replace(TINY, members=2), member_epochs=4, label_every=2)
     joined, report = train_flagship(settings, runs=2, keep_data=True)
     alone = [train_flagship(dataclasses.replace(settings, seed=seed))[0] for seed in (0, 1)]
-    expected = committee([model.member(i) for model in alone for i in range(2)])
+    expected = committee([model.network.member(i) for model in alone for i in range(2)])
     assert joined.spec.members == 4 and joined.heuristics == alone[0].heuristics
     for name in ("w1", "b1", "wh", "bh", "w2", "b2"):
-        np.testing.assert_array_equal(getattr(joined, name), getattr(expected, name))
+        np.testing.assert_array_equal(getattr(joined.network, name), getattr(expected, name))
     card = joined.card
     assert card["dagger"]["runs"] == 2 and card["dagger"]["seed"] == 0
     assert [(r["run"], r["round"]) for r in card["rounds"]] == [(1, 1), (1, 2), (2, 1), (2, 2)]

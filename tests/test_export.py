@@ -1,5 +1,6 @@
 """ONNX export: ONNX Runtime's output equals ``act`` (heuristics included) to 1e-5."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -115,21 +116,20 @@ def test_onnx_matches_act_for_a_committee(plain_models, tmp_path):
     from nfarm.control.network import committee
 
     rng = np.random.default_rng(5)
-    other = plain_models["fnn2"].with_(w2=plain_models["fnn2"].w2 + rng.normal(0, 0.5, plain_models["fnn2"].w2.shape))
-    model = committee([plain_models["fnn2"], other]).with_(heuristics=HEURISTICS)
+    plain = plain_models["fnn2"]
+    other = dataclasses.replace(plain.network, w2=plain.network.w2 + rng.normal(0, 0.5, plain.network.w2.shape))
+    model = plain.with_(network=committee([plain.network, other]), heuristics=HEURISTICS)
     path = export_onnx(model, tmp_path / "committee.onnx")
     assert_matches_act_with_memory(path, model, random_observations(1000, rng=np.random.default_rng(2)), rng)
 
 
 def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
-    import dataclasses
-
     rng = np.random.default_rng(6)
     obs = rng.uniform(-2, 2, (200, 7))
     demos = Demonstrations(obs, rng.uniform(-0.05, 0.05, (200, 3)), np.arange(200) // 20)
     spec = dataclasses.replace(preset("fnn2"), layers=3, members=2)
     model = fit(spec, demos, TrainSettings(epochs=5))[0].with_(heuristics=HEURISTICS)
-    assert model.wh.shape == (2, 2 * spec.hidden, 2 * spec.hidden)
+    assert model.network.wh.shape == (2, 2 * spec.hidden, 2 * spec.hidden)
     path = export_onnx(model, tmp_path / "deep.onnx")
     assert_matches_act_with_memory(path, model, random_observations(1000, rng=np.random.default_rng(2)), rng)
 

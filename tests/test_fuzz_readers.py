@@ -24,7 +24,7 @@ FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthChe
 
 
 def _model_ok(m):
-    return np.all(np.isfinite(m.w1)) and m.w1.shape == (m.spec.hidden, m.n_inputs)
+    return np.all(np.isfinite(m.network.w1)) and m.network.w1.shape == (m.spec.hidden, m.network.n_inputs)
 
 
 def _scenarios_ok(s):

@@ -156,8 +156,10 @@ def test_escape_hands_a_run_that_stops_getting_closer_to_the_next_driver_in_turn
 
 
 def test_escape_frees_a_controller_that_stands_still(tiny_model):
-    flat = {"w2": np.zeros_like(tiny_model.w2), "b2": np.zeros_like(tiny_model.b2)}  # every output set at 0.5
-    still = tiny_model.with_(spec=dataclasses.replace(tiny_model.spec, defuzzifier="centroid"), **flat)
+    network = tiny_model.network
+    flat = {"w2": np.zeros_like(network.w2), "b2": np.zeros_like(network.b2)}  # every output set at 0.5
+    centroid = dataclasses.replace(network.spec, defuzzifier="centroid")
+    still = tiny_model.with_(network=dataclasses.replace(network, spec=centroid, **flat))
     sc = one([1.0, 0.5, 0.5], [-2.0, 0.5], [0.5, 1.2])  # free space, the goal 0.9 m away
     assert np.all(still.with_(heuristics=LAYERS).act(sc_obs(sc)) == 0)
     stuck = rollout(still.with_(heuristics=LAYERS), sc)

@@ -1,3 +1,4 @@
+import dataclasses
 import pickle
 
 import numpy as np
@@ -8,6 +9,7 @@ from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import InputError
 from nfarm.learning.demos import Demonstrations
 from nfarm.learning.train import TrainSettings, fit
+from nfarm.world.task import KELLY1996
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +33,8 @@ def test_same_seed_same_weights(demos):
     a, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
     b, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
     c, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=5))
-    np.testing.assert_array_equal(a.w1, b.w1)
-    assert not np.array_equal(a.w1, c.w1)
+    np.testing.assert_array_equal(a.network.w1, b.network.w1)
+    assert not np.array_equal(a.network.w1, c.network.w1)
 
 
 def test_act_is_bounded_and_matches_the_torch_model(demos):
@@ -45,7 +47,7 @@ def test_act_is_bounded_and_matches_the_torch_model(demos):
     from nfarm.control.network import decode_outputs, encode_inputs
 
     with torch.no_grad():
-        y = model.module()(torch.from_numpy(encode_inputs(model.spec, obs))).numpy()
+        y = model.network.module()(torch.from_numpy(encode_inputs(model.spec, obs))).numpy()
     np.testing.assert_allclose(action, decode_outputs(model.spec, y), rtol=0, atol=1e-6)  # float32 rule bases
     np.testing.assert_allclose(model.act(obs[3]), action[3:4], rtol=0, atol=1e-6)  # a row is a batch of one
 
@@ -107,23 +109,22 @@ def test_corrupt_model_files(tmp_path, content):
 
 def test_model_with_wrong_shapes(tmp_path, demos):
     model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
-    bad = NeuroFuzzyController(model.spec, model.w1[:, :5], model.b1, model.w2, model.b2)
+    bad = model.with_(network=dataclasses.replace(model.network, w1=model.network.w1[:, :5]))
     bad.save(tmp_path / "m.npz")
     with pytest.raises(InputError, match="shape"):
         NeuroFuzzyController.load(tmp_path / "m.npz")
 
 
 def test_a_committee_trains_apart_saves_and_loads(tmp_path, demos):
-    import dataclasses
-
     spec = dataclasses.replace(preset("fnn3"), members=2)
     model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
     first, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30, seed=3))
     second, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30, seed=4))
-    np.testing.assert_array_equal(model.member(0).w1, first.w1)  # member i has seed + i
-    np.testing.assert_array_equal(model.member(1).w2, second.w2)
-    mean = (first.memberships(demos.obs) + second.memberships(demos.obs)) / 2
-    np.testing.assert_allclose(model.memberships(demos.obs), mean, rtol=1e-12)
+    network = model.network
+    np.testing.assert_array_equal(network.member(0).w1, first.network.w1)  # member i has seed + i
+    np.testing.assert_array_equal(network.member(1).w2, second.network.w2)
+    mean = (first.network.memberships(demos.obs, KELLY1996) + second.network.memberships(demos.obs, KELLY1996)) / 2
+    np.testing.assert_allclose(network.memberships(demos.obs, KELLY1996), mean, rtol=1e-12)
     assert report.rms_history.shape == (30,) and report.final_rms < report.rms_history[0]
     model.save(tmp_path / "c.npz")
     back = NeuroFuzzyController.load(tmp_path / "c.npz")
@@ -131,9 +132,9 @@ def test_a_committee_trains_apart_saves_and_loads(tmp_path, demos):
     np.testing.assert_array_equal(back.act(demos.obs), model.act(demos.obs))
     with pytest.raises(ValueError, match="one by one"):
         fit(spec, demos, TrainSettings(epochs=1), init=model)
-    crossed = model.w2.copy()
+    crossed = network.w2.copy()
     crossed[0, -1] = 0.5  # member 1's hidden node feeding member 0's output
-    model.with_(w2=crossed).save(tmp_path / "x.npz")
+    model.with_(network=dataclasses.replace(network, w2=crossed)).save(tmp_path / "x.npz")
     with pytest.raises(InputError, match="committee member"):
         NeuroFuzzyController.load(tmp_path / "x.npz")
 
@@ -157,24 +158,23 @@ def test_dataset_round_trip_and_bad_files(tmp_path, demos):
 
 
 def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
-    import dataclasses
-
     spec = dataclasses.replace(preset("fnn3"), layers=2, members=2)
     model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
-    assert model.wh.shape == (1, 2 * spec.hidden, 2 * spec.hidden) and model.bh.shape == (1, 2 * spec.hidden)
+    network = model.network
+    assert network.wh.shape == (1, 2 * spec.hidden, 2 * spec.hidden) and network.bh.shape == (1, 2 * spec.hidden)
     assert report.final_rms < report.rms_history[0]
     np.testing.assert_allclose(model.act(demos.obs), model.numpy_act(demos.obs), rtol=0, atol=1e-6)  # float32
     model.save(tmp_path / "d.npz")
     back = NeuroFuzzyController.load(tmp_path / "d.npz")
     assert back.spec == spec
-    np.testing.assert_array_equal(back.wh, model.wh)
+    np.testing.assert_array_equal(back.network.wh, network.wh)
     np.testing.assert_array_equal(back.act(demos.obs), model.act(demos.obs))
-    crossed = model.wh.copy()
+    crossed = network.wh.copy()
     crossed[0, 0, -1] = 0.5  # member 1's first layer feeding member 0's second
-    model.with_(wh=crossed).save(tmp_path / "x.npz")
+    model.with_(network=dataclasses.replace(network, wh=crossed)).save(tmp_path / "x.npz")
     with pytest.raises(InputError, match="wh links"):
         NeuroFuzzyController.load(tmp_path / "x.npz")
-    model.with_(wh=model.wh[:, :, :5]).save(tmp_path / "s.npz")
+    model.with_(network=dataclasses.replace(network, wh=network.wh[:, :, :5])).save(tmp_path / "s.npz")
     with pytest.raises(InputError, match="weight wh has shape"):
         NeuroFuzzyController.load(tmp_path / "s.npz")
 
@@ -189,5 +189,5 @@ def test_a_model_file_from_before_deep_rule_bases_loads(tmp_path, demos):
     del arrays["wh"], arrays["bh"], meta["spec"]["layers"]
     write_npz(tmp_path / "old.npz", arrays, meta)
     old = NeuroFuzzyController.load(tmp_path / "old.npz")
-    assert old.spec == model.spec and old.wh.shape == (0, model.spec.hidden, model.spec.hidden)
+    assert old.spec == model.spec and old.network.wh.shape == (0, model.spec.hidden, model.spec.hidden)
     np.testing.assert_array_equal(old.act(demos.obs), model.act(demos.obs))

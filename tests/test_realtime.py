@@ -4,6 +4,8 @@ The compiled rule bases run in float32: their commands agree with the float64 so
 the compiled heuristics agree with the NumPy layers over the same commands to 1e-9.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -12,7 +14,7 @@ from nfarm.control.controllers import PotentialField
 from nfarm.control.export import random_memories
 from nfarm.control.fuzzy import FuzzySpec, input_normalizer, preset
 from nfarm.control.heuristics import HEURISTICS, drive, guard, start_runs
-from nfarm.control.network import committee, decode_outputs, n_inputs, n_outputs
+from nfarm.control.network import RuleNetwork, committee, decode_outputs, n_inputs, n_outputs
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.realtime import PARALLEL_ROWS
 from nfarm.learning.train import torch_triangular
@@ -22,19 +24,22 @@ FLOAT32 = {"rtol": 0, "atol": 1e-6}  # [rad] commands of float32 rule bases (mea
 
 
 def random_controller(rng, spec, learned_centres=False, heuristics=()):
+    return NeuroFuzzyController(random_network(rng, spec, learned_centres), heuristics=heuristics)
+
+
+def random_network(rng, spec, learned_centres=False):
     centres = None
     if learned_centres:
         gaps = rng.uniform(0.2, 1.0, (7, spec.n_sets - 1))
         centres = np.concatenate([np.zeros((7, 1)), np.cumsum(gaps / gaps.sum(1, keepdims=True), axis=1)], axis=1)
         centres[:, -1] = 1.0
     deep = spec.layers - 1
-    return NeuroFuzzyController(
+    return RuleNetwork(
         spec,
         rng.normal(0, 1.5, (spec.hidden, n_inputs(spec))),
         rng.normal(0, 0.5, spec.hidden),
         rng.normal(0, 1.5, (n_outputs(spec), spec.hidden)),
         rng.normal(0, 0.5, n_outputs(spec)),
-        heuristics=heuristics,
         input_centres=centres,
         wh=rng.normal(0, 3 / np.sqrt(spec.hidden), (deep, spec.hidden, spec.hidden)),
         bh=rng.normal(0, 0.5, (deep, spec.hidden)),
@@ -44,8 +49,8 @@ def random_controller(rng, spec, learned_centres=False, heuristics=()):
 def bouncing_controller(rng, spec, heuristics):
     """Joint 1 at full speed toward theta1 = 1.5 from either side (a two-point cycle around it),
     joints 2 and 3 still, under small random weights."""
-    model = random_controller(rng, spec, heuristics=heuristics)
-    w1, b1, w2, b2 = model.w1 * 0.1, model.b1 * 0.1, model.w2 * 0.1, model.b2 * 0.1
+    network = random_network(rng, spec)
+    w1, b1, w2, b2 = network.w1 * 0.1, network.b1 * 0.1, network.w2 * 0.1, network.b2 * 0.1
     n, sharp, middle = spec.n_sets, 400.0, 1.5 / np.pi
     w1[0] = 0.0
     w1[0, :n] = sharp * spec.input_centres()[0]  # memberships' centroid is the normalised theta1
@@ -54,7 +59,7 @@ def bouncing_controller(rng, spec, heuristics):
     w2[n - 1, 0], b2[n - 1] = -60.0, 30.0  # the largest step while below
     w2[0, 0], b2[0] = 60.0, -30.0  # the most negative step while above
     b2[n + n // 2], b2[2 * n + n // 2] = 30.0, 30.0  # joints 2 and 3: the middle set, no move
-    return model.with_(w1=w1, b1=b1, w2=w2, b2=b2)
+    return NeuroFuzzyController(dataclasses.replace(network, w1=w1, b1=b1, w2=w2, b2=b2), heuristics=heuristics)
 
 
 def near_obstacle_states(rng, n):
@@ -81,7 +86,7 @@ def torch_act(model, obs):
     centres = model.input_centres if model.input_centres is not None else model.spec.input_centres()
     x = u if not model.spec.fuzzy else torch_triangular(u, torch.from_numpy(centres)).reshape(len(obs), -1)
     with torch.no_grad():
-        y = model.module()(x).numpy()
+        y = model.network.module()(x).numpy()
     return decode_outputs(model.spec, y.reshape(len(y), model.spec.members, -1).mean(axis=1))
 
 
@@ -141,19 +146,20 @@ def test_heuristics_match_the_numpy_layer(rng, defuzzifier, names):
     ],
 )
 def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
-    model = committee([random_controller(rng, spec) for _ in range(3)]).with_(heuristics=HEURISTICS)
-    assert model.spec.members == 3 and model.w2.shape == (3 * n_outputs(spec), 3 * spec.hidden)
-    assert model.wh.shape == (spec.layers - 1, 3 * spec.hidden, 3 * spec.hidden)
+    network = committee([random_network(rng, spec) for _ in range(3)])
+    model = NeuroFuzzyController(network, heuristics=HEURISTICS)
+    assert model.spec.members == 3 and network.w2.shape == (3 * n_outputs(spec), 3 * spec.hidden)
+    assert network.wh.shape == (spec.layers - 1, 3 * spec.hidden, 3 * spec.hidden)
     obs = near_obstacle_states(rng, 300)
     np.testing.assert_allclose(model.raw_act(obs), torch_act(model, obs), **FLOAT32)
     np.testing.assert_allclose(model.act(obs), model.numpy_act(obs), **FLOAT32)
-    one = model.member(1)
+    one = model.with_(network=network.member(1))
     assert one.spec.members == 1 and one.spec.hidden == spec.hidden
-    alone = committee([one, one]).with_(heuristics=HEURISTICS)  # a committee of one rule base twice is that rule base
+    alone = model.with_(network=committee([one.network] * 2))  # a committee of one rule base twice is that rule base
     np.testing.assert_allclose(alone.raw_act(obs), one.raw_act(obs), **FLOAT32)
     # escape's drivers: the committee, each rule base alone with the same layers, then the reactive step
     assert len(model.drivers) == 5 and len(one.with_(heuristics=HEURISTICS).drivers) == 2
-    np.testing.assert_array_equal(model.drivers[2](obs), model.member(1).act(obs))
+    np.testing.assert_array_equal(model.drivers[2](obs), one.act(obs))
 
 
 def test_batches_rows_and_threads_agree(rng):
@@ -197,7 +203,7 @@ def test_a_controller_keeps_its_own_margin_in_the_kernels_as_in_numpy(rng):
 def test_act_with_memory_is_escape_over_the_drivers(rng, members):
     """One compiled call does heuristics.drive over the controller's drivers, at any batch size."""
     spec = FuzzySpec("c", 7, 30, concentrated=True, defuzzifier="local", layers=2)
-    model = committee([random_controller(rng, spec) for _ in range(members)]).with_(heuristics=HEURISTICS)
+    model = NeuroFuzzyController(committee([random_network(rng, spec) for _ in range(members)]), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, 300)
     memory = random_memories(len(obs), len(model.drivers), rng=rng)
     memory[:10, 0] = 0.0  # no progress possible: about to hand over, or just handed over

@@ -139,7 +139,7 @@ def test_explain_a_neural_controller_names_the_papers_sets(tiny_model, tmp_path,
         assert {t["term"]: t["membership"] for t in v["terms"]} == pytest.approx(
             {names[k]: mu[i, k] for k in np.flatnonzero(mu[i] > 0)}
         )
-    out = tiny_model.memberships(obs[None]).reshape(3, -1)
+    out = tiny_model.network.memberships(obs[None], KELLY1996).reshape(3, -1)
     for j, joint in enumerate(report["output_memberships"]):
         assert len(joint["terms"]) == 3
         assert sorted(t["membership"] for t in joint["terms"]) == pytest.approx(sorted(out[j])[-3:])
