@@ -183,7 +183,7 @@ def _npy_header_only(shape: tuple[int, ...]) -> bytes:
 
 def _model_contents(folder: Path) -> dict[str, bytes | Callable[[Path], None]]:
     model = valid_model()
-    weights = {k: getattr(model, k) for k in ("w1", "b1", "w2", "b2")}
+    weights = {k: getattr(model.network, k) for k in ("w1", "b1", "w2", "b2")}
     spec = {"name": "fnn1", "n_sets": 3, "hidden": 35, "concentrated": False, "defuzzifier": "centroid"}
     meta = {"format": "nfarm-model-1", "spec": spec, "task": "kelly1996", "card": {}, "heuristics": []}
     buffer = io.BytesIO()
