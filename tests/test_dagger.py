@@ -72,9 +72,8 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
     assert len(report.rounds) == 2 and report.expert_labels > 0
     assert report.rounds[1]["samples"] > report.rounds[0]["samples"] > 80
     assert model.heuristics == HEURISTICS and model.spec.members == 2
-    assert not np.array_equal(
-        model.network.member(0).w1, model.network.member(1).w1
-    )  # the DAgger rule base and a fresh one
+    first, second = model.network.member(0), model.network.member(1)  # the DAgger rule base and a fresh one
+    assert not np.array_equal(first.w1, second.w1)
     model.save(tmp_path / "f.npz")
     back = NeuroFuzzyController.load(tmp_path / "f.npz")
     assert back.heuristics == model.heuristics and back.card["expert_labels"] == report.expert_labels

@@ -3,7 +3,7 @@
 A :class:`RuleNetwork` is a spec and its trained weights: :meth:`RuleNetwork.memberships` is its
 forward pass in NumPy (the readable reference), :meth:`RuleNetwork.module` the same weights in
 PyTorch for training, :func:`committee` joins rule bases trained apart and
-:meth:`RuleNetwork.member` gives one back. :func:`decode_outputs` (the centroid defuzzifier, then
+:meth:`RuleNetwork.member` gives one back. :func:`decode_outputs` (the spec's defuzzifier, then
 the clip to the step bound) turns memberships into a command. The controller that runs a network
 with the heuristics is :class:`nfarm.control.neurofuzzy.NeuroFuzzyController`; its file,
 :mod:`nfarm.control.model_file`.

@@ -97,7 +97,7 @@ class NeuroFuzzyController:
     def drivers(self) -> list[Any]:
         """Who acts, in the order ``escape`` hands control on: this controller, each rule base of a
         committee alone, then the reactive step, every one through the stateless layers."""
-        members = range(self.spec.members) if self.spec.members > 1 else range(0)
+        members = range(self.spec.members if self.spec.members > 1 else 0)
         return [self.act, *(self.with_(network=self.network.member(i)).act for i in members), self.reactive_act]
 
     def reactive_act(self, obs: np.ndarray) -> np.ndarray:
