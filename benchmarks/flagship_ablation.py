@@ -31,7 +31,7 @@ import numpy as np
 
 from nfarm.control.fuzzy import centroid, local_centroid, preset
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.expert.planner import Expert
 from nfarm.learning.dagger import FLAGSHIP, DaggerSettings, train_flagship
 from nfarm.learning.demos import make_demos
@@ -49,7 +49,7 @@ def bimodality(model, runs, scenarios, limit=20000):
         [T.observe(t[:-1], scenarios.obstacle[k], scenarios.goal[k]) for k, t in enumerate(runs.thetas)]
     )
     obs = obs[np.random.default_rng(0).permutation(len(obs))[:limit]]
-    y = model.memberships(obs).reshape(len(obs), 3, -1)
+    y = model.network.memberships(obs, model.task).reshape(len(obs), 3, -1)
     peak = y.argmax(-1)
     far = np.abs(np.arange(y.shape[-1]) - peak[..., None]) >= 3
     second = np.where(far, y, 0).max(-1)

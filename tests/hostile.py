@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from nfarm.control.fuzzy import preset
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.network import RuleNetwork
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.world.scenarios import sample_scenarios
 
 MARKER = "payload-ran"
@@ -41,11 +42,13 @@ def valid_model(seed: int = 0) -> NeuroFuzzyController:
     spec = preset("fnn1")
     rng = np.random.default_rng(seed)
     return NeuroFuzzyController(
-        spec,
-        rng.normal(size=(spec.hidden, 21)),
-        rng.normal(size=spec.hidden),
-        rng.normal(size=(9, spec.hidden)),
-        rng.normal(size=9),
+        RuleNetwork(
+            spec,
+            rng.normal(size=(spec.hidden, 21)),
+            rng.normal(size=spec.hidden),
+            rng.normal(size=(9, spec.hidden)),
+            rng.normal(size=9),
+        )
     )
 
 
@@ -180,7 +183,7 @@ def _npy_header_only(shape: tuple[int, ...]) -> bytes:
 
 def _model_contents(folder: Path) -> dict[str, bytes | Callable[[Path], None]]:
     model = valid_model()
-    weights = {k: getattr(model, k) for k in ("w1", "b1", "w2", "b2")}
+    weights = {k: getattr(model.network, k) for k in ("w1", "b1", "w2", "b2")}
     spec = {"name": "fnn1", "n_sets": 3, "hidden": 35, "concentrated": False, "defuzzifier": "centroid"}
     meta = {"format": "nfarm-model-1", "spec": spec, "task": "kelly1996", "card": {}, "heuristics": []}
     buffer = io.BytesIO()

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import InputError
 from nfarm.learning.demos import Demonstrations
 from nfarm.rules.fll import fll_text, load_fll
@@ -24,7 +24,7 @@ FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthChe
 
 
 def _model_ok(m):
-    return np.all(np.isfinite(m.w1)) and m.w1.shape == (m.spec.hidden, m.n_inputs)
+    return np.all(np.isfinite(m.network.w1)) and m.network.w1.shape == (m.spec.hidden, m.network.n_inputs)
 
 
 def _scenarios_ok(s):

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from nfarm.control.heuristics import MEMORY
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.errors import NfarmError
 from nfarm.world.files import atomic_write

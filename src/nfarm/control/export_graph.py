@@ -10,7 +10,7 @@ import torch
 
 from nfarm.control import reactive
 from nfarm.control.fuzzy import input_normalizer, output_normalizer
-from nfarm.control.network import NeuroFuzzyController
+from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.world.task import nearest_on_segment, segment_distance
 
 
