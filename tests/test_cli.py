@@ -131,7 +131,9 @@ def test_fit_and_sample_study_tiny(workdir, capsys):
     policy = load_policy(str(w / "f.npz"))
     assert policy.heuristics == HEURISTICS and policy.card["expert_labels"] > 0
     assert policy.card["dagger"]["round_samples"] == 50
-    assert (policy.spec.hidden, policy.spec.layers, policy.spec.members) == (30, 2, 2)
+    # the paper's world joins three DAgger runs by default (dagger.PAPER_WORLD_RUNS), each a committee of two
+    assert (policy.spec.hidden, policy.spec.layers, policy.spec.members) == (30, 2, 6)
+    assert policy.card["dagger"]["runs"] == 3
     argv = ["study-samples", "--out", w / "study", "--sizes", "20,40", "--seeds", 2, "--n", 3, "--epochs", 5, "--quiet"]
     assert run(*argv) == 0
     summary = json.loads((w / "study" / "samples.json").read_text())

@@ -230,7 +230,7 @@ PAGES = sorted((ROOT / "docs").glob("*.md"))
 RENDERED = {  # page: a figure its table shows, from the committed results file its marker names
     "results.md": "| fnn7 | 15 conc. | 100 | 0.0258 ± 0.0017 | 7.3 ± 0.5 | 13.0 ± 0.4 | 41.0 ± 4.1 | 38.7 ± 4.4 |",
     "noise.md": "| expert_filtered | 2x reference | 99.6 [99.0, 99.8] | 0.0 | 0.0 | 0.4 | +0.063 |",
-    "worlds.md": "| kelly1996-clutter | flagship | 96.2 [94.8, 97.2] | 0.0 | 0.0 | 3.8 | +0.020 | 1.18 |",
+    "worlds.md": "| kelly1996-clutter | flagship | 97.1 [95.9, 98.0] | 0.0 | 0.0 | 2.9 | +0.020 | 1.14 |",
     "rules.md": "| fnn7 itself | — | — | — | **7.5** [6.0, 9.3] | 12.5 | 36.3 | 43.7 | **86.1** [83.8, 88.1] | 0.0 | 13.9 |",
     "studies.md": "| fnn7 | 20000 | 7.1 ± 1.1 | 11.0 ± 1.9 | 77.3 ± 2.7 | 4.6 ± 1.5 | 0.0601 ± 0.0027 |",
     "peers.md": "| `field-hesitant` | 66.3 (57 of 86) | 72.2 [69.3, 74.9] |",

@@ -178,7 +178,7 @@ def test_demos_in_a_variant_are_its_world(tmp_path, monkeypatch):
 # -- nfarm fit --save-data: the data DAgger trained on -------------------------------------------------------
 
 FIT = ("fit", "--iterations", 2, "--scenarios", 2, "--candidates", 2, "--samples", 30, "--expert-scenarios", 1)
-FIT += ("--hidden", 12, "--layers", 1, "--members", 1, "--workers", 1, "--quiet")
+FIT += ("--hidden", 12, "--layers", 1, "--members", 1, "--runs", 1, "--workers", 1, "--quiet")
 DAGGER = "nfarm/kelly1996/dagger-v0"
 
 

@@ -235,7 +235,7 @@ def test_fit_and_evaluate_twice_with_the_same_seed_write_identical_bytes(tmp_pat
     """Timings stay out of the files (the CLI prints them), so the same command writes the same bytes."""
     for k in (1, 2):
         w = tmp_path / str(k)
-        argv = ["fit", "--out", w / "f.npz", "--iterations", 1, "--scenarios", 1, "--samples", 20]
+        argv = ["fit", "--out", w / "f.npz", "--iterations", 1, "--scenarios", 1, "--samples", 20, "--runs", 1]
         assert main([*map(str, argv), "--expert-scenarios", "1", "--workers", "1", "--seed", "3", "--quiet"]) == 0
         argv = ["evaluate", "--policy", w / "f.npz", "--scenarios", corpus["scenario_file"], "--json", w / "e.json"]
         assert main([*map(str, argv), "--quiet"]) == 0

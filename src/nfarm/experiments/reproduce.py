@@ -222,10 +222,10 @@ class _Experiment:
     def flagship(self, scenarios: Scenarios, solvable: np.ndarray) -> tuple[EvalResult, dict[str, Any]]:
         """An earlier run's flagship with the same settings, or a new one trained, evaluated and saved: its
         result and its card."""
-        from nfarm.learning.dagger import DaggerSettings, train_flagship
+        from nfarm.learning.dagger import DaggerSettings, default_runs, train_flagship
 
-        dagger = DaggerSettings(workers=self.settings.workers)
-        record = checkpoint(self.out, "flagship", flagship_settings(dagger, self.spec))
+        dagger, runs = DaggerSettings(workers=self.settings.workers), default_runs(self.task)
+        record = checkpoint(self.out, "flagship", flagship_settings(dagger, self.spec, runs))
         model = self.out / "models" / "flagship.npz"
         with self.timed("flagship"):
             done = finished(record)
@@ -233,7 +233,7 @@ class _Experiment:
                 self.log("reusing the flagship of an earlier run with the same settings")
                 return EvalResult(**done["result"]), done["card"]
             self.log("training the flagship (demonstrations + DAgger + heuristics)")
-            flagship, report = train_flagship(dagger, task=self.task, progress=self.progress)
+            flagship, report = train_flagship(dagger, task=self.task, progress=self.progress, runs=runs)
             result = self.evaluated(flagship, scenarios, solvable, name="flagship")
             with_evaluation(flagship, result, self.spec.drawn()).save(model)
             card = {
@@ -257,12 +257,12 @@ class _Experiment:
         self.log(f"done: {self.out}/REPORT.md")
 
 
-def flagship_settings(dagger: Any, spec: StudySpec) -> dict[str, Any]:
-    """What fixes the flagship's checkpoint: its recipe (not its worker count), its safety layers
-    (their names, escape's memory and their settings), the task and the scenarios and sensors it is
-    evaluated on."""
+def flagship_settings(dagger: Any, spec: StudySpec, runs: int = 1) -> dict[str, Any]:
+    """What fixes the flagship's checkpoint: its recipe (not its worker count; the DAgger runs it joins,
+    where more than one), its safety layers (their names, escape's memory and their settings), the task
+    and the scenarios and sensors it is evaluated on."""
     scenarios = {k: getattr(spec, k) for k in ("task", "n_scenarios", "scenario_seed", "noise", "noise_seed")}
-    dagger = {**asdict(dagger), "workers": None}
+    dagger = {**asdict(dagger), "workers": None, **({"runs": runs} if runs > 1 else {})}
     # the settings' fields under the upper-case names they had as module constants, so that an
     # earlier run's flagship checkpoint keeps its digest
     layers = {name.upper(): value for name, value in asdict(reactive.LAYER_SETTINGS).items()}

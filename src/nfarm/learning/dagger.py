@@ -189,14 +189,20 @@ class DaggerData:
         return DaggerData(samples, tuple(run for part in parts for run in part.runs))
 
 
+PAPER_WORLD_RUNS = 3
+"""DAgger runs the flagship of the paper's world joins: one run's committee succeeds in 97.8-99.2%
+without noise on 1000 scenarios, three runs' joined in 99.1-99.7% (docs/flagship.md)."""
 CLUTTER_RUNS = 2
 """DAgger runs the clutter flagship joins: one run's committee succeeds in 97.1-97.3% of clutter's
 scenarios, two runs' joined in about 98% (docs/worlds.md); more rule bases of one run help less."""
 
 
 def default_runs(task: Task) -> int:
-    """How many independent DAgger runs ``nfarm fit`` joins by default in ``task``."""
-    return CLUTTER_RUNS if task.several else 1
+    """How many independent DAgger runs ``nfarm fit`` joins by default in ``task`` (the moving world's
+    flagship is one run's)."""
+    if task.several:
+        return CLUTTER_RUNS
+    return 1 if task.moving else PAPER_WORLD_RUNS
 
 
 def train_flagship(
