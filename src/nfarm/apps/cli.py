@@ -284,7 +284,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_fit(sub: argparse._SubParsersAction) -> None:
-    from nfarm.learning.dagger import CLUTTER_RUNS, PAPER_WORLD_RUNS, DaggerSettings
+    from nfarm.learning.dagger import DaggerSettings, default_runs
+    from nfarm.world.task import TASKS
 
     d = DaggerSettings()
     text = "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics."
@@ -311,7 +312,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
     _option(p, "--layers", d.spec.layers, "hidden layers of a rule base", type=_positive)
     _option(p, "--members", d.spec.members, "rule bases in the committee", type=_positive)
     text = "independent DAgger runs (seeds SEED, SEED+1, ...) whose committees join into one"
-    shown = f"{PAPER_WORLD_RUNS} in kelly1996, {CLUTTER_RUNS} in kelly1996-clutter, 1 in kelly1996-moving"
+    shown = ", ".join(f"{default_runs(task)} in {name}" for name, task in TASKS.items())
     _option(p, "--runs", None, text, shown=shown, type=_positive)  # None: dagger.default_runs(task)
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
     text = "the safety margin the expert plans with and the flagship's layers keep"
