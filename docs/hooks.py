@@ -2,7 +2,8 @@
 
 A line ``<!-- results-table: NAME PATH [KEY=VALUE ...] -->`` in a page is replaced by the table NAME rendered from
 the JSON file PATH (relative to the repository root) by the code that writes that table for the command itself
-(REPORT.md's, SAMPLES.md's, the benchmark scripts' ``markdown``), so a page's table cannot drift from its run:
+(REPORT.md's, SAMPLES.md's, the benchmark scripts' and ``nfarm peers``' ``markdown``, ``nfarm bench``'s
+``targets_markdown``), so a page's table cannot drift from its run:
 rerun the command, commit its JSON under benchmarks/results/, and the site shows the new numbers. A missing file,
 an unknown table or option fails the build with one message naming the page and the marker.
 """
@@ -74,6 +75,42 @@ def _teachers(data: dict[str, Any]) -> str:
     return _benchmark("teachers").markdown(data["rows"], tuple(data["settings"]["presets"])).rstrip("\n")
 
 
+def _peers(data: dict[str, Any], peers: str | None = None) -> str:
+    """``nfarm peers``' results.json: every peer's row, or those ``peers=A,B,...`` names, in that order."""
+    from nfarm.peers.run import markdown
+
+    names = None if peers is None else [p for p in peers.split(",") if p]
+    missing = [p for p in names or [] if p not in data["peers"]]
+    if missing:
+        raise TableError(f"no peer {', '.join(missing)} in the file (it has {', '.join(data['peers'])})")
+    return markdown(data, names)
+
+
+def _bench(data: dict[str, Any]) -> str:
+    from nfarm.experiments.bench import targets_markdown
+
+    return targets_markdown(data)
+
+
+FLAGSHIP_CELLS = (  # what docs/results.md's flagship row says of the model (nfarm fit's defaults), before its rates
+    "**flagship** (DAgger + heuristics, 2 cm margin, sensor filter, three DAgger runs joined; `nfarm fit`'s defaults, "
+    "`nfarm evaluate --seed 2026`)",
+    "15 conc., local centroid",
+    "6 × (256, 256)",
+    "—",
+)
+
+
+def _flagship(data: dict[str, Any], policy: str = "flagship", noise: str = "none") -> str:
+    """One row of benchmarks/robustness.py's file (``policy``, ``noise``) in the layout of REPORT.md's table (the
+    ``reproduce`` table above it): the flagship's row of docs/results.md, its rates bold but the timeout's."""
+    found = [r for r in data["rows"] if r["policy"] == policy and r["noise"] == noise]
+    if not found:
+        raise TableError(f"no row of policy {policy!r} at noise {noise!r} in the file")
+    rates = [f"{100 * found[0][o]:.1f}" for o in ("success", "collision", "joint_limit", "timeout")]
+    return "| " + " | ".join([*FLAGSHIP_CELLS, *(f"**{r}**" for r in rates[:3]), rates[3]]) + " |"
+
+
 TABLES: dict[str, Callable[..., str]] = {
     "reproduce": _reproduce,  # nfarm reproduce's summary.json: REPORT.md's table
     "samples": _samples,  # nfarm study-samples' summary.json: SAMPLES.md's table
@@ -81,6 +118,9 @@ TABLES: dict[str, Callable[..., str]] = {
     "robustness": _robustness,  # benchmarks/robustness.py
     "worlds": _worlds,  # benchmarks/worlds_table.py
     "teachers": _teachers,  # benchmarks/teachers.py (nfarm reproduce --teacher NAME for each teacher)
+    "flagship": _flagship,  # benchmarks/robustness.py: a row of it as results.md's flagship row
+    "peers": _peers,  # nfarm peers' results.json (benchmarks/peers_moderate.py's run)
+    "bench": _bench,  # nfarm bench --out FILE: the flagship's rows against issue 22's targets
 }
 
 

@@ -114,3 +114,15 @@ def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
     bench._flagship_rows(filtering, flagship.with_(sensor_filter=True), obs, TINY, Timer(TINY), peak=1e11)
     behind = [r.name for r in filtering.rows if "sensor filter" in r.name]
     assert behind == [f"flagship + 6 heuristics and memory behind its sensor filter, batch {n}" for n in (1, 100)]
+
+
+def test_the_targets_table_leaves_out_what_a_run_did_not_measure():
+    from nfarm.experiments.bench import targets_markdown
+
+    peak = {"name": "machine: NumPy float32 matrix product", "value": 250.0, "unit": "GFLOP/s", "note": ""}
+    expert = {"name": "expert, plan one scenario (median)", "value": 4.2, "unit": "ms", "note": "20 scenarios"}
+    table = targets_markdown({"settings": {"expert_scenarios": 20}, "rows": [peak, expert], "ratios": {}})
+    assert table.splitlines()[2:] == [
+        "| machine: NumPy float32 matrix product | 250 GFLOP/s |  |  |",
+        "| expert, plan one scenario (median of 20) | 4.2 ms |  | at most 5 ms: **met** |",
+    ]

@@ -227,13 +227,28 @@ def _hooks():
 
 
 PAGES = sorted((ROOT / "docs").glob("*.md"))
-RENDERED = {  # page: a figure its table shows, from the committed results file its marker names
-    "results.md": "| fnn7 | 15 conc. | 100 | 0.0258 ± 0.0017 | 7.3 ± 0.5 | 13.0 ± 0.4 | 41.0 ± 4.1 | 38.7 ± 4.4 |",
-    "noise.md": "| expert_filtered | 2x reference | 99.6 [99.0, 99.8] | 0.0 | 0.0 | 0.4 | +0.063 |",
-    "worlds.md": "| kelly1996-clutter | flagship | 97.1 [95.9, 98.0] | 0.0 | 0.0 | 2.9 | +0.020 | 1.14 |",
-    "rules.md": "| fnn7 itself | — | — | — | **7.5** [6.0, 9.3] | 12.5 | 36.3 | 43.7 | **86.1** [83.8, 88.1] | 0.0 | 13.9 |",
-    "studies.md": "| fnn7 | 20000 | 7.1 ± 1.1 | 11.0 ± 1.9 | 77.3 ± 2.7 | 4.6 ± 1.5 | 0.0601 ± 0.0027 |",
-    "peers.md": "| `field-hesitant` | 66.3 (57 of 86) | 72.2 [69.3, 74.9] |",
+RENDERED = {  # page: figures its tables show, from the committed results files its markers name
+    "results.md": (
+        "| fnn7 | 15 conc. | 100 | 0.0258 ± 0.0017 | 7.3 ± 0.5 | 13.0 ± 0.4 | 41.0 ± 4.1 | 38.7 ± 4.4 |",
+        "| 15 conc., local centroid | 6 × (256, 256) | — | **99.6** | **0.0** | **0.0** | 0.4 |",  # robustness.json
+    ),
+    "noise.md": ("| expert_filtered | 2x reference | 99.6 [99.0, 99.8] | 0.0 | 0.0 | 0.4 | +0.063 |",),
+    "worlds.md": ("| kelly1996-clutter | flagship | 97.1 [95.9, 98.0] | 0.0 | 0.0 | 2.9 | +0.020 | 1.14 |",),
+    "rules.md": (
+        "| fnn7 itself | — | — | — | **7.5** [6.0, 9.3] | 12.5 | 36.3 | 43.7 | **86.1** [83.8, 88.1] | 0.0 | 13.9 |",
+    ),
+    "studies.md": ("| fnn7 | 20000 | 7.1 ± 1.1 | 11.0 ± 1.9 | 77.3 ± 2.7 | 4.6 ± 1.5 | 0.0601 ± 0.0027 |",),
+    "peers.md": (
+        "| `field-hesitant` | 66.3 (57 of 86) | 72.2 [69.3, 74.9] |",
+        "| ppo | 151,552 env steps | 32.5 [26.4, 39.3]; 2 seeds: 35.2 ± 2.7 | 20.5 | 28.0 | 19.0 | -0.034 | 2.22 (65) "
+        "| 599 s (2 seeds) |",  # peers_moderate.json
+        "| ompl-rrtconnect | 1 s a plan | 100.0 [98.1, 100.0] | 0.0 | 0.0 | 0.0 | +0.002 | 1.78 (200) | 69 s |",
+    ),
+    "performance.md": (  # bench_flagship_idle.json
+        "| flagship + 6 heuristics and memory, batch 1 | 69 µs | 322,560 multiply-adds (2 passes), 645 kB of weights: "
+        "2.29 µs | at most 20 µs: **not met** |",
+        "| ONNX Runtime, batch 1000 | 44,790 /s (nfarm 37,483 /s: 0.8x the time) |  | within 2x: **met** |",
+    ),
 }
 
 
@@ -243,14 +258,80 @@ def test_results_tables_render_from_their_files():
         text = page.read_text(encoding="utf-8")
         expanded = hooks.expand(text, page.name)
         assert hooks.MARKER.search(expanded) is None, page.name
-        if page.name in RENDERED:
+        for figure in RENDERED.get(page.name, ()):
             assert "<!-- results-table:" in text, f"{page.name} lost its marker"
-            assert RENDERED[page.name] in expanded, page.name
-            assert RENDERED[page.name] not in text, f"{page.name} types the rendered table by hand"
+            assert figure in expanded, (page.name, figure)
+            assert figure not in text, f"{page.name} types the rendered table by hand"
     results = hooks.expand((ROOT / "docs" / "results.md").read_text(encoding="utf-8"))
     table = [line for line in results.splitlines() if line.startswith("|")]
     assert table[0].endswith("| timeout |") and len(table) == 2 + 8 + 3 + 1  # controllers, baselines, flagship
     assert table[-1].startswith("| **flagship**") and "| greedy | - | - | - | 77.5 | 9.6 | 0.0 | 12.9 |" in table
+
+
+def _cells(row: str) -> list[str]:
+    """A Markdown table row's cells, a bold cell's ``**`` taken off."""
+    cells = [c.strip() for c in row.strip().strip("|").split("|")]
+    return [c[2:-2] if len(c) > 4 and c.startswith("**") and c.endswith("**") else c for c in cells]
+
+
+def test_the_new_results_tables_show_their_files_numbers():
+    """The peers, bench and flagship markers, rendered, against the committed JSON they name, number for number."""
+    import json
+
+    hooks = _hooks()
+    results = ROOT / "benchmarks" / "results"
+
+    peers = json.loads((results / "peers_moderate.json").read_text(encoding="utf-8"))
+    page = (ROOT / "docs" / "peers.md").read_text(encoding="utf-8")
+    marker = next(m for m in hooks.MARKER.finditer(page) if m["args"].split()[0] == "peers")
+    rows = [_cells(r) for r in hooks.render(marker["args"]).splitlines()[2:]]
+    assert [r[0] for r in rows] == [
+        "expert", "nfarm-dagger", "nfarm-dagger-crisp", "imitation-dagger", "imitation-bc", "ppo", "sac",
+        "ompl-rrtconnect",
+    ]  # fmt: skip
+    assert set(r[0] for r in rows) == set(peers["peers"])
+    for row in rows:
+        entry = peers["peers"][row[0]]
+        low, high = entry["ci95"]["success"]
+        assert row[2].startswith(f"{100 * entry['rates']['success']:.1f} [{100 * low:.1f}, {100 * high:.1f}]")
+        assert row[3:6] == [f"{100 * entry['rates'][o]:.1f}" for o in ("collision", "joint_limit", "timeout")]
+        assert row[6] == f"{entry['clearance']['p5']:+.3f}"
+        assert row[7] == f"{entry['path_length_ratio']['joint']['median']:.2f} ({entry['path_length_ratio']['n']})"
+        assert row[8].startswith(f"{entry['seconds']:.0f} s")
+    with pytest.raises(hooks.TableError, match=r"no peer nope in the file"):
+        hooks.render("peers benchmarks/results/peers_moderate.json peers=expert,nope")
+
+    bench = json.loads((results / "bench_flagship_idle.json").read_text(encoding="utf-8"))
+    values = {r["name"]: r["value"] for r in bench["rows"]}
+    page = (ROOT / "docs" / "performance.md").read_text(encoding="utf-8")
+    marker = next(m for m in hooks.MARKER.finditer(page) if m["args"].split()[0] == "bench")
+    assert marker["args"].split()[1] == "benchmarks/results/bench_flagship_idle.json"
+    rows = {r[0]: r[1:] for r in map(_cells, hooks.render(marker["args"]).splitlines()[2:])}
+    assert len(rows) == 12
+    assert rows["flagship + 6 heuristics and memory, batch 1"][0] == "69 µs"
+    assert f"{values['flagship + 6 heuristics and memory, batch 1']:.3g}" == "69"
+    assert rows["flagship + 6 heuristics and memory, batch 100000"][0] == (
+        f"{values['flagship + 6 heuristics and memory, batch 100000']:,.0f} /s"
+    )
+    assert rows["fnn7, batch 100000"] == [
+        f"{values['ours, batch 100000']:,.0f} /s",
+        "5,900 multiply-adds (1 pass), 24 kB of weights: 0.04 µs",
+        f"at least the bare MLP: **met** ({bench['ratios']['batch 100000: ours decisions/s / bare NumPy MLP']:.1f}x)",
+    ]
+    assert rows["`nfarm rollout` flagship, 1000 scenarios, fresh process"] == [
+        f"{values['nfarm rollout flagship, 1000 scenarios']:.3g} s",
+        "",
+        "at most 3 s: **met**",
+    ]
+    assert rows["expert, plan one scenario (median of 20)"] == ["27 ms", "", "at most 5 ms: **not met**"]
+
+    robustness = json.loads((results / "robustness.json").read_text(encoding="utf-8"))
+    row = next(r for r in robustness["rows"] if r["policy"] == "flagship" and r["noise"] == "none")
+    assert robustness["scenarios"] == {"seed": 2026, "n": 1000, "solvable": 1000}
+    rendered = _cells(hooks.render("flagship benchmarks/results/robustness.json policy=flagship noise=none"))
+    assert rendered[4:] == [f"{100 * row[o]:.1f}" for o in ("success", "collision", "joint_limit", "timeout")]
+    with pytest.raises(hooks.TableError, match=r"no row of policy 'nope' at noise 'none'"):
+        hooks.render("flagship benchmarks/results/robustness.json policy=nope")
 
 
 def test_a_results_marker_that_cannot_render_says_why():

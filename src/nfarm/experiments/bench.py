@@ -16,6 +16,7 @@ import contextlib
 import io
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -581,3 +582,122 @@ def _expert_row(result: BenchResult, settings: BenchSettings) -> None:
     result.rows.append(
         Row("expert, plan one scenario (median)", 1e3 * float(np.median(times)), "ms", f"{len(times)} scenarios")
     )
+
+
+UNITS = {"us/decision": "µs", "decisions/s": "/s", "GFLOP/s": "GFLOP/s", "s": "s", "ms": "ms"}
+FLOOR = re.compile(r"floor: (?P<work>.+?), (?P<time>[\d.]+) us at the machine's peak")
+PEAK = "machine: NumPy float32 matrix product"
+FLAGSHIP = "flagship + 6 heuristics and memory, batch "  # + 1, 1000, 100000
+BARE = "NumPy float32 forward of the flagship's rule bases, batch 100000"
+ONNX = "ONNX Runtime, flagship, batch "  # + 1, 1000
+ROLLOUT = "nfarm rollout flagship, 1000 scenarios"
+EXPERT = "expert, plan one scenario (median)"
+MEMORY_VS_BARE = "flagship, batch 100000: with memory decisions/s / bare NumPy forward"
+OURS_VS_MLP = "batch 100000: ours decisions/s / bare NumPy MLP"
+ONNX_1 = "flagship, batch 1: ONNX Runtime time / ours"
+ONNX_1000 = "flagship, batch 1000: ours decisions/s / ONNX Runtime"  # = ONNX Runtime's time / ours
+TARGETS: dict[str, tuple[str, Callable[[float], bool]]] = {  # issue 22's: on a row's value, or on a ratio
+    FLAGSHIP + "1": ("at most 20 µs", lambda v: v <= 20),
+    FLAGSHIP + "100000": ("at least 500,000 /s", lambda v: v >= 500_000),
+    ROLLOUT: ("at most 3 s", lambda v: v <= 3),
+    EXPERT: ("at most 5 ms", lambda v: v <= 5),
+    MEMORY_VS_BARE: ("with memory within 2x of it", lambda r: r >= 0.5),
+    OURS_VS_MLP: ("at least the bare MLP", lambda r: r >= 1),
+    ONNX_1: ("within 2x", lambda r: r <= 2),
+    ONNX_1000: ("within 2x", lambda r: r <= 2),
+}
+
+
+def targets_markdown(data: dict) -> str:
+    """The flagship's rows of ``nfarm bench``'s JSON (``to_json``) against issue 22's targets, as Markdown: a row
+    per measurement with its floor at the run's measured matrix-product peak and its target, met or not (rows the
+    run did not measure are left out). The docs site renders docs/performance.md's main table with it
+    (docs/hooks.py)."""
+    rows, ratios = {r["name"]: r for r in data["rows"]}, data["ratios"]
+
+    def value(name: str) -> str:
+        return f"{_fmt(rows[name]['value'])} {UNITS.get(rows[name]['unit'], rows[name]['unit'])}"
+
+    def floor(name: str, work: bool = True) -> str:
+        found = FLOOR.search(rows[name]["note"])
+        return "" if found is None else f"{found['work']}: {found['time']} µs" if work else f"{found['time']} µs"
+
+    def target(name: str, ratio: bool = False) -> str:
+        text, holds = TARGETS[name]
+        met = holds(ratios[name] if ratio else rows[name]["value"])
+        return f"{text}: **{'met' if met else 'not met'}**"
+
+    rule = next((n.removesuffix(", batch 1") for n in rows if n.startswith("rule base (")), "rule base")
+    table: list[tuple[str, list[str], Callable[[], list[str]]]] = [  # label, the rows it needs, its cells
+        (PEAK, [PEAK], lambda: [value(PEAK), "", ""]),
+        (
+            FLAGSHIP + "1",
+            [FLAGSHIP + "1"],
+            lambda: [value(FLAGSHIP + "1"), floor(FLAGSHIP + "1"), target(FLAGSHIP + "1")],
+        ),
+        (
+            "flagship + 5 layers, batch 1",
+            ["flagship + 5 layers, batch 1"],
+            lambda: [value("flagship + 5 layers, batch 1"), floor("flagship + 5 layers, batch 1", work=False), ""],
+        ),
+        (
+            FLAGSHIP + "100000",
+            [FLAGSHIP + "100000"],
+            lambda: [value(FLAGSHIP + "100000"), "", target(FLAGSHIP + "100000")],
+        ),
+        (
+            "NumPy float32 forward of its rule bases (one pass, nothing else), batch 100000",
+            [BARE, FLAGSHIP + "100000"],
+            lambda: [value(BARE), "", f"{target(MEMORY_VS_BARE, True)} ({ratios[MEMORY_VS_BARE]:.1f}x)"],
+        ),
+        (
+            "fnn7, batch 100000",
+            ["ours, batch 100000", "ours, batch 1", "NumPy float32 MLP, batch 100000"],
+            lambda: [
+                value("ours, batch 100000"),
+                floor("ours, batch 1"),
+                f"{target(OURS_VS_MLP, True)} ({ratios[OURS_VS_MLP]:.1f}x)",
+            ],
+        ),
+        (
+            "NumPy float32 MLP of fnn7's size, batch 100000",
+            ["NumPy float32 MLP, batch 100000"],
+            lambda: [value("NumPy float32 MLP, batch 100000"), "", ""],
+        ),
+        (
+            "ONNX Runtime on the exported flagship, batch 1",
+            [ONNX + "1", FLAGSHIP + "1"],
+            lambda: [
+                f"{value(ONNX + '1')} (nfarm {value(FLAGSHIP + '1')}: {ratios[ONNX_1]:.1f}x)",
+                "",
+                target(ONNX_1, True),
+            ],
+        ),
+        (
+            "ONNX Runtime, batch 1000",
+            [ONNX + "1000", FLAGSHIP + "1000"],
+            lambda: [
+                f"{value(ONNX + '1000')} (nfarm {value(FLAGSHIP + '1000')}: {ratios[ONNX_1000]:.1f}x the time)",
+                "",
+                target(ONNX_1000, True),
+            ],
+        ),
+        (
+            "`nfarm rollout` flagship, 1000 scenarios, fresh process",
+            [ROLLOUT],
+            lambda: [value(ROLLOUT), "", target(ROLLOUT)],
+        ),
+        (
+            f"the flagship's {rule}, batch 1 / 100000",
+            [f"{rule}, batch 1", f"{rule}, batch 100000"],
+            lambda: [f"{value(rule + ', batch 1')} / {value(rule + ', batch 100000')}", "", ""],
+        ),
+        (
+            f"expert, plan one scenario (median of {data['settings'].get('expert_scenarios', '?')})",
+            [EXPERT],
+            lambda: [value(EXPERT), "", target(EXPERT)],
+        ),
+    ]
+    lines = ["| what | value | floor at the run's measured peak | issue 22's target |", "|---|---|---|---|"]
+    lines += ["| " + " | ".join([label, *cells()]) + " |" for label, needs, cells in table if set(needs) <= rows.keys()]
+    return "\n".join(lines)

@@ -327,6 +327,52 @@ def table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+USED = {"expert_labels": "labels", "env_steps": "env steps", "rounds": "rounds"}  # what markdown's "used" shows
+
+
+def _used(entry: dict[str, Any]) -> str:
+    """What a peer used, in words: its expert labels or env steps (and rounds), OMPL its time a plan; none: —."""
+    used = entry["budget"]["used"]
+    words = [f"{used[key]:,} {unit}" for key, unit in USED.items() if used.get(key)]
+    if "planning_seconds" in entry["budget"]["settings"]:
+        words.append(f"{entry['budget']['settings']['planning_seconds']:g} s a plan")
+    return ", ".join(words) or "—"
+
+
+def markdown(results: dict[str, Any], peers: list[str] | None = None) -> str:
+    """The results as a Markdown table, one row per peer (``peers``: those to show, in that order; default: all,
+    in the file's order): success with its Wilson 95% interval (and the mean ± std over seeds where there are
+    several), the other outcomes in percent, clearance p5, the median joint-space path length over the expert's
+    (over how many scenarios) and the wall time. The docs site renders docs/peers.md's table with it (docs/hooks.py)."""
+    lines = [
+        "| peer | used | success [95% CI] | collision | joint_limit | timeout | clearance p5 (m) | path / expert's "
+        "| wall time |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name in results["peers"] if peers is None else peers:
+        entry = results["peers"][name]
+        if entry.get("status") != "done":
+            reason = entry.get("reason", entry.get("first_problem", ""))
+            lines.append(f"| {name} | {entry.get('status', '?')}: {reason} | — | — | — | — | — | — | — |")
+            continue
+        r, (low, high) = entry["rates"], entry["ci95"]["success"]
+        success = f"{100 * r['success']:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+        seeds = entry.get("success_over_seeds", {})
+        if seeds.get("n", 1) > 1:
+            success += f"; {seeds['n']} seeds: {100 * seeds['mean']:.1f} ± {100 * seeds['std']:.1f}"
+        path = entry["path_length_ratio"]
+        length = f"{path['joint']['median']:.2f} ({path['n']})" if path.get("n") else "—"
+        wall = f"{entry['seconds']:.0f} s"
+        if len(entry.get("seeds", [])) > 1:
+            wall += f" ({len(entry['seeds'])} seeds)"
+        lines.append(
+            f"| {name} | {_used(entry)} | {success} | "
+            + " | ".join(f"{100 * r[o]:.1f}" for o in ("collision", "joint_limit", "timeout"))
+            + f" | {entry['clearance']['p5']:+.3f} | {length} | {wall} |"
+        )
+    return "\n".join(lines)
+
+
 def exit_status(results: dict[str, Any]) -> int:
     """0 when every peer run is done or missing (reported); 1 when one failed or wrote an invalid file."""
     return 1 if any(e.get("status") in ("failed", "invalid") for e in results["peers"].values()) else 0
