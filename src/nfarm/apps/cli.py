@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from nfarm import __version__
+from nfarm.apps.options import option_from
 from nfarm.errors import NfarmError, Terminated
 
 MAX_MESSAGE_CHARS = 400  # an error message is one line of at most this many characters
@@ -22,8 +23,8 @@ MAX_SEED = 2**32 - 1
 EXAMPLES = {
     "scenarios": "nfarm scenarios --n 1000 --seed 1 --out scenarios.json",
     "demos": "nfarm demos --out demos.npz --samples 2150 --seed 0",
-    "train": "nfarm train --preset fnn7 --data demos.npz --out fnn7.npz",
-    "fit": "nfarm fit --out flagship.npz",
+    "train-preset": "nfarm train-preset --preset fnn7 --data demos.npz --out fnn7.npz",
+    "train-flagship": "nfarm train-flagship --out flagship.npz",
     "rollout": "nfarm rollout --policy fnn7.npz --scenarios scenarios.json --out runs.json",
     "evaluate": "nfarm evaluate --policy fnn7.npz --n 1000 --seed 1",
     "check": "nfarm check --scenarios scenarios.json --trajectories runs.json",
@@ -77,7 +78,8 @@ def _option(
 ) -> None:
     """An option whose help ends with its default, "(default DEFAULT)" or "(default DEFAULT; NOTE)".
 
-    ``default`` is read from its owner (a settings dataclass, a module's constant), so it is written once.
+    ``default`` is read from its owner (a module's constant, a settings value the option does not map 1:1 to),
+    so it is written once; an option of a settings field is :func:`nfarm.apps.options.option_from`'s.
     ``shown`` is what the help says where the parsed default is None and the command fills it in later.
     """
     shown = default if shown is None else shown
@@ -217,11 +219,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _command(
-    sub: argparse._SubParsersAction, name: str, help_text: str, *, parent: str = ""
+    sub: argparse._SubParsersAction,
+    name: str,
+    help_text: str,
+    *,
+    parent: str = "",
+    aliases: Sequence[str] = (),
 ) -> argparse.ArgumentParser:
-    """The parser of command ``name`` (of ``parent``'s subcommands, if given): its help, its example and ``--quiet``."""
+    """The parser of command ``name`` (of ``parent``'s subcommands, if given): its help, its example and ``--quiet``.
+
+    An alias (an older name) parses as the command itself: ``args.command`` is ``name`` either way.
+    """
     example = EXAMPLES[f"{parent} {name}" if parent else name]
-    p = sub.add_parser(name, help=help_text, description=help_text.replace("%%", "%"), epilog=f"example: {example}")
+    description = help_text.replace("%%", "%")
+    if aliases:  # nfarm --help shows them beside the name
+        description += f" Also runs as: {', '.join(f'nfarm {a}' for a in aliases)} (its older name)."
+    p = sub.add_parser(
+        name, aliases=list(aliases), help=help_text, description=description, epilog=f"example: {example}"
+    )
+    if not parent:
+        p.set_defaults(command=name)
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -271,7 +288,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     from nfarm.learning.train import TrainSettings
 
     t = TrainSettings()
-    p = _command(sub, "train", "Train a controller preset on a dataset.")
+    p = _command(sub, "train-preset", "Train a controller preset on a dataset.", aliases=["train"])
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7 or mlp")
     p.add_argument(
         "--data",
@@ -279,59 +296,50 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         " (default: make the default demonstrations)",
     )
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    _option(p, "--seed", t.seed, "training seed", type=_seed)
-    _option(p, "--epochs", t.epochs, "training epochs", type=_positive)
+    option_from(p, t, "seed", type=_seed)
+    option_from(p, t, "epochs", type=_positive)
 
 
 def _add_fit(sub: argparse._SubParsersAction) -> None:
     from nfarm.learning.dagger import DaggerSettings, default_runs
-    from nfarm.world.task import TASKS
+    from nfarm.world.task import KELLY1996, TASKS
 
     d = DaggerSettings()
     text = "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics."
-    p = _command(sub, "fit", text)
+    p = _command(sub, "train-flagship", text, aliases=["fit"])
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    _option(p, "--seed", d.seed, "random seed", type=_seed)
-    _option(p, "--iterations", d.iterations, "DAgger rounds", note="0 = plain imitation", type=_count)
-    _option(p, "--scenarios", d.scenarios_per_iteration, "learner runs the expert labels per round", type=_positive)
-    text = "fresh scenarios the learner runs per round, failures labelled first"
-    # None: the settings' own, raised to --scenarios where that is more
-    _option(p, "--candidates", None, text, shown=d.candidates_per_iteration, type=_positive)
-    text = "most samples a round retrains on, its new labels included"
-    _option(p, "--round-samples", d.round_samples, text, note="0 = all", type=_count)
-    _option(p, "--samples", d.initial_samples, "initial demonstration samples", type=_positive)
-    text = "random scenarios whose expert runs join the first data set"
-    _option(p, "--expert-scenarios", d.expert_scenarios, text, type=_count)
-    p.add_argument(
-        "--heuristics",
-        type=_heuristics,
-        default=d.heuristics,
-        help=f"comma-separated heuristics, 'all' or 'none' (default: all six: {', '.join(d.heuristics)})",
-    )
+    option_from(p, d, "seed", type=_seed)
+    option_from(p, d, "iterations", type=_count)
+    option_from(p, d, "scenarios_per_iteration", "--scenarios", type=_positive)
+    # None: the settings' own, raised to --scenarios where that is more (_fit)
+    show = d.candidates_per_iteration
+    option_from(p, d, "candidates_per_iteration", "--candidates", default=None, show=show, type=_positive)
+    option_from(p, d, "round_samples", type=_count)
+    option_from(p, d, "initial_samples", "--samples", type=_positive)
+    option_from(p, d, "expert_scenarios", type=_count)
+    show = f"all six: {', '.join(d.heuristics)}"
+    option_from(p, d, "heuristics", type=_heuristics, show=show, note="comma-separated names, 'all' or 'none'")
+    # FuzzySpec (nfarm.control.fuzzy) documents layers and members, not hidden
     _option(p, "--hidden", d.spec.hidden, "nodes per hidden layer of a rule base", type=_positive)
-    _option(p, "--layers", d.spec.layers, "hidden layers of a rule base", type=_positive)
-    _option(p, "--members", d.spec.members, "rule bases in the committee", type=_positive)
+    option_from(p, d.spec, "layers", type=_positive)
+    option_from(p, d.spec, "members", type=_positive)
     text = "independent DAgger runs (seeds SEED, SEED+1, ...) whose committees join into one"
     shown = ", ".join(f"{default_runs(task)} in {name}" for name, task in TASKS.items())
     _option(p, "--runs", None, text, shown=shown, type=_positive)  # None: dagger.default_runs(task)
     p.add_argument("--workers", type=_positive, default=None, help="processes for the expert (default: all cores)")
-    text = "the safety margin the expert plans with and the flagship's layers keep"
-    _option(p, "--margin", d.margin, text, type=_margin, metavar="METRES")
-    p.add_argument(
+    option_from(p, d, "margin", type=_margin, metavar="METRES")
+    option_from(
+        p,
+        d,
+        "sensor_filter",
         "--filter",
         action=argparse.BooleanOptionalAction,
         default=None,  # None: on in the default task, as DaggerSettings; off in the variants (_fit)
-        help="the flagship filters its sensors over each run (default on the default task), or not (--no-filter;"
-        " the default in the variants, where the filter is not available)",
+        show=f"on in {KELLY1996.name}",
+        note="--no-filter in the variants, where the filter is not available",
     )
-    p.add_argument(
-        "--learner-noise",
-        type=_noise,
-        default=None,
-        metavar="SIGMA_THETA,SIGMA_P",
-        help="sensor noise of the learner's DAgger runs ('reference' or two numbers); the expert labels the true"
-        " states (default: exact sensors)",
-    )
+    note = "'reference' or two numbers"
+    option_from(p, d, "learner_noise", type=_noise, show="exact sensors", note=note, metavar="SIGMA_THETA,SIGMA_P")
     p.add_argument(
         "--save-data",
         default=None,
@@ -388,27 +396,17 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     r = ReproduceSettings()
     p = _command(sub, "reproduce", "Regenerate the paper's experiment: models, report and figures.")
     p.add_argument("--out", default="results", help="results folder (default results/)")
-    _option(p, "--seeds", len(r.seeds), "training seeds per controller", type=_positive)
-    _option(p, "--n", r.n_scenarios, "evaluation scenarios", type=_positive)
-    _option(p, "--samples", r.samples, "demonstration samples", type=_positive)
-    _option(p, "--epochs", r.epochs, "training epochs", type=_positive)
-    p.add_argument("--presets", default=None, help="comma-separated presets (default: fnn1..fnn7,mlp)")
-    p.add_argument("--flagship", action="store_true", help="also train and evaluate the flagship (about 11 min more)")
-    p.add_argument(
-        "--rules",
-        action="store_true",
-        help=f"also distil fnn7 (and the flagship) into rule bases of {BUDGETS[0]} to {BUDGETS[-1]} rules and"
-        " measure them",
-    )
+    option_from(p, r, "seeds", default=len(r.seeds), type=_positive)  # a count: seeds 0 .. N-1 (_reproduce)
+    option_from(p, r, "n_scenarios", "--n", type=_positive)
+    option_from(p, r, "samples", type=_positive)
+    option_from(p, r, "epochs", type=_positive)
+    # None: PAPER_PRESETS (_reproduce)
+    option_from(p, r, "presets", default=None, show=r.presets, type=str, note="comma-separated")
+    option_from(p, r, "flagship", note="about 11 min more")
+    option_from(p, r, "rules", note=f"{BUDGETS[0]} to {BUDGETS[-1]} rules")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
     _add_sensor_noise(p)
-    p.add_argument(
-        "--teacher",
-        choices=TEACHERS,
-        default=r.teacher,
-        help="whose runs are the demonstrations: the planner (expert, default), key presses of its intent"
-        " (keyboard), the reactive field, or a hesitant variant (pauses, repeated keys, jitter; seeded)",
-    )
+    option_from(p, r, "teacher", choices=TEACHERS)
 
 
 def _add_study_samples(sub: argparse._SubParsersAction) -> None:
@@ -424,11 +422,11 @@ def _add_study_samples(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--sizes", default=None, help="comma-separated sample counts (overrides the grid's)")
     # None: the grid's own (--full changes them)
-    shown = f"{len(quick.seeds)}, or {len(full.seeds)} with --full"
-    _option(p, "--seeds", None, "seeds", shown=shown, type=_positive)
-    shown = f"{quick.n_scenarios}, or {full.n_scenarios} with --full"
-    _option(p, "--n", None, "evaluation scenarios", shown=shown, type=_positive)
-    _option(p, "--epochs", None, "training epochs", shown=quick.epochs, type=_positive)
+    show = f"{len(quick.seeds)}, or {len(full.seeds)} with --full"
+    option_from(p, quick, "seeds", default=None, show=show, type=_positive)  # a count: seeds 0 .. N-1
+    show = f"{quick.n_scenarios}, or {full.n_scenarios} with --full"
+    option_from(p, quick, "n_scenarios", "--n", default=None, show=show, type=_positive)
+    option_from(p, quick, "epochs", default=None, show=quick.epochs, type=_positive)
 
 
 def _add_study(sub: argparse._SubParsersAction) -> None:
@@ -505,8 +503,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--model", help="model file to bench (default: train fnn7, which times training too)")
     p.add_argument("--policy", help="a rule base (.fll) to bench beside the model")
-    p.add_argument("--flagship", help="nfarm fit's model file: its rows with memory, ONNX Runtime and its rollout")
-    _option(p, "--seed", full.seed, "random seed", type=int)
+    p.add_argument(
+        "--flagship", help="nfarm train-flagship's model file: its rows with memory, ONNX Runtime and its rollout"
+    )
+    option_from(p, full, "seed", type=int)
 
 
 def _add_rules(sub: argparse._SubParsersAction) -> None:
@@ -520,30 +520,21 @@ def _add_rules(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_rules_distill(sub: argparse._SubParsersAction) -> None:
-    from nfarm.rules.distill import DistillSettings
+    from nfarm.rules.distill import INPUTS, DistillSettings
 
     d = DistillSettings()
     text = "Distil a policy into a fuzzy rule base (FLL), fitted on the states the rules visit."
     p = _command(sub, "distill", text, parent="rules")
     p.add_argument("policy", help="the teacher: a model file (.npz), a rule base (.fll), expert, greedy or field")
     p.add_argument("--out", required=True, help="rule base to write (.fll)")
-    _option(p, "--max-rules", d.max_rules, "rule budget", type=_positive)
-    _option(p, "--max-antecedents", d.max_antecedents, "most inputs one rule looks at, 1..7", type=_positive)
-    text = "0: constant consequents (NL .. PL); 1: linear in the goal offset"
-    _option(p, "--order", d.order, text, type=int, choices=(0, 1))
-    _option(p, "--rounds", d.rounds, "DAgger rounds", type=_count)
-    _option(p, "--scenarios", d.scenarios, "rule-base runs per round", type=_positive)
-    text = "of those runs, how many (at most) the teacher labels, failures first"
-    _option(p, "--labelled", d.labelled, text, type=_positive)
-    p.add_argument(
-        "--tune",
-        type=_count,
-        default=d.tune,
-        metavar="EPOCHS",
-        help="then tune the terms' centres and the consequents by gradient descent for EPOCHS passes over "
-        f"the data (ANFIS's recipe; order 1; default {d.tune}: none)",
-    )
-    _option(p, "--seed", d.seed, "random seed", type=_seed)
+    option_from(p, d, "max_rules", type=_positive)
+    option_from(p, d, "max_antecedents", type=_positive, note=f"1..{len(INPUTS)}")
+    option_from(p, d, "order", type=int, choices=(0, 1))
+    option_from(p, d, "rounds", type=_count)
+    option_from(p, d, "scenarios", type=_positive)
+    option_from(p, d, "labelled", type=_positive)
+    option_from(p, d, "tune", type=_count, metavar="EPOCHS")
+    option_from(p, d, "seed", type=_seed)
     _add_task(p, own=True)
 
 
@@ -723,7 +714,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from nfarm.control.fuzzy import preset
     from nfarm.learning.demos import load_data, make_demos
-    from nfarm.learning.train import TrainSettings, fit
+    from nfarm.learning.train import TrainSettings, train_preset
     from nfarm.running.rollout import default_workers
     from nfarm.world.task import KELLY1996, task_named
 
@@ -734,7 +725,7 @@ def _train(args: argparse.Namespace) -> int:
         demos = make_demos(rng=np.random.default_rng(0), workers=default_workers(), progress=not args.quiet)
     task = task_named(str(demos.settings.get("task", KELLY1996.name)))  # the world the data were recorded in
     settings = TrainSettings(epochs=args.epochs, seed=args.seed)
-    model, report = fit(spec, demos, settings, task=task, progress=not args.quiet)
+    model, report = train_preset(spec, demos, settings, task=task, progress=not args.quiet)
     model.save(args.out)
     _say(
         args,
@@ -794,7 +785,7 @@ def _fit(args: argparse.Namespace) -> int:
 
 
 def _check_save_data(args: argparse.Namespace, task) -> None:
-    """``nfarm fit``'s --save-data, --data-format and --dataset-id: refused in one line, before any work."""
+    """``nfarm train-flagship``'s --save-data, --data-format and --dataset-id: refused in one line, before any work."""
     from pathlib import Path
 
     if args.save_data is None:
@@ -1310,8 +1301,8 @@ def _say(args: argparse.Namespace, message: str) -> None:
 COMMANDS = {
     "scenarios": _scenarios,
     "demos": _demos,
-    "train": _train,
-    "fit": _fit,
+    "train-preset": _train,
+    "train-flagship": _fit,
     "rollout": _rollout,
     "evaluate": _evaluate,
     "check": _check,

@@ -47,6 +47,7 @@ class BenchSettings:
 
     quick: bool = False
     seed: int = 0
+    """Random seed of the inputs timed and of the fnn7 trained when no model is given."""
     rollout_scenarios: int = 1000
     expert_scenarios: int = 20
     train_epochs: int = DEFAULT_EPOCHS
@@ -137,7 +138,7 @@ def run_bench(
     say: Callable[[str], None] = print,
 ) -> BenchResult:
     """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row);
-    a linguistic rule base (``rules``) and a flagship (``nfarm fit``'s model) get their rows
+    a linguistic rule base (``rules``) and a flagship (``nfarm train-flagship``'s model) get their rows
     beside the model's."""
     result = BenchResult(asdict(settings), _machine())
     rng = np.random.default_rng(settings.seed)
@@ -218,7 +219,7 @@ def _flagship_rows(
     timer: Timer,
     peak: float,
 ) -> None:
-    """The deployed controller (``nfarm fit``'s): batch 1 and the large batch, with and without its
+    """The deployed controller (``nfarm train-flagship``'s): batch 1 and the large batch, with and without its
     memory, and with its sensor filter where it has one, beside a bare NumPy forward of its rule
     bases and ONNX Runtime on its export."""
     big = max(settings.batches)

@@ -144,7 +144,7 @@ class Cell:
     def settings(self, spec: StudySpec) -> dict[str, Any]:
         """Everything that fixes this cell's numbers.
 
-        DAgger records its own demonstrations from the cell's seed, as ``nfarm fit`` does.
+        DAgger records its own demonstrations from the cell's seed, as ``nfarm train-flagship`` does.
         """
         dagger = self.recipe == "dagger"
         world = {k: getattr(spec, k) for k, default in WORLD_DEFAULTS.items() if getattr(spec, k) != default}

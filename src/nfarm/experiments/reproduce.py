@@ -38,7 +38,9 @@ PAPER_PRESETS = tuple(PRESETS)  # fnn1 .. fnn7, mlp
 
 @dataclass(frozen=True)
 class ReproduceSettings:
-    """Everything that fixes the numbers of one ``nfarm reproduce`` run."""
+    """Everything that fixes the numbers of one ``nfarm reproduce`` run.
+
+    The first sentence of a field's docstring is the help of its option there (:mod:`nfarm.apps.options`)."""
 
     seeds: tuple[int, ...] = (0, 1, 2)
     """Training seeds (network initialisation) per controller."""
@@ -46,24 +48,29 @@ class ReproduceSettings:
     """Random evaluation scenarios, shared by every controller."""
     scenario_seed: int = EVALUATION_SEED
     samples: int = DEFAULT_SAMPLES
+    """Demonstration samples (the paper's protocol) every controller is trained on."""
     demo_seed: int = 0
     epochs: int = DEFAULT_EPOCHS
+    """Training epochs of every controller."""
     presets: tuple[str, ...] = PAPER_PRESETS
+    """The presets trained and compared."""
     workers: int = field(default_factory=default_workers)
     flagship: bool = False
-    """Also train the flagship (``nfarm fit``'s defaults) and evaluate it on the same scenarios."""
+    """Also train the flagship (``nfarm train-flagship``'s defaults) and evaluate it on the same scenarios."""
     rules: bool = False
-    """Also distil fnn7 (its first seed) and the flagship (with ``flagship``) into rule bases at each
-    budget of ``nfarm.rules.study.BUDGETS`` and measure them (``nfarm rules distill``'s defaults)."""
+    """Also distil fnn7 (its first seed), and the flagship where it is trained, into rule bases at each
+    budget and measure them. The budgets are ``nfarm.rules.study.BUDGETS``; the distillation has
+    ``nfarm rules distill``'s defaults."""
     noise: tuple[float, float] | None = None
     """Sensor noise (sigma_theta [rad], sigma_p [m]) of the evaluations of the controllers, the
     baselines and the flagship (not of the expert's verdicts, the ablation or the rules study);
     None: exact sensors."""
     noise_seed: int = 0
     teacher: str = DEFAULT_TEACHER
-    """Whose runs under the paper's protocol are the demonstrations (:data:`nfarm.learning.teachers.TEACHERS`):
-    the planner (default), the keyboard-like, the reactive one, or a hesitant variant (seeded with
-    ``demo_seed``). Only the default's files and report are those of a run before teachers existed:
+    """Whose runs are the demonstrations: the planner (expert), key presses of its intent (keyboard), the
+    reactive field, or a hesitant variant (pauses, repeated keys, jitter; seeded). The teachers are
+    :data:`nfarm.learning.teachers.TEACHERS`, their runs under the paper's protocol; a hesitant one is seeded
+    with ``demo_seed``. Only the default's files and report are those of a run before teachers existed:
     another teacher is recorded in the settings, the demonstrations, the summary and the report."""
 
     def __post_init__(self) -> None:

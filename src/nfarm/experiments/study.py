@@ -27,9 +27,12 @@ class SampleStudySettings:
     presets: tuple[str, ...] = ("fnn6", "fnn7")
     """A uniform and a concentrated partition of the same size (15 sets, 100 hidden)."""
     seeds: tuple[int, ...] = (0, 1, 2)
+    """Seeds of each preset and size: each seed records its own demonstrations and trains its own model."""
     n_scenarios: int = 300
+    """Evaluation scenarios of each model."""
     scenario_seed: int = EVALUATION_SEED
     epochs: int = DEFAULT_EPOCHS
+    """Training epochs of each model."""
 
     @classmethod
     def full(cls) -> SampleStudySettings:

@@ -48,7 +48,9 @@ STATES_PER_RUN = 150  # a stalled run adds no more than this many (near-identica
 
 @dataclass(frozen=True)
 class DaggerSettings:
-    """How the flagship is trained; the defaults are ``nfarm fit``'s."""
+    """How the flagship is trained; the defaults are ``nfarm train-flagship``'s (alias ``nfarm fit``).
+
+    The first sentence of a field's docstring is the help of its option there (:mod:`nfarm.apps.options`)."""
 
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = DEFAULT_SAMPLES
@@ -58,14 +60,14 @@ class DaggerSettings:
     scenarios_per_iteration: int = 150
     """Learner runs whose states the expert labels in each round."""
     candidates_per_iteration: int = 1000
-    """Fresh scenarios the learner runs in each round; its failures are labelled first, then
-    successes up to ``scenarios_per_iteration`` runs."""
+    """Fresh scenarios the learner runs in each round, its failures labelled first. Its successes are
+    labelled after them, up to ``scenarios_per_iteration`` runs."""
     label_every: int = 1
     """The expert labels one in this many of the states a run visited (states one step apart
     get nearly the same label; 2 halves the labels, see docs/flagship.md)."""
     heuristics: tuple[str, ...] = HEURISTICS
-    """Heuristics of the deployed controller; the learner collects its states with the stateless
-    ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
+    """The safety layers (heuristics) of the deployed controller. The learner collects its states with the
+    stateless ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
     margin: float = LAYER_SETTINGS.margin
     """The safety margin [m]: the clearance the expert plans with and the controller's layers keep."""
     sensor_filter: bool = True
@@ -92,6 +94,8 @@ class DaggerSettings:
     learn_centres: bool = False
     """Train the input sets' centres with the network (ANFIS)."""
     seed: int = 0
+    """Random seed of the recipe: its scenarios, data draws and training. The k-th of several runs
+    (``train_flagship``'s ``runs``) is seeded seed + k."""
     workers: int = field(default_factory=default_workers)
 
     def training(self, epochs: int, seed: int, lr: float | None = None) -> TrainSettings:
@@ -198,7 +202,7 @@ scenarios, two runs' joined in about 98% (docs/worlds.md); more rule bases of on
 
 
 def default_runs(task: Task) -> int:
-    """How many independent DAgger runs ``nfarm fit`` joins by default in ``task`` (the moving world's
+    """How many independent DAgger runs ``nfarm train-flagship`` joins by default in ``task`` (the moving world's
     flagship is one run's)."""
     if task.several:
         return CLUTTER_RUNS
@@ -256,7 +260,7 @@ def train_run(
     """Demonstrations, then DAgger rounds; returns the deployed controller and a report.
 
     ``keep_data``: the report also holds the aggregated data set and the runs it came from
-    (:class:`DaggerData`, which ``nfarm fit --save-data`` writes); the model is the same either way.
+    (:class:`DaggerData`, which ``nfarm train-flagship --save-data`` writes); the model is the same either way.
 
     ``task``: the world it is trained for (:data:`nfarm.world.task.TASKS`). In a variant the expert plans
     in the true world of every state (all obstacles, as they stand at that step), while the data

@@ -6,7 +6,7 @@
 reward, and the run's end (``terminations`` on success, collision or joint_limit,
 ``truncations`` on a timeout). Each episode's ``options`` hold its scenario, so
 ``env.reset(options=episode_options)`` starts it again. :func:`save_dagger_minari` writes the
-data set ``nfarm fit`` trained on (DAgger's): one episode per run it took samples from, whose
+data set ``nfarm train-flagship`` trained on (DAgger's): one episode per run it took samples from, whose
 actions are the labels it trained on, ``infos["trained"]`` marking the steps that are samples.
 :func:`load_minari` reads either back as :class:`~nfarm.learning.demos.Demonstrations`, the samples the
 native dataset file holds.

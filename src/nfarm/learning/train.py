@@ -28,8 +28,12 @@ class TrainSettings:
     """How a rule base is fitted: full-batch Adam on the mean squared membership error."""
 
     epochs: int = DEFAULT_EPOCHS
+    """Training epochs: passes over the data."""
     lr: float = DEFAULT_LR
+    """Adam's learning rate."""
     seed: int = 0
+    """Seed of the network's initialisation and of the minibatches' order (a committee's members take seed,
+    seed + 1, ...)."""
     batch_size: int | None = None
     """Samples per Adam step; None is full batch (the paper's setting)."""
     learn_centres: bool = False
@@ -51,7 +55,7 @@ class TrainReport:
         return float(self.rms_history[-1])
 
 
-def fit(
+def train_preset(
     spec: FuzzySpec,
     demos: Demonstrations,
     settings: TrainSettings = TrainSettings(),
@@ -61,7 +65,8 @@ def fit(
     progress: bool = False,
     on_epoch: Callable[[int, float], None] | None = None,
 ) -> tuple[NeuroFuzzyController, TrainReport]:
-    """Train ``spec``'s rule base on ``demos``; returns the controller and its training curve.
+    """Train ``spec``'s rule base (a preset's, as ``nfarm train-preset``; any :class:`FuzzySpec`) on ``demos``;
+    returns the controller and its training curve. ``fit`` is the same function, its older name.
 
     ``init`` starts from a trained model's weights (DAgger's warm start) instead of
     a seeded random initialisation. A committee spec (``members > 1``) trains that many
@@ -79,7 +84,9 @@ def fit(
             raise ValueError("learned input centres need a single rule base (members=1)")
         single = dataclasses.replace(spec, members=1)
         trained = [
-            fit(single, demos, dataclasses.replace(settings, seed=settings.seed + i), task=task, progress=progress)
+            train_preset(
+                single, demos, dataclasses.replace(settings, seed=settings.seed + i), task=task, progress=progress
+            )
             for i in range(spec.members)
         ]
         first = trained[0][0]
@@ -93,6 +100,9 @@ def fit(
         return _fit(spec, demos, settings, task, init, progress, on_epoch)
     finally:
         torch.set_num_threads(threads)
+
+
+fit = train_preset  # the older name, kept: scripts and modules of nfarm (DAgger, the studio) call it
 
 
 def _fit(

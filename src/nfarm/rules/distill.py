@@ -36,7 +36,9 @@ SEARCH_ROWS = 20_000  # a split is judged on at most this many of the rule's row
 
 @dataclass(frozen=True)
 class DistillSettings:
-    """How a policy is distilled; the defaults are ``nfarm rules distill``'s."""
+    """How a policy is distilled; the defaults are ``nfarm rules distill``'s.
+
+    The first sentence of a field's docstring is the help of its option there (:mod:`nfarm.apps.options`)."""
 
     max_rules: int = 256
     """The rule budget."""
@@ -49,23 +51,25 @@ class DistillSettings:
     output_terms: int = 9
     """Constant terms of each delta theta, uniform over the step bound (order 0)."""
     order: int = 1
-    """0: each rule's consequent is one of the output terms NL .. PL (a constant); 1: a linear function of
-    the ``linear_inputs`` of its own (first-order Takagi-Sugeno, as ANFIS and LOLIMOT fit)."""
+    """0: constant consequents, each one of the output terms NL .. PL; 1: consequents linear in the inputs
+    (first-order Takagi-Sugeno, as ANFIS and LOLIMOT fit). An order-1 rule has a linear function of the
+    ``linear_inputs`` of its own."""
     linear_inputs: tuple[str, ...] = INPUTS
     """What an order-1 consequent is linear in (every input by default: linear in the goal's offset
     alone, the flagship's rules succeed about half as often)."""
     rounds: int = 10
     """DAgger rounds after the teacher's own runs."""
     scenarios: int = 1000
-    """Fresh scenarios the rules run per round (``layered`` of them with the safety layers)."""
+    """Fresh scenarios the rules run per round. A share of them (``layered``) run with the safety layers."""
     layered: float = 0.5
     """Share of each round's runs made with the six safety layers (the rest without any)."""
     labelled: int = 400
     """Of those runs, how many (at most) the teacher labels: the failed ones first, then successes."""
     tune: int = 0
-    """Epochs of gradient tuning of the terms' centres and the consequents on all the data after the
-    last round (:mod:`nfarm.rules.tune`, the ANFIS recipe; order 1 only); 0: none."""
+    """Epochs of gradient descent on the terms' centres and the consequents over all the data after the
+    last round (the ANFIS recipe; order 1 only). 0: none; see :mod:`nfarm.rules.tune`."""
     seed: int = 0
+    """Random seed of each round's scenarios and of the tuning."""
 
     @property
     def linear(self) -> tuple[int, ...]:

@@ -273,7 +273,7 @@ def _add_dataset_routes(app: FastAPI, studio: _Studio) -> None:
 
     @app.post("/api/save")
     def save(body: Save, session_id: SessionId = None) -> dict[str, Any]:
-        """Save the recorded runs as a dataset that ``nfarm train --data`` reads."""
+        """Save the recorded runs as a dataset that ``nfarm train-preset --data`` reads."""
         path = file_in(data, body.name)
         with studio.sessions.lock:
             session = studio.sessions.get(session_id)
