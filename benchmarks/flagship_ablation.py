@@ -35,7 +35,7 @@ from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.expert.planner import Expert
 from nfarm.learning.dagger import FLAGSHIP, DaggerSettings, train_flagship
 from nfarm.learning.demos import make_demos
-from nfarm.learning.train import TrainSettings, fit
+from nfarm.learning.train import TrainSettings, train_preset
 from nfarm.running.evaluate import evaluate, expert_verdicts
 from nfarm.world.files import write_json
 from nfarm.world.scenarios import sample_scenarios
@@ -100,7 +100,7 @@ def main() -> None:
     if not args.runtime_only:
         start = time.perf_counter()
         demos = make_demos(2150, rng=np.random.default_rng(0), workers=2)
-        fnn7, _ = fit(preset("fnn7"), demos, TrainSettings())
+        fnn7, _ = train_preset(preset("fnn7"), demos, TrainSettings())
         seconds = time.perf_counter() - start
         record("fnn7 (paper, imitation)", fnn7, seconds)
         record("fnn7 + heuristics", fnn7.with_(heuristics=HEURISTICS), seconds)

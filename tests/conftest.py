@@ -22,12 +22,12 @@ def tiny_model():
     """A small trained controller with every heuristic, learned-looking input sets and the local centroid."""
     from nfarm.control.fuzzy import FuzzySpec
     from nfarm.learning.demos import Demonstrations
-    from nfarm.learning.train import TrainSettings, fit
+    from nfarm.learning.train import TrainSettings, train_preset
 
     rng = np.random.default_rng(0)
     obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (300, 3)), rng.uniform(-2, 2, (300, 4))], axis=1)
     actions = 0.05 * np.tanh(np.stack([obs[:, 5], obs[:, 6], obs[:, 5] - obs[:, 6]], axis=1))
     spec = FuzzySpec("tiny", 5, 16, concentrated=True, defuzzifier="local")
-    model, _ = fit(spec, Demonstrations(obs, actions, np.arange(300) // 30), TrainSettings(epochs=40, seed=1))
+    model, _ = train_preset(spec, Demonstrations(obs, actions, np.arange(300) // 30), TrainSettings(epochs=40, seed=1))
     centres = np.tile([0.0, 0.2, 0.45, 0.7, 1.0], (7, 1))
     return model.with_(heuristics=HEURISTICS, network=dataclasses.replace(model.network, input_centres=centres))

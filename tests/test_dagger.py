@@ -89,14 +89,14 @@ def test_dagger_rounds_add_expert_labels_and_the_model_keeps_its_recipe(tmp_path
 def test_learned_centres_lower_the_error_and_survive_saving(tmp_path):
     from nfarm.control.fuzzy import preset
     from nfarm.learning.demos import Demonstrations
-    from nfarm.learning.train import TrainSettings, fit
+    from nfarm.learning.train import TrainSettings, train_preset
 
     rng = np.random.default_rng(0)
     obs = np.concatenate([rng.uniform([0, -2, -2], [3, 2, 2], (300, 3)), rng.uniform(-1, 1, (300, 4))], axis=1)
     actions = 0.05 * np.tanh(8 * obs[:, 5:8].clip(-1, 1))[:, [0, 1, 0]]  # sharp near zero distance
     demos = Demonstrations(obs, actions, np.zeros(300, np.int64))
-    fixed, a = fit(preset("fnn2"), demos, TrainSettings(epochs=200))
-    learned, b = fit(preset("fnn2"), demos, TrainSettings(epochs=200, learn_centres=True))
+    fixed, a = train_preset(preset("fnn2"), demos, TrainSettings(epochs=200))
+    learned, b = train_preset(preset("fnn2"), demos, TrainSettings(epochs=200, learn_centres=True))
     assert b.final_rms < a.final_rms
     assert not np.allclose(learned.input_centres, preset("fnn2").input_centres())
     learned.save(tmp_path / "m.npz")

@@ -12,7 +12,7 @@ from nfarm.control.export import export_onnx, random_memories, random_observatio
 from nfarm.control.fuzzy import preset
 from nfarm.control.heuristics import HEURISTICS, LAYERS
 from nfarm.learning.demos import Demonstrations
-from nfarm.learning.train import TrainSettings, fit
+from nfarm.learning.train import TrainSettings, train_preset
 from nfarm.running.rollout import rollout
 from nfarm.world.scenarios import sample_scenarios
 from nfarm.world.task import KELLY1996 as T
@@ -47,7 +47,7 @@ def plain_models():
     obs = rng.uniform(-2, 2, (200, 7))
     actions = rng.uniform(-0.05, 0.05, (200, 3))
     demos = Demonstrations(obs, actions, np.arange(200) // 20)
-    return {name: fit(preset(name), demos, TrainSettings(epochs=20))[0] for name in ("fnn2", "mlp")}
+    return {name: train_preset(preset(name), demos, TrainSettings(epochs=20))[0] for name in ("fnn2", "mlp")}
 
 
 def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
@@ -128,7 +128,7 @@ def test_onnx_matches_act_for_a_committee_of_deep_rule_bases(tmp_path):
     obs = rng.uniform(-2, 2, (200, 7))
     demos = Demonstrations(obs, rng.uniform(-0.05, 0.05, (200, 3)), np.arange(200) // 20)
     spec = dataclasses.replace(preset("fnn2"), layers=3, members=2)
-    model = fit(spec, demos, TrainSettings(epochs=5))[0].with_(heuristics=HEURISTICS)
+    model = train_preset(spec, demos, TrainSettings(epochs=5))[0].with_(heuristics=HEURISTICS)
     assert model.network.wh.shape == (2, 2 * spec.hidden, 2 * spec.hidden)
     path = export_onnx(model, tmp_path / "deep.onnx")
     assert_matches_act_with_memory(path, model, random_observations(1000, rng=np.random.default_rng(2)), rng)

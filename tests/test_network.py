@@ -8,7 +8,7 @@ from nfarm.control.fuzzy import preset
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.errors import InputError
 from nfarm.learning.demos import Demonstrations
-from nfarm.learning.train import TrainSettings, fit
+from nfarm.learning.train import TrainSettings, train_preset
 from nfarm.world.task import KELLY1996
 
 
@@ -23,16 +23,16 @@ def demos():
 
 @pytest.mark.parametrize("name", ["fnn1", "fnn7", "mlp"])
 def test_training_lowers_the_error(demos, name):
-    model, report = fit(preset(name), demos, TrainSettings(epochs=150, lr=0.01))
+    model, report = train_preset(preset(name), demos, TrainSettings(epochs=150, lr=0.01))
     assert report.rms_history.shape == (150,)
     assert report.final_rms < 0.6 * report.rms_history[0]
     assert model.card["final_rms"] == pytest.approx(report.final_rms)
 
 
 def test_same_seed_same_weights(demos):
-    a, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
-    b, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
-    c, _ = fit(preset("fnn2"), demos, TrainSettings(epochs=20, seed=5))
+    a, _ = train_preset(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
+    b, _ = train_preset(preset("fnn2"), demos, TrainSettings(epochs=20, seed=4))
+    c, _ = train_preset(preset("fnn2"), demos, TrainSettings(epochs=20, seed=5))
     np.testing.assert_array_equal(a.network.w1, b.network.w1)
     assert not np.array_equal(a.network.w1, c.network.w1)
 
@@ -40,7 +40,7 @@ def test_same_seed_same_weights(demos):
 def test_act_is_bounded_and_matches_the_torch_model(demos):
     import torch
 
-    model, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30))
+    model, _ = train_preset(preset("fnn3"), demos, TrainSettings(epochs=30))
     obs = demos.obs[:64]
     action = model.act(obs)
     assert action.shape == (64, 3) and np.all(np.abs(action) <= 0.05)
@@ -53,7 +53,7 @@ def test_act_is_bounded_and_matches_the_torch_model(demos):
 
 
 def test_act_rejects_bad_observations(demos):
-    model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
+    model, _ = train_preset(preset("fnn1"), demos, TrainSettings(epochs=2))
     with pytest.raises(InputError, match="shape"):
         model.act(np.zeros((4, 6)))
     with pytest.raises(InputError, match="finite"):
@@ -61,7 +61,7 @@ def test_act_rejects_bad_observations(demos):
 
 
 def test_save_load_round_trip(tmp_path, demos):
-    model, _ = fit(preset("fnn5"), demos, TrainSettings(epochs=5))
+    model, _ = train_preset(preset("fnn5"), demos, TrainSettings(epochs=5))
     path = tmp_path / "m.npz"
     model.save(path)
     back = NeuroFuzzyController.load(path)
@@ -108,7 +108,7 @@ def test_corrupt_model_files(tmp_path, content):
 
 
 def test_model_with_wrong_shapes(tmp_path, demos):
-    model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
+    model, _ = train_preset(preset("fnn1"), demos, TrainSettings(epochs=2))
     bad = model.with_(network=dataclasses.replace(model.network, w1=model.network.w1[:, :5]))
     bad.save(tmp_path / "m.npz")
     with pytest.raises(InputError, match="shape"):
@@ -117,9 +117,9 @@ def test_model_with_wrong_shapes(tmp_path, demos):
 
 def test_a_committee_trains_apart_saves_and_loads(tmp_path, demos):
     spec = dataclasses.replace(preset("fnn3"), members=2)
-    model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
-    first, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30, seed=3))
-    second, _ = fit(preset("fnn3"), demos, TrainSettings(epochs=30, seed=4))
+    model, report = train_preset(spec, demos, TrainSettings(epochs=30, seed=3))
+    first, _ = train_preset(preset("fnn3"), demos, TrainSettings(epochs=30, seed=3))
+    second, _ = train_preset(preset("fnn3"), demos, TrainSettings(epochs=30, seed=4))
     network = model.network
     np.testing.assert_array_equal(network.member(0).w1, first.network.w1)  # member i has seed + i
     np.testing.assert_array_equal(network.member(1).w2, second.network.w2)
@@ -131,7 +131,7 @@ def test_a_committee_trains_apart_saves_and_loads(tmp_path, demos):
     assert back.spec == spec
     np.testing.assert_array_equal(back.act(demos.obs), model.act(demos.obs))
     with pytest.raises(ValueError, match="one by one"):
-        fit(spec, demos, TrainSettings(epochs=1), init=model)
+        train_preset(spec, demos, TrainSettings(epochs=1), init=model)
     crossed = network.w2.copy()
     crossed[0, -1] = 0.5  # member 1's hidden node feeding member 0's output
     model.with_(network=dataclasses.replace(network, w2=crossed)).save(tmp_path / "x.npz")
@@ -159,7 +159,7 @@ def test_dataset_round_trip_and_bad_files(tmp_path, demos):
 
 def test_a_deep_rule_base_trains_saves_and_loads(tmp_path, demos):
     spec = dataclasses.replace(preset("fnn3"), layers=2, members=2)
-    model, report = fit(spec, demos, TrainSettings(epochs=30, seed=3))
+    model, report = train_preset(spec, demos, TrainSettings(epochs=30, seed=3))
     network = model.network
     assert network.wh.shape == (1, 2 * spec.hidden, 2 * spec.hidden) and network.bh.shape == (1, 2 * spec.hidden)
     assert report.final_rms < report.rms_history[0]
@@ -183,7 +183,7 @@ def test_a_model_file_from_before_deep_rule_bases_loads(tmp_path, demos):
     """Files written before ``layers`` existed have no wh, bh or spec.layers: a one-layer rule base."""
     from nfarm.world.files import read_npz, write_npz
 
-    model, _ = fit(preset("fnn1"), demos, TrainSettings(epochs=2))
+    model, _ = train_preset(preset("fnn1"), demos, TrainSettings(epochs=2))
     model.save(tmp_path / "new.npz")
     arrays, meta = read_npz(tmp_path / "new.npz", "model")
     del arrays["wh"], arrays["bh"], meta["spec"]["layers"]

@@ -34,7 +34,7 @@ from nfarm.control.heuristics import HEURISTICS, LAYERS, start_runs
 from nfarm.control.network import encode_inputs
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.learning.demos import DEFAULT_SAMPLES, make_demos
-from nfarm.learning.train import DEFAULT_EPOCHS, TrainSettings, fit
+from nfarm.learning.train import DEFAULT_EPOCHS, TrainSettings, train_preset
 from nfarm.world.scenarios import EVALUATION_SEED, sample_scenarios, save_scenarios
 from nfarm.world.task import KELLY1996
 
@@ -48,6 +48,7 @@ class BenchSettings:
 
     quick: bool = False
     seed: int = 0
+    """Random seed of the inputs timed and of the fnn7 trained when no model is given."""
     rollout_scenarios: int = 1000
     expert_scenarios: int = 20
     train_epochs: int = DEFAULT_EPOCHS
@@ -138,7 +139,7 @@ def run_bench(
     say: Callable[[str], None] = print,
 ) -> BenchResult:
     """Measure every row; ``model`` is benched as given, else FNN7 is trained (the training row);
-    a linguistic rule base (``rules``) and a flagship (``nfarm fit``'s model) get their rows
+    a linguistic rule base (``rules``) and a flagship (``nfarm train-flagship``'s model) get their rows
     beside the model's."""
     result = BenchResult(asdict(settings), _machine())
     rng = np.random.default_rng(settings.seed)
@@ -219,7 +220,7 @@ def _flagship_rows(
     timer: Timer,
     peak: float,
 ) -> None:
-    """The deployed controller (``nfarm fit``'s): batch 1 and the large batch, with and without its
+    """The deployed controller (``nfarm train-flagship``'s): batch 1 and the large batch, with and without its
     memory, and with its sensor filter where it has one, beside a bare NumPy forward of its rule
     bases and ONNX Runtime on its export."""
     big = max(settings.batches)
@@ -344,7 +345,7 @@ def _train_row(
     say(f"recording {DEFAULT_SAMPLES} demonstration samples")
     demos = make_demos(DEFAULT_SAMPLES, rng=rng)
     say(f"training fnn7 for {settings.train_epochs} epochs")
-    model, report = fit(preset("fnn7"), demos, TrainSettings(epochs=settings.train_epochs, seed=settings.seed))
+    model, report = train_preset(preset("fnn7"), demos, TrainSettings(epochs=settings.train_epochs, seed=settings.seed))
     note = "full-batch Adam, float32"
     if settings.train_epochs != DEFAULT_EPOCHS:
         note += f" (quick: not the {DEFAULT_EPOCHS} epochs)"

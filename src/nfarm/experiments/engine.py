@@ -144,7 +144,7 @@ class Cell:
     def settings(self, spec: StudySpec) -> dict[str, Any]:
         """Everything that fixes this cell's numbers.
 
-        DAgger records its own demonstrations from the cell's seed, as ``nfarm fit`` does.
+        DAgger records its own demonstrations from the cell's seed, as ``nfarm train-flagship`` does.
         """
         dagger = self.recipe == "dagger"
         world = {k: getattr(spec, k) for k, default in WORLD_DEFAULTS.items() if getattr(spec, k) != default}
@@ -526,13 +526,13 @@ def _train_dagger(cell: Cell, spec: StudySpec, task: Any) -> tuple[Any, int, dic
 def _train_on_demos(cell: Cell, spec: StudySpec, demos: Any, task: Any) -> tuple[Any, dict[str, Any]]:
     """The other recipes: fit on the first ``cell.samples`` demonstrations; the model and its resolved settings."""
     from nfarm.learning.demos import Demonstrations
-    from nfarm.learning.train import TrainSettings, fit
+    from nfarm.learning.train import TrainSettings, train_preset
 
     subset = Demonstrations(
         demos.obs[: cell.samples], demos.actions[: cell.samples], demos.episode[: cell.samples], demos.settings
     )
     train = TrainSettings(**spec.train, seed=cell.seed, learn_centres=cell.recipe == "learned")
-    model, _ = fit(_spec_of(cell.preset), subset, train, task=task)
+    model, _ = train_preset(_spec_of(cell.preset), subset, train, task=task)
     if cell.recipe == "heuristics":
         from nfarm.control.heuristics import HEURISTICS
 

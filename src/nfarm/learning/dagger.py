@@ -34,7 +34,7 @@ from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.expert.planner import REPLAN_EVERY, Expert
 from nfarm.learning.demos import DEFAULT_SAMPLES, Demonstrations, Recording, record_demos, samples_from_runs
-from nfarm.learning.train import TrainSettings, fit, versions
+from nfarm.learning.train import TrainSettings, train_preset, versions
 from nfarm.running.parallel import background_pool, process_map, submit
 from nfarm.running.rollout import Trajectories, default_workers, rollout
 from nfarm.world.noise import Noise, SensorFilter
@@ -48,7 +48,9 @@ STATES_PER_RUN = 150  # a stalled run adds no more than this many (near-identica
 
 @dataclass(frozen=True)
 class DaggerSettings:
-    """How the flagship is trained; the defaults are ``nfarm fit``'s."""
+    """How the flagship is trained; the defaults are ``nfarm train-flagship``'s (alias ``nfarm fit``).
+
+    The first sentence of a field's docstring is the help of its option there (:mod:`nfarm.apps.options`)."""
 
     spec: FuzzySpec = FLAGSHIP
     initial_samples: int = DEFAULT_SAMPLES
@@ -58,14 +60,14 @@ class DaggerSettings:
     scenarios_per_iteration: int = 150
     """Learner runs whose states the expert labels in each round."""
     candidates_per_iteration: int = 1000
-    """Fresh scenarios the learner runs in each round; its failures are labelled first, then
-    successes up to ``scenarios_per_iteration`` runs."""
+    """Fresh scenarios the learner runs in each round, its failures labelled first. Its successes are
+    labelled after them, up to ``scenarios_per_iteration`` runs."""
     label_every: int = 1
     """The expert labels one in this many of the states a run visited (states one step apart
     get nearly the same label; 2 halves the labels, see docs/flagship.md)."""
     heuristics: tuple[str, ...] = HEURISTICS
-    """Heuristics of the deployed controller; the learner collects its states with the stateless
-    ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
+    """The safety layers (heuristics) of the deployed controller. The learner collects its states with the
+    stateless ones alone (without ``escape``), so DAgger sees, and labels, the cycles it goes round."""
     margin: float = LAYER_SETTINGS.margin
     """The safety margin [m]: the clearance the expert plans with and the controller's layers keep."""
     sensor_filter: bool = True
@@ -92,6 +94,8 @@ class DaggerSettings:
     learn_centres: bool = False
     """Train the input sets' centres with the network (ANFIS)."""
     seed: int = 0
+    """Random seed of the recipe: its scenarios, data draws and training. The k-th of several runs
+    (``train_flagship``'s ``runs``) is seeded seed + k."""
     workers: int = field(default_factory=default_workers)
 
     def training(self, epochs: int, seed: int, lr: float | None = None) -> TrainSettings:
@@ -198,7 +202,7 @@ scenarios, two runs' joined in about 98% (docs/worlds.md); more rule bases of on
 
 
 def default_runs(task: Task) -> int:
-    """How many independent DAgger runs ``nfarm fit`` joins by default in ``task`` (the moving world's
+    """How many independent DAgger runs ``nfarm train-flagship`` joins by default in ``task`` (the moving world's
     flagship is one run's)."""
     if task.several:
         return CLUTTER_RUNS
@@ -256,7 +260,7 @@ def train_run(
     """Demonstrations, then DAgger rounds; returns the deployed controller and a report.
 
     ``keep_data``: the report also holds the aggregated data set and the runs it came from
-    (:class:`DaggerData`, which ``nfarm fit --save-data`` writes); the model is the same either way.
+    (:class:`DaggerData`, which ``nfarm train-flagship --save-data`` writes); the model is the same either way.
 
     ``task``: the world it is trained for (:data:`nfarm.world.task.TASKS`). In a variant the expert plans
     in the true world of every state (all obstacles, as they stand at that step), while the data
@@ -344,7 +348,9 @@ class _DaggerRun:
     def first_model(self, first: Demonstrations) -> None:
         """The first learner, trained on the first data set, which starts the aggregated data."""
         s = self.settings
-        model, _ = fit(self.single, first, s.training(s.first_epochs, s.seed), task=self.task, progress=self.progress)
+        model, _ = train_preset(
+            self.single, first, s.training(s.first_epochs, s.seed), task=self.task, progress=self.progress
+        )
         self.model = self._guarded(model)
         self._aggregate(first.obs, first.actions)
 
@@ -404,7 +410,7 @@ class _DaggerRun:
         s = self.settings
         sample = _draw(self.data, new, s.round_samples, self.draw)
         train = s.training(s.epochs, s.seed + labelled.number)
-        model, report = fit(self.single, sample, train, task=self.task, init=self.model)
+        model, report = train_preset(self.single, sample, train, task=self.task, init=self.model)
         self.model = self._guarded(model)
         success = float(np.mean(labelled.tried.outcome == SUCCESS))
         self.rounds.append(
@@ -435,7 +441,7 @@ class _DaggerRun:
                 members = submit(pool, _member, [self.single] * n, [self.data] * n, [s] * n, extra, [self.task] * n)
             if s.polish_epochs and s.iterations:
                 train = s.training(s.polish_epochs, s.seed + s.iterations + 1, lr=s.lr / 3)
-                self.model, _ = fit(
+                self.model, _ = train_preset(
                     self.single, self.data, train, task=self.task, init=self.model, progress=self.progress
                 )
             if extra:
@@ -589,10 +595,12 @@ def _member(
     """A further committee member: a fresh rule base trained on all the aggregated data."""
     seed = settings.seed + settings.iterations + 1 + index
     later = settings.member_epochs // 4
-    model, _ = fit(spec, data, settings.training(settings.member_epochs - later, seed), task=task, progress=progress)
+    model, _ = train_preset(
+        spec, data, settings.training(settings.member_epochs - later, seed), task=task, progress=progress
+    )
     if later:
         train = settings.training(later, seed, lr=settings.lr / 3)
-        model, _ = fit(spec, data, train, task=task, init=model, progress=progress)
+        model, _ = train_preset(spec, data, train, task=task, init=model, progress=progress)
     return model
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 LABELS_OF_FIT = 408_623 + 2150
-"""Expert labels ``nfarm fit`` used with its defaults (docs/flagship.md: 408,623 DAgger and
+"""Expert labels ``nfarm train-flagship`` used with its defaults (docs/flagship.md: 408,623 DAgger and
 expert-run labels, plus the 2150 paper-protocol demonstrations)."""
 
 
@@ -93,7 +93,7 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     },
     "default": {
         "expert": {},
-        "nfarm-dagger": {"seeds": 3, "curve_scenarios": 200},  # nfarm fit's defaults
+        "nfarm-dagger": {"seeds": 3, "curve_scenarios": 200},  # nfarm train-flagship's defaults
         "nfarm-dagger-crisp": {"seeds": 3, "curve_scenarios": 200},
         "ppo": {
             "env_steps": 2_000_000,

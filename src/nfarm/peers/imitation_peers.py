@@ -1,12 +1,12 @@
 """The ``imitation`` library's behaviour cloning (``bc.BC``) and DAgger (``SimpleDAggerTrainer``),
-with nfarm's expert as their expert and ``nfarm fit``'s label budget.
+with nfarm's expert as their expert and ``nfarm train-flagship``'s label budget.
 
 imitation 1.0.1 pins Gymnasium ~0.29 and stable-baselines3 ~2.2.1, older than nfarm's, so this
 module runs in an environment of its own (``.venv-imitation``, docs/peers.md) and imports no
 nfarm module that needs Gymnasium 1: :class:`ArmEnv029` is the task for Gymnasium 0.29, stepped
 by nfarm's own rules (``nfarm.running.rollout.legal_step``, ``Task.judge``), its action scaled to [-1, 1].
 
-The expert's label of a state is what ``nfarm fit`` labels with: the planner's mean move over its
+The expert's label of a state is what ``nfarm train-flagship`` labels with: the planner's mean move over its
 next five steps (``Expert.smoothed_moves``, ``nfarm.learning.dagger.LABEL_HORIZON``), divided by 0.05.
 Behaviour cloning learns from the expert's own runs from random starts (``samples_from_runs``,
 the same labels), at each label count of the budget; DAgger collects its labels with imitation's
@@ -147,7 +147,7 @@ def _run_bc(peer: str, settings: dict[str, Any], context: Context, scratch: str)
     task, counts = context.task, sorted(settings["labels"])
     rng = np.random.default_rng([context.seed, 2])
     obs, actions, have = [], [], 0
-    while have < counts[-1]:  # the expert's runs from random starts, labelled as nfarm fit labels them
+    while have < counts[-1]:  # the expert's runs from random starts, labelled as nfarm train-flagship labels them
         batch = sample_scenarios(max(8, (counts[-1] - have) // 60), rng=rng, task=task)
         runs = rollout(Expert(task), batch, task=task, workers=default_workers())
         demos = samples_from_runs(runs, batch, task, horizon=LABEL_HORIZON)

@@ -1,5 +1,5 @@
 """nfarm's own entries beside the peers: the expert (the planner every label comes from) and the
-flagship's recipe, ``nfarm fit`` (DAgger with the expert), at the run's budget."""
+flagship's recipe, ``nfarm train-flagship`` (DAgger with the expert), at the run's budget."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def _expert(context: Context) -> dict[str, Any]:
 
 
 def _dagger(peer: str, settings: dict[str, Any], context: Context) -> dict[str, Any]:
-    """``nfarm fit``'s recipe, one training per seed; ``nfarm-dagger-crisp`` is the same with the
+    """``nfarm train-flagship``'s recipe, one training per seed; ``nfarm-dagger-crisp`` is the same with the
     plain network's crisp inputs and outputs in place of the fuzzy encoding (``n_sets=0``)."""
     from nfarm.learning.dagger import DaggerSettings, train_flagship
     from nfarm.running.rollout import rollout

@@ -2,7 +2,7 @@
 
 Recorded sessions (optionally merged with expert demonstrations under the
 paper's protocol; in a variant of the task, on its random scenarios) train a preset
-with ``nfarm.learning.train.fit``; the model is saved into the data folder and evaluated with
+with ``nfarm.learning.train.train_preset``; the model is saved into the data folder and evaluated with
 ``nfarm.running.evaluate`` on seeded scenarios of the task.
 """
 
@@ -91,7 +91,7 @@ class TrainJob:
 
     def _train(self) -> dict[str, Any]:
         from nfarm.learning.demos import make_demos
-        from nfarm.learning.train import TrainSettings, fit
+        from nfarm.learning.train import TrainSettings, train_preset
         from nfarm.running.evaluate import evaluate, expert_verdicts
         from nfarm.world.scenarios import sample_scenarios
 
@@ -102,7 +102,7 @@ class TrainJob:
             parts.append(make_demos(s.expert_samples, rng=np.random.default_rng(s.seed), task=self.task))
         demos = merge(parts)
         self._update(phase=f"training {s.preset} on {len(demos)} samples", done=0, total=s.epochs)
-        model, report = fit(
+        model, report = train_preset(
             preset(s.preset),
             demos,
             TrainSettings(epochs=s.epochs, seed=s.seed),
