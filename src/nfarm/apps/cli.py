@@ -319,8 +319,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
     option_from(p, d, "expert_scenarios", type=_count)
     show = f"all six: {', '.join(d.heuristics)}"
     option_from(p, d, "heuristics", type=_heuristics, show=show, note="comma-separated names, 'all' or 'none'")
-    # FuzzySpec (nfarm.control.fuzzy) documents layers and members, not hidden
-    _option(p, "--hidden", d.spec.hidden, "nodes per hidden layer of a rule base", type=_positive)
+    option_from(p, d.spec, "hidden", type=_positive)
     option_from(p, d.spec, "layers", type=_positive)
     option_from(p, d.spec, "members", type=_positive)
     text = "independent DAgger runs (seeds SEED, SEED+1, ...) whose committees join into one"

@@ -33,6 +33,7 @@ class FuzzySpec:
     name: str
     n_sets: int
     hidden: int
+    """Nodes per hidden layer of a rule base."""
     concentrated: bool = False
     defuzzifier: str = "centroid"
     """``centroid`` (the paper's) or ``local``: the centroid of the strongest output set
