@@ -41,7 +41,6 @@ from collections.abc import Callable
 import numpy as np
 
 from nfarm.control import reactive
-from nfarm.control.reactive import reactive_step, step_onto_goal
 from nfarm.world.task import KELLY1996, Task
 
 LAYERS = ("limits", "collisions", "oscillation", "approach", "slide")
@@ -73,24 +72,22 @@ def guard(
     margin: float = reactive.LAYER_SETTINGS.margin,
 ) -> np.ndarray:
     """``policy(obs)`` passed through the named heuristics, keeping ``margin`` [m] of clearance;
-    obs (n, 7) -> (n, 3)."""
+    obs (n, 7) -> (n, 3).
+
+    The policy runs here (with ``oscillation``, once more on the observations after its command);
+    the layers are the compiled controller's own row kernel (:func:`nfarm.control.realtime.guard_rows`),
+    the one copy of their formulas, so every back-end's layers are one arithmetic."""
+    from nfarm.control import realtime  # realtime imports this module
+
     step = policy(obs)
     if not names:
         return step
-    theta, obstacle, goal = task.world_from_obs(obs)
-    now = task.clearance(theta, obstacle) if {"approach", "slide", "collisions"} & set(names) else None
-    world = (obstacle, task, task.obstacle_radius + margin, now)
+    after = None
     if "oscillation" in names:
-        step = _avoid_reversal(policy, step, theta, obstacle, goal, task)
-    if "limits" in names:
-        step = within_limits(theta, step, task)
-    if "approach" in names:
-        step = _approach(theta, step, goal, world)
-    if "slide" in names:
-        step = _slide(theta, step, goal, world, keep_limits="limits" in names)
-    if "collisions" in names:
-        step = _avoid_contact(theta, step, world, keep_limits="limits" in names)
-    return step
+        theta, obstacle, goal = task.world_from_obs(obs)
+        after = policy(task.observe(theta + step, obstacle, goal))
+    flags = [name in names for name in ("oscillation", "limits", "collisions", "approach", "slide")]
+    return realtime.guard_rows(obs, step, after, realtime.world_params(task, margin), flags)
 
 
 def check_margin(margin: float) -> float:
@@ -161,109 +158,3 @@ def within_limits(
     margin = reactive.LAYER_SETTINGS.limit_margin if margin is None else margin
     low, high = task.qlim[:, 0] + margin, task.qlim[:, 1] - margin
     return np.clip(theta + step, np.minimum(low, theta), np.maximum(high, theta)) - theta
-
-
-def _safe(theta: np.ndarray, step: np.ndarray, world: tuple) -> np.ndarray:
-    """Where theta + step keeps the margin (``world``: obstacle, task, radius + margin, theta's own
-    clearance), or, from inside it, comes no closer to the obstacle."""
-    obstacle, task, keep, now = world
-    after = task.clearance(theta + step, obstacle)
-    return (after >= keep) | (after >= now)
-
-
-def _avoid_contact(theta: np.ndarray, step: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
-    obstacle, task = world[:2]
-    step = step.copy()
-    bad = ~_safe(theta, step, world)
-    for fraction in reactive.LAYER_SETTINGS.shorter:
-        if not bad.any():
-            return step
-        rows = np.flatnonzero(bad)
-        trial = step[rows] * fraction
-        ok = _safe(theta[rows], trial, _rows(world, rows))
-        step[rows[ok]] = trial[ok]
-        bad[rows[ok]] = False
-    if bad.any():
-        rows = np.flatnonzero(bad)
-        away = _away_from_obstacle(theta[rows], obstacle[rows], task)
-        if keep_limits:
-            away = within_limits(theta[rows], away, task)
-        ok = _safe(theta[rows], away, _rows(world, rows))
-        step[rows] = np.where(ok[:, None], away, 0.0)
-    return step
-
-
-def _rows(world: tuple, rows: np.ndarray) -> tuple:
-    obstacle, task, keep, now = world
-    return obstacle[rows], task, keep, now[rows]
-
-
-def _clearance_gradient(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
-    """d clearance / d theta by forward differences, (n, 3)."""
-    delta = reactive.LAYER_SETTINGS.gradient_step
-    base = task.clearance(theta, obstacle)
-    moved = theta[:, None, :] + delta * np.eye(3)
-    return (task.clearance(moved, obstacle[:, None, :]) - base[:, None]) / delta
-
-
-def _away_from_obstacle(theta: np.ndarray, obstacle: np.ndarray, task: Task) -> np.ndarray:
-    """A full step up the gradient of the clearance."""
-    grad = _clearance_gradient(theta, obstacle, task)
-    largest = np.max(np.abs(grad), axis=-1, keepdims=True)
-    return task.max_step * grad / np.maximum(largest, 1e-12)
-
-
-def _approach(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple) -> np.ndarray:
-    task, settings = world[1], reactive.LAYER_SETTINGS
-    distance = np.linalg.norm(task.fkine(theta) - goal, axis=-1)
-    near = np.flatnonzero(distance < settings.approach_radius)
-    if not len(near):
-        return step
-    direct = step_onto_goal(theta[near], goal[near], settings.approach_iterations, task)
-    after = np.linalg.norm(task.fkine(theta[near] + direct) - goal[near], axis=-1)
-    take = (after < distance[near] - settings.approach_gain) & _safe(theta[near], direct, _rows(world, near))
-    step = step.copy()
-    step[near[take]] = direct[take]
-    return step
-
-
-def _slide(theta: np.ndarray, step: np.ndarray, goal: np.ndarray, world: tuple, keep_limits: bool) -> np.ndarray:
-    bad = np.flatnonzero(~_safe(theta, step, world))
-    if not len(bad):
-        return step
-    obstacle, task, keep, now = _rows(world, bad)
-    theta_b, settings = theta[bad], reactive.LAYER_SETTINGS
-    goalward = step_onto_goal(theta_b, goal[bad], settings.slide_iterations, task)
-    normal = _clearance_gradient(theta_b, obstacle, task)
-    unit = normal / np.maximum(np.sum(normal * normal, axis=-1, keepdims=True), 1e-12)  # normal / |normal|^2
-    into = np.minimum(np.sum(goalward * normal, axis=-1, keepdims=True), 0.0)
-    deficit = keep + settings.slide_clearance - now
-    slide = goalward - into * unit + np.maximum(deficit, 0.0)[:, None] * unit
-    largest = np.max(np.abs(slide), axis=-1, keepdims=True)
-    slide = slide * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
-    if keep_limits:
-        slide = within_limits(theta_b, slide, task)
-    take = _safe(theta_b, slide, _rows(world, bad))
-    step = step.copy()
-    step[bad[take]] = slide[take]
-    return step
-
-
-def _avoid_reversal(
-    policy: Callable[[np.ndarray], np.ndarray],
-    step: np.ndarray,
-    theta: np.ndarray,
-    obstacle: np.ndarray,
-    goal: np.ndarray,
-    task: Task,
-) -> np.ndarray:
-    after = policy(task.observe(theta + step, obstacle, goal))
-    dot = np.sum(step * after, axis=-1)
-    norms = np.linalg.norm(step, axis=-1) * np.linalg.norm(after, axis=-1)
-    reverses = dot < reactive.LAYER_SETTINGS.reversal * np.maximum(norms, 1e-12)
-    if not reverses.any():
-        return step
-    # the way out: a reactive step toward the goal and off the obstacle
-    step = step.copy()
-    step[reverses] = reactive_step(theta[reverses], obstacle[reverses], goal[reverses], repel=True, task=task)
-    return step

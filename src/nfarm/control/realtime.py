@@ -1,23 +1,25 @@
 """The real-time path: the whole controller, heuristics and escape's memory included, as compiled kernels.
 
 A decision is normalise -> fuzzify -> hidden layer(s) -> output memberships -> defuzzify (centroid
-or local) -> clip, then the safety layers of :mod:`nfarm.control.heuristics`, with the same arithmetic as
-the NumPy reference (``NeuroFuzzyController.numpy_act`` with :func:`nfarm.control.heuristics.guard`) and
-the PyTorch module, except that the rule bases run in float32 (their commands agree to float32
-rounding). A fuzzified input has at most two non-zero memberships per variable, so the first
-hidden layer sums 14 weight rows instead of 105; a committee's later layers are its members'
-blocks, and a row whose driver is one rule base alone (escape) runs that one only. A call is one
-numba kernel, row by row, escape's memory included; batches from ``PARALLEL_ROWS`` rows up are
-spread over the cores (``prange``). (Float32 matrix products through NumPy's BLAS were measured
-in their place and were not faster on the 2-core machine: docs/performance.md.) Kernels are
-cached on disk (``cache=True``): only the very first run compiles. Their point-to-segment
-distance is :mod:`nfarm.world.geometry_kernels`' (shared with the planner's), whose edits their cache
-does not see (see there). The safety layers' settings (:class:`nfarm.control.reactive.LayerSettings`)
-travel in the parameter vector, not as globals, so that a cached kernel never keeps a setting that
-has since changed (numba's cache freezes the globals it read). The sensor filter
-(:class:`nfarm.world.noise.SensorFilter`) has its kernels here too, on the same geometry, its
-constants in a vector of their own (:func:`filter_settings`); behind a controller, filter and
-controller are one call (:meth:`CompiledController.act_filtered`).
+or local) -> clip, then the safety layers of :mod:`nfarm.control.heuristics`. The layers' row
+kernels here (:func:`_guard` and what it calls) are the one copy of their formulas: NumPy's
+:func:`nfarm.control.heuristics.guard` runs them on any policy's commands (:func:`guard_rows`), and
+the torch graph (:mod:`nfarm.control.export_graph`) is their traced counterpart. The network has the
+same arithmetic as the NumPy reference (``NeuroFuzzyController.numpy_act``) and the PyTorch module,
+except that the rule bases run in float32 (their commands agree to float32 rounding). A fuzzified
+input has at most two non-zero memberships per variable, so the first hidden layer sums 14 weight
+rows instead of 105; a committee's later layers are its members' blocks, and a row whose driver is
+one rule base alone (escape) runs that one only. A call is one numba kernel, row by row, escape's
+memory included; batches from ``PARALLEL_ROWS`` rows up are spread over the cores (``prange``).
+(Float32 matrix products through NumPy's BLAS were measured in their place and were not faster on
+the 2-core machine: docs/performance.md.) Kernels are cached on disk (``cache=True``): only the very
+first run compiles. Their point-to-segment distance is :mod:`nfarm.world.geometry_kernels`' (shared
+with the planner's), whose edits their cache does not see (see there). The safety layers' settings
+(:class:`nfarm.control.reactive.LayerSettings`) travel in the parameter vector, not as globals, so
+that a cached kernel never keeps a setting that has since changed (numba's cache freezes the globals
+it read). The sensor filter (:class:`nfarm.world.noise.SensorFilter`) has its kernels here too, on
+the same geometry, its constants in a vector of their own (:func:`filter_settings`); behind a
+controller, filter and controller are one call (:meth:`CompiledController.act_filtered`).
 """
 
 from __future__ import annotations
@@ -181,8 +183,6 @@ def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float,
     """The normalisers, set centres, task and tuning constants as one float64 vector (see :func:`_unpack`)."""
     from nfarm.control.fuzzy import input_normalizer, output_normalizer
 
-    # the settings as they are now: the kernels read them from params, never a cache
-    *tuning, shorter = astuple(replace(reactive.LAYER_SETTINGS, margin=margin))
     inputs, outputs = input_normalizer(task), output_normalizer(task)
     parts = (
         inputs.low,
@@ -191,20 +191,38 @@ def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float,
         out_centres,
         outputs.low,
         outputs.high - outputs.low,
-        task.link_lengths,
-        task.qlim,
-        [task.obstacle_radius, task.max_step],
-        tuning,
-        shorter,
+        world_params(task, margin),
     )
     return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
+
+
+def world_params(task: Task, margin: float) -> np.ndarray:
+    """The parameter vector's world part (:func:`_unpack_world`): link lengths (3), qlim (6), radius,
+    max step, the layers' settings in field order with ``margin`` in its place, ``shorter`` last."""
+    # the settings as they are now: the kernels read them from params, never a cache
+    *tuning, shorter = astuple(replace(reactive.LAYER_SETTINGS, margin=margin))
+    parts = (task.link_lengths, task.qlim, [task.obstacle_radius, task.max_step], tuning, shorter)
+    return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
+
+
+def guard_rows(obs: np.ndarray, command: np.ndarray, after: np.ndarray | None, world: np.ndarray, flags) -> np.ndarray:
+    """:func:`_guard` of each row: the layers ``flags`` (oscillation, limits, collisions, approach,
+    slide) over ``command`` (n, 3) for obs (n, 7), ``after`` (n, 3) the policy's command one step
+    later (None without oscillation), ``world`` :func:`world_params`'; (n, 3). heuristics.guard's
+    layers."""
+    obs = np.ascontiguousarray(obs, dtype=np.float64)
+    command = np.ascontiguousarray(command, dtype=np.float64)
+    after = np.zeros_like(command) if after is None else np.ascontiguousarray(after, dtype=np.float64)
+    out = np.empty((len(obs), 3))
+    _guard_rows(obs, command, after, world, tuple(bool(f) for f in flags), out)
+    return out
 
 
 @numba.njit(cache=True)
 def _unpack(params, layout):  # pragma: no cover
     """Views into ``params``: (net, world), as the kernels below take them."""
     n_sets = layout[0]
-    at = np.cumsum(np.array([0, 7, 7, 7 * n_sets, 3 * n_sets, 3, 3, 3, 6]))
+    at = np.cumsum(np.array([0, 7, 7, 7 * n_sets, 3 * n_sets, 3, 3]))
     net = (
         params[at[0] : at[1]],
         params[at[1] : at[2]],
@@ -213,14 +231,14 @@ def _unpack(params, layout):  # pragma: no cover
         params[at[4] : at[5]],
         params[at[5] : at[6]],
     )
-    world = (
-        params[at[6] : at[7]],
-        params[at[7] : at[8]].reshape(3, 2),
-        params[at[8]],
-        params[at[8] + 1],
-        params[at[8] + 2 :],  # the layers' settings
-    )
-    return net, world
+    return net, _unpack_world(params[at[6] :])
+
+
+@numba.njit(cache=True)
+def _unpack_world(world):  # pragma: no cover
+    """Views into the world part of the parameters (:func:`world_params`): (lengths, qlim (3, 2),
+    radius, max step, the layers' settings), as the kernels below take them."""
+    return world[0:3], world[3:9].reshape(3, 2), world[9], world[10], world[11:]
 
 
 @numba.njit(cache=True)
@@ -417,7 +435,7 @@ def _clears(theta, step, ox, oy, lengths, keep, now, settled):  # pragma: no cov
 
 @numba.njit(cache=True)
 def _safe(theta, step, ox, oy, world, now):  # pragma: no cover
-    """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer than
+    """The layers' test of a step: theta + step keeps the margin or, from inside it, comes no closer than
     ``now``, theta's own clearance."""
     lengths, _, radius, _, tuning = world
     return _clears(theta, step, ox, oy, lengths, radius + tuning[MARGIN], now, True)
@@ -609,6 +627,14 @@ def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cove
             away = _within_limits(theta, away, qlim, tuning[LIMIT_MARGIN])
         step = away if _safe(theta, away, ox, oy, world, now) else np.zeros(3)
     out[:] = step
+
+
+@numba.njit(cache=True)
+def _guard_rows(obs, command, after, world, flags, out):  # pragma: no cover
+    """_guard of each row of obs (n, 7), command and after (n, 3), into out (n, 3): :func:`guard_rows`."""
+    unpacked = _unpack_world(world)
+    for r in range(obs.shape[0]):
+        _guard(obs[r], command[r], after[r], False, unpacked, flags, out[r])
 
 
 @numba.njit(cache=True)
