@@ -11,7 +11,7 @@ import torch
 from nfarm.control import reactive
 from nfarm.control.fuzzy import input_normalizer, output_normalizer
 from nfarm.control.neurofuzzy import NeuroFuzzyController
-from nfarm.world.task import nearest_on_segment, segment_distance
+from nfarm.world import task as task_geometry
 
 
 class Controller(torch.nn.Module):
@@ -226,45 +226,25 @@ class Controller(torch.nn.Module):
         return jx * vx[:, None] + jy * vy[:, None]
 
     def repulsion(self, points: Any, theta: Any, obstacle: Any) -> Any:
-        reach, strength = self.settings.repulsion_range, self.settings.repulsion_gain
-        push = [torch.zeros_like(theta[:, 0]) for _ in range(3)]
-        for link in range(3):
-            nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1], torch)
-            away = nearest - obstacle
-            surface = torch.clamp(distance - self.radius, min=1e-3)
-            gain = torch.where(
-                surface < reach,
-                strength * (1 / surface - 1 / reach),
-                torch.zeros_like(surface),
-            )
-            direction = away / torch.clamp(distance, min=1e-9)[:, None]
-            for joint in range(link + 1):
-                lever = nearest - points[:, joint]
-                push[joint] = push[joint] + gain * (-lever[:, 1] * direction[:, 0] + lever[:, 0] * direction[:, 1])
-        return torch.stack(push, dim=-1)
+        settings = self.settings
+        return reactive.repulsion_of(
+            points, obstacle, self.radius, settings.repulsion_range, settings.repulsion_gain, torch
+        )
 
     # -- the task (nfarm.world.task) ------------------------------------------
 
     def fkine_all(self, theta: Any) -> Any:
-        absolute = torch.cumsum(theta, dim=-1)
-        steps = torch.stack([torch.cos(absolute), torch.sin(absolute)], dim=-1) * self.lengths[:, None]
-        points = torch.cumsum(steps, dim=-2)
-        return torch.cat([torch.zeros_like(points[..., :1, :]), points], dim=-2)
+        return task_geometry.fkine_all(theta, self.lengths, torch)
 
     def observe(self, theta: Any, obstacle: Any, goal: Any) -> Any:
-        e = self.fkine_all(theta)[:, 3]
-        return torch.cat([theta, obstacle - e, goal - e], dim=-1)
+        return task_geometry.observe(theta, obstacle, goal, self.lengths, torch)
 
     def world_from_obs(self, obs: Any) -> tuple[Any, Any, Any]:
-        theta = obs[:, :3]
-        e = self.fkine_all(theta)[:, 3]
-        return theta, obs[:, 3:5] + e, obs[:, 5:7] + e
+        return task_geometry.world_from_obs(obs, self.lengths, torch)
 
     def clearance(self, theta: Any, obstacle: Any) -> Any:
         """Distance from the obstacle to the nearest link; theta (..., 3), obstacle (..., 2)."""
-        points = self.fkine_all(theta)
-        links = segment_distance(obstacle[..., None, :], points[..., :3, :], points[..., 1:, :], torch)
-        return torch.amin(links, dim=-1)
+        return task_geometry.clearance(theta, obstacle, self.lengths, torch)
 
 
 def _sigmoid(x: Any) -> Any:

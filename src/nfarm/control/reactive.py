@@ -6,6 +6,7 @@ approach and slide heuristics the constrained step onto the goal."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -77,20 +78,27 @@ def toward_goal(
 
 def repulsion(theta: np.ndarray, obstacle: np.ndarray, task: Task = KELLY1996) -> np.ndarray:
     """Joint step pushing each link's nearest point off the obstacle, inside the range; (n, 3)."""
-    reach, strength = LAYER_SETTINGS.repulsion_range, LAYER_SETTINGS.repulsion_gain
-    points = task.fkine_all(theta)  # (n, 4, 2)
-    push = np.zeros_like(theta)
+    settings = LAYER_SETTINGS
+    points = task.fkine_all(theta)
+    return repulsion_of(points, obstacle, task.obstacle_radius, settings.repulsion_range, settings.repulsion_gain)
+
+
+def repulsion_of(points: Any, obstacle: Any, radius: float, reach: float, strength: float, xp: Any = np) -> Any:
+    """:func:`repulsion` from the joint positions (n, 4, 2), pushing inside ``reach`` [m] of the
+    surface with ``strength``, in what NumPy and PyTorch share (``xp``, as
+    :func:`nfarm.world.task.nearest_on_segment`): NumPy's and the ONNX graph's. The kernels' scalar
+    copy is in ``nfarm.control.realtime._reactive_step``."""
+    push = [xp.zeros_like(points[:, 0, 0]) for _ in range(3)]
     for link in range(3):
-        nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1])
+        nearest, distance = nearest_on_segment(obstacle, points[:, link], points[:, link + 1], xp)
         away = nearest - obstacle
-        surface = np.maximum(distance - task.obstacle_radius, 1e-3)
-        gain = np.where(surface < reach, strength * (1 / surface - 1 / reach), 0.0)
-        direction = away / np.maximum(distance, 1e-9)[:, None]
+        surface = (distance - radius).clip(1e-3, None)
+        gain = xp.where(surface < reach, strength * (1 / surface - 1 / reach), 0 * surface)
+        direction = away / distance.clip(1e-9, None)[:, None]
         for joint in range(link + 1):  # joints up to this link move the nearest point
             lever = nearest - points[:, joint]
-            column = np.stack([-lever[:, 1], lever[:, 0]], axis=-1)
-            push[:, joint] += gain * np.sum(column * direction, -1)
-    return push
+            push[joint] = push[joint] + gain * (-lever[:, 1] * direction[:, 0] + lever[:, 0] * direction[:, 1])
+    return xp.stack(push, axis=-1)
 
 
 def reactive_step(

@@ -90,13 +90,7 @@ class Task:
 
     def fkine_all(self, theta: np.ndarray) -> np.ndarray:
         """Joint positions p0, p1, p2 and end-effector e, of shape (..., 4, 2)."""
-        theta = np.asarray(theta, dtype=float)
-        absolute = np.cumsum(theta, axis=-1)  # link angles from the base's x axis
-        steps = np.stack([np.cos(absolute), np.sin(absolute)], axis=-1)
-        steps = steps * np.asarray(self.link_lengths)[:, None]
-        points = np.cumsum(steps, axis=-2)
-        base = np.zeros(points.shape[:-2] + (1, 2))
-        return np.concatenate([base, points], axis=-2)
+        return fkine_all(np.asarray(theta, dtype=float), np.asarray(self.link_lengths))
 
     def fkine(self, theta: np.ndarray) -> np.ndarray:
         """End-effector position e of shape (..., 2)."""
@@ -112,10 +106,9 @@ class Task:
 
     def clearance(self, theta: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
         """Distance from the obstacle centre to the nearest link, of shape (...)."""
-        points = self.fkine_all(theta)
-        return segment_distance(
-            np.asarray(obstacle, dtype=float)[..., None, :], points[..., :3, :], points[..., 1:, :]
-        ).min(axis=-1)
+        return clearance(
+            np.asarray(theta, dtype=float), np.asarray(obstacle, dtype=float), np.asarray(self.link_lengths)
+        )
 
     def touches(self, theta: np.ndarray, obstacle: np.ndarray) -> np.ndarray:
         """True where some link is closer than the obstacle radius to its centre."""
@@ -153,15 +146,11 @@ class Task:
         theta1, theta2, theta3, xo - xe, yo - ye, xg - xe, yg - ye.
         """
         theta = np.asarray(theta, dtype=float)
-        e = self.fkine(theta)
-        return np.concatenate([theta, np.asarray(obstacle) - e, np.asarray(goal) - e], axis=-1)
+        return observe(theta, np.asarray(obstacle), np.asarray(goal), np.asarray(self.link_lengths))
 
     def world_from_obs(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Invert :meth:`observe`: (theta, obstacle, goal) from observations (..., 7)."""
-        obs = np.asarray(obs, dtype=float)
-        theta = obs[..., :3]
-        e = self.fkine(theta)
-        return theta, obs[..., 3:5] + e, obs[..., 5:7] + e
+        return world_from_obs(np.asarray(obs, dtype=float), np.asarray(self.link_lengths))
 
     def judge(self, theta: np.ndarray, obstacle: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Outcome code of a newly reached configuration, in TASK.md's order.
@@ -218,6 +207,38 @@ def nearest_on_segment(point: Any, a: Any, b: Any, xp: Any = np) -> tuple[Any, A
     nearest = a + t.clip(0.0, 1.0)[..., None] * ab
     offset = nearest - point
     return nearest, xp.sqrt((offset * offset).sum(-1))
+
+
+def fkine_all(theta: Any, lengths: Any, xp: Any = np) -> Any:
+    """Joint positions p0, p1, p2 and end-effector e (..., 4, 2) of joint angles theta (..., 3) and
+    link lengths (3,), in what NumPy and PyTorch share (``xp``, as :func:`nearest_on_segment`):
+    :meth:`Task.fkine_all` and the ONNX graph's. The kernels' scalar copy is
+    ``nfarm.control.realtime._points``."""
+    absolute = theta.cumsum(-1)  # link angles from the base's x axis
+    steps = xp.stack([xp.cos(absolute), xp.sin(absolute)], axis=-1) * lengths[:, None]
+    points = steps.cumsum(-2)
+    return xp.concatenate([xp.zeros_like(points[..., :1, :]), points], axis=-2)
+
+
+def clearance(theta: Any, obstacle: Any, lengths: Any, xp: Any = np) -> Any:
+    """Distance from the obstacle centre (..., 2) to the nearest link of theta (..., 3), of shape (...):
+    :meth:`Task.clearance` and the ONNX graph's (``xp`` as :func:`fkine_all`)."""
+    points = fkine_all(theta, lengths, xp)
+    return xp.amin(segment_distance(obstacle[..., None, :], points[..., :3, :], points[..., 1:, :], xp), axis=-1)
+
+
+def observe(theta: Any, obstacle: Any, goal: Any, lengths: Any, xp: Any = np) -> Any:
+    """The controller's seven inputs (..., 7): :meth:`Task.observe` and the ONNX graph's."""
+    e = fkine_all(theta, lengths, xp)[..., 3, :]
+    return xp.concatenate([theta, obstacle - e, goal - e], axis=-1)
+
+
+def world_from_obs(obs: Any, lengths: Any, xp: Any = np) -> tuple[Any, Any, Any]:
+    """(theta, obstacle, goal) of observations (..., 7), :func:`observe` inverted:
+    :meth:`Task.world_from_obs` and the ONNX graph's."""
+    theta = obs[..., :3]
+    e = fkine_all(theta, lengths, xp)[..., 3, :]
+    return theta, obs[..., 3:5] + e, obs[..., 5:7] + e
 
 
 def segment_distance(point: Any, a: Any, b: Any, xp: Any = np) -> Any:
