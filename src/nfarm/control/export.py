@@ -3,12 +3,12 @@ defuzzification, clipping and the model's heuristics, as one graph (n, 7) -> (n,
 with ``escape``, (obs (n, 7), memory (n, 3)) -> (dtheta (n, 3), next_memory (n, 3)), every
 driver computed for every row and each row's taken.
 
-The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of
-``nfarm.control.fuzzy``, ``nfarm.control.heuristics``, ``nfarm.control.reactive`` and ``nfarm.world.task``)
-without data-dependent control flow: every branch the NumPy code takes row by
-row is computed for all rows and chosen with ``where``. It runs in float64 but for the rule
-bases, which run in float32 as in :mod:`nfarm.control.realtime`, so ONNX Runtime's output matches
-``act`` to float32 rounding (the tests hold it to 1e-5).
+The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of ``nfarm.control.fuzzy``
+and of the safety layers' row kernels in ``nfarm.control.realtime``; its geometry is
+``nfarm.world.task``'s array functions on torch) without data-dependent control flow: every branch
+the NumPy code takes row by row is computed for all rows and chosen with ``where``. It runs in
+float64 but for the rule bases, which run in float32 as in :mod:`nfarm.control.realtime`, so ONNX
+Runtime's output matches ``act`` to float32 rounding (the tests hold it to 1e-5).
 PyTorch and onnxscript are needed to export; running the file needs only
 ``onnxruntime`` and NumPy.
 """

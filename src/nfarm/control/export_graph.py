@@ -1,5 +1,12 @@
 """The torch module that :mod:`nfarm.control.export` writes as its ONNX graph (:class:`Controller`); that module's
-docstring says how it re-states :meth:`NeuroFuzzyController.act`."""
+docstring says how it re-states :meth:`NeuroFuzzyController.act`.
+
+Its geometry is :mod:`nfarm.world.task`'s array functions (``fkine_all``, ``clearance``, ``observe``,
+``world_from_obs``, ``nearest_on_segment``) and :func:`nfarm.control.reactive.repulsion_of`, run on
+torch (``xp=torch``). The safety layers and the damped-least-squares steps stay written here: their one
+copy is the numba row kernels of :mod:`nfarm.control.realtime`, which ONNX cannot trace, so each
+method below is the traced counterpart of the kernel it names, and tests/test_export.py holds them
+together."""
 
 from __future__ import annotations
 
@@ -109,6 +116,9 @@ class Controller(torch.nn.Module):
     # -- the heuristics (nfarm.control.heuristics) ------------------------------
 
     def guard(self, obs: Any, driver: Any = None) -> Any:
+        """The safety layers: the traced counterpart of ``nfarm.control.realtime._guard`` (numba row
+        kernels cannot be an ONNX graph, so the layers stay here in torch, every branch taken for every
+        row and chosen with ``where``); tests/test_export.py holds them together."""
         step = self.raw(obs, driver)
         theta, obstacle, goal = self.world_from_obs(obs)
         reactive = None if driver is None else driver == self.drivers - 1  # escape's last driver
@@ -135,12 +145,13 @@ class Controller(torch.nn.Module):
         return step
 
     def safe(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
-        """heuristics._safe: theta + step keeps the margin or, from inside it, comes no closer
-        than ``now``, theta's own clearance."""
+        """Theta + step keeps the margin or, from inside it, comes no closer than ``now``, theta's own
+        clearance: the traced counterpart of ``realtime._safe``; tests/test_export.py holds them together."""
         after = self.clearance(theta + step, obstacle)
         return (after >= self.keep) | (after >= now)
 
     def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
+        """The traced counterpart of ``realtime._approach``; tests/test_export.py holds them together."""
         distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
         direct = self.step_onto_goal(theta, goal, self.settings.approach_iterations)
         after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
@@ -149,6 +160,7 @@ class Controller(torch.nn.Module):
         return torch.where(take[:, None], direct, step)
 
     def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
+        """The traced counterpart of ``realtime._slide``; tests/test_export.py holds them together."""
         goalward = self.step_onto_goal(theta, goal, self.settings.slide_iterations)
         normal = self.clearance_gradient(theta, obstacle)
         unit = normal / torch.clamp(torch.sum(normal * normal, -1, keepdim=True), min=1e-12)
@@ -163,6 +175,7 @@ class Controller(torch.nn.Module):
         return torch.where(take[:, None], slide, step)
 
     def clearance_gradient(self, theta: Any, obstacle: Any) -> Any:
+        """The traced counterpart of ``realtime._clearance_gradient``; tests/test_export.py holds them together."""
         delta = self.settings.gradient_step
         moved = theta[:, None, :] + delta * torch.eye(3, dtype=theta.dtype)
         probes = torch.cat([moved, theta[:, None, :]], dim=1)
@@ -170,13 +183,16 @@ class Controller(torch.nn.Module):
         return (clear[:, :3] - clear[:, 3:4]) / delta
 
     def within_limits(self, theta: Any, step: Any) -> Any:
+        """The traced counterpart of ``realtime._within_limits``; tests/test_export.py holds them together."""
         margin = self.settings.limit_margin
         low, high = self.qlim[:, 0] + margin, self.qlim[:, 1] - margin
         floor, ceiling = torch.minimum(low, theta), torch.maximum(high, theta)
         return torch.minimum(torch.maximum(theta + step, floor), ceiling) - theta
 
     def avoid_contact(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
-        # every candidate of the NumPy cascade is judged at once: the command, its shorter
+        """The ``collisions`` layer, the traced counterpart of ``realtime._guard``'s last part
+        (with ``_away_from_obstacle``); tests/test_export.py holds them together."""
+        # every candidate of the kernel's cascade is judged at once: the command, its shorter
         # versions, and the step away from the obstacle
         fractions = (1.0, *self.settings.shorter)
         probes = torch.cat([theta[:, None, :] + step[:, None, :] * f for f in fractions], dim=1)
@@ -196,6 +212,7 @@ class Controller(torch.nn.Module):
     # -- the reactive steps (nfarm.control.reactive) ----------------------------
 
     def step_onto_goal(self, theta: Any, goal: Any, iterations: int) -> Any:
+        """The traced counterpart of ``realtime._step_onto_goal``; tests/test_export.py holds them together."""
         margin = self.settings.limit_margin
         low, high = self.qlim[:, 0] + margin, self.qlim[:, 1] - margin
         step = torch.zeros_like(theta)
@@ -207,6 +224,7 @@ class Controller(torch.nn.Module):
         return step
 
     def reactive_step(self, theta: Any, obstacle: Any, goal: Any) -> Any:
+        """The traced counterpart of ``realtime._reactive_step``; tests/test_export.py holds them together."""
         points = self.fkine_all(theta)
         step = self.damped_step(points, goal, self.settings.damping) + self.repulsion(points, theta, obstacle)
         largest = torch.amax(torch.abs(step), dim=-1, keepdim=True)
@@ -214,7 +232,9 @@ class Controller(torch.nn.Module):
         return torch.minimum(torch.maximum(theta + step, self.qlim[:, 0]), self.qlim[:, 1]) - theta
 
     def damped_step(self, points: Any, goal: Any, damping: float) -> Any:
-        """J^T (J J^T + damping^2 I)^-1 (goal - e), the damped-least-squares step toward the goal."""
+        """J^T (J J^T + damping^2 I)^-1 (goal - e), the damped-least-squares step toward the goal: the
+        traced counterpart of ``realtime._damped_step`` (its closed-form 2 x 2 solve, not NumPy's
+        ``reactive.toward_goal``); tests/test_export.py holds them together."""
         lever = points[:, 3:4, :] - points[:, :3, :]
         jx, jy = -lever[..., 1], lever[..., 0]  # the Jacobian's rows, (n, 3) each
         ex, ey = (goal - points[:, 3, :]).unbind(-1)
@@ -226,6 +246,7 @@ class Controller(torch.nn.Module):
         return jx * vx[:, None] + jy * vy[:, None]
 
     def repulsion(self, points: Any, theta: Any, obstacle: Any) -> Any:
+        """NumPy's own formula (``reactive.repulsion_of``), in torch."""
         settings = self.settings
         return reactive.repulsion_of(
             points, obstacle, self.radius, settings.repulsion_range, settings.repulsion_gain, torch
@@ -234,16 +255,19 @@ class Controller(torch.nn.Module):
     # -- the task (nfarm.world.task) ------------------------------------------
 
     def fkine_all(self, theta: Any) -> Any:
+        """``nfarm.world.task.fkine_all`` in torch."""
         return task_geometry.fkine_all(theta, self.lengths, torch)
 
     def observe(self, theta: Any, obstacle: Any, goal: Any) -> Any:
+        """``nfarm.world.task.observe`` in torch."""
         return task_geometry.observe(theta, obstacle, goal, self.lengths, torch)
 
     def world_from_obs(self, obs: Any) -> tuple[Any, Any, Any]:
+        """``nfarm.world.task.world_from_obs`` in torch."""
         return task_geometry.world_from_obs(obs, self.lengths, torch)
 
     def clearance(self, theta: Any, obstacle: Any) -> Any:
-        """Distance from the obstacle to the nearest link; theta (..., 3), obstacle (..., 2)."""
+        """``nfarm.world.task.clearance`` in torch: theta (..., 3), obstacle (..., 2)."""
         return task_geometry.clearance(theta, obstacle, self.lengths, torch)
 
 

@@ -24,10 +24,12 @@
   then the reactive step), and so on round; every driver's command passes
   through the stateless layers.
 
-The stateless layers work from the observation alone (the world is rebuilt from
-it), so they give the same answer through a rollout, an environment or an
-exported model. ``escape`` keeps one row of memory per run (:func:`start_runs`,
-:func:`drive`); ``nfarm``'s rollouts carry it, and a single decision (``act``)
+The stateless layers work from the observation alone (the world is rebuilt from it), so they give
+the same answer through a rollout, an environment or an exported model. Their formulas are written
+once, as the compiled controller's row kernels (:func:`nfarm.control.realtime.guard_rows`, which
+:func:`guard` runs on any policy's commands); the ONNX graph's torch copy is their traced
+counterpart (:mod:`nfarm.control.export_graph`). ``escape`` keeps one row of memory per run
+(:func:`start_runs`, :func:`drive`); ``nfarm``'s rollouts carry it, and a single decision (``act``)
 is the first driver's.
 
 Their constants are one object, :class:`nfarm.control.reactive.LayerSettings`; every back-end

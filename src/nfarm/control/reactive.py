@@ -1,7 +1,11 @@
 """Reactive steps from the geometry alone: damped least squares toward the goal, and a
 repulsive potential field off the obstacle. The ``greedy`` and ``field`` baselines are
-these steps; the oscillation heuristic uses the field step as its way out, and the
-approach and slide heuristics the constrained step onto the goal."""
+these steps, in NumPy (``toward_goal`` solves its 2 x 2 system with ``numpy.linalg.solve``, and
+the baselines' runs stay as they were). The safety layers' own steps (the field step as the
+oscillation layer's way out, the constrained step onto the goal of ``approach`` and ``slide``) are
+the row kernels of :mod:`nfarm.control.realtime` (``_reactive_step``, ``_step_onto_goal``), which
+:func:`nfarm.control.heuristics.guard` runs; they agree with these to float rounding
+(tests/test_realtime.py)."""
 
 from __future__ import annotations
 
@@ -111,19 +115,3 @@ def reactive_step(
     largest = np.max(np.abs(step), axis=-1, keepdims=True)
     step = step * np.minimum(1.0, task.max_step / np.maximum(largest, 1e-12))
     return np.clip(theta + step, task.qlim[:, 0], task.qlim[:, 1]) - theta
-
-
-def step_onto_goal(theta: np.ndarray, goal: np.ndarray, iterations: int, task: Task = KELLY1996) -> np.ndarray:
-    """The step that brings the end-effector nearest the goal within the step bound and the joint
-    limits: damped least squares, iterated, clipped to both after each iteration; (n, 3).
-
-    Where a joint is held at its limit the others take over its share of the motion.
-    """
-    settings = LAYER_SETTINGS
-    low, high = task.qlim[:, 0] + settings.limit_margin, task.qlim[:, 1] - settings.limit_margin
-    step = np.zeros_like(theta)
-    for _ in range(iterations):
-        pull = toward_goal(theta + step, goal, task, settings.onto_goal_damping)
-        step = np.clip(step + pull, -task.max_step, task.max_step)
-        step = np.clip(theta + step, low, high) - theta
-    return step

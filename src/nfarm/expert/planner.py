@@ -497,7 +497,12 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
 @numba.njit(cache=True)
 def _dls_kernel(theta, gx, gy, lengths, bound, low, high, iterations):  # pragma: no cover
     """Damped-least-squares steps toward (gx, gy) from each row of ``theta`` (m, 3),
-    kept inside the box |step| <= bound and the limits [low, high]."""
+    kept inside the box |step| <= bound and the limits [low, high].
+
+    The same formula as ``nfarm.control.realtime._step_onto_goal`` (damping 0.01) but not the same
+    arithmetic: the levers here are partial sums of the link vectors and the angles are summed in
+    another order, so the two round differently; one shared kernel would change the expert's plans
+    or the controller's (and DAgger's) numbers, so each keeps its own."""
     out = np.zeros_like(theta)
     for n in range(theta.shape[0]):
         s0 = s1 = s2 = 0.0
