@@ -191,12 +191,21 @@ def test_the_kernels_take_the_layers_settings_as_they_are_now(rng, monkeypatch):
     )
 
 
-def test_the_kernels_positions_are_the_settings_fields_in_order():
-    """realtime's named positions (constants numba can freeze) are LayerSettings' fields in field
-    order, so that the packed vector and the kernels' reading of it cannot drift apart."""
-    names = [f.name for f in fields(LayerSettings)]
-    assert [getattr(realtime, name.upper()) for name in names] == list(range(len(names)))
-    assert names[-1] == "shorter"  # the one tuple, to the end of the vector
+def test_the_kernels_read_the_layers_settings_by_name():
+    """The kernels take LayerSettings as a record with a field per setting (no positions to keep in
+    step), the controller's margin in ``margin``; another set of fields is another record type, so a
+    cached kernel is never reused for it."""
+    record = realtime.layer_record(0.03)[0]
+    assert record.dtype.names == tuple(f.name for f in fields(LayerSettings))
+    for f in fields(LayerSettings):
+        expected = 0.03 if f.name == "margin" else getattr(LAYER_SETTINGS, f.name)
+        np.testing.assert_array_equal(record[f.name], expected)
+    before, original = realtime.layer_record(0.03).dtype, reactive.LAYER_SETTINGS
+    try:
+        reactive.LAYER_SETTINGS = replace(original, shorter=(0.5, 0.25, 0.125))
+        assert realtime.layer_record(0.03).dtype != before
+    finally:
+        reactive.LAYER_SETTINGS = original
 
 
 def test_a_controller_keeps_its_own_margin_in_the_kernels_as_in_numpy(rng):

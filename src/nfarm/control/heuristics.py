@@ -89,7 +89,7 @@ def guard(
         theta, obstacle, goal = task.world_from_obs(obs)
         after = policy(task.observe(theta + step, obstacle, goal))
     flags = [name in names for name in ("oscillation", "limits", "collisions", "approach", "slide")]
-    return realtime.guard_rows(obs, step, after, realtime.world_params(task, margin), flags)
+    return realtime.guard_rows(obs, step, after, task, margin, flags)
 
 
 def check_margin(margin: float) -> float:

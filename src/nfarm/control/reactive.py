@@ -23,8 +23,8 @@ class LayerSettings:
     them: what makes two runs of the same heuristics the same. Every back-end reads the default
     instance, :data:`LAYER_SETTINGS`: the NumPy layers and steps when they run, the compiled
     kernels and the torch graph when a controller is packed for them, and ``nfarm reproduce``'s
-    flagship checkpoint (``dataclasses.asdict``). The kernels' parameter vector holds the fields in
-    this order (:mod:`nfarm.control.realtime`), ``shorter`` last."""
+    flagship checkpoint (``dataclasses.asdict``). The kernels read the fields by name from a record
+    (:func:`nfarm.control.realtime.layer_record`)."""
 
     margin: float = 0.02
     """[m] default safety margin: the clearance every command keeps (one reference-noise sigma_p),

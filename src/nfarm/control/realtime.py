@@ -15,9 +15,10 @@ memory included; batches from ``PARALLEL_ROWS`` rows up are spread over the core
 the 2-core machine: docs/performance.md.) Kernels are cached on disk (``cache=True``): only the very
 first run compiles. Their point-to-segment distance is :mod:`nfarm.world.geometry_kernels`' (shared
 with the planner's), whose edits their cache does not see (see there). The safety layers' settings
-(:class:`nfarm.control.reactive.LayerSettings`) travel in the parameter vector, not as globals, so
-that a cached kernel never keeps a setting that has since changed (numba's cache freezes the globals
-it read). The sensor filter (:class:`nfarm.world.noise.SensorFilter`) has its kernels here too, on
+(:class:`nfarm.control.reactive.LayerSettings`) travel as an argument, a record with a field per
+setting read by name (:func:`layer_record`), not as globals, so that a cached kernel never keeps a
+setting that has since changed (numba's cache freezes the globals it read) and no list of positions
+restates the fields. The sensor filter (:class:`nfarm.world.noise.SensorFilter`) has its kernels here too, on
 the same geometry, its constants in a vector of their own (:func:`filter_settings`); behind a
 controller, filter and controller are one call (:meth:`CompiledController.act_filtered`).
 """
@@ -25,7 +26,7 @@ controller, filter and controller are one call (:meth:`CompiledController.act_fi
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numba
 import numpy as np
@@ -40,41 +41,19 @@ TILE = 4  # rows the kernels take through the rule bases together, each weight r
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
-(
-    MARGIN,
-    MAX_MARGIN,
-    LIMIT_MARGIN,
-    DAMPING,
-    ONTO_GOAL_DAMPING,
-    REPULSION_RANGE,
-    REPULSION_GAIN,
-    GRADIENT_STEP,
-    APPROACH_RADIUS,
-    APPROACH_GAIN,
-    APPROACH_ITERATIONS,
-    SLIDE_ITERATIONS,
-    SLIDE_CLEARANCE,
-    REVERSAL,
-    PROGRESS,
-    STUCK_STEPS,
-    SHORTER,
-) = range(17)
-"""Where each field of :class:`nfarm.control.reactive.LayerSettings` lies in the parameter vector's
-tuning part, which holds them in field order (SHORTER's fractions to the end); MARGIN's place holds
-the controller's own margin. Written out rather than derived: numba's cache keeps the globals a
-kernel read, and sees edits to this file only; tests/test_realtime.py holds them to the fields."""
 
 
 @dataclass(frozen=True)
 class CompiledController:
     """One controller packed for the kernels (:func:`compile_controller`): the rule bases' weights
-    in one float32 vector, every other number in one float64 vector, the sizes and switches in an
-    int64 vector, so a call passes three arrays."""
+    in one float32 vector, the other numbers in one float64 vector, the layers' settings in a
+    record, the sizes and switches in an int64 vector, so a call passes four arrays."""
 
     params: np.ndarray
     """in_low (7), in_span (7), in_centres (7 S), out_centres (3 S), out_low (3), out_span (3),
-    link lengths (3), qlim (6), radius, max step, the layers' settings (``LayerSettings``' fields
-    in order, the controller's margin in ``margin``'s place, ``shorter`` to the end)."""
+    link lengths (3), qlim (6), radius, max step."""
+    layers: np.ndarray
+    """The layers' settings, :func:`layer_record`: the controller's margin in ``margin``."""
     weights: np.ndarray
     """float32: w1t (n_in, H), b1 (H), wh (L-1, M, W, W), bh (L-1, H), w2 (M, P, W), b2 (M P), with
     M rule bases of W hidden nodes (H = M W) and P output memberships each; each member's blocks
@@ -109,7 +88,7 @@ class CompiledController:
         escape's memory after it; obs (n, 7) checked, memory (n, 3)."""
         after = np.array(memory, dtype=np.float64, order="C")
         which = np.empty(len(obs), np.int64)
-        if after.shape != (len(obs), 3) or not _remember(obs, after, self.params, self.layout, which):
+        if after.shape != (len(obs), 3) or not _remember(obs, after, self.layers, self.layout, which):
             check_memory(after, len(obs), self.drivers)  # says what is wrong
         return self._act(obs, which, True, all_cores), after
 
@@ -122,7 +101,9 @@ class CompiledController:
         None where the memory is not such (the filter's own path says what is wrong)."""
         obs, memory = np.ascontiguousarray(obs), np.ascontiguousarray(memory)
         action, after = np.empty((len(obs), 3)), np.empty(memory.shape)
-        if _filtered_act(obs, memory, settings, escape, self.params, self.weights, self.layout, action, after):
+        if _filtered_act(
+            obs, memory, settings, escape, self.params, self.layers, self.weights, self.layout, action, after
+        ):
             return action, after
         return None
 
@@ -130,7 +111,7 @@ class CompiledController:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
         kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
-        kernel(obs, which, self.params, self.weights, self.layout, guarded, out)
+        kernel(obs, which, self.params, self.layers, self.weights, self.layout, guarded, out)
         return out
 
 
@@ -151,11 +132,11 @@ def compile_controller(
     n_sets = np.asarray(in_centres).reshape(7, -1).shape[1]
     members = len(b2) // (3 * max(n_sets, 1))
     net = _member_blocks(w1, b1, w2, b2, wh, bh, members)
-    params = _pack_params(in_centres, out_centres, margin, task)
+    params = _pack_params(in_centres, out_centres, task)
     packed = np.concatenate([np.asarray(w, dtype=np.float32).reshape(-1) for w in net])
     flags = (defuzzifier == "local", *(name in heuristics for name in _LAYOUT_HEURISTICS))
     layout = np.array([n_sets, len(b1), *flags, members, len(wh) + 1], dtype=np.int64)
-    return CompiledController(params, packed, layout)
+    return CompiledController(params, layer_record(margin), packed, layout)
 
 
 _LAYOUT_HEURISTICS = ("oscillation", "limits", "collisions", "approach", "slide")
@@ -179,8 +160,8 @@ def _member_blocks(
     )
 
 
-def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float, task: Task) -> np.ndarray:
-    """The normalisers, set centres, task and tuning constants as one float64 vector (see :func:`_unpack`)."""
+def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, task: Task) -> np.ndarray:
+    """The normalisers, set centres and task as one float64 vector (see :func:`_unpack`)."""
     from nfarm.control.fuzzy import input_normalizer, output_normalizer
 
     inputs, outputs = input_normalizer(task), output_normalizer(task)
@@ -191,35 +172,48 @@ def _pack_params(in_centres: np.ndarray, out_centres: np.ndarray, margin: float,
         out_centres,
         outputs.low,
         outputs.high - outputs.low,
-        world_params(task, margin),
+        world_params(task),
     )
     return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
 
 
-def world_params(task: Task, margin: float) -> np.ndarray:
+def world_params(task: Task) -> np.ndarray:
     """The parameter vector's world part (:func:`_unpack_world`): link lengths (3), qlim (6), radius,
-    max step, the layers' settings in field order with ``margin`` in its place, ``shorter`` last."""
-    # the settings as they are now: the kernels read them from params, never a cache
-    *tuning, shorter = astuple(replace(reactive.LAYER_SETTINGS, margin=margin))
-    parts = (task.link_lengths, task.qlim, [task.obstacle_radius, task.max_step], tuning, shorter)
+    max step."""
+    parts = (task.link_lengths, task.qlim, [task.obstacle_radius, task.max_step])
     return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1) for p in parts])
 
 
-def guard_rows(obs: np.ndarray, command: np.ndarray, after: np.ndarray | None, world: np.ndarray, flags) -> np.ndarray:
+def layer_record(margin: float) -> np.ndarray:
+    """The layers' settings as the kernels read them: a one-row record array with a float64 field
+    per field of :class:`nfarm.control.reactive.LayerSettings`, by name (``shorter`` an array),
+    ``margin`` in its place. The settings as they are now, never a cache's: the record's fields are
+    part of a compiled kernel's signature, so a change to the settings' fields compiles anew."""
+    values = asdict(replace(reactive.LAYER_SETTINGS, margin=margin))
+    shape = {name: np.shape(value) for name, value in values.items()}
+    record = np.zeros(1, dtype=[(name, np.float64, shape[name]) for name in values])
+    for name, value in values.items():
+        record[0][name] = value
+    return record
+
+
+def guard_rows(
+    obs: np.ndarray, command: np.ndarray, after: np.ndarray | None, task: Task, margin: float, flags
+) -> np.ndarray:
     """:func:`_guard` of each row: the layers ``flags`` (oscillation, limits, collisions, approach,
     slide) over ``command`` (n, 3) for obs (n, 7), ``after`` (n, 3) the policy's command one step
-    later (None without oscillation), ``world`` :func:`world_params`'; (n, 3). heuristics.guard's
+    later (None without oscillation), in ``task`` with ``margin`` [m]; (n, 3). heuristics.guard's
     layers."""
     obs = np.ascontiguousarray(obs, dtype=np.float64)
     command = np.ascontiguousarray(command, dtype=np.float64)
     after = np.zeros_like(command) if after is None else np.ascontiguousarray(after, dtype=np.float64)
     out = np.empty((len(obs), 3))
-    _guard_rows(obs, command, after, world, tuple(bool(f) for f in flags), out)
+    _guard_rows(obs, command, after, world_params(task), layer_record(margin), tuple(bool(f) for f in flags), out)
     return out
 
 
 @numba.njit(cache=True)
-def _unpack(params, layout):  # pragma: no cover
+def _unpack(params, layers, layout):  # pragma: no cover
     """Views into ``params``: (net, world), as the kernels below take them."""
     n_sets = layout[0]
     at = np.cumsum(np.array([0, 7, 7, 7 * n_sets, 3 * n_sets, 3, 3]))
@@ -231,14 +225,16 @@ def _unpack(params, layout):  # pragma: no cover
         params[at[4] : at[5]],
         params[at[5] : at[6]],
     )
-    return net, _unpack_world(params[at[6] :])
+    return net, _unpack_world(params[at[6] :], layers)
 
 
 @numba.njit(cache=True)
-def _unpack_world(world):  # pragma: no cover
-    """Views into the world part of the parameters (:func:`world_params`): (lengths, qlim (3, 2),
-    radius, max step, the layers' settings), as the kernels below take them."""
-    return world[0:3], world[3:9].reshape(3, 2), world[9], world[10], world[11:]
+def _unpack_world(world, layers):  # pragma: no cover
+    """Views into the world part of the parameters (:func:`world_params`) and the layers' settings
+    (:func:`layer_record`): (lengths, qlim (3, 2), radius, max step, the settings' one-row record array, read as
+    ``tuning[0].margin``: numba passes a record by reference, so a tuple holds its array), as the
+    kernels below take them."""
+    return world[0:3], world[3:9].reshape(3, 2), world[9], world[10], layers
 
 
 @numba.njit(cache=True)
@@ -438,7 +434,7 @@ def _safe(theta, step, ox, oy, world, now):  # pragma: no cover
     """The layers' test of a step: theta + step keeps the margin or, from inside it, comes no closer than
     ``now``, theta's own clearance."""
     lengths, _, radius, _, tuning = world
-    return _clears(theta, step, ox, oy, lengths, radius + tuning[MARGIN], now, True)
+    return _clears(theta, step, ox, oy, lengths, radius + tuning[0].margin, now, True)
 
 
 @numba.njit(cache=True)
@@ -477,13 +473,13 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
     """reactive.reactive_step(repel=True) for one configuration."""
     lengths, qlim, radius, max_step, tuning = world
     p = _points(theta, lengths)
-    step = _damped_step(p, gx, gy, tuning[DAMPING])
+    step = _damped_step(p, gx, gy, tuning[0].damping)
     for link in range(3):
         nx, ny, distance = nearest_on_segment(ox, oy, p[link, 0], p[link, 1], p[link + 1, 0], p[link + 1, 1])
         awx, awy = nx - ox, ny - oy
         surface = max(distance - radius, 1e-3)
-        reach = tuning[REPULSION_RANGE]
-        gain = tuning[REPULSION_GAIN] * (1 / surface - 1 / reach) if surface < reach else 0.0
+        reach = tuning[0].repulsion_range
+        gain = tuning[0].repulsion_gain * (1 / surface - 1 / reach) if surface < reach else 0.0
         scale = max(distance, 1e-9)
         dirx, diry = awx / scale, awy / scale
         for joint in range(link + 1):
@@ -499,7 +495,7 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _clearance_gradient(theta, ox, oy, world):  # pragma: no cover
-    lengths, delta = world[0], world[4][GRADIENT_STEP]
+    lengths, delta = world[0], world[4][0].gradient_step
     base = _clearance(theta, ox, oy, lengths)
     grad = np.empty(3)
     for i in range(3):
@@ -523,10 +519,10 @@ def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
     lengths, qlim, _, max_step, tuning = world
     step = np.zeros(3)
     for _ in range(iterations):
-        pull = _damped_step(_points(theta + step, lengths), gx, gy, tuning[ONTO_GOAL_DAMPING])
+        pull = _damped_step(_points(theta + step, lengths), gx, gy, tuning[0].onto_goal_damping)
         for i in range(3):
             moved = min(max(step[i] + pull[i], -max_step), max_step)
-            low, high = qlim[i, 0] + tuning[LIMIT_MARGIN], qlim[i, 1] - tuning[LIMIT_MARGIN]
+            low, high = qlim[i, 0] + tuning[0].limit_margin, qlim[i, 1] - tuning[0].limit_margin
             step[i] = min(max(theta[i] + moved, low), high) - theta[i]
     return step
 
@@ -535,12 +531,12 @@ def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
 def _approach(theta, step, e, ox, oy, gx, gy, world, now):  # pragma: no cover
     lengths, tuning = world[0], world[4]
     distance = math.sqrt((e[0] - gx) ** 2 + (e[1] - gy) ** 2)
-    if distance >= tuning[APPROACH_RADIUS]:
+    if distance >= tuning[0].approach_radius:
         return step
-    direct = _step_onto_goal(theta, gx, gy, int(tuning[APPROACH_ITERATIONS]), world)
+    direct = _step_onto_goal(theta, gx, gy, int(tuning[0].approach_iterations), world)
     e2 = _points(theta + direct, lengths)[3]
     after = math.sqrt((e2[0] - gx) ** 2 + (e2[1] - gy) ** 2)
-    if after < distance - tuning[APPROACH_GAIN] and _safe(theta, direct, ox, oy, world, now):
+    if after < distance - tuning[0].approach_gain and _safe(theta, direct, ox, oy, world, now):
         return direct
     return step
 
@@ -550,11 +546,11 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits, now):  # pragma: no cover
     _, qlim, radius, max_step, tuning = world
     if _safe(theta, step, ox, oy, world, now):
         return step
-    goalward = _step_onto_goal(theta, gx, gy, int(tuning[SLIDE_ITERATIONS]), world)
+    goalward = _step_onto_goal(theta, gx, gy, int(tuning[0].slide_iterations), world)
     normal = _clearance_gradient(theta, ox, oy, world)
     scale = max(normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2], 1e-12)
     into = min(goalward[0] * normal[0] + goalward[1] * normal[1] + goalward[2] * normal[2], 0.0)
-    margin = tuning[MARGIN] + tuning[SLIDE_CLEARANCE]
+    margin = tuning[0].margin + tuning[0].slide_clearance
     deficit = max(radius + margin - now, 0.0)
     slide = np.empty(3)
     for i in range(3):
@@ -563,7 +559,7 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits, now):  # pragma: no cover
     largest = max(max(abs(slide[0]), abs(slide[1])), abs(slide[2]))
     slide = slide * min(1.0, max_step / max(largest, 1e-12))
     if limits:
-        slide = _within_limits(theta, slide, qlim, tuning[LIMIT_MARGIN])
+        slide = _within_limits(theta, slide, qlim, tuning[0].limit_margin)
     return slide if _safe(theta, slide, ox, oy, world, now) else step
 
 
@@ -610,32 +606,32 @@ def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cove
         norms = math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2) * math.sqrt(
             after[0] ** 2 + after[1] ** 2 + after[2] ** 2
         )
-        if dot < tuning[REVERSAL] * max(norms, 1e-12):
+        if dot < tuning[0].reversal * max(norms, 1e-12):
             step = _reactive_step(theta, ox, oy, gx, gy, world)
     if limits:
-        step = _within_limits(theta, step, qlim, tuning[LIMIT_MARGIN])
+        step = _within_limits(theta, step, qlim, tuning[0].limit_margin)
     now = _clearance(theta, ox, oy, lengths) if approach or slide or collisions else 0.0
     if approach:
         step = _approach(theta, step, e, ox, oy, gx, gy, world, now)
     if slide:
         step = _slide(theta, step, ox, oy, gx, gy, world, limits, now)
     if collisions and not _safe(theta, step, ox, oy, world, now):
-        for fraction in tuning[SHORTER:]:
+        for fraction in tuning[0].shorter:
             trial = step * fraction
             if _safe(theta, trial, ox, oy, world, now):
                 out[:] = trial
                 return
         away = _away_from_obstacle(theta, ox, oy, world)
         if limits:
-            away = _within_limits(theta, away, qlim, tuning[LIMIT_MARGIN])
+            away = _within_limits(theta, away, qlim, tuning[0].limit_margin)
         step = away if _safe(theta, away, ox, oy, world, now) else np.zeros(3)
     out[:] = step
 
 
 @numba.njit(cache=True)
-def _guard_rows(obs, command, after, world, flags, out):  # pragma: no cover
+def _guard_rows(obs, command, after, world, layers, flags, out):  # pragma: no cover
     """_guard of each row of obs (n, 7), command and after (n, 3), into out (n, 3): :func:`guard_rows`."""
-    unpacked = _unpack_world(world)
+    unpacked = _unpack_world(world, layers)
     for r in range(obs.shape[0]):
         _guard(obs[r], command[r], after[r], False, unpacked, flags, out[r])
 
@@ -663,8 +659,8 @@ def _flags(layout, guarded):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _decide_tile(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
-    net, world = _unpack(params, layout)
+def _decide_tile(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
+    net, world = _unpack(params, layers, layout)
     flags, weights = _flags(layout, guarded), _unpack_weights(weights, layout)
     if np.any(which == REACTIVE) or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]:
         _decide(obs, which, net, weights, layout[2] != 0, world, flags, out)
@@ -673,24 +669,24 @@ def _decide_tile(obs, which, params, weights, layout, guarded, out):  # pragma: 
 
 
 @numba.njit(cache=True)
-def _act_serial(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+def _act_serial(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
     for start in range(0, obs.shape[0], TILE):
         end = start + TILE
-        _decide_tile(obs[start:end], which[start:end], params, weights, layout, guarded, out[start:end])
+        _decide_tile(obs[start:end], which[start:end], params, layers, weights, layout, guarded, out[start:end])
 
 
 @numba.njit(cache=True, parallel=True)
-def _act_parallel(obs, which, params, weights, layout, guarded, out):  # pragma: no cover
+def _act_parallel(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
     for tile in numba.prange((obs.shape[0] + TILE - 1) // TILE):
         start, end = tile * TILE, tile * TILE + TILE
-        _decide_tile(obs[start:end], which[start:end], params, weights, layout, guarded, out[start:end])
+        _decide_tile(obs[start:end], which[start:end], params, layers, weights, layout, guarded, out[start:end])
 
 
 @numba.njit(cache=True)
-def _remember(obs, memory, params, layout, which):  # pragma: no cover
+def _remember(obs, memory, layers, layout, which):  # pragma: no cover
     """heuristics.drive's escape for every run: memory (n, 3) updated in place, each run's driver
     into which (n,) as the kernels number them; False where the memory is not escape's."""
-    tuning = _unpack(params, layout)[1][4]
+    tuning = layers[0]
     members = layout[8]
     drivers = members + 2 if members > 1 else 2
     for n in range(obs.shape[0]):
@@ -698,11 +694,11 @@ def _remember(obs, memory, params, layout, which):  # pragma: no cover
         if math.isnan(best) or math.isnan(since) or not (0 <= driver < drivers and driver == round(driver)):
             return False
         distance = math.hypot(obs[n, 5], obs[n, 6])
-        if distance < best - tuning[PROGRESS]:
+        if distance < best - tuning.progress:
             best, since = distance, 0.0
         else:
             since += 1
-        if since >= tuning[STUCK_STEPS]:
+        if since >= tuning.stuck_steps:
             driver, since = (driver + 1) % drivers, 0.0
         memory[n, 0], memory[n, 1], memory[n, 2] = best, since, driver
         which[n] = REACTIVE if driver == drivers - 1 else int(driver)
@@ -833,7 +829,7 @@ def _filter_settle(state, command, settings, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _filtered_act(obs, memory, settings, escape, params, weights, layout, action, after):  # pragma: no cover
+def _filtered_act(obs, memory, settings, escape, params, layers, weights, layout, action, after):  # pragma: no cover
     """SensorFilter(controller).act_with_memory in one call, serial: memory (n, columns + m) the
     filter's, then the controller's (escape's where ``escape``), into action (n, 3) and after (as
     memory); False where the memory is not such (nothing is then to be read from the outputs)."""
@@ -845,9 +841,9 @@ def _filtered_act(obs, memory, settings, escape, params, weights, layout, action
     inner = after[:, columns:]
     inner[:] = memory[:, columns:]
     which = np.zeros(n, np.int64)
-    if escape and not _remember(filtered, inner, params, layout, which):
+    if escape and not _remember(filtered, inner, layers, layout, which):
         return False
     command = np.empty((n, 3))
-    _act_serial(filtered, which, params, weights, layout, True, command)
+    _act_serial(filtered, which, params, layers, weights, layout, True, command)
     _filter_settle(after, command, settings, action)
     return True
