@@ -201,8 +201,8 @@ def load_spec(path: str | Path) -> StudySpec:
     return spec_from_dict(data, where=str(path), default_name=path.stem)
 
 
-def _grid(grid: dict[str, Any], fail: Any) -> tuple[tuple[str, ...], tuple[int, ...], tuple[str, ...], tuple[int, ...]]:
-    """``[grid]``: the presets, sample counts, recipes and seeds."""
+def _grid(grid: dict[str, Any], fail: Any) -> dict[str, Any]:
+    """``[grid]``: the presets, sample counts, recipes and seeds, as StudySpec fields."""
     _known(grid, {"presets", "samples", "recipes", "seeds"}, "[grid]", fail)
     presets = _list(grid, "presets", str, "[grid]", fail, required=True)
     for name in presets:
@@ -218,11 +218,11 @@ def _grid(grid: dict[str, Any], fail: Any) -> tuple[tuple[str, ...], tuple[int, 
     if "flagship" in presets and set(recipes) != {"dagger"}:
         raise fail("[grid] presets", "the flagship preset is trained only with the dagger recipe")
     seeds = _list(grid, "seeds", int, "[grid]", fail) or (0,)
-    return presets, samples, recipes, seeds
+    return {"presets": presets, "samples": samples, "recipes": recipes, "seeds": seeds}
 
 
-def _data(table: dict[str, Any], fail: Any) -> tuple[int | None, str]:
-    """``[data]``: the demonstration set's seed (or None) and its teacher."""
+def _data(table: dict[str, Any], fail: Any) -> dict[str, Any]:
+    """``[data]``: the demonstration set's seed (or None) and its teacher, as StudySpec fields."""
     _known(table, {"demo_seed", "teacher"}, "[data]", fail)
     demo_seed = table.get("demo_seed")
     if demo_seed is not None and not _is(demo_seed, int):
@@ -230,11 +230,11 @@ def _data(table: dict[str, Any], fail: Any) -> tuple[int | None, str]:
     teacher = table.get("teacher", DEFAULT_TEACHER)
     if teacher not in TEACHERS:
         raise fail("[data] teacher", f"unknown teacher {teacher!r}; choose from {', '.join(TEACHERS)}")
-    return demo_seed, teacher
+    return {"demo_seed": demo_seed, "teacher": teacher}
 
 
-def _training(data: dict[str, Any], fail: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``[train]`` and ``[dagger]``, checked against TrainSettings and DaggerSettings."""
+def _training(data: dict[str, Any], fail: Any) -> dict[str, Any]:
+    """``[train]`` and ``[dagger]``, checked against TrainSettings and DaggerSettings, as StudySpec fields."""
     from nfarm.learning.dagger import DaggerSettings
     from nfarm.learning.train import TrainSettings
 
@@ -242,7 +242,7 @@ def _training(data: dict[str, Any], fail: Any) -> tuple[dict[str, Any], dict[str
     dagger = _settings(
         DaggerSettings, _table(data, "dagger", fail), {"spec", "initial_samples", "seed", "workers"}, "[dagger]", fail
     )
-    return train, dagger
+    return {"train": train, "dagger": dagger}
 
 
 def _evaluation(evaluation: dict[str, Any], fail: Any) -> dict[str, Any]:
@@ -300,19 +300,14 @@ def spec_from_dict(data: dict[str, Any], *, where: str = "spec", default_name: s
 
     tables = {"grid", "data", "train", "dagger", "evaluation", "figures"}
     _known(data, {"name", "description", "task", "keep_models", *tables}, "", fail)
-    presets, samples, recipes, seeds = _grid(_table(data, "grid", fail, required=True), fail)
-    demo_seed, teacher = _data(_table(data, "data", fail), fail)
-    train, dagger = _training(data, fail)
-    figures = _figure_tables(data, fail)
+    grid = _grid(_table(data, "grid", fail, required=True), fail)
+    demos = _data(_table(data, "data", fail), fail)
+    training = _training(data, fail)
+    figures = _figure_tables(data, fail)  # in this order, then StudySpec's arguments: the first defect is reported
     return StudySpec(
-        presets=presets,
-        samples=samples,
-        recipes=recipes,
-        seeds=seeds,
-        demo_seed=demo_seed,
-        teacher=teacher,
-        train=train,
-        dagger=dagger,
+        **grid,
+        **demos,
+        **training,
         **_evaluation(_table(data, "evaluation", fail), fail),
         figures=tuple(_figure(f, k, fail) for k, f in enumerate(figures)),
         **_top(data, default_name, fail),

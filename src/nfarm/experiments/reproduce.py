@@ -564,27 +564,24 @@ def _claim_lines(claims: dict[str, Any]) -> list[str]:
         )
     if "more_sets_lower_rms" in claims:
         x = claims["more_sets_lower_rms"]
-        lines.append(
-            f"- **More fuzzy sets lower the RMS training error by ~50% (paper).** fnn1 "
-            f"{x['fnn1']:.4f} -> best 15-set {x['best_15_sets']:.4f}: {100 * x['reduction']:.0f}% lower. "
-            + ("Confirmed." if x["holds"] else "Not confirmed.")
-        )
+        found = f"fnn1 {x['fnn1']:.4f} -> best 15-set {x['best_15_sets']:.4f}: {100 * x['reduction']:.0f}% lower."
+        lines.append(_verdict("More fuzzy sets lower the RMS training error by ~50% (paper).", found, x["holds"]))
     if "concentrated_sets_gain" in claims:
         x = claims["concentrated_sets_gain"]
         gains = ", ".join(f"{k} {100 * v:+.0f}%" for k, v in x["relative_success_gain"].items())
-        lines.append(
-            f"- **Problem-aware (concentrated) sets improve performance by >25% (paper).** Relative "
-            f"success gain over the uniform preset of the same size: {gains}. "
-            + ("Confirmed." if x["holds"] else "Not confirmed on every pair.")
-        )
+        found = f"Relative success gain over the uniform preset of the same size: {gains}."
+        claim = "Problem-aware (concentrated) sets improve performance by >25% (paper)."
+        lines.append(_verdict(claim, found, x["holds"], "Not confirmed on every pair."))
     if "fuzzification_helps" in claims:
         x = claims["fuzzification_helps"]
-        lines.append(
-            f"- **A plain network without fuzzification fails to generalise (paper).** mlp "
-            f"{100 * x['mlp_success']:.1f}% success vs best FNN {100 * x['best_fnn_success']:.1f}%. "
-            + ("Confirmed." if x["holds"] else "Not confirmed.")
-        )
+        found = f"mlp {100 * x['mlp_success']:.1f}% success vs best FNN {100 * x['best_fnn_success']:.1f}%."
+        lines.append(_verdict("A plain network without fuzzification fails to generalise (paper).", found, x["holds"]))
     return lines
+
+
+def _verdict(claim: str, found: str, holds: bool, otherwise: str = "Not confirmed.") -> str:
+    """A findings bullet: the paper's ``claim`` in bold, what this run ``found``, and whether it ``holds``."""
+    return f"- **{claim}** {found} " + ("Confirmed." if holds else otherwise)
 
 
 def _flagship_line(f: dict[str, Any], r: dict[str, Any]) -> str:
