@@ -92,9 +92,9 @@ def _bench(data: dict[str, Any]) -> str:
     return targets_markdown(data)
 
 
-FLAGSHIP_CELLS = (  # what docs/results.md's flagship row says of the model (nfarm train-flagship's defaults), before its rates
-    "**flagship** (DAgger + heuristics, 2 cm margin, sensor filter, three DAgger runs joined; `nfarm train-flagship`'s defaults, "
-    "`nfarm evaluate --seed 2026`)",
+FLAGSHIP_CELLS = (  # docs/results.md's flagship row: the model (train-flagship's defaults) before its rates
+    "**flagship** (DAgger + heuristics, 2 cm margin, sensor filter, three DAgger runs joined; "
+    "`nfarm train-flagship`'s defaults, `nfarm evaluate --seed 2026`)",
     "15 conc., local centroid",
     "6 × (256, 256)",
     "—",
