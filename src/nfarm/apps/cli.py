@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from nfarm import __version__
-from nfarm.apps.options import option_from
+from nfarm.apps.options import option_from, with_default
 from nfarm.errors import NfarmError, Terminated
 
 MAX_MESSAGE_CHARS = 400  # an error message is one line of at most this many characters
@@ -82,10 +82,7 @@ def _option(
     so it is written once; an option of a settings field is :func:`nfarm.apps.options.option_from`'s.
     ``shown`` is what the help says where the parsed default is None and the command fills it in later.
     """
-    shown = default if shown is None else shown
-    if isinstance(shown, float):
-        shown = f"{shown:g}"
-    p.add_argument(flag, default=default, help=f"{text} (default {shown}{f'; {note}' if note else ''})", **kwargs)
+    p.add_argument(flag, default=default, help=with_default(text, default if shown is None else shown, note), **kwargs)
 
 
 def _parsed_by(parse: Callable[[str], Any]) -> Callable[[str], Any]:

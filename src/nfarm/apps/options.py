@@ -138,5 +138,10 @@ def option_from(
     if kwargs.get("action") in ("store_true", "store_false") and show is None:
         help_ = f"{text} ({note})" if note else text  # a switch: its default is to be off
     else:
-        help_ = f"{text} (default {shown(value if show is None else show)}{f'; {note}' if note else ''})"
+        help_ = with_default(text, value if show is None else show, note)
     return parser.add_argument(flag, default=value, help=help_.replace("%", "%%"), **kwargs)
+
+
+def with_default(text: str, value: Any, note: str = "") -> str:
+    """An option's help ending with its default: "TEXT (default VALUE)" or "TEXT (default VALUE; NOTE)"."""
+    return f"{text} (default {shown(value)}{f'; {note}' if note else ''})"

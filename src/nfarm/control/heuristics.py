@@ -88,8 +88,7 @@ def guard(
     if "oscillation" in names:
         theta, obstacle, goal = task.world_from_obs(obs)
         after = policy(task.observe(theta + step, obstacle, goal))
-    flags = [name in names for name in ("oscillation", "limits", "collisions", "approach", "slide")]
-    return realtime.guard_rows(obs, step, after, task, margin, flags)
+    return realtime.guard_rows(obs, step, after, task, margin, names)
 
 
 def check_margin(margin: float) -> float:

@@ -25,6 +25,7 @@ controller, filter and controller are one call (:meth:`CompiledController.act_fi
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, replace
 
@@ -188,27 +189,32 @@ def layer_record(margin: float) -> np.ndarray:
     """The layers' settings as the kernels read them: a one-row record array with a float64 field
     per field of :class:`nfarm.control.reactive.LayerSettings`, by name (``shorter`` an array),
     ``margin`` in its place. The settings as they are now, never a cache's: the record's fields are
-    part of a compiled kernel's signature, so a change to the settings' fields compiles anew."""
-    values = asdict(replace(reactive.LAYER_SETTINGS, margin=margin))
-    shape = {name: np.shape(value) for name, value in values.items()}
-    record = np.zeros(1, dtype=[(name, np.float64, shape[name]) for name in values])
+    part of a compiled kernel's signature, so a change to the settings' fields compiles anew. Made
+    once per settings and margin (shared: not to be written)."""
+    return _layer_record(reactive.LAYER_SETTINGS, float(margin))
+
+
+@functools.lru_cache(maxsize=64)
+def _layer_record(settings: reactive.LayerSettings, margin: float) -> np.ndarray:
+    values = asdict(replace(settings, margin=margin))
+    record = np.zeros(1, dtype=[(name, np.float64, np.shape(value)) for name, value in values.items()])
     for name, value in values.items():
         record[0][name] = value
     return record
 
 
 def guard_rows(
-    obs: np.ndarray, command: np.ndarray, after: np.ndarray | None, task: Task, margin: float, flags
+    obs: np.ndarray, command: np.ndarray, after: np.ndarray | None, task: Task, margin: float, names: tuple[str, ...]
 ) -> np.ndarray:
-    """:func:`_guard` of each row: the layers ``flags`` (oscillation, limits, collisions, approach,
-    slide) over ``command`` (n, 3) for obs (n, 7), ``after`` (n, 3) the policy's command one step
-    later (None without oscillation), in ``task`` with ``margin`` [m]; (n, 3). heuristics.guard's
-    layers."""
+    """:func:`_guard` of each row: the stateless layers among ``names`` over ``command`` (n, 3) for
+    obs (n, 7), ``after`` (n, 3) the policy's command one step later (None without oscillation), in
+    ``task`` with ``margin`` [m]; (n, 3). heuristics.guard's layers."""
     obs = np.ascontiguousarray(obs, dtype=np.float64)
     command = np.ascontiguousarray(command, dtype=np.float64)
     after = np.zeros_like(command) if after is None else np.ascontiguousarray(after, dtype=np.float64)
     out = np.empty((len(obs), 3))
-    _guard_rows(obs, command, after, world_params(task), layer_record(margin), tuple(bool(f) for f in flags), out)
+    flags = tuple(name in names for name in _LAYOUT_HEURISTICS)
+    _guard_rows(obs, command, after, world_params(task), layer_record(margin), flags, out)
     return out
 
 
