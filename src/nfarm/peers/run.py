@@ -274,7 +274,8 @@ def measure(folder: Path, name: str, scenarios, solvable: np.ndarray, expert) ->
 
 
 def _figures(folder: Path, peers: dict[str, Any]) -> list[str]:
-    """Learning curves: success against environment steps (RL), and against expert labels."""
+    """Learning curves: success against environment steps (RL, on a log axis: SAC's budget is a tenth of
+    PPO's), and against expert labels."""
     from nfarm.running.plots import _pyplot, _save
 
     made = []
@@ -298,6 +299,8 @@ def _figures(folder: Path, peers: dict[str, Any]) -> list[str]:
                     label=f"{name} (seed {seed})",
                 )
         ax.set(xlabel=axis.replace("_", " "), ylabel="success (%)", title=title)
+        if axis == "env_steps":
+            ax.set_xscale("log")
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
