@@ -274,8 +274,8 @@ def measure(folder: Path, name: str, scenarios, solvable: np.ndarray, expert) ->
 
 
 def _figures(folder: Path, peers: dict[str, Any]) -> list[str]:
-    """Learning curves: success against environment steps (RL, on a log axis: SAC's budget is a tenth of
-    PPO's), and against expert labels."""
+    """Learning curves: success against environment steps (RL, on a log axis: the default SAC budget is a
+    thirteenth of PPO's), and against expert labels."""
     from nfarm.running.plots import _pyplot, _save
 
     made = []
