@@ -130,6 +130,15 @@ def test_background_pool_works_while_the_caller_goes_on():
         assert pending.get() == [4, 9, 16] and here == 45
 
 
+def test_a_one_worker_pool_takes_job_after_job():
+    """Each job's worker exits after it (maxtasksperchild=1): a job submitted just then still runs."""
+    from nfarm.running.parallel import background_pool, submit
+
+    with background_pool(1) as pool:
+        answers = [submit(pool, pow, [k, k], [2, 3]).get() for k in range(100)]
+    assert answers == [[k**2, k**3] for k in range(100)]
+
+
 def test_dagger_gives_the_same_model_whatever_the_worker_count():
     """Labels, and a committee's further member, are made in forked workers when there are two."""
     spec = dataclasses.replace(TINY, members=2, layers=2)

@@ -67,8 +67,12 @@ def background_pool(workers: int) -> Iterator[Pool]:
 
 
 def submit(pool: Pool, fn: Callable[..., Any], *iterables: Iterable[Any]) -> AsyncResult:
-    """Start ``map(fn, *iterables)`` on ``pool``; ``.get()`` gives the results in order."""
-    return pool.map_async(_call, [(fn, args) for args in zip(*iterables, strict=True)])
+    """Start ``map(fn, *iterables)`` on ``pool``; ``.get()`` gives the results in order.
+
+    One job a pool task, so each runs in a fresh worker of :func:`background_pool`. The chunk size is
+    given, not left to ``map_async``: its default divides by the pool's live workers, of which
+    ``maxtasksperchild=1`` can leave none for an instant (a ZeroDivisionError)."""
+    return pool.map_async(_call, [(fn, args) for args in zip(*iterables, strict=True)], chunksize=1)
 
 
 def _indexed(fn: Callable[[Any], Any], index: int, item: Any) -> tuple[int, Any]:
