@@ -165,6 +165,47 @@ def test_a_committee_matches_the_torch_model_and_the_numpy_layer(rng, spec):
     np.testing.assert_array_equal(model.drivers[2](obs), one.act(obs))
 
 
+def test_a_committee_shared_out_between_the_cores_decides_as_one_core_does(rng, monkeypatch):
+    """_act_split gives each core its own rule bases: the same numbers as the serial kernel, for
+    every driver of escape's memory, at any batch size; a forked worker runs on one core."""
+    from nfarm.running import parallel
+
+    spec = FuzzySpec("deep", 7, 24, concentrated=True, defuzzifier="local", layers=2)
+    members = [random_network(rng, spec) for _ in range(3)]
+    model = NeuroFuzzyController(committee(members), heuristics=HEURISTICS)
+    compiled = model.compiled
+    obs = near_obstacle_states(rng, realtime.SPLIT_BLOCK + 37)
+    memory = random_memories(len(obs), len(model.drivers), rng=rng)
+    which = np.empty(len(obs), np.int64)
+    assert realtime._remember(obs, memory.copy(), compiled.layers, compiled.layout, which)
+    assert set(which) == {realtime.REACTIVE, 0, 1, 2, 3}
+    alone = np.empty((len(obs), 3))
+    realtime._act_serial(obs, which, compiled.params, compiled.layers, compiled.weights, compiled.layout, True, alone)
+    shared = np.empty((len(obs), 3))
+    args = compiled.params, compiled.layers, compiled.weights, compiled.layout
+    realtime._act_split(obs, which, *args, True, shared, 2)
+    np.testing.assert_array_equal(shared, alone)
+    np.testing.assert_array_equal(compiled.act_with_memory(obs, memory)[0], alone)
+    np.testing.assert_array_equal(compiled.act_with_memory(obs[7:8], memory[7:8])[0], alone[7:8])
+    assert compiled._kernel(1, all_cores=False).func is realtime._act_split
+    monkeypatch.setattr(parallel, "_forked", True)
+    assert compiled._kernel(PARALLEL_ROWS, all_cores=True) is realtime._act_serial
+
+
+def test_a_committee_on_the_cores_still_rolls_out_in_forked_workers(rng):
+    """GNU OpenMP's threads, started here by the committee's kernel, do not survive a fork: the
+    workers run on one core, with the same runs."""
+    from nfarm.running.rollout import rollout
+    from nfarm.world.scenarios import sample_scenarios
+
+    spec = FuzzySpec("c", 7, 24, concentrated=True, defuzzifier="local")
+    model = NeuroFuzzyController(committee([random_network(rng, spec) for _ in range(2)]), heuristics=HEURISTICS)
+    scenarios = sample_scenarios(6, rng=np.random.default_rng(4))
+    here = rollout(model, scenarios)
+    there = rollout(model, scenarios, chunk_size=3, workers=2)
+    assert all(np.array_equal(a, b) for a, b in zip(here.thetas, there.thetas, strict=True))
+
+
 def test_batches_rows_and_threads_agree(rng):
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
     obs = near_obstacle_states(rng, PARALLEL_ROWS + 17)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 
 import numba
@@ -34,10 +35,12 @@ import numpy as np
 
 from nfarm.control import reactive
 from nfarm.control.heuristics import check_memory
+from nfarm.running.parallel import in_worker
 from nfarm.world.geometry_kernels import nearest_on_segment
 from nfarm.world.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
+SPLIT_BLOCK = 256  # rows _act_split takes at a time: a block's output memberships stay in cache beside the weights
 TILE = 4  # rows the kernels take through the rule bases together, each weight read once for all
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
@@ -96,24 +99,38 @@ class CompiledController:
     def act_filtered(
         self, obs: np.ndarray, memory: np.ndarray, settings: np.ndarray, *, escape: bool
     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """noise.SensorFilter over this controller, one call: its ``act_with_memory`` of obs (n, 7)
-        checked and memory (n, noise.FILTER_COLUMNS + m) float64, the filter's (``settings``:
-        :func:`filter_settings`) then the controller's (escape's where ``escape``), on one core;
-        None where the memory is not such (the filter's own path says what is wrong)."""
+        """noise.SensorFilter over this controller: its ``act_with_memory`` of obs (n, 7) checked and
+        memory (n, noise.FILTER_COLUMNS + m) float64, the filter's (``settings``:
+        :func:`filter_settings`) then the controller's (escape's where ``escape``); None where the
+        memory is not such (the filter's own path says what is wrong)."""
         obs, memory = np.ascontiguousarray(obs), np.ascontiguousarray(memory)
-        action, after = np.empty((len(obs), 3)), np.empty(memory.shape)
-        if _filtered_act(
-            obs, memory, settings, escape, self.params, self.layers, self.weights, self.layout, action, after
-        ):
-            return action, after
-        return None
+        filtered, which, after = np.empty((len(obs), 7)), np.zeros(len(obs), np.int64), np.empty(memory.shape)
+        if not _filter_front(obs, memory, settings, escape, self.layers, self.layout, filtered, which, after):
+            return None
+        command, action = np.empty((len(obs), 3)), np.empty((len(obs), 3))
+        self._kernel(len(obs), False)(
+            filtered, which, self.params, self.layers, self.weights, self.layout, True, command
+        )
+        _filter_settle(after, command, settings, action)
+        return action, after
 
     def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
-        kernel = _act_parallel if all_cores or len(obs) >= PARALLEL_ROWS else _act_serial
+        kernel = self._kernel(len(obs), all_cores)
         kernel(obs, which, self.params, self.layers, self.weights, self.layout, guarded, out)
         return out
+
+    def _kernel(self, rows: int, all_cores: bool) -> Callable[..., None]:
+        """The kernel for a call of ``rows`` rows. A committee shares its rule bases out between the
+        cores at any batch size (:func:`_act_split`), another controller spreads large batches
+        (``all_cores``: any) tile by tile; in a forked worker everything runs on one core (GNU
+        OpenMP, numba's threads here, does not survive a fork, and the workers fill the cores)."""
+        if in_worker():
+            return _act_serial
+        if int(self.layout[8]) > 1 and numba.get_num_threads() > 1:
+            return functools.partial(_act_split, groups=numba.get_num_threads())
+        return _act_parallel if all_cores or rows >= PARALLEL_ROWS else _act_serial
 
 
 def compile_controller(
@@ -263,9 +280,27 @@ def _unpack_weights(weights, layout):  # pragma: no cover
 # -- the network (float32) -------------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
-def _sigmoid(x):  # pragma: no cover
-    return np.float32(1.0) / (np.float32(1.0) + math.exp(-x))
+@numba.njit(cache=True, fastmath=True)
+def _sigmoids(v, scale):  # pragma: no cover
+    """v <- 1 / (1 + exp(-v)) in place, float32, in loops the compiler vectorises (numba's
+    ``math.exp`` is a call per element): Cephes' expf, exp(x) = 2^n exp(r) with n = round(x / ln 2),
+    |r| <= ln 2 / 2 and exp(r) a degree-7 polynomial (within 2 float32 ulps of the true value);
+    2^n is built in ``scale`` (float32 scratch as long as v) from its exponent bits."""
+    bits = scale[: v.shape[0]].view(np.int32)
+    for h in range(v.shape[0]):
+        x = min(max(-v[h], np.float32(-87.0)), np.float32(87.0))  # exp(87) is float32's largest power of e
+        n = math.floor(x * np.float32(1.44269504088896341) + np.float32(0.5))
+        r = x - n * np.float32(0.693359375) - n * np.float32(-2.12194440e-4)  # ln 2 in two parts
+        p = np.float32(1.9875691500e-4)
+        p = p * r + np.float32(1.3981999507e-3)
+        p = p * r + np.float32(8.3334519073e-3)
+        p = p * r + np.float32(4.1665795894e-2)
+        p = p * r + np.float32(1.6666665459e-1)
+        p = p * r + np.float32(5.0000001201e-1)
+        v[h] = p * r * r + r + np.float32(1.0)
+        bits[h] = (np.int32(n) + np.int32(127)) << np.int32(23)
+    for h in range(v.shape[0]):
+        v[h] = np.float32(1.0) / (np.float32(1.0) + v[h] * scale[h])
 
 
 @numba.njit(cache=True)
@@ -293,7 +328,7 @@ def _fuzzify(obs, net, rows, values):  # pragma: no cover
 
 
 @numba.njit(cache=True, fastmath=True)
-def _first_layer(rows, values, count, w1t, b1, first, out):  # pragma: no cover
+def _first_layer(rows, values, count, w1t, b1, first, out, scale):  # pragma: no cover
     """Hidden nodes first.. first + len(out) of the first layer of one fuzzified observation."""
     for h in range(out.shape[0]):
         out[h] = b1[first + h]
@@ -301,8 +336,7 @@ def _first_layer(rows, values, count, w1t, b1, first, out):  # pragma: no cover
         row, value = w1t[rows[i], first : first + out.shape[0]], values[i]
         for h in range(out.shape[0]):
             out[h] += row[h] * value
-    for h in range(out.shape[0]):
-        out[h] = _sigmoid(out[h])
+    _sigmoids(out, scale)
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -329,31 +363,49 @@ def _layer(w, b, below, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _memberships(obs, which, net, weights, parts):  # pragma: no cover
-    """Each rule base's output memberships of a tile of observations (r, 7), before their
-    sigmoid, into parts (r, M, P): the rule bases some row's driver takes (which: 0 all, k > 0
-    the k-th alone, REACTIVE none)."""
-    w1t, b1, wh, bh, w2, b2 = weights
-    members, per, width = w2.shape
+def _fuzzify_rows(obs, net):  # pragma: no cover
+    """:func:`_fuzzify` of every row of obs (n, 7): rows, values (n, 14) and counts (n,)."""
     n = obs.shape[0]
     rows, values, counts = np.empty((n, 14), np.int64), np.empty((n, 14), np.float32), np.empty(n, np.int64)
     for r in range(n):
         counts[r] = _fuzzify(obs[r], net, rows[r], values[r])
+    return rows, values, counts
+
+
+@numba.njit(cache=True)
+def _member(m, fuzzified, weights, parts):  # pragma: no cover
+    """Rule base m's output memberships, before their sigmoid, of a tile's fuzzified rows
+    (:func:`_fuzzify_rows`, r <= TILE of them), into parts[:, m] (r, M, P)."""
+    rows, values, counts = fuzzified
+    w1t, b1, wh, bh, w2, b2 = weights
+    per, width, n = w2.shape[1], w2.shape[2], counts.shape[0]
     hidden, below = np.empty((n, width), np.float32), np.empty((n, width), np.float32)
-    memberships = np.empty((n, per), np.float32)
-    for m in range(members):
-        if not np.any((which == 0) | (which == m + 1)):
-            continue
+    memberships, scale = np.empty((n, per), np.float32), np.empty(width, np.float32)
+    for r in range(n):
+        _first_layer(rows[r], values[r], counts[r], w1t, b1, m * width, hidden[r], scale)
+    for layer in range(wh.shape[0]):
+        below[:] = hidden
+        _layer(wh[layer, m], bh[layer, m * width : (m + 1) * width], below, hidden)
         for r in range(n):
-            _first_layer(rows[r], values[r], counts[r], w1t, b1, m * width, hidden[r])
-        for layer in range(wh.shape[0]):
-            below[:] = hidden
-            _layer(wh[layer, m], bh[layer, m * width : (m + 1) * width], below, hidden)
-            for r in range(n):
-                for h in range(width):
-                    hidden[r, h] = _sigmoid(hidden[r, h])
-        _layer(w2[m], b2[m * per : (m + 1) * per], hidden, memberships)
-        parts[:, m] = memberships
+            _sigmoids(hidden[r], scale)
+    _layer(w2[m], b2[m * per : (m + 1) * per], hidden, memberships)
+    parts[:, m] = memberships
+
+
+@numba.njit(cache=True)
+def _wanted(which, m):  # pragma: no cover
+    """Whether some row's driver takes rule base m (which: 0 all, k > 0 the k-th alone, REACTIVE none)."""
+    return np.any((which == 0) | (which == m + 1))
+
+
+@numba.njit(cache=True)
+def _memberships(obs, which, net, weights, parts):  # pragma: no cover
+    """Each rule base's output memberships of a tile of observations (r <= TILE, 7), before their
+    sigmoid, into parts (r, M, P): the rule bases some row's driver takes."""
+    fuzzified = _fuzzify_rows(obs, net)
+    for m in range(parts.shape[1]):
+        if _wanted(which, m):
+            _member(m, fuzzified, weights, parts)
 
 
 @numba.njit(cache=True)
@@ -397,7 +449,14 @@ def _network(obs, which, net, weights, local, max_step, out):  # pragma: no cove
     w2 = weights[4]
     parts = np.empty((obs.shape[0], w2.shape[0], w2.shape[1]), np.float32)
     _memberships(obs, which, net, weights, parts)
-    for r in range(obs.shape[0]):
+    _commands(parts, which, net, local, max_step, out)
+
+
+@numba.njit(cache=True)
+def _commands(parts, which, net, local, max_step, out):  # pragma: no cover
+    """:func:`_decode` of each row's output memberships parts (r, M, P) by its driver, into out (r, 3)
+    (the reactive driver's rows untouched)."""
+    for r in range(parts.shape[0]):
         if which[r] != REACTIVE:
             _decode(parts[r], which[r], net, local, max_step, out[r])
 
@@ -649,11 +708,23 @@ def _decide(obs, which, net, weights, local, world, flags, out):  # pragma: no c
     command, after = np.zeros((n, 3)), np.zeros((n, 3))
     _network(obs, which, net, weights, local, world[3], command)
     if flags[0]:  # oscillation: the same rule bases one step ahead
-        look = np.empty((n, 7))
-        for r in range(n):
-            _ahead(obs[r], command[r], world[0], look[r])
-        _network(look, which, net, weights, local, world[3], after)
-    for r in range(n):
+        _network(_looks(obs, command, world[0]), which, net, weights, local, world[3], after)
+    _guards(obs, which, command, after, world, flags, out)
+
+
+@numba.njit(cache=True)
+def _looks(obs, command, lengths):  # pragma: no cover
+    """:func:`_ahead` of every row: the observations (r, 7) the oscillation layer looks at."""
+    look = np.empty((obs.shape[0], 7))
+    for r in range(obs.shape[0]):
+        _ahead(obs[r], command[r], lengths, look[r])
+    return look
+
+
+@numba.njit(cache=True)
+def _guards(obs, which, command, after, world, flags, out):  # pragma: no cover
+    """:func:`_guard` of every row, each as its driver (the reactive step's rows) takes it."""
+    for r in range(obs.shape[0]):
         _guard(obs[r], command[r], after[r], which[r] == REACTIVE, world, flags, out[r])
 
 
@@ -665,10 +736,16 @@ def _flags(layout, guarded):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _layered(which, flags):  # pragma: no cover
+    """Whether the decisions go through :func:`_guard`: a layer is on or a row's driver is the reactive step."""
+    return np.any(which == REACTIVE) or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]
+
+
+@numba.njit(cache=True)
 def _decide_tile(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
     net, world = _unpack(params, layers, layout)
     flags, weights = _flags(layout, guarded), _unpack_weights(weights, layout)
-    if np.any(which == REACTIVE) or flags[0] or flags[1] or flags[2] or flags[3] or flags[4]:
+    if _layered(which, flags):
         _decide(obs, which, net, weights, layout[2] != 0, world, flags, out)
     else:
         _network(obs, which, net, weights, layout[2] != 0, world[3], out)
@@ -686,6 +763,39 @@ def _act_parallel(obs, which, params, layers, weights, layout, guarded, out):  #
     for tile in numba.prange((obs.shape[0] + TILE - 1) // TILE):
         start, end = tile * TILE, tile * TILE + TILE
         _decide_tile(obs[start:end], which[start:end], params, layers, weights, layout, guarded, out[start:end])
+
+
+@numba.njit(cache=True, parallel=True)
+def _act_split(obs, which, params, layers, weights, layout, guarded, out, groups):  # pragma: no cover
+    """:func:`_act_serial`'s decisions with a committee's rule bases shared out between the cores:
+    each core reads only its own rule bases' weights, which stay in its cache (the default
+    flagship's six are 2.5 MB of float32, more than a core's 2 MB of L2 on the development machine).
+    Rows go in blocks of SPLIT_BLOCK; each tile of a block is computed as :func:`_memberships`
+    computes it, so the numbers are the same. ``groups``: how many shares (at most the cores; an
+    argument, as numba.get_num_threads() here would keep the kernel from its disk cache)."""
+    net, world = _unpack(params, layers, layout)
+    flags, unpacked = _flags(layout, guarded), _unpack_weights(weights, layout)
+    local, members, per = layout[2] != 0, unpacked[4].shape[0], unpacked[4].shape[1]
+    groups = min(members, groups)
+    for start in range(0, obs.shape[0], SPLIT_BLOCK):
+        end = min(start + SPLIT_BLOCK, obs.shape[0])
+        block, drivers, n = obs[start:end], which[start:end], end - start
+        layered = _layered(drivers, flags)
+        command, after, parts = np.zeros((n, 3)), np.zeros((n, 3)), np.empty((n, members, per), np.float32)
+        for ahead in range(2 if flags[0] else 1):  # oscillation: the same rule bases one step ahead
+            fuzzified = _fuzzify_rows(_looks(block, command, world[0]) if ahead else block, net)
+            for group in numba.prange(groups):
+                for m in range(group * members // groups, (group + 1) * members // groups):
+                    for first in range(0, n, TILE):
+                        last = min(first + TILE, n)
+                        if _wanted(drivers[first:last], m):
+                            tile = (fuzzified[0][first:last], fuzzified[1][first:last], fuzzified[2][first:last])
+                            _member(m, tile, unpacked, parts[first:last])
+            _commands(parts, drivers, net, local, world[3], after if ahead else command)
+        if layered:
+            _guards(block, drivers, command, after, world, flags, out[start:end])
+        else:
+            out[start:end] = command
 
 
 @numba.njit(cache=True)
@@ -835,21 +945,15 @@ def _filter_settle(state, command, settings, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _filtered_act(obs, memory, settings, escape, params, layers, weights, layout, action, after):  # pragma: no cover
-    """SensorFilter(controller).act_with_memory in one call, serial: memory (n, columns + m) the
-    filter's, then the controller's (escape's where ``escape``), into action (n, 3) and after (as
-    memory); False where the memory is not such (nothing is then to be read from the outputs)."""
-    n = obs.shape[0]
-    filtered = np.empty((n, 7))
+def _filter_front(obs, memory, settings, escape, layers, layout, filtered, which, after):  # pragma: no cover
+    """SensorFilter(controller).act_with_memory up to the controller's decision: memory (n, columns
+    + m) the filter's, then the controller's (escape's where ``escape``); the filtered observations
+    into filtered (n, 7), each run's driver into which (n,), the memory after into after; False
+    where the memory is not such (nothing is then to be read from the outputs). The decision's
+    kernel, then :func:`_filter_settle`, finish it."""
     if not _filter_estimate(obs, memory, settings, filtered, after):
         return False
     columns = _unpack_filter(settings)[3]
     inner = after[:, columns:]
     inner[:] = memory[:, columns:]
-    which = np.zeros(n, np.int64)
-    if escape and not _remember(filtered, inner, layers, layout, which):
-        return False
-    command = np.empty((n, 3))
-    _act_serial(filtered, which, params, layers, weights, layout, True, command)
-    _filter_settle(after, command, settings, action)
-    return True
+    return not escape or _remember(filtered, inner, layers, layout, which)

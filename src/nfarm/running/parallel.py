@@ -36,7 +36,7 @@ def process_map_unordered(fn: Callable[[Any], Any], items: Iterable[Any], worker
 def _run(jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]], workers: int, ordered: bool) -> Iterator[Any]:
     if not jobs:
         return
-    pool = multiprocessing.get_context("fork").Pool(min(workers, len(jobs)), initializer=_worker_signals)
+    pool = multiprocessing.get_context("fork").Pool(min(workers, len(jobs)), initializer=_worker_start)
     try:
         yield from (pool.imap if ordered else pool.imap_unordered)(_call, jobs)
         pool.close()
@@ -55,7 +55,7 @@ def background_pool(workers: int) -> Iterator[Pool]:
     over a long run.
     """
     context = multiprocessing.get_context("fork")
-    pool = context.Pool(max(workers, 1), initializer=_worker_signals, maxtasksperchild=1)
+    pool = context.Pool(max(workers, 1), initializer=_worker_start, maxtasksperchild=1)
     try:
         yield pool
         pool.close()
@@ -84,6 +84,18 @@ def _call(job: tuple[Callable[..., Any], tuple[Any, ...]]) -> Any:
     return fn(*args)
 
 
-def _worker_signals() -> None:
+def in_worker() -> bool:
+    """Whether this process is a worker these pools forked (where numba's threads must not start:
+    GNU OpenMP does not survive a fork, nfarm.control.realtime)."""
+    return _forked
+
+
+_forked = False
+
+
+def _worker_start() -> None:
+    """Each worker's start: only the parent reacts to an interrupt; it knows it is a worker."""
+    global _forked
+    _forked = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
