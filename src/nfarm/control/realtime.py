@@ -10,7 +10,10 @@ except that the rule bases run in float32 (their commands agree to float32 round
 input has at most two non-zero memberships per variable, so the first hidden layer sums 14 weight
 rows instead of 105; a committee's later layers are its members' blocks, and a row whose driver is
 one rule base alone (escape) runs that one only. A call is one numba kernel, row by row, escape's
-memory included; batches from ``PARALLEL_ROWS`` rows up are spread over the cores (``prange``).
+memory included. A committee shares its rule bases out between the cores at any batch size
+(:func:`_act_split`: each core keeps its own rule bases' weights in its cache); a single rule base
+spreads batches from ``PARALLEL_ROWS`` rows up over the cores (``prange``); forked workers run on
+one core (:func:`nfarm.running.parallel.in_worker`).
 (Float32 matrix products through NumPy's BLAS were measured in their place and were not faster on
 the 2-core machine: docs/performance.md.) Kernels are cached on disk (``cache=True``): only the very
 first run compiles. Their point-to-segment distance is :mod:`nfarm.world.geometry_kernels`' (shared
