@@ -43,6 +43,7 @@ from nfarm.world.geometry_kernels import nearest_on_segment
 from nfarm.world.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
+PARALLEL_PARTS = 64  # runs of tiles _act_parallel spreads over the cores, each unpacking the controller once
 SPLIT_BLOCK = 256  # rows _act_split takes at a time: a block's output memberships stay in cache beside the weights
 TILE = 4  # rows the kernels take through the rule bases together, each weight read once for all
 REACTIVE = -1
@@ -745,27 +746,42 @@ def _layered(which, flags):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _decide_tile(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
-    net, world = _unpack(params, layers, layout)
-    flags, weights = _flags(layout, guarded), _unpack_weights(weights, layout)
+def _decide_tile(obs, which, unpacked, out):  # pragma: no cover
+    """The decisions of a tile of observations (r, 7), each by its driver, into out (r, 3);
+    ``unpacked``: :func:`_unpacked`, once for a whole call."""
+    net, world, weights, flags, local = unpacked
     if _layered(which, flags):
-        _decide(obs, which, net, weights, layout[2] != 0, world, flags, out)
+        _decide(obs, which, net, weights, local, world, flags, out)
     else:
-        _network(obs, which, net, weights, layout[2] != 0, world[3], out)
+        _network(obs, which, net, weights, local, world[3], out)
+
+
+@numba.njit(cache=True)
+def _unpacked(params, layers, weights, layout, guarded):  # pragma: no cover
+    """What a call's kernels take of a packed controller (:class:`CompiledController`): the network's
+    and the world's parts (:func:`_unpack`), the weights (:func:`_unpack_weights`), the flags of the
+    heuristics that run and the local defuzzifier's switch."""
+    net, world = _unpack(params, layers, layout)
+    return net, world, _unpack_weights(weights, layout), _flags(layout, guarded), layout[2] != 0
 
 
 @numba.njit(cache=True)
 def _act_serial(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
+    unpacked = _unpacked(params, layers, weights, layout, guarded)
     for start in range(0, obs.shape[0], TILE):
         end = start + TILE
-        _decide_tile(obs[start:end], which[start:end], params, layers, weights, layout, guarded, out[start:end])
+        _decide_tile(obs[start:end], which[start:end], unpacked, out[start:end])
 
 
 @numba.njit(cache=True, parallel=True)
 def _act_parallel(obs, which, params, layers, weights, layout, guarded, out):  # pragma: no cover
-    for tile in numba.prange((obs.shape[0] + TILE - 1) // TILE):
-        start, end = tile * TILE, tile * TILE + TILE
-        _decide_tile(obs[start:end], which[start:end], params, layers, weights, layout, guarded, out[start:end])
+    """:func:`_act_serial`'s decisions, the tiles in PARALLEL_PARTS runs of tiles spread over the cores."""
+    tiles = (obs.shape[0] + TILE - 1) // TILE
+    for part in numba.prange(PARALLEL_PARTS):
+        unpacked = _unpacked(params, layers, weights, layout, guarded)
+        for tile in range(part * tiles // PARALLEL_PARTS, (part + 1) * tiles // PARALLEL_PARTS):
+            start, end = tile * TILE, tile * TILE + TILE
+            _decide_tile(obs[start:end], which[start:end], unpacked, out[start:end])
 
 
 @numba.njit(cache=True, parallel=True)
@@ -776,9 +792,8 @@ def _act_split(obs, which, params, layers, weights, layout, guarded, out, groups
     Rows go in blocks of SPLIT_BLOCK; each tile of a block is computed as :func:`_memberships`
     computes it, so the numbers are the same. ``groups``: how many shares (at most the cores; an
     argument, as numba.get_num_threads() here would keep the kernel from its disk cache)."""
-    net, world = _unpack(params, layers, layout)
-    flags, unpacked = _flags(layout, guarded), _unpack_weights(weights, layout)
-    local, members, per = layout[2] != 0, unpacked[4].shape[0], unpacked[4].shape[1]
+    net, world, unpacked, flags, local = _unpacked(params, layers, weights, layout, guarded)
+    members, per = unpacked[4].shape[0], unpacked[4].shape[1]
     groups = min(members, groups)
     for start in range(0, obs.shape[0], SPLIT_BLOCK):
         end = min(start + SPLIT_BLOCK, obs.shape[0])
