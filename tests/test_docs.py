@@ -245,9 +245,9 @@ RENDERED = {  # page: figures its tables show, from the committed results files 
         "| ompl-rrtconnect | 1 s a plan | 100.0 [98.1, 100.0] | 0.0 | 0.0 | 0.0 | +0.002 | 1.78 (200) | 69 s |",
     ),
     "performance.md": (  # bench_flagship_default.json
-        "| flagship + 6 heuristics and memory, batch 1 | 74.4 µs | 967,680 multiply-adds (2 passes), 1,935 kB of "
-        "weights: 6.72 µs | at most 20 µs: **not met** |",
-        "| ONNX Runtime, batch 1000 | 20,949 /s (nfarm 31,323 /s: 1.5x the time) |  | within 2x: **met** |",
+        "| flagship + 6 heuristics and memory, batch 1 | 65.7 µs | 967,680 multiply-adds (2 passes), 1,935 kB of "
+        "weights: 6.53 µs | at most 20 µs: **not met** |",
+        "| ONNX Runtime, batch 1000 | 19,621 /s (nfarm 32,298 /s: 1.6x the time) |  | within 2x: **met** |",
     ),
 }
 
@@ -308,22 +308,22 @@ def test_the_new_results_tables_show_their_files_numbers():
     assert marker["args"].split()[1] == "benchmarks/results/bench_flagship_default.json"
     rows = {r[0]: r[1:] for r in map(_cells, hooks.render(marker["args"]).splitlines()[2:])}
     assert len(rows) == 12
-    assert rows["flagship + 6 heuristics and memory, batch 1"][0] == "74.4 µs"
-    assert f"{values['flagship + 6 heuristics and memory, batch 1']:.3g}" == "74.4"
+    assert rows["flagship + 6 heuristics and memory, batch 1"][0] == "65.7 µs"
+    assert f"{values['flagship + 6 heuristics and memory, batch 1']:.3g}" == "65.7"
     assert rows["flagship + 6 heuristics and memory, batch 100000"][0] == (
         f"{values['flagship + 6 heuristics and memory, batch 100000']:,.0f} /s"
     )
     assert rows["fnn7, batch 100000"] == [
         f"{values['ours, batch 100000']:,.0f} /s",
         "5,900 multiply-adds (1 pass), 24 kB of weights: 0.04 µs",
-        f"at least the bare MLP: **not met** ({bench['ratios']['batch 100000: ours decisions/s / bare NumPy MLP']:.1f}x)",
+        f"at least the bare MLP: **met** ({bench['ratios']['batch 100000: ours decisions/s / bare NumPy MLP']:.1f}x)",
     ]
     assert rows["`nfarm rollout` flagship, 1000 scenarios, fresh process"] == [
         f"{values['nfarm rollout flagship, 1000 scenarios']:.3g} s",
         "",
         "at most 3 s: **met**",
     ]
-    assert rows["expert, plan one scenario (median of 20)"] == ["20.4 ms", "", "at most 5 ms: **not met**"]
+    assert rows["expert, plan one scenario (median of 20)"] == ["14.6 ms", "", "at most 5 ms: **not met**"]
 
     robustness = json.loads((results / "robustness.json").read_text(encoding="utf-8"))
     row = next(r for r in robustness["rows"] if r["policy"] == "flagship" and r["noise"] == "none")
