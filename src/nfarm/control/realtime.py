@@ -211,7 +211,7 @@ def layer_record(margin: float) -> np.ndarray:
     per field of :class:`nfarm.control.reactive.LayerSettings`, by name (``shorter`` an array),
     ``margin`` in its place. The settings as they are now, never a cache's: the record's fields are
     part of a compiled kernel's signature, so a change to the settings' fields compiles anew. Made
-    once per settings and margin (shared: not to be written)."""
+    once per settings and margin, shared, so read-only."""
     return _layer_record(reactive.LAYER_SETTINGS, float(margin))
 
 
@@ -221,6 +221,7 @@ def _layer_record(settings: reactive.LayerSettings, margin: float) -> np.ndarray
     record = np.zeros(1, dtype=[(name, np.float64, np.shape(value)) for name, value in values.items()])
     for name, value in values.items():
         record[0][name] = value
+    record.flags.writeable = False  # shared by every caller
     return record
 
 
