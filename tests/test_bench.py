@@ -2,6 +2,7 @@ import dataclasses
 import json
 import sys
 
+import numba
 import numpy as np
 import pytest
 
@@ -65,8 +66,13 @@ def test_bench_measures_every_row(fnn1):  # a few seconds: one `nfarm rollout` p
         "batch 1: torch eager time / ours",
     }  # the batch-100000 ratio needs that batch
     rows = json.loads(json.dumps(result.to_json()))["rows"]
-    assert [r["name"] for r in rows[:2]] == ["machine: NumPy float32 matrix product", "ours, batch 1"]
-    assert "floor: 805 multiply-adds (1 pass)" in rows[1]["note"]  # 35 hidden x (14 input rows + 9 outputs)
+    assert [r["name"] for r in rows[:3]] == [
+        "machine: NumPy float32 matrix product",
+        "machine: float32 read from one core's cache",
+        "ours, batch 1",
+    ]
+    assert "floor: 805 multiply-adds (1 pass)" in rows[2]["note"]  # 35 hidden x (14 input rows + 9 outputs)
+    assert "us to read them (1 core)" in rows[2]["note"]
     assert "| ours, batch 1 |" in result.table()
 
 
@@ -96,7 +102,7 @@ def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
     monkeypatch.setitem(sys.modules, "onnxruntime", None)
     result = BenchResult({}, {})
     obs = bench._observations(100, np.random.default_rng(0))
-    bench._flagship_rows(result, flagship, obs, TINY, Timer(TINY), peak=1e11)
+    bench._flagship_rows(result, flagship, obs, TINY, Timer(TINY), peak=bench.Peaks(1e11, 5e10))
     names = [r.name for r in result.rows]
     assert names == [
         "flagship + 5 layers, batch 1",
@@ -106,12 +112,19 @@ def test_the_flagship_rows_state_their_floor(tiny_model, monkeypatch):
         "NumPy float32 forward of the flagship's rule bases, batch 100",
     ]
     assert all(r.value > 0 and np.isfinite(r.value) for r in result.rows)
-    assert "floor: 1,856 multiply-adds (2 passes), 4 kB of weights, 0.04 us" in result.rows[0].note
+    cores = min(2, numba.get_num_threads())  # the committee's two rule bases shared out between the cores
+    reading = 2 * 4 * 928 / (cores * 5e10)  # two passes of 3,712 bytes of float32 weights
+    assert (
+        "floor: 1,856 multiply-adds (2 passes), 4 kB of weights, 0.04 us at the machine's peak, "
+        f"{1e6 * reading:.2f} us to read them ({cores} core{'s' * (cores > 1)})"
+    ) in result.rows[0].note
     assert any("ONNX Runtime rows skipped" in note for note in result.notes)
     forward, x, size = bench.numpy_forward(flagship, obs)
     assert size == "2 x 35-16-15 sigmoid" and forward(x).shape == (2, 100, 15)
     filtering = BenchResult({}, {})
-    bench._flagship_rows(filtering, flagship.with_(sensor_filter=True), obs, TINY, Timer(TINY), peak=1e11)
+    bench._flagship_rows(
+        filtering, flagship.with_(sensor_filter=True), obs, TINY, Timer(TINY), peak=bench.Peaks(1e11, 5e10)
+    )
     behind = [r.name for r in filtering.rows if "sensor filter" in r.name]
     assert behind == [f"flagship + 6 heuristics and memory behind its sensor filter, batch {n}" for n in (1, 100)]
 
@@ -120,9 +133,21 @@ def test_the_targets_table_leaves_out_what_a_run_did_not_measure():
     from nfarm.experiments.bench import targets_markdown
 
     peak = {"name": "machine: NumPy float32 matrix product", "value": 250.0, "unit": "GFLOP/s", "note": ""}
+    read = {"name": "machine: float32 read from one core's cache", "value": 80.0, "unit": "GB/s", "note": ""}
+    one = {
+        "name": "flagship + 6 heuristics and memory, batch 1",
+        "value": 19.5,
+        "unit": "us/decision",
+        "note": "floor: 10 multiply-adds (2 passes), 1 kB of weights, 0.01 us at the machine's peak, "
+        "0.02 us to read them (2 cores)",
+    }
     expert = {"name": "expert, plan one scenario (median)", "value": 4.2, "unit": "ms", "note": "20 scenarios"}
-    table = targets_markdown({"settings": {"expert_scenarios": 20}, "rows": [peak, expert], "ratios": {}})
+    rows = [peak, read, one, expert]
+    table = targets_markdown({"settings": {"expert_scenarios": 20}, "rows": rows, "ratios": {}})
     assert table.splitlines()[2:] == [
         "| machine: NumPy float32 matrix product | 250 GFLOP/s |  |  |",
+        "| machine: float32 read from one core's cache | 80 GB/s |  |  |",
+        "| flagship + 6 heuristics and memory, batch 1 | 19.5 µs | 10 multiply-adds (2 passes), 1 kB of weights: "
+        "0.01 µs computing, 0.02 µs reading | at most 20 µs: **met** |",
         "| expert, plan one scenario (median of 20) | 4.2 ms |  | at most 5 ms: **met** |",
     ]

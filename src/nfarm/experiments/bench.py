@@ -144,7 +144,7 @@ def run_bench(
     result = BenchResult(asdict(settings), _machine())
     rng = np.random.default_rng(settings.seed)
     timer = Timer(settings)
-    peak = _peak_row(result, timer)
+    peak = _peak_rows(result, timer)
     if model is None:
         model = _train_row(result, settings, rng, say)
     say(f"benching {model.name} ({model.spec.hidden_text})")
@@ -173,7 +173,7 @@ def _ours_rows(
     obs: np.ndarray,
     batches: tuple[int, ...],
     timer: Timer,
-    peak: float,
+    peak: Peaks,
 ) -> None:
     """Our controller: the plain network at batch 1 and each batch, then with the heuristics and their memory."""
     plain, guarded = model.with_(heuristics=()), model.with_(heuristics=HEURISTICS)
@@ -218,7 +218,7 @@ def _flagship_rows(
     obs: np.ndarray,
     settings: BenchSettings,
     timer: Timer,
-    peak: float,
+    peak: Peaks,
 ) -> None:
     """The deployed controller (``nfarm train-flagship``'s): batch 1 and the large batch, with and without its
     memory, and with its sensor filter where it has one, beside a bare NumPy forward of its rule
@@ -256,7 +256,7 @@ def _flagship_rows(
             big / timer(lambda: forward(x)),
             "decisions/s",
             f"{size}, one pass, no fuzzifier, defuzzifier or heuristics; "
-            f"floor {2 * multiply_adds(flagship) * big / peak:.2f} s at the machine's peak",
+            f"floor {2 * multiply_adds(flagship) * big / peak.flops:.2f} s at the machine's peak",
         )
     )
     _onnx_rows(result, flagship, obs, timer)
@@ -402,13 +402,37 @@ def numpy_forward(model: NeuroFuzzyController, obs: np.ndarray) -> tuple[Callabl
     return forward, x, size
 
 
-def _peak_row(result: BenchResult, timer: Timer) -> float:
-    """The machine's float32 matrix-product speed (NumPy's BLAS, all cores) [FLOP/s], the peak
-    the floors are stated against."""
+@dataclass(frozen=True)
+class Peaks:
+    """The machine's speeds the floors are stated against, measured in the run."""
+
+    flops: float
+    """float32 matrix product, NumPy's BLAS on all cores [FLOP/s]."""
+    read: float
+    """float32 read from one core's cache, 1 MB read again and again [bytes/s]."""
+
+
+READ_BYTES = 1_000_000  # the array the cache read speed is measured on (in a core's L2 on the development machine)
+
+
+def _peak_rows(result: BenchResult, timer: Timer) -> Peaks:
+    """The machine's float32 matrix-product speed and one core's float32 read speed from its cache."""
+    import numba
+
+    @numba.njit(fastmath=True)
+    def read(a: np.ndarray) -> float:  # every element once, in SIMD lanes
+        total = np.float32(0.0)
+        for x in a:
+            total += x
+        return total
+
     a, b = np.ones((4096, 512), np.float32), np.ones((512, 512), np.float32)
     flops = 2 * a.shape[0] * a.shape[1] * b.shape[1] / timer(lambda: a @ b)
-    result.rows.append(Row("machine: NumPy float32 matrix product", flops / 1e9, "GFLOP/s", "4096x512 @ 512x512"))
-    return flops
+    result.rows.append(Row(PEAK, flops / 1e9, "GFLOP/s", "4096x512 @ 512x512"))
+    block = np.ones(READ_BYTES // 4, np.float32)
+    speed = READ_BYTES / timer(lambda: read(block))
+    result.rows.append(Row(READ, speed / 1e9, "GB/s", f"{READ_BYTES / 1e6:g} MB of float32 summed again and again"))
+    return Peaks(flops, speed)
 
 
 def multiply_adds(model: NeuroFuzzyController) -> int:
@@ -419,13 +443,19 @@ def multiply_adds(model: NeuroFuzzyController) -> int:
     return members * width * (rows + (model.spec.layers - 1) * width + per)
 
 
-def _floor(model: NeuroFuzzyController, peak: float, memory: bool = False) -> str:
-    """What one decision must at least compute and read, and the time that takes at ``peak``."""
+def _floor(model: NeuroFuzzyController, peak: Peaks) -> str:
+    """What one decision must at least compute and read, and the time each takes at the machine's peaks;
+    a committee's weights read by the cores it is shared out between (``realtime._act_split``)."""
+    import numba
+
     passes = 2 if "oscillation" in model.heuristics else 1  # the look-ahead runs the rule bases again
     macs = passes * multiply_adds(model)
     weights = 4 * multiply_adds(model)  # float32 weights one pass reads (batch 1: each once)
+    cores = min(model.spec.members, numba.get_num_threads()) if model.spec.members > 1 else 1
     text = f"floor: {macs:,} multiply-adds ({passes} pass{'es' if passes > 1 else ''}), "
-    return text + f"{weights / 1e3:,.0f} kB of weights, {1e6 * 2 * macs / peak:.2f} us at the machine's peak"
+    text += f"{weights / 1e3:,.0f} kB of weights, {1e6 * 2 * macs / peak.flops:.2f} us at the machine's peak, "
+    reading = 1e6 * passes * weights / (cores * peak.read)
+    return text + f"{reading:.2f} us to read them ({cores} core{'s' * (cores > 1)})"
 
 
 def peer_rules() -> list[tuple[tuple[int, int, int], tuple[int, int, int], int, int]]:
@@ -585,9 +615,12 @@ def _expert_row(result: BenchResult, settings: BenchSettings) -> None:
     )
 
 
-UNITS = {"us/decision": "µs", "decisions/s": "/s", "GFLOP/s": "GFLOP/s", "s": "s", "ms": "ms"}
-FLOOR = re.compile(r"floor: (?P<work>.+?), (?P<time>[\d.]+) us at the machine's peak")
+UNITS = {"us/decision": "µs", "decisions/s": "/s", "GFLOP/s": "GFLOP/s", "GB/s": "GB/s", "s": "s", "ms": "ms"}
+FLOOR = re.compile(
+    r"floor: (?P<work>.+?), (?P<time>[\d.]+) us at the machine's peak(?:, (?P<read>[\d.]+) us to read them)?"
+)
 PEAK = "machine: NumPy float32 matrix product"
+READ = "machine: float32 read from one core's cache"
 FLAGSHIP = "flagship + 6 heuristics and memory, batch "  # + 1, 1000, 100000
 BARE = "NumPy float32 forward of the flagship's rule bases, batch 100000"
 ONNX = "ONNX Runtime, flagship, batch "  # + 1, 1000
@@ -621,7 +654,10 @@ def targets_markdown(data: dict) -> str:
 
     def floor(name: str, work: bool = True) -> str:
         found = FLOOR.search(rows[name]["note"])
-        return "" if found is None else f"{found['work']}: {found['time']} µs" if work else f"{found['time']} µs"
+        if found is None:
+            return ""
+        times = f"{found['time']} µs" + ("" if found["read"] is None else f" computing, {found['read']} µs reading")
+        return f"{found['work']}: {times}" if work else times
 
     def target(name: str, ratio: bool = False) -> str:
         text, holds = TARGETS[name]
@@ -631,6 +667,7 @@ def targets_markdown(data: dict) -> str:
     rule = next((n.removesuffix(", batch 1") for n in rows if n.startswith("rule base (")), "rule base")
     table: list[tuple[str, list[str], Callable[[], list[str]]]] = [  # label, the rows it needs, its cells
         (PEAK, [PEAK], lambda: [value(PEAK), "", ""]),
+        (READ, [READ], lambda: [value(READ), "", ""]),
         (
             FLAGSHIP + "1",
             [FLAGSHIP + "1"],
