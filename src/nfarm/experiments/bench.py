@@ -420,16 +420,17 @@ def _peak_rows(result: BenchResult, timer: Timer) -> Peaks:
     import numba
 
     @numba.njit(fastmath=True)
-    def read(a: np.ndarray) -> float:  # every element once, in SIMD lanes
+    def read(a: np.ndarray) -> float:  # every element once, in SIMD lanes (an indexed loop: numba vectorises it)
         total = np.float32(0.0)
-        for x in a:
-            total += x
+        for i in range(a.shape[0]):
+            total += a[i]
         return total
 
     a, b = np.ones((4096, 512), np.float32), np.ones((512, 512), np.float32)
     flops = 2 * a.shape[0] * a.shape[1] * b.shape[1] / timer(lambda: a @ b)
     result.rows.append(Row(PEAK, flops / 1e9, "GFLOP/s", "4096x512 @ 512x512"))
-    block = np.ones(READ_BYTES // 4, np.float32)
+    room = np.ones(READ_BYTES // 4 + 16, np.float32)  # NumPy aligns to 16 bytes: start it on a cache line
+    block = room[(-room.ctypes.data % 64) // 4 :][: READ_BYTES // 4]
     speed = READ_BYTES / timer(lambda: read(block))
     result.rows.append(Row(READ, speed / 1e9, "GB/s", f"{READ_BYTES / 1e6:g} MB of float32 summed again and again"))
     return Peaks(flops, speed)
