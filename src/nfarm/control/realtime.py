@@ -129,7 +129,9 @@ class CompiledController:
         """The kernel for a call of ``rows`` rows. A committee shares its rule bases out between the
         cores at any batch size (:func:`_act_split`), another controller spreads large batches
         (``all_cores``: any) tile by tile; in a forked worker everything runs on one core (GNU
-        OpenMP, numba's threads here, does not survive a fork, and the workers fill the cores)."""
+        OpenMP, numba's threads here, does not survive a fork, and the workers fill the cores), and
+        with ``numba.set_num_threads(1)`` (``NUMBA_NUM_THREADS=1``) everywhere: the shared-out call
+        waits for every core, a busy one included (docs/performance.md)."""
         if in_worker():
             return _act_serial
         if int(self.layout[8]) > 1 and numba.get_num_threads() > 1:
