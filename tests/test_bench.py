@@ -60,6 +60,7 @@ def test_bench_measures_every_row(fnn1):  # a few seconds: one `nfarm rollout` p
     ):
         assert want in names
     assert "simpful Mamdani" in names and "nfarm rollout fnn1, 4 scenarios" in names
+    assert "expert, plan one scenario, the arrays of the world before reused (median)" in names
     assert all(r.value > 0 and np.isfinite(r.value) for r in result.rows)
     assert set(result.ratios()) == {
         "batch 1: scikit-fuzzy time / ours",

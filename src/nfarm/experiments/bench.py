@@ -600,20 +600,21 @@ def _rollout_rows(result: BenchResult, model: NeuroFuzzyController, settings: Be
 
 
 def _expert_row(result: BenchResult, settings: BenchSettings) -> None:
+    """The expert's plan of one scenario, a new world each time: with fresh arrays (the cache still
+    filling: the memory's first touch included) and with the arrays of the world before reused (a full
+    cache, or DAgger's labellers, ``cache_size=1``); the same plans."""
     from nfarm.expert.planner import Expert
 
     scenarios = sample_scenarios(settings.expert_scenarios + 1, rng=np.random.default_rng(EVALUATION_SEED))
     obs = KELLY1996.observe(scenarios.theta0, scenarios.obstacle, scenarios.goal)
-    expert = Expert()
-    expert.best_moves(obs[:1])  # load the kernels
-    times = []
-    for k in range(1, len(obs)):
-        start = time.perf_counter()
-        expert.best_moves(obs[k : k + 1])
-        times.append(time.perf_counter() - start)
-    result.rows.append(
-        Row("expert, plan one scenario (median)", 1e3 * float(np.median(times)), "ms", f"{len(times)} scenarios")
-    )
+    for expert, name in ((Expert(), EXPERT), (Expert(cache_size=1), EXPERT_REUSED)):
+        expert.best_moves(obs[:1])  # load the kernels
+        times = []
+        for k in range(1, len(obs)):
+            start = time.perf_counter()
+            expert.best_moves(obs[k : k + 1])
+            times.append(time.perf_counter() - start)
+        result.rows.append(Row(name, 1e3 * float(np.median(times)), "ms", f"{len(times)} scenarios"))
 
 
 UNITS = {"us/decision": "µs", "decisions/s": "/s", "GFLOP/s": "GFLOP/s", "GB/s": "GB/s", "s": "s", "ms": "ms"}
@@ -627,6 +628,7 @@ BARE = "NumPy float32 forward of the flagship's rule bases, batch 100000"
 ONNX = "ONNX Runtime, flagship, batch "  # + 1, 1000
 ROLLOUT = "nfarm rollout flagship, 1000 scenarios"
 EXPERT = "expert, plan one scenario (median)"
+EXPERT_REUSED = "expert, plan one scenario, the arrays of the world before reused (median)"
 MEMORY_VS_BARE = "flagship, batch 100000: with memory decisions/s / bare NumPy forward"
 OURS_VS_MLP = "batch 100000: ours decisions/s / bare NumPy MLP"
 ONNX_1 = "flagship, batch 1: ONNX Runtime time / ours"
@@ -735,6 +737,11 @@ def targets_markdown(data: dict) -> str:
             f"expert, plan one scenario (median of {data['settings'].get('expert_scenarios', '?')})",
             [EXPERT],
             lambda: [value(EXPERT), "", target(EXPERT)],
+        ),
+        (
+            "... the arrays of the world before reused (a full cache, DAgger's labellers)",
+            [EXPERT_REUSED],
+            lambda: [value(EXPERT_REUSED), "", ""],
         ),
     ]
     lines = ["| what | value | floor at the run's measured peak | issue 22's target |", "|---|---|---|---|"]
