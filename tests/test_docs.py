@@ -245,9 +245,9 @@ RENDERED = {  # page: figures its tables show, from the committed results files 
         "| ompl-rrtconnect | 1 s a plan | 100.0 [98.1, 100.0] | 0.0 | 0.0 | 0.0 | +0.002 | 1.78 (200) | 69 s |",
     ),
     "performance.md": (  # bench_flagship_default.json
-        "| flagship + 6 heuristics and memory, batch 1 | 60.5 µs | 967,680 multiply-adds (2 passes), 1,935 kB of "
-        "weights: 6.58 µs computing, 14.05 µs reading | at most 20 µs: **not met** |",
-        "| ONNX Runtime, batch 1000 | 21,565 /s (nfarm 32,496 /s: 1.5x the time) |  | within 2x: **met** |",
+        "| flagship + 6 heuristics and memory, batch 1 | 62.8 µs | 967,680 multiply-adds (2 passes), 1,935 kB of "
+        "weights: 6.46 µs computing, 13.90 µs reading | at most 20 µs: **not met** |",
+        "| ONNX Runtime, batch 1000 | 21,027 /s (nfarm 32,680 /s: 1.6x the time) |  | within 2x: **met** |",
     ),
 }
 
@@ -307,9 +307,9 @@ def test_the_new_results_tables_show_their_files_numbers():
     marker = next(m for m in hooks.MARKER.finditer(page) if m["args"].split()[0] == "bench")
     assert marker["args"].split()[1] == "benchmarks/results/bench_flagship_default.json"
     rows = {r[0]: r[1:] for r in map(_cells, hooks.render(marker["args"]).splitlines()[2:])}
-    assert len(rows) == 13
-    assert rows["flagship + 6 heuristics and memory, batch 1"][0] == "60.5 µs"
-    assert f"{values['flagship + 6 heuristics and memory, batch 1']:.3g}" == "60.5"
+    assert len(rows) == 14
+    assert rows["flagship + 6 heuristics and memory, batch 1"][0] == "62.8 µs"
+    assert f"{values['flagship + 6 heuristics and memory, batch 1']:.3g}" == "62.8"
     assert rows["flagship + 6 heuristics and memory, batch 100000"][0] == (
         f"{values['flagship + 6 heuristics and memory, batch 100000']:,.0f} /s"
     )
@@ -323,7 +323,7 @@ def test_the_new_results_tables_show_their_files_numbers():
         "",
         "at most 3 s: **met**",
     ]
-    assert rows["expert, plan one scenario (median of 20)"] == ["13.4 ms", "", "at most 5 ms: **not met**"]
+    assert rows["expert, plan one scenario (median of 20)"] == ["13.6 ms", "", "at most 5 ms: **not met**"]
 
     robustness = json.loads((results / "robustness.json").read_text(encoding="utf-8"))
     row = next(r for r in robustness["rows"] if r["policy"] == "flagship" and r["noise"] == "none")
