@@ -134,9 +134,18 @@ class CompiledController:
         waits for every core, a busy one included (docs/performance.md)."""
         if in_worker():
             return _act_serial
-        if int(self.layout[8]) > 1 and numba.get_num_threads() > 1:
-            return functools.partial(_act_split, groups=numba.get_num_threads())
+        shares = self.shares()
+        if shares > 1:
+            return functools.partial(_act_split, groups=shares)
         return _act_parallel if all_cores or rows >= PARALLEL_ROWS else _act_serial
+
+    def shares(self) -> int:
+        """How many cores a call shares this controller's rule bases out between (:func:`_act_split`):
+        a committee's members or numba's threads, whichever are fewer; 1 for a single rule base, with
+        one thread or in a forked worker."""
+        if in_worker():
+            return 1
+        return min(int(self.layout[8]), numba.get_num_threads())
 
 
 def compile_controller(

@@ -446,13 +446,11 @@ def multiply_adds(model: NeuroFuzzyController) -> int:
 
 def _floor(model: NeuroFuzzyController, peak: Peaks) -> str:
     """What one decision must at least compute and read, and the time each takes at the machine's peaks;
-    a committee's weights read by the cores it is shared out between (``realtime._act_split``)."""
-    import numba
-
+    a committee's weights read by the cores it is shared out between (``CompiledController.shares``)."""
     passes = 2 if "oscillation" in model.heuristics else 1  # the look-ahead runs the rule bases again
     macs = passes * multiply_adds(model)
     weights = 4 * multiply_adds(model)  # float32 weights one pass reads (batch 1: each once)
-    cores = min(model.spec.members, numba.get_num_threads()) if model.spec.members > 1 else 1
+    cores = model.compiled.shares()
     text = f"floor: {macs:,} multiply-adds ({passes} pass{'es' if passes > 1 else ''}), "
     text += f"{weights / 1e3:,.0f} kB of weights, {1e6 * 2 * macs / peak.flops:.2f} us at the machine's peak, "
     reading = 1e6 * passes * weights / (cores * peak.read)
