@@ -3,7 +3,7 @@
     python benchmarks/batch1_under_load.py --model results/models/flagship.npz --busy 0,1,2
 
 For each count of busy processes (each a loop that never sleeps, started before and stopped after the
-measurement), ``act_with_memory`` of one observation: the median over 7 rounds of 500 calls, first with
+measurement), ``act_with_memory`` of one observation, timed as ``nfarm bench`` times it (its ``Timer``), first with
 numba's threads (the committee's rule bases shared out between the cores), then after
 ``numba.set_num_threads(1)`` (one core). The shared-out call waits for every core at each pass.
 """
@@ -18,23 +18,12 @@ import numba
 import numpy as np
 
 import nfarm
-from nfarm.experiments.bench import _observations
+from nfarm.experiments.bench import BenchSettings, Timer, _observations
 
 
 def busy() -> None:
     while True:
         pass
-
-
-def median_us(call, calls: int = 500, rounds: int = 7) -> float:
-    call()
-    times = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        for _ in range(calls):
-            call()
-        times.append((time.perf_counter() - start) / calls)
-    return 1e6 * float(np.median(times))
 
 
 def main() -> None:
@@ -44,16 +33,16 @@ def main() -> None:
     args = parser.parse_args()
     model = nfarm.load_policy(args.model).with_(sensor_filter=False)
     obs, memory = _observations(1, np.random.default_rng(0)), model.start_runs(1)
-    threads = numba.get_num_threads()
+    threads, timer = numba.get_num_threads(), Timer(BenchSettings())
     for count in (int(c) for c in args.busy.split(",")):
         loops = [multiprocessing.get_context("spawn").Process(target=busy, daemon=True) for _ in range(count)]
         for loop in loops:
             loop.start()
         time.sleep(0.5)
         numba.set_num_threads(threads)
-        shared = median_us(lambda: model.act_with_memory(obs, memory))
+        shared = 1e6 * timer(lambda: model.act_with_memory(obs, memory))
         numba.set_num_threads(1)
-        alone = median_us(lambda: model.act_with_memory(obs, memory))
+        alone = 1e6 * timer(lambda: model.act_with_memory(obs, memory))
         for loop in loops:
             loop.terminate()
             loop.join()
