@@ -45,7 +45,7 @@ from nfarm.world.task import KELLY1996, Task
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
 PARALLEL_PARTS = 64  # runs of tiles _act_parallel spreads over the cores, each unpacking the controller once
 SPLIT_BLOCK = 256  # rows _act_split takes at a time: a block's output memberships stay in cache beside the weights
-TILE = 4  # rows the kernels take through the rule bases together, each weight read once for all
+TILE = 4  # rows the kernels take through the rule bases together, in scratch arrays of one tile
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
@@ -358,20 +358,12 @@ def _first_layer(rows, values, count, w1t, b1, first, out, scale):  # pragma: no
 @numba.njit(cache=True, fastmath=True)
 def _layer(w, b, below, out):  # pragma: no cover
     """out = below w^T + b for a tile's rows below (r, inputs), out (r, outputs) and one rule
-    base's block w (outputs, inputs): a full tile reads each weight once for its TILE rows."""
+    base's block w (outputs, inputs). Every row takes the same loop, whatever the tile holds, so a
+    row's sums are added in the same order alone or in a batch on any machine (the compiler's
+    vectorised order of a sum depends on the loop it is in)."""
     rows, inputs = below.shape
-    for k in range(w.shape[0]):
-        if rows == TILE:
-            a0 = a1 = a2 = a3 = np.float32(0.0)
-            for h in range(inputs):
-                weight = w[k, h]
-                a0 += weight * below[0, h]
-                a1 += weight * below[1, h]
-                a2 += weight * below[2, h]
-                a3 += weight * below[3, h]
-            out[0, k], out[1, k], out[2, k], out[3, k] = a0 + b[k], a1 + b[k], a2 + b[k], a3 + b[k]
-            continue
-        for r in range(rows):
+    for r in range(rows):
+        for k in range(w.shape[0]):
             total = np.float32(0.0)
             for h in range(inputs):
                 total += w[k, h] * below[r, h]
