@@ -78,7 +78,7 @@ def run_peers(
     peers = _entries(folder, status, identity, scenarios, solvable, expert)
     results = {"version": RESULTS_VERSION, "run": identity, "peers": peers, "figures": _figures(folder, peers)}
     write_json(folder / "results.json", results, indent=1)
-    _say(quiet, table(results))
+    _say(quiet, markdown(results))
     return results
 
 
@@ -307,27 +307,6 @@ def _figures(folder: Path, peers: dict[str, Any]) -> list[str]:
         _save(fig, folder / file)
         made.append(file)
     return made
-
-
-def table(results: dict[str, Any]) -> str:
-    """The results as a plain-text table, one line per peer."""
-    lines = [f"{'peer':<20}{'status':<9}{'success':>24}{'collision':>11}{'joint_limit':>13}{'timeout':>9}  used"]
-    for name, entry in results["peers"].items():
-        if entry.get("status") != "done":
-            lines.append(
-                f"{name:<20}{entry.get('status', '?'):<9}  {entry.get('reason', entry.get('first_problem', ''))}"
-            )
-            continue
-        r, (low, high) = entry["rates"], entry["ci95"]["success"]
-        used = ", ".join(
-            f"{k} {v:.0f}" if isinstance(v, float) else f"{k} {v}" for k, v in entry["budget"]["used"].items()
-        )
-        success = f"{100 * r['success']:5.1f}% [{100 * low:5.1f}, {100 * high:5.1f}]"
-        lines.append(
-            f"{name:<20}{'done':<9}{success:>24}{100 * r['collision']:>10.1f}%{100 * r['joint_limit']:>12.1f}%"
-            f"{100 * r['timeout']:>8.1f}%  {used}; {entry['seconds']:.0f} s"
-        )
-    return "\n".join(lines)
 
 
 USED = {"expert_labels": "labels", "env_steps": "env steps", "rounds": "rounds"}  # what markdown's "used" shows
