@@ -358,16 +358,34 @@ def _first_layer(rows, values, count, w1t, b1, first, out, scale):  # pragma: no
 @numba.njit(cache=True, fastmath=True)
 def _layer(w, b, below, out):  # pragma: no cover
     """out = below w^T + b for a tile's rows below (r, inputs), out (r, outputs) and one rule
-    base's block w (outputs, inputs). Every row takes the same loop, whatever the tile holds, so a
-    row's sums are added in the same order alone or in a batch on any machine (the compiler's
-    vectorised order of a sum depends on the loop it is in)."""
+    base's block w (outputs, inputs). A full tile reads each weight once for its TILE rows, four
+    sums in one loop; a shorter tile takes each row through four outputs at a time, a loop of the
+    same shape (four sums of five loads), which the compiler vectorises alike, so a row's sums are
+    added in the same order alone or in a batch (``tests/test_realtime.py`` holds them equal)."""
     rows, inputs = below.shape
-    for r in range(rows):
+    if rows == TILE:
         for k in range(w.shape[0]):
-            total = np.float32(0.0)
+            a0 = a1 = a2 = a3 = np.float32(0.0)
             for h in range(inputs):
-                total += w[k, h] * below[r, h]
-            out[r, k] = total + b[k]
+                weight = w[k, h]
+                a0 += weight * below[0, h]
+                a1 += weight * below[1, h]
+                a2 += weight * below[2, h]
+                a3 += weight * below[3, h]
+            out[0, k], out[1, k], out[2, k], out[3, k] = a0 + b[k], a1 + b[k], a2 + b[k], a3 + b[k]
+        return
+    last = w.shape[0] - 1
+    for r in range(rows):
+        for k in range(0, w.shape[0], 4):
+            k1, k2, k3 = min(k + 1, last), min(k + 2, last), min(k + 3, last)  # past the end: the last again
+            a0 = a1 = a2 = a3 = np.float32(0.0)
+            for h in range(inputs):
+                value = below[r, h]
+                a0 += w[k, h] * value
+                a1 += w[k1, h] * value
+                a2 += w[k2, h] * value
+                a3 += w[k3, h] * value
+            out[r, k], out[r, k1], out[r, k2], out[r, k3] = a0 + b[k], a1 + b[k1], a2 + b[k2], a3 + b[k3]
 
 
 @numba.njit(cache=True)
