@@ -220,6 +220,18 @@ def test_batches_rows_and_threads_agree(rng):
     assert np.all(np.abs(batch) <= T.max_step + 1e-15)
 
 
+def test_a_flagship_sized_row_decides_alone_as_in_any_batch(rng):
+    """Rule bases of the flagship's width (two hidden layers of 256): a row's decision has the same
+    bits alone, in a short tile and in full tiles (the two loops of ``realtime._layer``)."""
+    spec = FuzzySpec("wide", 7, 256, concentrated=True, defuzzifier="local", layers=2)
+    model = NeuroFuzzyController(committee([random_network(rng, spec) for _ in range(2)]), heuristics=HEURISTICS)
+    obs = near_obstacle_states(rng, 41)
+    batch = model.act(obs)
+    for n in (1, 2, 3, 5, 6, 9):
+        np.testing.assert_array_equal(model.act(obs[:n]), batch[:n])
+    np.testing.assert_array_equal(model.act(obs[38]), batch[38:39])
+
+
 def test_the_kernels_take_the_layers_settings_as_they_are_now(rng, monkeypatch):
     """The settings travel in the parameter vector: a changed one reaches the cached kernels."""
     model = random_controller(rng, preset("fnn3"), heuristics=HEURISTICS)
