@@ -45,7 +45,7 @@ from nfarm.world.task import KELLY1996, Task
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
 PARALLEL_PARTS = 64  # runs of tiles _act_parallel spreads over the cores, each unpacking the controller once
 SPLIT_BLOCK = 256  # rows _act_split takes at a time: a block's output memberships stay in cache beside the weights
-TILE = 4  # rows the kernels take through the rule bases together, in scratch arrays of one tile
+TILE = 4  # rows the kernels take through the rule bases together, each weight read once for all
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
