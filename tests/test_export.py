@@ -1,6 +1,7 @@
 """ONNX export: ONNX Runtime's output equals ``act`` (heuristics included) to 1e-5."""
 
 import dataclasses
+import functools
 import json
 
 import numpy as np
@@ -19,9 +20,14 @@ from nfarm.world.task import KELLY1996 as T
 from nfarm.world.task import RUNNING, TIMEOUT
 
 
+@functools.cache
+def session_of(path):
+    return onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
 def run_onnx(path, obs, memory=None):
     """dtheta, or with escape's memory (dtheta, next_memory)."""
-    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    session = session_of(path)
     if memory is None:
         return session.run(None, {"obs": obs})[0]
     return tuple(session.run(["dtheta", "next_memory"], {"obs": obs, "memory": memory}))
@@ -39,6 +45,19 @@ def assert_matches_act_with_memory(path, model, obs, rng):
     np.testing.assert_allclose(after[:, 0], expected_after[:, 0], rtol=1e-12)
     fresh, _ = run_onnx(path, obs, model.start_runs(len(obs)))
     np.testing.assert_allclose(fresh, model.act(obs), rtol=0, atol=1e-5)
+    for i in range(60):  # alone, a row takes only the layers its state calls for (the graph's If nodes)
+        alone, alone_after = run_onnx(path, obs[i : i + 1], memory[i : i + 1])
+        np.testing.assert_allclose(alone, expected[i : i + 1], rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(alone_after[:, 1:], expected_after[i : i + 1, 1:])
+
+
+def assert_each_row_alone_matches(path, model, obs, expected):
+    """Each row decided alone (batch 1: the graph skips the layers no row calls for) equals ``expected``,
+    over rows some of whose commands the layers change and some not."""
+    changed = np.any(np.abs(expected - model.raw_act(obs)) > 1e-6, axis=1)
+    assert changed.any() and not changed.all()
+    for i in range(len(obs)):
+        np.testing.assert_allclose(run_onnx(path, obs[i : i + 1]), expected[i : i + 1], rtol=0, atol=1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +76,7 @@ def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
     # the heuristics do change many of these commands, so the test covers them
     assert np.mean(np.any(np.abs(expected - tiny_model.raw_act(obs)) > 1e-6, axis=1)) > 0.2
     np.testing.assert_allclose(run_onnx(path, obs), expected, rtol=0, atol=1e-5)
-    np.testing.assert_allclose(run_onnx(path, obs[:1]), expected[:1], rtol=0, atol=1e-5)  # any batch size
+    assert_each_row_alone_matches(path, tiny_model, obs[:60], expected[:60])  # any batch size
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["heuristics"] == ",".join(LAYERS) and json.loads(meta["card"]) == tiny_model.card
     assert "memory" not in meta

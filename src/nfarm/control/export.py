@@ -5,8 +5,10 @@ driver computed for every row and each row's taken.
 
 The graph is a PyTorch re-statement of :meth:`NeuroFuzzyController.act` (of ``nfarm.control.fuzzy``
 and of the safety layers' row kernels in ``nfarm.control.realtime``; its geometry is
-``nfarm.world.task``'s array functions on torch) without data-dependent control flow: every branch
-the NumPy code takes row by row is computed for all rows and chosen with ``where``. It runs in
+``nfarm.world.task``'s array functions on torch): every branch the NumPy code takes row by row is
+computed for all rows and chosen with ``where``, and a layer that changes no row of a batch (the
+goal out of ``approach``'s reach, every step safe, no reversal) is skipped by an ``If`` node, as the
+kernels skip it row by row. It runs in
 float64 but for the rule bases, which run in float32 as in :mod:`nfarm.control.realtime`, so ONNX
 Runtime's output matches ``act`` to float32 rounding (the tests hold it to 1e-5).
 PyTorch and onnxscript are needed to export; running the file needs only

@@ -118,12 +118,13 @@ class Controller(torch.nn.Module):
     def guard(self, obs: Any, driver: Any = None) -> Any:
         """The safety layers: the traced counterpart of ``nfarm.control.realtime._guard`` (numba row
         kernels cannot be an ONNX graph, so the layers stay here in torch, every branch taken for every
-        row and chosen with ``where``); tests/test_export.py holds them together."""
+        row and chosen with ``where``, a layer that no row calls for skipped: :func:`_where_any`);
+        tests/test_export.py holds them together."""
         step = self.raw(obs, driver)
         theta, obstacle, goal = self.world_from_obs(obs)
         reactive = None if driver is None else driver == self.drivers - 1  # escape's last driver
         if reactive is not None:
-            step = torch.where(reactive[:, None], self.reactive_step(theta, obstacle, goal), step)
+            step = self.reactive_where(reactive, step, theta, obstacle, goal)
         if "oscillation" in self.heuristics:
             after = self.raw(self.observe(theta + step, obstacle, goal), driver)
             dot = torch.sum(step * after, dim=-1)
@@ -131,13 +132,31 @@ class Controller(torch.nn.Module):
             reverses = dot < self.settings.reversal * torch.clamp(norms, min=1e-12)
             if reactive is not None:  # the reactive step's way out of a reversal is itself
                 reverses = reverses & ~reactive
-            escape = self.reactive_step(theta, obstacle, goal)
-            step = torch.where(reverses[:, None], escape, step)
+            step = self.reactive_where(reverses, step, theta, obstacle, goal)
         if "limits" in self.heuristics:
             step = self.within_limits(theta, step)
-        now = self.clearance(theta, obstacle)  # theta's own clearance, for every layer below
         if "approach" in self.heuristics:
-            step = self.approach(theta, step, obstacle, goal, now)
+            distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
+            near = distance < self.settings.approach_radius  # no other row takes the direct step
+            step = _where_any(
+                near, lambda s: self.approach(theta, s, obstacle, goal, self.clearance(theta, obstacle)), step
+            )
+        if "slide" in self.heuristics or "collisions" in self.heuristics:
+            # both change only a step that is not safe: theta's and theta + step's clearance at once
+            clear = self.clearance(torch.stack([theta, theta + step], dim=1), obstacle[:, None, :])
+            now, unsafe = clear[:, 0], ~self.kept(clear[:, 1], clear[:, 0])
+            step = _where_any(unsafe, lambda s: self.unsafe_layers(theta, s, obstacle, goal, now), step)
+        return step
+
+    def reactive_where(self, rows: Any, step: Any, theta: Any, obstacle: Any, goal: Any) -> Any:
+        """The reactive step in ``rows``, ``step`` elsewhere (computed only when some row needs it)."""
+        return _where_any(
+            rows, lambda s: torch.where(rows[:, None], self.reactive_step(theta, obstacle, goal), s), step
+        )
+
+    def unsafe_layers(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
+        """``slide``, then ``collisions``, of those the model has, on a step that is not safe
+        everywhere; ``now``: theta's own clearance."""
         if "slide" in self.heuristics:
             step = self.slide(theta, step, obstacle, goal, now)
         if "collisions" in self.heuristics:
@@ -147,7 +166,10 @@ class Controller(torch.nn.Module):
     def safe(self, theta: Any, step: Any, obstacle: Any, now: Any) -> Any:
         """Theta + step keeps the margin or, from inside it, comes no closer than ``now``, theta's own
         clearance: the traced counterpart of ``realtime._safe``; tests/test_export.py holds them together."""
-        after = self.clearance(theta + step, obstacle)
+        return self.kept(self.clearance(theta + step, obstacle), now)
+
+    def kept(self, after: Any, now: Any) -> Any:
+        """A clearance ``after`` that keeps the margin or comes no closer than ``now``."""
         return (after >= self.keep) | (after >= now)
 
     def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
@@ -202,7 +224,7 @@ class Controller(torch.nn.Module):
         away = self.max_step * grad / torch.clamp(largest, min=1e-12)
         if "limits" in self.heuristics:
             away = self.within_limits(theta, away)
-        safe = (clear >= self.keep) | (clear >= now[:, None])
+        safe = self.kept(clear, now[:, None])
         away_safe = self.safe(theta, away, obstacle, now)
         chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
         for k in reversed(range(len(fractions))):
@@ -269,6 +291,13 @@ class Controller(torch.nn.Module):
     def clearance(self, theta: Any, obstacle: Any) -> Any:
         """``nfarm.world.task.clearance`` in torch: theta (..., 3), obstacle (..., 2)."""
         return task_geometry.clearance(theta, obstacle, self.lengths, torch)
+
+
+def _where_any(rows: Any, layer: Any, step: Any) -> Any:
+    """``layer(step)``, a layer that changes ``step`` only in ``rows``, computed only where some row
+    is in ``rows`` (an ONNX ``If``): a decision skips the layers its state does not call for, as
+    the kernels' branches do."""
+    return torch.cond(rows.any(), layer, torch.clone, (step,))
 
 
 def _sigmoid(x: Any) -> Any:
