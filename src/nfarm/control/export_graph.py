@@ -80,10 +80,10 @@ class Controller(torch.nn.Module):
         distance = torch.sqrt(obs[:, 5] ** 2 + obs[:, 6] ** 2)
         closer = distance < best - self.settings.progress
         best = torch.where(closer, distance, best)
-        since = torch.where(closer, torch.zeros_like(since), since + 1)
+        since = torch.where(closer, 0.0, since + 1)
         stuck = since >= self.settings.stuck_steps
         driver = torch.where(stuck, torch.remainder(driver + 1, self.drivers), driver)
-        since = torch.where(stuck, torch.zeros_like(since), since)
+        since = torch.where(stuck, 0.0, since)
         return self.guard(obs, driver), torch.stack([best, since, driver], dim=-1)
 
     # -- the network (nfarm.control.network / nfarm.control.fuzzy) ----------------------
@@ -95,11 +95,11 @@ class Controller(torch.nn.Module):
         x = _triangular(u, self.in_centres).flatten(1) if self.fuzzy else u
         # the rule bases in float32, as nfarm.control.realtime: (members, n, width), their output
         # memberships' sigmoid in float64
-        hidden = _sigmoid(x.float() @ self.w1t + self.b1)
+        hidden = torch.sigmoid(x.float() @ self.w1t + self.b1)
         hidden = hidden.reshape(hidden.shape[0], self.members, self.width).transpose(0, 1)
         for layer in range(self.wht.shape[0]):
-            hidden = _sigmoid(hidden @ self.wht[layer] + self.bh[layer])
-        y = _sigmoid((hidden @ self.w2t + self.b2).double()).transpose(0, 1)  # (n, members, per)
+            hidden = torch.sigmoid(hidden @ self.wht[layer] + self.bh[layer])
+        y = torch.sigmoid((hidden @ self.w2t + self.b2).double()).transpose(0, 1)  # (n, members, per)
         if driver is None:
             y = y.mean(dim=1)  # a committee's memberships averaged
         else:
@@ -226,7 +226,7 @@ class Controller(torch.nn.Module):
             away = self.within_limits(theta, away)
         safe = self.kept(clear, now[:, None])
         away_safe = self.safe(theta, away, obstacle, now)
-        chosen = torch.where(away_safe[:, None], away, torch.zeros_like(away))
+        chosen = torch.where(away_safe[:, None], away, 0.0)
         for k in reversed(range(len(fractions))):
             chosen = torch.where(safe[:, k, None], step * fractions[k], chosen)
         return chosen
@@ -300,10 +300,6 @@ def _where_any(rows: Any, layer: Any, step: Any) -> Any:
     return torch.cond(rows.any(), layer, torch.clone, (step,))
 
 
-def _sigmoid(x: Any) -> Any:
-    return 0.5 * (1.0 + torch.tanh(0.5 * x))
-
-
 def _triangular(x: Any, centres: Any) -> Any:
     """:func:`nfarm.control.fuzzy.triangular` for x (n, d) and fixed centres (d, k): (n, d, k)."""
     x = torch.minimum(torch.maximum(x, centres[:, 0]), centres[:, -1])[..., None]
@@ -311,17 +307,15 @@ def _triangular(x: Any, centres: Any) -> Any:
     right = torch.cat([centres[:, 1:], centres[:, -1:] + 1.0], dim=1)
     rise = (x - left) / (centres - left)
     fall = (right - x) / (right - centres)
-    first = torch.arange(centres.shape[1]) == 0
-    last = torch.arange(centres.shape[1]) == centres.shape[1] - 1
-    rise = torch.where(first, torch.ones_like(rise), rise)
-    fall = torch.where(last, torch.ones_like(fall), fall)
+    # the first set's rise and the last one's fall are at least 1 (x within the centres, feet 1
+    # beyond them), so the clamp makes them the shoulders NumPy's sets are
     return torch.clamp(torch.minimum(rise, fall), 0.0, 1.0)
 
 
 def _centroid(mu: Any, centres: Any) -> Any:
     total = mu.sum(-1)
     weighted = (mu * centres).sum(-1)
-    return torch.where(total > 0, weighted / torch.where(total > 0, total, torch.ones_like(total)), 0.5)
+    return torch.where(total > 0, weighted / torch.where(total > 0, total, 1.0), 0.5)
 
 
 def _local_centroid(mu: Any, centres: Any) -> Any:
@@ -332,4 +326,4 @@ def _local_centroid(mu: Any, centres: Any) -> Any:
     weight = torch.gather(mu, -1, index) * inside
     at = torch.gather(centres.expand(mu.shape), -1, index)
     total = weight.sum(-1)
-    return torch.where(total > 0, (weight * at).sum(-1) / torch.where(total > 0, total, torch.ones_like(total)), 0.5)
+    return torch.where(total > 0, (weight * at).sum(-1) / torch.where(total > 0, total, 1.0), 0.5)
