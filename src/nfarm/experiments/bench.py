@@ -263,8 +263,9 @@ def _flagship_rows(
 
 
 def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray, timer: Timer) -> None:
-    """ONNX Runtime on the model's export (``nfarm export --onnx``), batch 1 and 1000, one thread
-    per call as nfarm's own decision below ``PARALLEL_ROWS``; a note where a package is missing."""
+    """ONNX Runtime on the model's export (``nfarm export --onnx``), batch 1 and 1000, on as many threads
+    as nfarm's own call of the model takes there (a committee's rule bases shared out between the
+    cores, ``shares``; one thread below ``PARALLEL_ROWS`` otherwise); a note where a package is missing."""
     try:
         import onnxruntime
 
@@ -275,7 +276,8 @@ def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray
     with tempfile.TemporaryDirectory() as tmp:
         path = export_onnx(model, Path(tmp) / "model.onnx")
         options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+        threads = model.compiled.shares()
+        options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
         session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     for n in (1, min(1000, len(obs))):
         feed = {INPUT: obs[:n]}
@@ -284,7 +286,12 @@ def _onnx_rows(result: BenchResult, model: NeuroFuzzyController, obs: np.ndarray
         seconds = timer(lambda feed=feed: session.run([OUTPUT], feed))
         name = f"ONNX Runtime, {model.name}, batch {n}"
         result.rows.append(
-            Row(name, 1e6 * seconds, "us/decision", "the exported graph, memory included")
+            Row(
+                name,
+                1e6 * seconds,
+                "us/decision",
+                f"the exported graph, memory included, {threads} thread{'s' * (threads > 1)}",
+            )
             if n == 1
             else Row(name, n / seconds, "decisions/s")
         )
