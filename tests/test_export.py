@@ -45,19 +45,20 @@ def assert_matches_act_with_memory(path, model, obs, rng):
     np.testing.assert_allclose(after[:, 0], expected_after[:, 0], rtol=1e-12)
     fresh, _ = run_onnx(path, obs, model.start_runs(len(obs)))
     np.testing.assert_allclose(fresh, model.act(obs), rtol=0, atol=1e-5)
-    for i in range(60):  # alone, a row takes only the layers its state calls for (the graph's If nodes)
-        alone, alone_after = run_onnx(path, obs[i : i + 1], memory[i : i + 1])
-        np.testing.assert_allclose(alone, expected[i : i + 1], rtol=0, atol=1e-5)
-        np.testing.assert_array_equal(alone_after[:, 1:], expected_after[i : i + 1, 1:])
+    assert_each_row_alone_matches(path, obs[:60], expected, memory, expected_after)
 
 
-def assert_each_row_alone_matches(path, model, obs, expected):
-    """Each row decided alone (batch 1: the graph skips the layers no row calls for) equals ``expected``,
-    over rows some of whose commands the layers change and some not."""
-    changed = np.any(np.abs(expected - model.raw_act(obs)) > 1e-6, axis=1)
-    assert changed.any() and not changed.all()
+def assert_each_row_alone_matches(path, obs, expected, memory=None, expected_after=None):
+    """Each row decided alone (batch 1: the graph skips the layers no row calls for) equals the batch's
+    ``expected``; with escape's ``memory``, the memory after it equals ``expected_after`` too."""
     for i in range(len(obs)):
-        np.testing.assert_allclose(run_onnx(path, obs[i : i + 1]), expected[i : i + 1], rtol=0, atol=1e-5)
+        row = slice(i, i + 1)
+        if memory is None:
+            alone = run_onnx(path, obs[row])
+        else:
+            alone, after = run_onnx(path, obs[row], memory[row])
+            np.testing.assert_array_equal(after[:, 1:], expected_after[row, 1:])
+        np.testing.assert_allclose(alone, expected[row], rtol=0, atol=1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +77,10 @@ def test_onnx_matches_act_with_every_heuristic(tiny_model, tmp_path):
     # the heuristics do change many of these commands, so the test covers them
     assert np.mean(np.any(np.abs(expected - tiny_model.raw_act(obs)) > 1e-6, axis=1)) > 0.2
     np.testing.assert_allclose(run_onnx(path, obs), expected, rtol=0, atol=1e-5)
-    assert_each_row_alone_matches(path, tiny_model, obs[:60], expected[:60])  # any batch size
+    # any batch size, over rows some of whose commands the layers change and some not
+    changed = np.any(np.abs(expected[:60] - tiny_model.raw_act(obs[:60])) > 1e-6, axis=1)
+    assert changed.any() and not changed.all()
+    assert_each_row_alone_matches(path, obs[:60], expected)
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["heuristics"] == ",".join(LAYERS) and json.loads(meta["card"]) == tiny_model.card
     assert "memory" not in meta
