@@ -154,3 +154,18 @@ def test_help_text_is_the_first_sentence():
         "terms NL .. PL of nfarm.world.noise.SensorFilter"
     )
     assert help_text("ANFIS's recipe (seed, seed + 1, ...).") == "ANFIS's recipe (seed, seed + 1, ...)"
+
+
+def test_a_command_line_builds_only_its_command_and_parses_as_the_whole_parser():
+    whole = build_parser()
+    for line, built in (
+        (["rollout", "--policy", "expert", "--scenarios", "s.json", "--out", "r.json"], {"rollout"}),
+        (["fit", "--out", "m.npz", "--iterations", "0"], {"train-flagship", "fit"}),
+        (["rules", "show", "r.fll", "--top", "5"], {"rules"}),
+    ):
+        parser = build_parser(line)
+        assert set(_subparsers(parser)) == built
+        assert vars(parser.parse_args(line)) == vars(whole.parse_args(line))
+    # a line that names no command, or an unknown one, gets every command: for the help, and the error's list
+    for line in (["--help"], ["bogus"], []):
+        assert _subparsers(build_parser(line)).keys() == _subparsers(whole).keys()

@@ -183,35 +183,42 @@ HEURISTICS_HELP = (
 POLICY_HELP = "expert, greedy, field, a model file or a rule base (.fll)"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """nfarm's parser. Given the command line ``argv``, only the command it names gets its options
+    (they import what gives their defaults: the trainers, the planner, the studies, about half a
+    second for every command together); every command for ``nfarm --help`` or a line naming none."""
     parser = _Parser(
         prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
     )
     parser.add_argument("--version", action="version", version=f"nfarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (  # in the order nfarm --help lists them
-        _add_scenarios,
-        _add_demos,
-        _add_train,
-        _add_fit,
-        _add_rollout,
-        _add_evaluate,
-        _add_check,
-        _add_reproduce,
-        _add_study_samples,
-        _add_study,
-        _add_plot_mf,
-        _add_studio,
-        _add_export,
-        _add_animate,
-        _add_info,
-        _add_bench,
-        _add_rules,
-        _add_explain,
-        _add_plot_surface,
-        _add_peers,
-    ):
-        add(sub)
+    commands = (  # in the order nfarm --help lists them: the names a command answers to, what adds it
+        (("scenarios",), _add_scenarios),
+        (("demos",), _add_demos),
+        (("train-preset", "train"), _add_train),
+        (("train-flagship", "fit"), _add_fit),
+        (("rollout",), _add_rollout),
+        (("evaluate",), _add_evaluate),
+        (("check",), _add_check),
+        (("reproduce",), _add_reproduce),
+        (("study-samples",), _add_study_samples),
+        (("study",), _add_study),
+        (("plot-mf",), _add_plot_mf),
+        (("studio",), _add_studio),
+        (("export",), _add_export),
+        (("animate",), _add_animate),
+        (("info",), _add_info),
+        (("bench",), _add_bench),
+        (("rules",), _add_rules),
+        (("explain",), _add_explain),
+        (("plot-surface",), _add_plot_surface),
+        (("peers",), _add_peers),
+    )
+    words = [word for word in argv or () if not word.startswith("-")]
+    named = words[0] if words and any(words[0] in names for names, _ in commands) else None
+    for names, add in commands:
+        if named is None or named in names:
+            add(sub)
     return parser
 
 
@@ -603,7 +610,8 @@ def _add_peers(sub: argparse._SubParsersAction) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; expected errors print one line (exit 2), an interrupt exits 130 (SIGTERM 143)."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if getattr(args, "noise_seed", None) is not None and args.noise is None:
         parser.error("--noise-seed needs --noise")
