@@ -185,8 +185,9 @@ POLICY_HELP = "expert, greedy, field, a model file or a rule base (.fll)"
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """nfarm's parser. Given the command line ``argv``, only the command it names gets its options
-    (they import what gives their defaults: the trainers, the planner, the studies, about half a
-    second for every command together); every command for ``nfarm --help`` or a line naming none."""
+    (they import what gives their defaults: the trainers, the planner, the studies; 0.2-0.3 s of a
+    fresh process for every command together); every command for ``nfarm --help`` or a line naming
+    none, or an unknown one."""
     parser = _Parser(
         prog="nfarm", description="Neuro-fuzzy control of a three-link arm past an obstacle (Kelly et al. 1996)."
     )
@@ -214,10 +215,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         (("plot-surface",), _add_plot_surface),
         (("peers",), _add_peers),
     )
-    words = [word for word in argv or () if not word.startswith("-")]
-    named = words[0] if words and any(words[0] in names for names, _ in commands) else None
+    named = next((word for word in argv or () if not word.startswith("-")), None)
+    known = any(named in names for names, _ in commands)
     for names, add in commands:
-        if named is None or named in names:
+        if not known or named in names:
             add(sub)
     return parser
 
