@@ -13,7 +13,7 @@ from nfarm.control.controllers import Guarded, load_policy, with_heuristics
 from nfarm.control.heuristics import HEURISTICS, parse_heuristics
 from nfarm.errors import InputError
 from nfarm.rules.base import INPUTS, RuleBase
-from nfarm.rules.distill import DistillSettings, distill, grow, variables
+from nfarm.rules.distill import DistillSettings, distill, grow, refit, variables
 from nfarm.rules.fll import fll_text, load_fll, parse_fll, save_fll
 from nfarm.running.rollout import rollout
 from nfarm.world.scenarios import sample_scenarios
@@ -128,6 +128,36 @@ def test_grow_fits_a_function_of_one_input_with_its_terms():
     assert errors[0] > errors[1] > errors[2]
     with pytest.raises(ValueError, match="below the smallest split"):
         grow(obs, target, inputs, outputs, max_rules=2, max_antecedents=2, linear=(5, 6))
+
+
+@pytest.mark.parametrize("linear", [(5, 6), ()])
+def test_refit_keeps_the_rules_and_fits_new_targets(linear):
+    """A refit changes the consequents only, and fits targets the rules were not grown on."""
+    rng = np.random.default_rng(1)
+    obs = np.column_stack([rng.uniform(0, 3, (4000, 3)), rng.uniform(-3, 3, (4000, 4))])
+    first = np.column_stack([0.04 * np.tanh(3 * obs[:, 5]), np.zeros(4000), -0.02 * np.sign(obs[:, 6])])
+    second = -first
+    inputs, outputs = variables(DistillSettings())
+    rules = grow(obs, first, inputs, outputs, max_rules=19, max_antecedents=2, linear=linear)
+    again = refit(rules, obs, second, outputs, linear)
+    np.testing.assert_array_equal(again.antecedents, rules.antecedents)
+
+    def error(r, target):
+        return float(np.sqrt(np.mean((r.numpy_act(obs) - target) ** 2)))
+
+    assert error(again, second) < 0.5 * error(rules, second)
+    assert abs(error(refit(rules, obs, first, outputs, linear), first) - error(rules, first)) < 1e-3
+
+
+def test_rounds_after_grow_rounds_keep_the_rules_grown():
+    grown = distill(load_policy("field"), TINY)[0]
+    kept = distill(load_policy("field"), replace(TINY, rounds=2, grow_rounds=1))[0]
+    np.testing.assert_array_equal(kept.antecedents, grown.antecedents)
+    assert fll_text(kept) != fll_text(grown)  # the consequents refitted on the second round's data too
+    regrown = distill(load_policy("field"), replace(TINY, rounds=2, grow_rounds=2))[0]
+    assert not np.array_equal(regrown.antecedents, grown.antecedents)
+    with pytest.raises(ValueError, match="grow_rounds"):
+        DistillSettings(grow_rounds=-1)
 
 
 def test_any_policy_runs_with_exactly_the_named_heuristics(linear):

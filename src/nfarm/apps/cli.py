@@ -535,6 +535,7 @@ def _add_rules_distill(sub: argparse._SubParsersAction) -> None:
     option_from(p, d, "max_antecedents", type=_positive, note=f"1..{len(INPUTS)}")
     option_from(p, d, "order", type=int, choices=(0, 1))
     option_from(p, d, "rounds", type=_count)
+    option_from(p, d, "grow_rounds", type=_count)
     option_from(p, d, "scenarios", type=_positive)
     option_from(p, d, "labelled", type=_positive)
     option_from(p, d, "tune", type=_count, metavar="EPOCHS")
@@ -1208,6 +1209,7 @@ def _rules_distill(args: argparse.Namespace) -> int:
             max_antecedents=args.max_antecedents,
             order=args.order,
             rounds=args.rounds,
+            grow_rounds=args.grow_rounds,
             scenarios=args.scenarios,
             labelled=args.labelled,
             tune=args.tune,

@@ -59,6 +59,9 @@ class DistillSettings:
     alone, the flagship's rules succeed about half as often)."""
     rounds: int = 10
     """DAgger rounds after the teacher's own runs."""
+    grow_rounds: int = 10
+    """Rounds after which the rules stop growing: each later round keeps them and refits only their
+    consequents on all the data, so that the rule base moves little from one round to the next."""
     scenarios: int = 1000
     """Fresh scenarios the rules run per round. A share of them (``layered``) run with the safety layers."""
     layered: float = 0.5
@@ -87,8 +90,8 @@ class DistillSettings:
             raise ValueError("order must be 0 (constant consequents) or 1 (linear)")
         if not set(self.linear_inputs) <= set(INPUTS):
             raise ValueError(f"linear_inputs must name inputs among {', '.join(INPUTS)}")
-        if self.rounds < 0 or self.scenarios < 1 or self.labelled < 1:
-            raise ValueError("rounds must be >= 0, scenarios and labelled >= 1")
+        if min(self.rounds, self.grow_rounds) < 0 or self.scenarios < 1 or self.labelled < 1:
+            raise ValueError("rounds and grow_rounds must be >= 0, scenarios and labelled >= 1")
         if self.tune < 0 or (self.tune and self.order != 1):
             raise ValueError("tune must be >= 0 epochs, and needs linear consequents (order 1)")
 
@@ -173,10 +176,44 @@ def grow(
     rules = list(leaves.values())
     if len(rules) == 1:
         raise ValueError(f"max_rules={max_rules} is below the smallest split (one rule per term of an input)")
-    values = _refit(rules, x, targets, len(obs))
+    return _fitted(rules, x, targets, inputs, outputs, linear, name, task)
+
+
+def refit(
+    rules: RuleBase, obs: np.ndarray, targets: np.ndarray, outputs: tuple, linear: tuple[int, ...] = ()
+) -> RuleBase:
+    """``rules`` (grown by :func:`grow` with the same ``outputs`` and ``linear``) with the same
+    antecedents and every consequent fitted again, together, to ``targets`` (n, 3) at ``obs`` (n, 7),
+    each shrunk toward its present value."""
+    mu = [v.memberships(obs[:, i]) for i, v in enumerate(rules.inputs)]
+    columns = [*linear, len(INPUTS)]
+    leaves = []
+    for k, antecedents in enumerate(rules.antecedents):
+        firing = np.ones(len(obs))
+        for i in np.flatnonzero(antecedents >= 0):
+            firing = firing * mu[i][:, antecedents[i]]
+        fires = np.flatnonzero(firing > 0)
+        value = np.stack([out.coefficients[rules.consequents[k, j], columns] for j, out in enumerate(rules.outputs)], 1)
+        leaves.append(_Leaf(tuple(int(a) for a in antecedents), fires, firing[fires], value))
+    x = features(obs, rules.inputs, linear)
+    return _fitted(leaves, x, targets, rules.inputs, outputs, linear, rules.name, rules.task)
+
+
+def _fitted(
+    rules: list[_Leaf],
+    x: np.ndarray,
+    targets: np.ndarray,
+    inputs: tuple,
+    outputs: tuple,
+    linear: tuple[int, ...],
+    name: str,
+    task: Task,
+) -> RuleBase:
+    """The rule base of ``rules`` with every consequent refitted together (:func:`_refit`)."""
+    values = _refit(rules, x, targets, len(x))
     antecedents = np.array([r.antecedents for r in rules], dtype=np.int64)
     if not linear:
-        consequents = _snap(rules, values[:, 0], targets, outputs, len(obs))
+        consequents = _snap(rules, values[:, 0], targets, outputs, len(x))
         return RuleBase(name, inputs, outputs, antecedents, consequents, task=task)
     coefficients = np.zeros((len(rules), len(INPUTS) + 1, len(OUTPUTS)))
     coefficients[:, [*linear, len(INPUTS)]] = values
@@ -383,18 +420,22 @@ def distill(
         scenarios = sample_scenarios(settings.scenarios, rng=np.random.default_rng(stream), task=task)
         successes = _run_and_label(teacher, _drivers(teacher, rules), scenarios, settings, task, samples)
         obs, labels = np.concatenate([o for o, _ in samples]), np.concatenate([a for _, a in samples])
-        rules = grow(
-            obs,
-            labels,
-            inputs,
-            outputs,
-            max_rules=settings.max_rules,
-            max_antecedents=settings.max_antecedents,
-            linear=settings.linear if settings.order else (),
-            rng=np.random.default_rng(stream.spawn(1)[0]),
-            name=f"{teacher.name}_rules",
-            task=task,
-        )
+        linear = settings.linear if settings.order else ()
+        if rules is not None and r > settings.grow_rounds:
+            rules = refit(rules, obs, labels, outputs, linear)
+        else:
+            rules = grow(
+                obs,
+                labels,
+                inputs,
+                outputs,
+                max_rules=settings.max_rules,
+                max_antecedents=settings.max_antecedents,
+                linear=linear,
+                rng=np.random.default_rng(stream.spawn(1)[0]),
+                name=f"{teacher.name}_rules",
+                task=task,
+            )
         rounds.append(
             {"round": r, "runs_success": float(np.mean(successes)), "samples": int(len(obs)), "rules": len(rules)}
         )
