@@ -10,7 +10,8 @@ consequents are then refitted together by least squares and snapped to the outpu
 
 The data are collected DAgger-style: the teacher's own runs first, then, round after round, the
 states the rule base itself visits (with the safety layers and without), each labelled by the
-teacher (:func:`teacher_labels`).
+teacher (:func:`teacher_labels`). The tree grows again in each of the first rounds; after them
+the rules stay and only their consequents are refitted (:func:`refit`).
 """
 
 from __future__ import annotations
@@ -57,9 +58,9 @@ class DistillSettings:
     linear_inputs: tuple[str, ...] = INPUTS
     """What an order-1 consequent is linear in (every input by default: linear in the goal's offset
     alone, the flagship's rules succeed about half as often)."""
-    rounds: int = 10
+    rounds: int = 30
     """DAgger rounds after the teacher's own runs."""
-    grow_rounds: int = 10
+    grow_rounds: int = 5
     """Rounds after which the rules stop growing: each later round keeps them and refits only their
     consequents on all the data, so that the rule base moves little from one round to the next."""
     scenarios: int = 1000
