@@ -24,7 +24,7 @@ def _flat(text: str) -> str:
     return " ".join(text.split())
 
 
-# the train-flagship options and the DaggerSettings fields they set (nfarm.apps.cli._fit)
+# the train-flagship options and the DaggerSettings fields they set (nfarm.apps.cli._train_flagship)
 FLAGSHIP_OPTIONS = {
     "--seed": "seed",
     "--iterations": "iterations",
@@ -51,7 +51,7 @@ def test_train_flagship_options_have_the_fields_defaults_and_docstrings():
         if flag not in ("--candidates", "--filter"):  # these two are filled in by the command (None here)
             assert action.default == getattr(settings, name), flag
             assert "(default " in action.help
-    # the parsed defaults are the settings' (--candidates: raised to --scenarios in _fit)
+    # the parsed defaults are the settings' (--candidates: raised to --scenarios in _train_flagship)
     args = build_parser().parse_args(["train-flagship", "--out", "m.npz"])
     for flag, name in FLAGSHIP_OPTIONS.items():
         if flag not in ("--candidates", "--filter"):

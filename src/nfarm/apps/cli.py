@@ -193,32 +193,10 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"nfarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    commands = (  # in the order nfarm --help lists them: the names a command answers to, what adds it
-        (("scenarios",), _add_scenarios),
-        (("demos",), _add_demos),
-        (("train-preset", "train"), _add_train),
-        (("train-flagship", "fit"), _add_fit),
-        (("rollout",), _add_rollout),
-        (("evaluate",), _add_evaluate),
-        (("check",), _add_check),
-        (("reproduce",), _add_reproduce),
-        (("study-samples",), _add_study_samples),
-        (("study",), _add_study),
-        (("plot-mf",), _add_plot_mf),
-        (("studio",), _add_studio),
-        (("export",), _add_export),
-        (("animate",), _add_animate),
-        (("info",), _add_info),
-        (("bench",), _add_bench),
-        (("rules",), _add_rules),
-        (("explain",), _add_explain),
-        (("plot-surface",), _add_plot_surface),
-        (("peers",), _add_peers),
-    )
     named = next((word for word in argv or () if not word.startswith("-")), None)
-    known = any(named in names for names, _ in commands)
-    for names, add in commands:
-        if not known or named in names:
+    named = OLDER_NAMES.get(named, named)
+    for name, (add, _) in COMMANDS.items():
+        if named not in COMMANDS or name == named:
             add(sub)
     return parser
 
@@ -229,19 +207,17 @@ def _command(
     help_text: str,
     *,
     parent: str = "",
-    aliases: Sequence[str] = (),
 ) -> argparse.ArgumentParser:
     """The parser of command ``name`` (of ``parent``'s subcommands, if given): its help, its example and ``--quiet``.
 
-    An alias (an older name) parses as the command itself: ``args.command`` is ``name`` either way.
+    An older name (``OLDER_NAMES``) parses as the command itself: ``args.command`` is ``name`` either way.
     """
+    aliases = [] if parent else [old for old, new in OLDER_NAMES.items() if new == name]
     example = EXAMPLES[f"{parent} {name}" if parent else name]
     description = help_text.replace("%%", "%")
     if aliases:  # nfarm --help shows them beside the name
         description += f" Also runs as: {', '.join(f'nfarm {a}' for a in aliases)} (its older name)."
-    p = sub.add_parser(
-        name, aliases=list(aliases), help=help_text, description=description, epilog=f"example: {example}"
-    )
+    p = sub.add_parser(name, aliases=aliases, help=help_text, description=description, epilog=f"example: {example}")
     if not parent:
         p.set_defaults(command=name)
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -289,11 +265,11 @@ def _add_data_format(p: argparse.ArgumentParser, flag: str, default: str | None,
     )
 
 
-def _add_train(sub: argparse._SubParsersAction) -> None:
+def _add_train_preset(sub: argparse._SubParsersAction) -> None:
     from nfarm.learning.train import TrainSettings
 
     t = TrainSettings()
-    p = _command(sub, "train-preset", "Train a controller preset on a dataset.", aliases=["train"])
+    p = _command(sub, "train-preset", "Train a controller preset on a dataset.")
     p.add_argument("--preset", required=True, help="fnn1 .. fnn7 or mlp")
     p.add_argument(
         "--data",
@@ -305,18 +281,18 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     option_from(p, t, "epochs", type=_positive)
 
 
-def _add_fit(sub: argparse._SubParsersAction) -> None:
+def _add_train_flagship(sub: argparse._SubParsersAction) -> None:
     from nfarm.learning.dagger import DaggerSettings, default_runs
     from nfarm.world.task import KELLY1996, TASKS
 
     d = DaggerSettings()
     text = "Train the flagship controller: demonstrations, then DAgger with the expert, with heuristics."
-    p = _command(sub, "train-flagship", text, aliases=["fit"])
+    p = _command(sub, "train-flagship", text)
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     option_from(p, d, "seed", type=_seed)
     option_from(p, d, "iterations", type=_count)
     option_from(p, d, "scenarios_per_iteration", "--scenarios", type=_positive)
-    # None: the settings' own, raised to --scenarios where that is more (_fit)
+    # None: the settings' own, raised to --scenarios where that is more (_train_flagship)
     show = d.candidates_per_iteration
     option_from(p, d, "candidates_per_iteration", "--candidates", default=None, show=show, type=_positive)
     option_from(p, d, "round_samples", type=_count)
@@ -338,7 +314,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
         "sensor_filter",
         "--filter",
         action=argparse.BooleanOptionalAction,
-        default=None,  # None: on in the default task, as DaggerSettings; off in the variants (_fit)
+        default=None,  # None: on in the default task, as DaggerSettings; off in the variants (_train_flagship)
         show=f"on in {KELLY1996.name}",
         note="--no-filter in the variants, where the filter is not available",
     )
@@ -352,7 +328,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
         " states) as a dataset file (.npz, as nfarm demos writes); with --data-format minari, the Minari datasets"
         " root",
     )
-    # None: npz, and refused without --save-data (_fit)
+    # None: npz, and refused without --save-data (_train_flagship)
     _add_data_format(p, "--data-format", None, under="--save-data", source="dagger")
     _add_task(p)
 
@@ -514,13 +490,13 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_rules(sub: argparse._SubParsersAction) -> None:
-    """``nfarm rules SUBCOMMAND``: each subcommand is an ``_add_rules_X`` here and a ``RULES_COMMANDS`` entry."""
+    """``nfarm rules SUBCOMMAND``: each subcommand is a ``RULES_COMMANDS`` entry."""
     examples = "; ".join(v for k, v in EXAMPLES.items() if k.startswith("rules "))
     help_text = "Linguistic rule bases (FLL files)."
     p = sub.add_parser("rules", help=help_text, description=help_text, epilog=f"examples: {examples}")
     group = p.add_subparsers(dest="rules_command", required=True, metavar="SUBCOMMAND")
-    _add_rules_distill(group)
-    _add_rules_show(group)
+    for add, _ in RULES_COMMANDS.values():
+        add(group)
 
 
 def _add_rules_distill(sub: argparse._SubParsersAction) -> None:
@@ -621,7 +597,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.noise_seed = 0
     previous = _on_sigterm(_terminate)
     try:
-        status = COMMANDS[args.command](args)
+        status = COMMANDS[args.command][1](args)
         sys.stdout.flush()  # here, so that a closed pipe is caught below
         return status
     except NfarmError as exc:
@@ -715,7 +691,7 @@ def _demos(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace) -> int:
+def _train_preset(args: argparse.Namespace) -> int:
     import numpy as np
 
     from nfarm.control.fuzzy import preset
@@ -741,7 +717,7 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fit(args: argparse.Namespace) -> int:
+def _train_flagship(args: argparse.Namespace) -> int:
     from nfarm.learning.dagger import FLAGSHIP, DaggerSettings, default_runs, train_flagship
     from nfarm.running.rollout import default_workers
 
@@ -1193,7 +1169,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _rules(args: argparse.Namespace) -> int:
-    return RULES_COMMANDS[args.rules_command](args)
+    return RULES_COMMANDS[args.rules_command][1](args)
 
 
 def _rules_distill(args: argparse.Namespace) -> int:
@@ -1305,29 +1281,34 @@ def _say(args: argparse.Namespace, message: str) -> None:
         print(message)
 
 
-COMMANDS = {
-    "scenarios": _scenarios,
-    "demos": _demos,
-    "train-preset": _train,
-    "train-flagship": _fit,
-    "rollout": _rollout,
-    "evaluate": _evaluate,
-    "check": _check,
-    "reproduce": _reproduce,
-    "plot-mf": _plot_mf,
-    "study-samples": _study_samples,
-    "studio": _studio,
-    "export": _export,
-    "animate": _animate,
-    "info": _info,
-    "study": _study,
-    "bench": _bench,
-    "rules": _rules,
-    "explain": _explain,
-    "plot-surface": _plot_surface,
-    "peers": _peers,
+# Every command, in the order nfarm --help lists them: what adds its parser, what runs it
+COMMANDS: dict[str, tuple[Callable, Callable]] = {
+    "scenarios": (_add_scenarios, _scenarios),
+    "demos": (_add_demos, _demos),
+    "train-preset": (_add_train_preset, _train_preset),
+    "train-flagship": (_add_train_flagship, _train_flagship),
+    "rollout": (_add_rollout, _rollout),
+    "evaluate": (_add_evaluate, _evaluate),
+    "check": (_add_check, _check),
+    "reproduce": (_add_reproduce, _reproduce),
+    "study-samples": (_add_study_samples, _study_samples),
+    "study": (_add_study, _study),
+    "plot-mf": (_add_plot_mf, _plot_mf),
+    "studio": (_add_studio, _studio),
+    "export": (_add_export, _export),
+    "animate": (_add_animate, _animate),
+    "info": (_add_info, _info),
+    "bench": (_add_bench, _bench),
+    "rules": (_add_rules, _rules),
+    "explain": (_add_explain, _explain),
+    "plot-surface": (_add_plot_surface, _plot_surface),
+    "peers": (_add_peers, _peers),
 }
-RULES_COMMANDS = {"distill": _rules_distill, "show": _rules_show}
+OLDER_NAMES = {"train": "train-preset", "fit": "train-flagship"}  # older names each command also runs as
+RULES_COMMANDS: dict[str, tuple[Callable, Callable]] = {
+    "distill": (_add_rules_distill, _rules_distill),
+    "show": (_add_rules_show, _rules_show),
+}
 
 
 if __name__ == "__main__":
