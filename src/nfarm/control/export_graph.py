@@ -138,9 +138,7 @@ class Controller(torch.nn.Module):
         if "approach" in self.heuristics:
             distance = torch.linalg.vector_norm(self.fkine_all(theta)[:, 3] - goal, dim=-1)
             near = distance < self.settings.approach_radius  # no other row takes the direct step
-            step = _where_any(
-                near, lambda s: self.approach(theta, s, obstacle, goal, self.clearance(theta, obstacle), distance), step
-            )
+            step = _where_any(near, lambda s: self.approach(theta, s, obstacle, goal, distance, near), step)
         if "slide" in self.heuristics or "collisions" in self.heuristics:
             # both change only a step that is not safe: theta's and theta + step's clearance at once
             clear = self.clearance(torch.stack([theta, theta + step], dim=1), obstacle[:, None, :])
@@ -172,13 +170,13 @@ class Controller(torch.nn.Module):
         """A clearance ``after`` that keeps the margin or comes no closer than ``now``."""
         return (after >= self.keep) | (after >= now)
 
-    def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any, distance: Any) -> Any:
+    def approach(self, theta: Any, step: Any, obstacle: Any, goal: Any, distance: Any, near: Any) -> Any:
         """The traced counterpart of ``realtime._approach``; ``distance``: the end effector's from the
-        goal; tests/test_export.py holds them together."""
+        goal, ``near``: the rows within the approach radius; tests/test_export.py holds them together."""
         direct = self.step_onto_goal(theta, goal, self.settings.approach_iterations)
         after = torch.linalg.vector_norm(self.fkine_all(theta + direct)[:, 3] - goal, dim=-1)
-        closer = (distance < self.settings.approach_radius) & (after < distance - self.settings.approach_gain)
-        take = closer & self.safe(theta, direct, obstacle, now)
+        closer = near & (after < distance - self.settings.approach_gain)
+        take = closer & self.safe(theta, direct, obstacle, self.clearance(theta, obstacle))
         return torch.where(take[:, None], direct, step)
 
     def slide(self, theta: Any, step: Any, obstacle: Any, goal: Any, now: Any) -> Any:
