@@ -160,6 +160,21 @@ def test_rounds_after_grow_rounds_keep_the_rules_grown():
         DistillSettings(grow_rounds=-1)
 
 
+def test_the_layered_share_sets_which_runs_have_the_layers(tmp_path, capsys):
+    """--layered: the share of each round's runs made with the six layers; the rules learn from those runs'
+    states, so the share changes the rules, and the file's notes record it."""
+    argv = ["rules", "distill", "field", "--rounds", "1", "--scenarios", "40", "--labelled", "20", "--max-rules", "24"]
+    for share in ("0", "1"):
+        assert main([*argv, "--layered", share, "--out", str(tmp_path / f"{share}.fll"), "--quiet"]) == 0
+    texts = [(tmp_path / f"{share}.fll").read_text() for share in ("0", "1")]
+    assert texts[0] != texts[1] and "layered=0.0," in texts[0] and "layered=1.0," in texts[1]
+    for bad in ("1.5", "-0.1", "nan"):
+        with pytest.raises(SystemExit) as usage:
+            main([*argv, "--layered", bad, "--out", str(tmp_path / "bad.fll")])
+        assert usage.value.code == 2 and "share in [0, 1]" in capsys.readouterr().err
+    assert not (tmp_path / "bad.fll").exists()
+
+
 def test_any_policy_runs_with_exactly_the_named_heuristics(linear):
     scenarios = sample_scenarios(30, rng=np.random.default_rng(2))
     assert with_heuristics(linear, ()) is linear

@@ -73,6 +73,13 @@ def _count(text: str) -> int:
     return value
 
 
+def _share(text: str) -> float:
+    value = float(text)
+    if not 0 <= value <= 1:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"must be a share in [0, 1], got {text}")
+    return value
+
+
 def _option(
     p: argparse.ArgumentParser, flag: str, default: Any, text: str, *, note: str = "", shown: Any = None, **kwargs: Any
 ) -> None:
@@ -513,6 +520,7 @@ def _add_rules_distill(sub: argparse._SubParsersAction) -> None:
     option_from(p, d, "rounds", type=_count)
     option_from(p, d, "grow_rounds", type=_count)
     option_from(p, d, "scenarios", type=_positive)
+    option_from(p, d, "layered", type=_share)
     option_from(p, d, "labelled", type=_positive)
     option_from(p, d, "tune", type=_count, metavar="EPOCHS")
     option_from(p, d, "seed", type=_seed)
@@ -1187,6 +1195,7 @@ def _rules_distill(args: argparse.Namespace) -> int:
             rounds=args.rounds,
             grow_rounds=args.grow_rounds,
             scenarios=args.scenarios,
+            layered=args.layered,
             labelled=args.labelled,
             tune=args.tune,
             seed=args.seed,

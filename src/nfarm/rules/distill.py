@@ -65,7 +65,7 @@ class DistillSettings:
     consequents on all the data, so that the rule base moves little from one round to the next."""
     scenarios: int = 1000
     """Fresh scenarios the rules run per round. A share of them (``layered``) run with the safety layers."""
-    layered: float = 0.5
+    layered: float = 0.75
     """Share of each round's runs made with the six safety layers (the rest without any)."""
     labelled: int = 400
     """Of those runs, how many (at most) the teacher labels: the failed ones first, then successes."""
@@ -469,14 +469,14 @@ def _run_and_label(
     task: Task,
     samples: list[tuple[np.ndarray, np.ndarray]],
 ) -> np.ndarray:
-    """Run the scenarios (the first share with ``drivers[0]``, the rest with ``drivers[1]``), append the teacher's
-    labels of the chosen runs' states to ``samples``; returns which runs succeeded."""
+    """Run the scenarios (the first ``1 - layered`` of them with ``drivers[0]``, the rest with ``drivers[1]``),
+    append the teacher's labels of the chosen runs' states to ``samples``; returns which runs succeeded."""
     from nfarm.learning.dagger import failures_first, states_to_label
     from nfarm.running.rollout import rollout
 
-    half = round(len(scenarios) * (1 - settings.layered))
+    bare = round(len(scenarios) * (1 - settings.layered))  # runs without the layers
     successes = []
-    for policy, part in zip(drivers, (scenarios[:half], scenarios[half:]), strict=True):
+    for policy, part in zip(drivers, (scenarios[:bare], scenarios[bare:]), strict=True):
         if len(part) == 0:
             continue
         runs = rollout(policy, part, task=task)
