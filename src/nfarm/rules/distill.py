@@ -189,7 +189,7 @@ def refit(
     mu = [v.memberships(obs[:, i]) for i, v in enumerate(rules.inputs)]
     columns = [*linear, len(INPUTS)]
     leaves = []
-    for k, antecedents in enumerate(rules.antecedents):
+    for k, antecedents in enumerate(rules.antecedents):  # RuleBase.firing, one rule at a time: no dense (n, L) array
         firing = np.ones(len(obs))
         for i in np.flatnonzero(antecedents >= 0):
             firing = firing * mu[i][:, antecedents[i]]
