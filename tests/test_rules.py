@@ -10,7 +10,8 @@ from contract import judge_file
 
 from nfarm.apps.cli import main
 from nfarm.control.controllers import Guarded, load_policy, with_heuristics
-from nfarm.control.heuristics import HEURISTICS, parse_heuristics
+from nfarm.control.heuristics import HEURISTICS, guard, parse_heuristics
+from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.errors import InputError
 from nfarm.rules.base import INPUTS, RuleBase
 from nfarm.rules.distill import DistillSettings, distill, grow, refit, variables
@@ -186,6 +187,28 @@ def test_any_policy_runs_with_exactly_the_named_heuristics(linear):
     assert safe.counts()["success"] >= bare.counts()["success"]
     model = load_policy("field")
     assert with_heuristics(model, ("limits",)).act(np.zeros((1, 7)) + 0.1).shape == (1, 3)
+
+
+def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(linear, obs):
+    """escape's drivers for a rule base: the rules, the same rules shown the goal's offset turned
+    by +a, then -a degrees for each of the settings' angles (the layers seeing the real goal), then
+    the reactive step; a baseline has itself and the reactive step."""
+    guarded = with_heuristics(linear, HEURISTICS)
+    turns = [sign * degrees for degrees in LAYER_SETTINGS.beside_goal for sign in (1, -1)]
+    assert len(turns) == 4 and len(guarded.drivers) == 2 + len(turns)
+    assert len(with_heuristics(load_policy("greedy"), HEURISTICS).drivers) == 2
+
+    def aimed(o, degrees):
+        goal = (o[:, 5] + 1j * o[:, 6]) * np.exp(1j * np.radians(degrees))
+        return linear.act(np.column_stack([o[:, :5], goal.real, goal.imag]))
+
+    for driver, degrees in enumerate(turns, start=1):
+        memory = np.column_stack([np.full(len(obs), 10.0), np.zeros(len(obs)), np.full(len(obs), driver)])
+        step, after = guarded.act_with_memory(obs, memory)
+        expected = guard(lambda o, d=degrees: aimed(o, d), obs, guarded.layers, KELLY1996, guarded.margin)
+        np.testing.assert_allclose(step, expected, atol=1e-12)
+        assert not np.allclose(step, guarded.act(obs), atol=1e-3)  # another command than the rules' own
+        np.testing.assert_array_equal(after[:, 2], driver)
 
 
 def test_parse_heuristics():

@@ -12,11 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from nfarm.control import reactive
 from nfarm.control.heuristics import LAYERS, check_heuristics, check_margin, drive, guard, start_runs
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import LAYER_SETTINGS, reactive_step
 from nfarm.errors import InputError
 from nfarm.expert.planner import Expert
+from nfarm.rules.base import RuleBase
 from nfarm.world.task import KELLY1996, Task, check_obs
 
 
@@ -63,10 +65,26 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
     return NeuroFuzzyController.load(path, task)
 
 
+class AimedBeside:
+    """A policy shown the goal's offset turned by ``degrees`` about the end-effector: it drives
+    toward a virtual goal beside the real one."""
+
+    def __init__(self, policy, degrees: float):
+        self.policy, self.name = policy, policy.name
+        a = np.radians(degrees)
+        self.turn = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])  # row vectors @ turn
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        turned = obs.copy()
+        turned[:, 5:7] = obs[:, 5:7] @ self.turn
+        return self.policy.act(turned)
+
+
 class Guarded:
     """A policy run through exactly the named heuristics (:mod:`nfarm.control.heuristics`): the stateless
     layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
-    policy then the reactive step as drivers."""
+    policy, for a rule base its rules aiming beside the goal (``LayerSettings.beside_goal``), then
+    the reactive step as drivers."""
 
     def __init__(
         self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = LAYER_SETTINGS.margin
@@ -75,6 +93,12 @@ class Guarded:
         self.heuristics = check_heuristics(tuple(heuristics))
         self.layers = tuple(h for h in self.heuristics if h in LAYERS)
         self.name = policy.name
+        turns = reactive.LAYER_SETTINGS.beside_goal if isinstance(policy, RuleBase) else ()
+        beside = [AimedBeside(policy, sign * degrees) for degrees in turns for sign in (1, -1)]
+        self.drivers = [self.act, *(self._through_layers(aimed.act) for aimed in beside), self.reactive_act]
+
+    def _through_layers(self, act):
+        return lambda obs: guard(act, check_obs(obs), self.layers, self.task, self.margin)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return guard(self.policy.act, check_obs(obs), self.layers, self.task, self.margin)
@@ -90,7 +114,7 @@ class Guarded:
         obs = check_obs(obs)
         if "escape" not in self.heuristics:
             return self.act(obs), memory
-        return drive([self.act, self.reactive_act], obs, np.asarray(memory, dtype=float))
+        return drive(self.drivers, obs, np.asarray(memory, dtype=float))
 
 
 def with_heuristics(policy, heuristics: tuple[str, ...], margin: float | None = None):
