@@ -9,9 +9,8 @@ import pytest
 from contract import judge_file
 
 from nfarm.apps.cli import main
-from nfarm.control.controllers import Guarded, load_policy, with_heuristics
+from nfarm.control.controllers import BESIDE_GOAL, Guarded, load_policy, with_heuristics
 from nfarm.control.heuristics import HEURISTICS, guard, parse_heuristics
-from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.errors import InputError
 from nfarm.rules.base import INPUTS, RuleBase
 from nfarm.rules.distill import DistillSettings, distill, grow, refit, variables
@@ -194,7 +193,7 @@ def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(line
     by +a, then -a degrees for each of the settings' angles (the layers seeing the real goal), then
     the reactive step; a baseline has itself and the reactive step."""
     guarded = with_heuristics(linear, HEURISTICS)
-    turns = [sign * degrees for degrees in LAYER_SETTINGS.beside_goal for sign in (1, -1)]
+    turns = [sign * degrees for degrees in BESIDE_GOAL for sign in (1, -1)]
     assert len(turns) == 4 and len(guarded.drivers) == 2 + len(turns)
     assert len(with_heuristics(load_policy("greedy"), HEURISTICS).drivers) == 2
 

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 
-from nfarm.control import reactive
 from nfarm.control.heuristics import LAYERS, check_heuristics, check_margin, drive, guard, start_runs
 from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import LAYER_SETTINGS, reactive_step
@@ -65,6 +64,13 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
     return NeuroFuzzyController.load(path, task)
 
 
+BESIDE_GOAL = (20.0, 40.0)
+"""[degrees] ``escape``'s virtual goals for a rule base: after its rules stall, the same rules shown
+the goal's offset turned by +a, then -a degrees, for each a in turn, before the reactive step (a
+network's committee members play that part for it). Not a field of ``LayerSettings``: no compiled
+kernel and no network reads it."""
+
+
 class AimedBeside:
     """A policy shown the goal's offset turned by ``degrees`` about the end-effector: it drives
     toward a virtual goal beside the real one."""
@@ -83,7 +89,7 @@ class AimedBeside:
 class Guarded:
     """A policy run through exactly the named heuristics (:mod:`nfarm.control.heuristics`): the stateless
     layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
-    policy, for a rule base its rules aiming beside the goal (``LayerSettings.beside_goal``), then
+    policy, for a rule base its rules aiming beside the goal (:data:`BESIDE_GOAL`), then
     the reactive step as drivers."""
 
     def __init__(
@@ -93,7 +99,7 @@ class Guarded:
         self.heuristics = check_heuristics(tuple(heuristics))
         self.layers = tuple(h for h in self.heuristics if h in LAYERS)
         self.name = policy.name
-        turns = reactive.LAYER_SETTINGS.beside_goal if isinstance(policy, RuleBase) else ()
+        turns = BESIDE_GOAL if isinstance(policy, RuleBase) else ()
         beside = [AimedBeside(policy, sign * degrees) for degrees in turns for sign in (1, -1)]
         self.drivers = [self.act, *(self._through_layers(aimed.act) for aimed in beside), self.reactive_act]
 

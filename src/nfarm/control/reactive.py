@@ -61,10 +61,6 @@ class LayerSettings:
     """[decisions] ... without which ``escape`` hands control to the next driver."""
     shorter: tuple[float, ...] = (0.5, 0.25)
     """[fractions] of a command that ``collisions`` (and the sensor filter) try before giving up on it."""
-    beside_goal: tuple[float, ...] = (20.0, 40.0)
-    """[degrees] ``escape``'s virtual goals for a rule base: after its rules stall, the same rules
-    shown the goal's offset turned by +a, then -a degrees, for each a in turn, before the reactive
-    step (a network's committee members play that part for it)."""
 
 
 LAYER_SETTINGS = LayerSettings()
