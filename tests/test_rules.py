@@ -189,9 +189,9 @@ def test_any_policy_runs_with_exactly_the_named_heuristics(linear):
 
 
 def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(linear, obs):
-    """escape's drivers for a rule base: the rules, the same rules shown the goal's offset turned
-    by +a, then -a degrees for each of the settings' angles (the layers seeing the real goal), then
-    the reactive step; a baseline has itself and the reactive step."""
+    """escape's drivers for a rule base: the rules, the reactive step, then the same rules shown the
+    goal's offset turned by +a, then -a degrees for each angle of BESIDE_GOAL (the layers seeing the
+    real goal); a baseline has itself and the reactive step."""
     guarded = with_heuristics(linear, HEURISTICS)
     turns = [sign * degrees for degrees in BESIDE_GOAL for sign in (1, -1)]
     assert len(turns) == 4 and len(guarded.drivers) == 2 + len(turns)
@@ -201,9 +201,13 @@ def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(line
         goal = (o[:, 5] + 1j * o[:, 6]) * np.exp(1j * np.radians(degrees))
         return linear.act(np.column_stack([o[:, :5], goal.real, goal.imag]))
 
-    for driver, degrees in enumerate(turns, start=1):
+    def on(driver):
         memory = np.column_stack([np.full(len(obs), 10.0), np.zeros(len(obs)), np.full(len(obs), driver)])
-        step, after = guarded.act_with_memory(obs, memory)
+        return guarded.act_with_memory(obs, memory)
+
+    np.testing.assert_array_equal(on(1)[0], guarded.reactive_act(obs))
+    for driver, degrees in enumerate(turns, start=2):
+        step, after = on(driver)
         expected = guard(lambda o, d=degrees: aimed(o, d), obs, guarded.layers, KELLY1996, guarded.margin)
         np.testing.assert_allclose(step, expected, atol=1e-12)
         assert not np.allclose(step, guarded.act(obs), atol=1e-3)  # another command than the rules' own

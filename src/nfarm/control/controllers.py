@@ -65,9 +65,10 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
 
 
 BESIDE_GOAL = (20.0, 40.0)
-"""[degrees] ``escape``'s virtual goals for a rule base: after its rules stall, the same rules shown
-the goal's offset turned by +a, then -a degrees, for each a in turn, before the reactive step (a
-network's committee members play that part for it). Not a field of ``LayerSettings``: no compiled
+"""[degrees] ``escape``'s virtual goals for a rule base: after its rules and then the reactive step
+stall, the same rules shown the goal's offset turned by +a, then -a degrees, for each a in turn (a
+network's committee members play that part for it). After the reactive step, so that a rule base
+that needs it (fnn7's) gets it as soon as before. Not a field of ``LayerSettings``: no compiled
 kernel and no network reads it."""
 
 
@@ -89,8 +90,8 @@ class AimedBeside:
 class Guarded:
     """A policy run through exactly the named heuristics (:mod:`nfarm.control.heuristics`): the stateless
     layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
-    policy, for a rule base its rules aiming beside the goal (:data:`BESIDE_GOAL`), then
-    the reactive step as drivers."""
+    policy, the reactive step, and for a rule base its rules aiming beside the goal
+    (:data:`BESIDE_GOAL`) as drivers."""
 
     def __init__(
         self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = LAYER_SETTINGS.margin
@@ -101,7 +102,7 @@ class Guarded:
         self.name = policy.name
         turns = BESIDE_GOAL if isinstance(policy, RuleBase) else ()
         beside = [AimedBeside(policy, sign * degrees) for degrees in turns for sign in (1, -1)]
-        self.drivers = [self.act, *(self._through_layers(aimed.act) for aimed in beside), self.reactive_act]
+        self.drivers = [self.act, self.reactive_act, *(self._through_layers(aimed.act) for aimed in beside)]
 
     def _through_layers(self, act):
         return lambda obs: guard(act, check_obs(obs), self.layers, self.task, self.margin)
@@ -110,7 +111,7 @@ class Guarded:
         return guard(self.policy.act, check_obs(obs), self.layers, self.task, self.margin)
 
     def reactive_act(self, obs: np.ndarray) -> np.ndarray:
-        """escape's last driver: the reactive step through the same layers."""
+        """escape's second driver: the reactive step through the same layers."""
         return guard(PotentialField(self.task).act, check_obs(obs), self.layers, self.task, self.margin)
 
     def start_runs(self, n: int) -> np.ndarray:
