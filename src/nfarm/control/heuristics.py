@@ -21,8 +21,8 @@
   learned policy going round a loop until the run times out): a run that has not
   come ``progress`` closer to the goal in ``stuck_steps`` decisions hands control
   to the controller's next driver (the committee, each of its rule bases alone,
-  then the reactive step; for a linguistic rule base, its rules, then the same
-  rules aiming beside the goal, then the reactive step), and so on round; every
+  then the reactive step; for a linguistic rule base, its rules, the reactive
+  step, then the same rules aiming beside the goal), and so on round; every
   driver's command passes through the stateless layers.
 
 The stateless layers work from the observation alone (the world is rebuilt from it), so they give
