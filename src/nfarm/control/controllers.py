@@ -8,6 +8,7 @@ field). :func:`with_heuristics` runs any of them with exactly the named safety l
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -102,17 +103,18 @@ class Guarded:
         self.name = policy.name
         turns = BESIDE_GOAL if isinstance(policy, RuleBase) else ()
         beside = [AimedBeside(policy, sign * degrees) for degrees in turns for sign in (1, -1)]
-        self.drivers = [self.act, self.reactive_act, *(self._through_layers(aimed.act) for aimed in beside)]
+        self.drivers = [self.act, self.reactive_act, *(partial(self._guarded, aimed.act) for aimed in beside)]
 
-    def _through_layers(self, act):
-        return lambda obs: guard(act, check_obs(obs), self.layers, self.task, self.margin)
+    def _guarded(self, act, obs: np.ndarray) -> np.ndarray:
+        """``act``'s commands through this policy's stateless layers."""
+        return guard(act, check_obs(obs), self.layers, self.task, self.margin)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return guard(self.policy.act, check_obs(obs), self.layers, self.task, self.margin)
+        return self._guarded(self.policy.act, obs)
 
     def reactive_act(self, obs: np.ndarray) -> np.ndarray:
         """escape's second driver: the reactive step through the same layers."""
-        return guard(PotentialField(self.task).act, check_obs(obs), self.layers, self.task, self.margin)
+        return self._guarded(PotentialField(self.task).act, obs)
 
     def start_runs(self, n: int) -> np.ndarray:
         return start_runs(n)
