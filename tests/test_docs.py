@@ -235,7 +235,7 @@ RENDERED = {  # page: figures its tables show, from the committed results files 
     "noise.md": ("| expert_filtered | 2x reference | 99.6 [99.0, 99.8] | 0.0 | 0.0 | 0.4 | +0.063 |",),
     "worlds.md": ("| kelly1996-clutter | flagship | 97.1 [95.9, 98.0] | 0.0 | 0.0 | 2.9 | +0.020 | 1.14 |",),
     "rules.md": (
-        "| fnn7 itself | — | — | — | **7.5** [6.0, 9.3] | 12.5 | 36.3 | 43.7 | **86.1** [83.8, 88.1] | 0.0 | 13.9 |",
+        "| fnn7 itself | — | — | — | **7.1** [5.7, 8.9] | 11.6 | 42.4 | 38.9 | **85.0** [82.7, 87.1] | 0.0 | 15.0 |",
     ),
     "studies.md": ("| fnn7 | 20000 | 7.1 ± 1.1 | 11.0 ± 1.9 | 77.3 ± 2.7 | 4.6 ± 1.5 | 0.0601 ± 0.0027 |",),
     "peers.md": (
