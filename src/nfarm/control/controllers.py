@@ -101,6 +101,7 @@ class Guarded:
         self.heuristics = check_heuristics(tuple(heuristics))
         self.layers = tuple(h for h in self.heuristics if h in LAYERS)
         self.name = policy.name
+        self.reactive = PotentialField(task)
         turns = BESIDE_GOAL if isinstance(policy, RuleBase) else ()
         beside = [AimedBeside(policy, sign * degrees) for degrees in turns for sign in (1, -1)]
         self.drivers = [self.act, self.reactive_act, *(partial(self._guarded, aimed.act) for aimed in beside)]
@@ -114,7 +115,7 @@ class Guarded:
 
     def reactive_act(self, obs: np.ndarray) -> np.ndarray:
         """escape's second driver: the reactive step through the same layers."""
-        return self._guarded(PotentialField(self.task).act, obs)
+        return self._guarded(self.reactive.act, obs)
 
     def start_runs(self, n: int) -> np.ndarray:
         return start_runs(n)
