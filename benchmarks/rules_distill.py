@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2026, help="scenario seed")
     parser.add_argument("--out", required=True, help="JSON file to write")
     parser.add_argument("--figure", help="PNG of success against rule count")
+    parser.add_argument("--rules-dir", help="folder to write each rule base to, as <teacher>_<budget>.fll")
     args = parser.parse_args()
     report = combine([json.loads(Path(p).read_text()) for p in args.combine]) if args.combine else measure(args)
     write_json(args.out, report, indent=1)
@@ -64,7 +65,7 @@ def measure(args: argparse.Namespace) -> dict:
         teachers[policy.name] = policy
     start = time.perf_counter()
     budgets = tuple(int(b) for b in args.budgets.split(","))
-    report = rules_study(teachers, scenarios, solvable, budgets=budgets, progress=True)
+    report = rules_study(teachers, scenarios, solvable, budgets=budgets, progress=True, save_to=args.rules_dir)
     report.update(
         scenarios={"seed": args.seed, "n": args.n, "solvable": int(solvable.sum())},
         teachers_files=args.teachers,

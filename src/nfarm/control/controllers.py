@@ -66,11 +66,12 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
 
 
 BESIDE_GOAL = (20.0, 40.0)
-"""[degrees] ``escape``'s virtual goals for a rule base: after its rules and then the reactive step
-stall, the same rules shown the goal's offset turned by +a, then -a degrees, for each a in turn (a
-network's committee members play that part for it). After the reactive step, so that a rule base
-that needs it (fnn7's) gets it as soon as before. Not a field of ``LayerSettings``: no compiled
-kernel and no network reads it."""
+"""[degrees] ``escape``'s virtual goals for a rule base: after its rules stall, the same rules shown
+the goal's offset turned by +a, then -a degrees, for each a in turn (a network's committee members
+play that part for it). After the reactive step, so that a rule base that needs it (fnn7's) gets it
+at once; before it where the rule base's header says so (``RuleBase.beside_first``: distillation
+measures both orders and keeps the better). Not a field of ``LayerSettings``: no compiled kernel
+and no network reads it."""
 
 
 class AimedBeside:
@@ -103,8 +104,9 @@ class Guarded:
         self.name = policy.name
         self.reactive = PotentialField(task)
         turns = BESIDE_GOAL if isinstance(policy, RuleBase) else ()
-        beside = [AimedBeside(policy, sign * degrees) for degrees in turns for sign in (1, -1)]
-        self.drivers = [self.act, self.reactive_act, *(partial(self._guarded, aimed.act) for aimed in beside)]
+        beside = [partial(self._guarded, AimedBeside(policy, sign * a).act) for a in turns for sign in (1, -1)]
+        after = [*beside, self.reactive_act] if getattr(policy, "beside_first", False) else [self.reactive_act, *beside]
+        self.drivers = [self.act, *after]
 
     def _guarded(self, act, obs: np.ndarray) -> np.ndarray:
         """``act``'s commands through this policy's stateless layers."""

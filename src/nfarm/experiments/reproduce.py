@@ -455,14 +455,15 @@ def _shown_runs(best: list[tuple[str, Any]], expert_runs: Any, scenarios: Scenar
 def _rules_section(
     out: Path, settings: ReproduceSettings, scenarios: Scenarios, solvable: np.ndarray, task: Task, log, progress: bool
 ) -> dict[str, Any]:
-    """Distil fnn7 and the flagship into rule bases at each budget; the study and its figure."""
+    """Distil fnn7 and the flagship into rule bases at each budget; the study, its figure and the rule
+    bases (``rules/<teacher>_<budget>.fll``)."""
     from nfarm.rules.study import rules_study
     from nfarm.running.plots import plot_rule_study
 
     names = [n for n in ("fnn7",) if n in settings.presets] + (["flagship"] if settings.flagship else [])
     teachers = {name: NeuroFuzzyController.load(out / "models" / f"{name}.npz", task) for name in names}
     log(f"distilling {', '.join(names) or 'nothing'} into rule bases")
-    study = rules_study(teachers, scenarios, solvable, task=task, progress=progress)
+    study = rules_study(teachers, scenarios, solvable, task=task, progress=progress, save_to=out / "rules")
     plot_rule_study(study, out / "figures" / "rules_success.png")
     return study
 

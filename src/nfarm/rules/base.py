@@ -29,6 +29,10 @@ OUTPUTS = ("dtheta1", "dtheta2", "dtheta3")
 """Its outputs, delta theta per joint [rad]."""
 CONJUNCTIONS = ("AlgebraicProduct", "Minimum")
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores
+BESIDE_FIRST = "escape: beside the goal first"
+"""The header note (a comment line of the file) that puts a rule base's rules aimed beside the goal
+before the reactive step in ``escape``'s order (:class:`nfarm.control.controllers.Guarded`);
+distillation writes it where that order succeeded more often in its check."""
 
 
 @dataclass(frozen=True)
@@ -129,6 +133,12 @@ class RuleBase:
 
     def __len__(self) -> int:
         return len(self.antecedents)
+
+    @property
+    def beside_first(self) -> bool:
+        """Whether ``escape`` hands a stalled run to these rules aimed beside the goal before the
+        reactive step (a header note, :data:`BESIDE_FIRST`); else after it."""
+        return any(note.startswith(BESIDE_FIRST) for note in self.notes)
 
     # -- acting ---------------------------------------------------------------
 

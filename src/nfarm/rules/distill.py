@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import heapq
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,7 @@ import numpy as np
 from nfarm import __version__
 from nfarm.control.fuzzy import concentrated_centres, input_normalizer, uniform_centres
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.rules.base import INPUTS, OUTPUTS, OutputVariable, RuleBase, constants, partition
+from nfarm.rules.base import BESIDE_FIRST, INPUTS, OUTPUTS, OutputVariable, RuleBase, constants, partition
 from nfarm.world.scenarios import sample_scenarios
 from nfarm.world.task import KELLY1996, Task
 
@@ -402,6 +402,8 @@ class DistillReport:
     """Per round: samples, rules, the rule base's success on that round's runs."""
     samples: int
     seconds: float
+    escape: dict[str, Any] = field(default_factory=dict)
+    """The check of ``escape``'s order (:func:`escape_order`): both success rates and the order kept."""
 
 
 def distill(
@@ -413,7 +415,7 @@ def distill(
     labels in (:func:`teacher_labels`, each state in its true world)."""
     start = time.perf_counter()
     inputs, outputs = variables(settings, task)
-    streams = np.random.SeedSequence(settings.seed).spawn(settings.rounds + 1)
+    *streams, check = np.random.SeedSequence(settings.seed).spawn(settings.rounds + 2)
     samples: list[tuple[np.ndarray, np.ndarray]] = []
     rounds: list[dict[str, Any]] = []
     rules = None
@@ -449,7 +451,35 @@ def distill(
             )
     if settings.tune:
         rules = _tuned(rules, obs, labels, settings, streams[-1], progress)
-    return _described(rules, teacher, settings, task), DistillReport(rounds, int(len(obs)), time.perf_counter() - start)
+    rules = _described(rules, teacher, settings, task)
+    escape = escape_order(rules, sample_scenarios(settings.scenarios, rng=np.random.default_rng(check), task=task), task)
+    if progress:
+        print(f"distill: {escape['note']}", flush=True)
+    rules = replace(rules, notes=(*rules.notes, escape["note"]))
+    return rules, DistillReport(rounds, int(len(obs)), time.perf_counter() - start, escape)
+
+
+def escape_order(rules: RuleBase, scenarios: Any, task: Task = KELLY1996) -> dict[str, Any]:
+    """Which order of ``escape``'s drivers after the rules succeeds more often with the six layers on
+    ``scenarios`` (fresh ones, the distillation's check): the reactive step first, as for any policy,
+    or the rules aimed beside the goal first (kept only where it succeeds strictly more often).
+    Returns both success rates, the order kept and the header note that says so
+    (:data:`nfarm.rules.base.BESIDE_FIRST` for the second)."""
+    from nfarm.control.controllers import with_heuristics
+    from nfarm.running.rollout import rollout
+
+    plain = replace(rules, notes=tuple(n for n in rules.notes if not n.startswith(BESIDE_FIRST)))
+    orders = {"reactive step first": plain, "beside the goal first": replace(plain, notes=(BESIDE_FIRST,))}
+    success = {
+        order: float(np.mean(rollout(with_heuristics(policy, HEURISTICS), scenarios, task=task).outcome == 0))
+        for order, policy in orders.items()
+    }
+    chosen, other = orders if success["reactive step first"] >= success["beside the goal first"] else reversed(orders)
+    note = (
+        f"escape: {chosen} (success with the six layers on {len(scenarios)} fresh scenarios: "
+        f"{100 * success[chosen]:.1f}%, {other} {100 * success[other]:.1f}%)"
+    )
+    return {"success": success, "chosen": chosen, "note": note}
 
 
 def _drivers(teacher: Any, rules: RuleBase | None) -> tuple[Any, Any]:

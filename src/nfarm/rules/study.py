@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,7 @@ import numpy as np
 from nfarm.control.controllers import with_heuristics
 from nfarm.control.heuristics import HEURISTICS
 from nfarm.rules.distill import DistillSettings, distill, teacher_labels
+from nfarm.rules.fll import save_fll
 from nfarm.running.evaluate import evaluate
 from nfarm.world.scenarios import Scenarios
 from nfarm.world.task import KELLY1996, Task
@@ -60,8 +62,10 @@ def rules_study(
     settings: DistillSettings | None = None,
     task: Task = KELLY1996,
     progress: bool = False,
+    save_to: Path | None = None,
 ) -> dict[str, Any]:
-    """Distil each teacher at each budget and measure (see the module's docstring); JSON-ready."""
+    """Distil each teacher at each budget and measure (see the module's docstring); JSON-ready.
+    ``save_to``: a folder where each rule base is written, as ``<teacher>_<budget>.fll``."""
     settings = settings or DistillSettings()
     report: dict[str, Any] = {"settings": asdict(settings), "budgets": list(budgets), "teachers": {}}
     for name, teacher in teachers.items():
@@ -71,6 +75,9 @@ def rules_study(
             start = time.perf_counter()
             rules, distilled = distill(teacher, replace(settings, max_rules=budget), task=task)
             seconds = time.perf_counter() - start
+            if save_to is not None:
+                Path(save_to).mkdir(parents=True, exist_ok=True)
+                save_fll(Path(save_to) / f"{name}_{budget}.fll", rules)
             measured = outcomes(rules, scenarios, solvable, task)
             rows.append(
                 {
@@ -79,6 +86,7 @@ def rules_study(
                     "mean_antecedents": rules.mean_antecedents(),
                     "samples": distilled.samples,
                     "distill_seconds": seconds,
+                    "escape": distilled.escape,
                     "agreement": agreement(rules, teacher, measured["runs"], scenarios, task),
                     "conditions": measured["conditions"],
                 }
