@@ -452,7 +452,8 @@ def distill(
     if settings.tune:
         rules = _tuned(rules, obs, labels, settings, streams[-1], progress)
     rules = _described(rules, teacher, settings, task)
-    escape = escape_order(rules, sample_scenarios(settings.scenarios, rng=np.random.default_rng(check), task=task), task)
+    fresh = sample_scenarios(settings.scenarios, rng=np.random.default_rng(check), task=task)
+    escape = escape_order(rules, fresh, task)
     if progress:
         print(f"distill: {escape['note']}", flush=True)
     rules = replace(rules, notes=(*rules.notes, escape["note"]))
