@@ -12,8 +12,8 @@ from nfarm.apps.cli import main
 from nfarm.control.controllers import BESIDE_GOAL, Guarded, load_policy, with_heuristics
 from nfarm.control.heuristics import HEURISTICS, guard, parse_heuristics
 from nfarm.errors import InputError
-from nfarm.rules.base import INPUTS, RuleBase
-from nfarm.rules.distill import DistillSettings, distill, grow, refit, variables
+from nfarm.rules.base import BESIDE_FIRST, INPUTS, RuleBase
+from nfarm.rules.distill import DistillSettings, distill, escape_order, grow, refit, variables
 from nfarm.rules.fll import fll_text, load_fll, parse_fll, save_fll
 from nfarm.running.rollout import rollout
 from nfarm.world.scenarios import sample_scenarios
@@ -188,14 +188,20 @@ def test_any_policy_runs_with_exactly_the_named_heuristics(linear):
     assert with_heuristics(model, ("limits",)).act(np.zeros((1, 7)) + 0.1).shape == (1, 3)
 
 
-def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(linear, obs):
+@pytest.mark.parametrize("beside_first", [False, True])
+def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(linear, obs, beside_first):
     """escape's drivers for a rule base: the rules, the reactive step, then the same rules shown the
     goal's offset turned by +a, then -a degrees for each angle of BESIDE_GOAL (the layers seeing the
-    real goal); a baseline has itself and the reactive step."""
-    guarded = with_heuristics(linear, HEURISTICS)
+    real goal); with the header note BESIDE_FIRST the turned rules before the reactive step. A
+    baseline has itself and the reactive step."""
+    rules = replace(linear, notes=(BESIDE_FIRST,) if beside_first else ())
+    assert rules.beside_first == beside_first
+    guarded = with_heuristics(rules, HEURISTICS)
     turns = [sign * degrees for degrees in BESIDE_GOAL for sign in (1, -1)]
     assert len(turns) == 4 and len(guarded.drivers) == 2 + len(turns)
     assert len(with_heuristics(load_policy("greedy"), HEURISTICS).drivers) == 2
+    reactive = len(turns) + 1 if beside_first else 1
+    turned = [k for k in range(1, len(turns) + 2) if k != reactive]
 
     def aimed(o, degrees):
         goal = (o[:, 5] + 1j * o[:, 6]) * np.exp(1j * np.radians(degrees))
@@ -205,13 +211,31 @@ def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(line
         memory = np.column_stack([np.full(len(obs), 10.0), np.zeros(len(obs)), np.full(len(obs), driver)])
         return guarded.act_with_memory(obs, memory)
 
-    np.testing.assert_array_equal(on(1)[0], guarded.reactive_act(obs))
-    for driver, degrees in enumerate(turns, start=2):
+    np.testing.assert_array_equal(on(reactive)[0], guarded.reactive_act(obs))
+    for driver, degrees in zip(turned, turns, strict=True):
         step, after = on(driver)
         expected = guard(lambda o, d=degrees: aimed(o, d), obs, guarded.layers, KELLY1996, guarded.margin)
         np.testing.assert_allclose(step, expected, atol=1e-12)
         assert not np.allclose(step, guarded.act(obs), atol=1e-3)  # another command than the rules' own
         np.testing.assert_array_equal(after[:, 2], driver)
+
+
+def test_distillation_keeps_the_escape_order_that_succeeds_more_often(linear, tmp_path):
+    """The last header note is the check of escape's order on fresh scenarios: the order kept is the
+    one whose runs with the six layers succeed more often (the reactive step first on a tie), the
+    rates those of the runs, and a saved file keeps the order."""
+    scenarios = sample_scenarios(40, rng=np.random.default_rng(8))
+    found = escape_order(linear, scenarios)
+    for order, first in (("reactive step first", False), ("beside the goal first", True)):
+        runs = rollout(with_heuristics(replace(linear, notes=(BESIDE_FIRST,) if first else ()), HEURISTICS), scenarios)
+        assert found["success"][order] == np.mean(runs.outcome == 0)
+    beside = found["success"]["beside the goal first"] > found["success"]["reactive step first"]
+    assert found["chosen"] == ("beside the goal first" if beside else "reactive step first")
+    assert found["note"].startswith(f"escape: {found['chosen']} (success with the six layers on 40 fresh scenarios")
+    assert linear.notes[-1].startswith("escape: ")  # distil's own check, on scenarios of its seed
+    for note in (BESIDE_FIRST + " (measured)", "escape: reactive step first (measured)"):
+        saved = load_fll(save_fll(tmp_path / "e.fll", replace(linear, notes=(*linear.notes[:-1], note))))
+        assert saved.beside_first == note.startswith(BESIDE_FIRST) and saved.notes[-1] == note
 
 
 def test_parse_heuristics():
