@@ -1208,7 +1208,8 @@ def _rules_distill(args: argparse.Namespace) -> int:
     _say(
         args,
         f"distilled {teacher.name} into {len(rules)} rules ({rules.mean_antecedents():.2f} antecedents per rule) "
-        f"from {report.samples} labelled states{world} in {report.seconds:.0f} s; wrote {args.out}",
+        f"from {report.samples} labelled states{world} in {report.seconds:.0f} s, escape {report.escape['chosen']};"
+        f" wrote {args.out}",
     )
     return 0
 
