@@ -11,7 +11,8 @@ consequents are then refitted together by least squares and snapped to the outpu
 The data are collected DAgger-style: the teacher's own runs first, then, round after round, the
 states the rule base itself visits (with the safety layers and without), each labelled by the
 teacher (:func:`teacher_labels`). The tree grows again in each of the first rounds; after them
-the rules stay and only their consequents are refitted (:func:`refit`).
+the rules stay and only their consequents are refitted (:func:`refit`). Last, ``escape``'s order
+for the finished rules is checked on fresh scenarios and noted in the file (:func:`escape_order`).
 """
 
 from __future__ import annotations
