@@ -53,7 +53,8 @@ def combine(reports: list[dict]) -> dict:
     if any(r["scenarios"] != first["scenarios"] or r["settings"] != first["settings"] for r in reports):
         raise SystemExit("the reports were measured on other scenarios or settings")
     teachers = {name: found for r in reports for name, found in r["teachers"].items()}
-    return {**first, "teachers": teachers, "seconds": sum(r["seconds"] for r in reports)}
+    files = [f for r in reports for f in r["teachers_files"]]
+    return {**first, "teachers": teachers, "teachers_files": files, "seconds": sum(r["seconds"] for r in reports)}
 
 
 def measure(args: argparse.Namespace) -> dict:
