@@ -296,4 +296,6 @@ def test_reproduce_reports_the_distilled_rule_bases(tmp_path, monkeypatch):
     assert sum(r["rate"] for r in row["conditions"]["all"]["rates"].values()) == pytest.approx(1.0)
     report = (tmp_path / "REPORT.md").read_text()
     assert "Distilled from fnn7" in report and (tmp_path / "figures" / "rules_success.png").exists()
+    kept = load_fll(tmp_path / "rules" / "fnn7_32.fll")  # the study's rule base, as it was measured
+    assert len(kept) == row["rules"] and kept.notes[-1].startswith("escape: " + row["escape"]["chosen"])
     assert json.loads((tmp_path / "summary.json").read_text())["rules"]["budgets"] == [32]
