@@ -432,7 +432,8 @@ def test_distill_in_clutter_is_seeded_and_runs_and_labels_there(tmp_path, monkey
         assert main([*argv, "--out", str(tmp_path / f"{name}.fll")]) == 0
     assert (tmp_path / "a.fll").read_bytes() == (tmp_path / "b.fll").read_bytes()
     assert "# task kelly1996-clutter: scenarios, runs and labels in that world" in (tmp_path / "a.fll").read_text()
-    assert len(worlds) == 8 and all(task is CLUTTER for task, _ in worlds)  # 2 rounds x 2 halves, twice
+    # 2 rounds x 2 halves, then escape's check (both orders), twice: all in the task's world
+    assert len(worlds) == 12 and all(task is CLUTTER for task, _ in worlds)
     assert all(set(sc.obstacle_count) <= {2, 3} and sc.obstacles.shape[1] == 3 for _, sc in worlds)
     assert labelled and all(task is CLUTTER and world[0].shape == (len(obs), 3, 2) for task, obs, world in labelled)
     for _, obs, (obstacles, goal) in labelled:  # each state's label world is the one it was shown from
