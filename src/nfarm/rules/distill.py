@@ -470,8 +470,10 @@ def escape_order(rules: RuleBase, scenarios: Any, task: Task = KELLY1996) -> dic
     from nfarm.control.controllers import with_heuristics
     from nfarm.running.rollout import rollout
 
-    plain = replace(rules, notes=tuple(n for n in rules.notes if not n.startswith(BESIDE_FIRST)))
-    orders = {"reactive step first": plain, "beside the goal first": replace(plain, notes=(BESIDE_FIRST,))}
+    orders = {
+        "reactive step first": replace(rules, notes=()),
+        "beside the goal first": replace(rules, notes=(BESIDE_FIRST,)),
+    }
     success = {
         order: float(np.mean(rollout(with_heuristics(policy, HEURISTICS), scenarios, task=task).outcome == 0))
         for order, policy in orders.items()

@@ -68,6 +68,8 @@ def rules_study(
     ``save_to``: a folder where each rule base is written, as ``<teacher>_<budget>.fll``."""
     settings = settings or DistillSettings()
     report: dict[str, Any] = {"settings": asdict(settings), "budgets": list(budgets), "teachers": {}}
+    if save_to is not None:
+        Path(save_to).mkdir(parents=True, exist_ok=True)
     for name, teacher in teachers.items():
         own = outcomes(teacher, scenarios, solvable, task)
         rows = []
@@ -76,7 +78,6 @@ def rules_study(
             rules, distilled = distill(teacher, replace(settings, max_rules=budget), task=task)
             seconds = time.perf_counter() - start
             if save_to is not None:
-                Path(save_to).mkdir(parents=True, exist_ok=True)
                 save_fll(Path(save_to) / f"{name}_{budget}.fll", rules)
             measured = outcomes(rules, scenarios, solvable, task)
             rows.append(
