@@ -118,6 +118,32 @@ def test_goal_nodes_are_every_node_one_step_from_the_goal():
     assert len(nodes) > 0
 
 
+def test_the_final_step_onto_the_goal_is_the_tasks_own_checks_row_by_row(rng):
+    """``Expert._finish`` (one compiled pass) gives, bit for bit, the task's array functions' verdict on
+    the damped-least-squares step: reaching the goal, clear of the obstacles, inside limits and bound."""
+    from nfarm.expert.planner import EDGE_MARGIN, FINISH_ITERATIONS, GOAL_SLACK, _dls_kernel
+
+    expert = Expert()
+    goal, obstacles = np.array([1.2, 0.9]), np.array([[1.2, 0.48], [0.2, 1.0]])  # the first 0.22 m from the goal
+    theta = rng.uniform(T.qlim[:, 0], T.qlim[:, 1], (40000, 3))
+    near = np.linalg.norm(T.fkine(theta) - goal, axis=-1) < 0.15  # some reach it, some do not
+    theta = np.ascontiguousarray(theta[near])
+    step, cost = expert._finish(theta, obstacles, goal)
+
+    low, high = T.qlim[:, 0] + EDGE_MARGIN, T.qlim[:, 1] - EDGE_MARGIN
+    want = _dls_kernel(theta, *goal, np.asarray(T.link_lengths), T.max_step * (1 - 1e-9), low, high, FINISH_ITERATIONS)
+    q = theta + want
+    surface = T.clearance_among(q, obstacles) - T.obstacle_radius
+    ok = (np.linalg.norm(T.fkine(q) - goal, axis=-1) <= GOAL_SLACK * T.goal_tolerance) & (
+        surface >= astar.CLEARANCE_SLACK
+    )
+    ok &= np.all(np.abs(want) <= T.max_step, axis=-1) & T.within_limits(q)
+    factor = np.where(surface < expert.margin, 1.0 + astar.MARGIN_WEIGHT, 1.0)
+    np.testing.assert_array_equal(step, want)
+    np.testing.assert_array_equal(cost, np.where(ok, np.linalg.norm(want, axis=-1) * factor, np.inf))
+    assert 0 < ok.sum() < len(ok) and np.any(ok & (factor > 1))
+
+
 def test_a_field_pushed_out_of_the_cache_gives_its_arrays_away():
     sc = sample_scenarios(2, rng=np.random.default_rng(13))
     expert = Expert(cache_size=1)

@@ -39,7 +39,7 @@ import numpy as np
 from nfarm.control import reactive
 from nfarm.control.heuristics import check_memory
 from nfarm.running.parallel import in_worker
-from nfarm.world.geometry_kernels import nearest_on_segment
+from nfarm.world.geometry_kernels import clearance, joint_points, nearest_on_segment
 from nfarm.world.task import KELLY1996, Task
 
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores (smaller ones lose more to threading)
@@ -487,36 +487,14 @@ def _commands(parts, which, net, local, max_step, out):  # pragma: no cover
             _decode(parts[r], which[r], net, local, max_step, out[r])
 
 
-# -- the arm and the world (world/task.py, scalar) ------------------------------
-
-
-@numba.njit(cache=True)
-def _points(theta, lengths):  # pragma: no cover
-    """Joint positions p0..p3 (p3 the end-effector) of one configuration: (4, 2)."""
-    p = np.zeros((4, 2))
-    angle = 0.0
-    for i in range(3):
-        angle += theta[i]
-        p[i + 1, 0] = p[i, 0] + math.cos(angle) * lengths[i]
-        p[i + 1, 1] = p[i, 1] + math.sin(angle) * lengths[i]
-    return p
-
-
-@numba.njit(cache=True)
-def _clearance(theta, ox, oy, lengths):  # pragma: no cover
-    """task.clearance of one configuration: the obstacle centre's distance to the nearest link."""
-    p = _points(theta, lengths)
-    best = np.inf
-    for s in range(3):
-        best = min(best, nearest_on_segment(ox, oy, p[s, 0], p[s, 1], p[s + 1, 0], p[s + 1, 1])[2])
-    return best
+# -- the arm and the world (world/task.py, scalar; the geometry in world/geometry_kernels.py) ----
 
 
 @numba.njit(cache=True)
 def _clears(theta, step, ox, oy, lengths, keep, now, settled):  # pragma: no cover
     """theta + step keeps ``keep`` [m] between the obstacle's centre and every link or, from inside
     it and where ``settled``, comes no closer than ``now``, theta's own clearance."""
-    after = _clearance(theta + step, ox, oy, lengths)
+    after = clearance(theta + step, ox, oy, lengths)
     return after >= keep or (settled and after >= now)
 
 
@@ -563,7 +541,7 @@ def _damped_step(p, gx, gy, damping):  # pragma: no cover
 def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
     """reactive.reactive_step(repel=True) for one configuration."""
     lengths, qlim, radius, max_step, tuning = world
-    p = _points(theta, lengths)
+    p = joint_points(theta, lengths)
     step = _damped_step(p, gx, gy, tuning[0].damping)
     for link in range(3):
         nx, ny, distance = nearest_on_segment(ox, oy, p[link, 0], p[link, 1], p[link + 1, 0], p[link + 1, 1])
@@ -587,12 +565,12 @@ def _reactive_step(theta, ox, oy, gx, gy, world):  # pragma: no cover
 @numba.njit(cache=True)
 def _clearance_gradient(theta, ox, oy, world):  # pragma: no cover
     lengths, delta = world[0], world[4][0].gradient_step
-    base = _clearance(theta, ox, oy, lengths)
+    base = clearance(theta, ox, oy, lengths)
     grad = np.empty(3)
     for i in range(3):
         moved = theta.copy()
         moved[i] += delta
-        grad[i] = (_clearance(moved, ox, oy, lengths) - base) / delta
+        grad[i] = (clearance(moved, ox, oy, lengths) - base) / delta
     return grad
 
 
@@ -610,7 +588,7 @@ def _step_onto_goal(theta, gx, gy, iterations, world):  # pragma: no cover
     lengths, qlim, _, max_step, tuning = world
     step = np.zeros(3)
     for _ in range(iterations):
-        pull = _damped_step(_points(theta + step, lengths), gx, gy, tuning[0].onto_goal_damping)
+        pull = _damped_step(joint_points(theta + step, lengths), gx, gy, tuning[0].onto_goal_damping)
         for i in range(3):
             moved = min(max(step[i] + pull[i], -max_step), max_step)
             low, high = qlim[i, 0] + tuning[0].limit_margin, qlim[i, 1] - tuning[0].limit_margin
@@ -625,7 +603,7 @@ def _approach(theta, step, e, ox, oy, gx, gy, world, now):  # pragma: no cover
     if distance >= tuning[0].approach_radius:
         return step
     direct = _step_onto_goal(theta, gx, gy, int(tuning[0].approach_iterations), world)
-    e2 = _points(theta + direct, lengths)[3]
+    e2 = joint_points(theta + direct, lengths)[3]
     after = math.sqrt((e2[0] - gx) ** 2 + (e2[1] - gy) ** 2)
     if after < distance - tuning[0].approach_gain and _safe(theta, direct, ox, oy, world, now):
         return direct
@@ -661,14 +639,14 @@ def _slide(theta, step, ox, oy, gx, gy, world, limits, now):  # pragma: no cover
 def _world(obs, lengths):  # pragma: no cover
     """theta (3,), the end-effector (2,), the obstacle and the goal of one observation."""
     theta = obs[:3].copy()
-    e = _points(theta, lengths)[3]
+    e = joint_points(theta, lengths)[3]
     return theta, e, obs[3] + e[0], obs[4] + e[1], obs[5] + e[0], obs[6] + e[1]
 
 
 @numba.njit(cache=True)
 def _observe(theta, ox, oy, gx, gy, lengths, out):  # pragma: no cover
     """task.observe of one configuration, the obstacle and the goal: into out (7,)."""
-    e = _points(theta, lengths)[3]
+    e = joint_points(theta, lengths)[3]
     out[:3] = theta
     out[3], out[4], out[5], out[6] = ox - e[0], oy - e[1], gx - e[0], gy - e[1]
 
@@ -701,7 +679,7 @@ def _guard(obs, command, after, reactive, world, flags, out):  # pragma: no cove
             step = _reactive_step(theta, ox, oy, gx, gy, world)
     if limits:
         step = _within_limits(theta, step, qlim, tuning[0].limit_margin)
-    now = _clearance(theta, ox, oy, lengths) if approach or slide or collisions else 0.0
+    now = clearance(theta, ox, oy, lengths) if approach or slide or collisions else 0.0
     if approach:
         step = _approach(theta, step, e, ox, oy, gx, gy, world, now)
     if slide:
@@ -910,7 +888,7 @@ def _estimate(obs, memory, lengths, qlim, filtered, state):  # pragma: no cover
         miss = obs[i] - predicted
         miss2 += miss * miss
         theta[i] = min(max(predicted + miss / seen if count > 0 else obs[i], qlim[i, 0]), qlim[i, 1])
-    end = _points(theta, lengths)[3]
+    end = joint_points(theta, lengths)[3]
     squares = 0.0
     for k in range(2):
         state[6 + k] = memory[6 + k] + obs[3 + k] + end[k]
@@ -952,7 +930,7 @@ def _settle(state, command, settings, out):  # pragma: no cover
     fraction = 1.0
     if margin != 0:
         ox, oy = state[6] / seen, state[7] / seen
-        now = _clearance(theta, ox, oy, lengths)
+        now = clearance(theta, ox, oy, lengths)
         fraction = 0.0  # no move: it does not come closer
         for k in range(len(fractions) + 1):
             trial = 1.0 if k == 0 else fractions[k - 1]

@@ -24,6 +24,7 @@ every obstacle, and in a moving world planned again every few steps (``act_in_wo
 from __future__ import annotations
 
 import math
+import mmap
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,6 +37,7 @@ from nfarm.control.heuristics import check_margin
 from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.expert import astar
 from nfarm.expert.astar import CLEARANCE_SLACK
+from nfarm.world.geometry_kernels import clearance, joint_points
 from nfarm.world.task import KELLY1996, Task, check_obs
 
 EDGE_MARGIN = 1e-6  # [rad] grid nodes stay this far inside the joint limits
@@ -139,27 +141,21 @@ class Expert:
         Damped least squares inside the step box and the joint limits.
         """
         task = self.task
-        bound = task.max_step * (1 - 1e-9)
         low, high = task.qlim[:, 0] + EDGE_MARGIN, task.qlim[:, 1] - EDGE_MARGIN
-        theta = np.ascontiguousarray(theta, dtype=float)
-        step = _dls_kernel(
-            theta,
+        return _final_steps(
+            np.ascontiguousarray(theta, dtype=float),
             float(goal[0]),
             float(goal[1]),
             np.asarray(task.link_lengths, float),
-            bound,
+            task.max_step,
             low,
             high,
-            FINISH_ITERATIONS,
+            np.ascontiguousarray(task.qlim, dtype=float),
+            np.ascontiguousarray(obstacles, dtype=float).reshape(-1, 2),
+            task.obstacle_radius,
+            self.margin,
+            GOAL_SLACK * task.goal_tolerance,
         )
-        q = theta + step
-        surface = task.clearance_among(q, obstacles) - task.obstacle_radius
-        ok = (np.linalg.norm(task.fkine(q) - goal, axis=-1) <= GOAL_SLACK * task.goal_tolerance) & (
-            surface >= CLEARANCE_SLACK
-        )
-        ok &= np.all(np.abs(step) <= task.max_step, axis=-1) & task.within_limits(q)
-        factor = np.where(surface < self.margin, 1.0 + astar.MARGIN_WEIGHT, 1.0)
-        return step, np.where(ok, np.linalg.norm(step, axis=-1) * factor, np.inf)
 
     # -- acting --------------------------------------------------------------
 
@@ -356,8 +352,8 @@ class Field:
         self.status_shape = geometry.status.shape
         if spare is None:
             self.status = geometry.status.copy().reshape(-1)  # the border is blocked
-            self.dist = np.empty(self.status.size)  # valid where touched: closed or open
-            self.factor = np.empty(self.status.size)
+            self.dist = _untouched(self.status.size)  # valid where touched: closed or open
+            self.factor = _untouched(self.status.size)
         else:
             self.status, self.dist, self.factor = spare.status, spare.dist, spare.factor
             self.status[:] = geometry.status.reshape(-1)
@@ -445,6 +441,15 @@ class Field:
         self._pending, self._pending_nodes = self._pending[~take], self._pending_nodes[~take]
 
 
+def _untouched(size: int) -> np.ndarray:
+    """A float64 array of ``size`` in memory mapped page by page as the search touches it.
+
+    NumPy asks the kernel for huge pages for arrays of 4 MB or more, and the first touch of each
+    then clears 2 MB; the search touches a small part of the grid, scattered, so a field's fresh
+    arrays took longer to touch than to search (a plan's median 14.1 ms with them, 9.0 without; docs/performance.md)."""
+    return np.frombuffer(mmap.mmap(-1, 8 * size), dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class _Geometry:
     """What every world's plan needs of a grid, computed once per grid."""
@@ -492,6 +497,35 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
             nodes, points, end_effector, reach, limit_term, status, offsets, flat_offsets, lengths, cells
         )
     return _GEOMETRY[key]
+
+
+@numba.njit(cache=True)
+def _final_steps(theta, gx, gy, lengths, bound, low, high, qlim, obstacles, radius, margin, near):  # pragma: no cover
+    """``Expert._finish`` of each row of ``theta`` (m, 3): (step (m, 3), cost (m,)).
+
+    The step: damped least squares toward (gx, gy), :func:`_dls_kernel`. Its cost: its length, times
+    1 + MARGIN_WEIGHT where it ends inside the safety ``margin`` of the nearest of the ``obstacles``
+    (K, 2); inf unless it ends ``near`` [m] of the goal, CLEARANCE_SLACK clear of the obstacles'
+    ``radius``, inside the limits ``qlim`` (3, 2) and the step ``bound`` (the task's own checks, one row
+    at a time)."""
+    step = _dls_kernel(theta, gx, gy, lengths, bound * (1 - 1e-9), low, high, FINISH_ITERATIONS)
+    cost = np.empty(theta.shape[0])
+    q = np.empty(3)
+    for n in range(theta.shape[0]):
+        for i in range(3):
+            q[i] = theta[n, i] + step[n, i]
+        end = joint_points(q, lengths)[3]
+        dx, dy = end[0] - gx, end[1] - gy
+        nearest = np.inf
+        for o in range(obstacles.shape[0]):
+            nearest = min(nearest, clearance(q, obstacles[o, 0], obstacles[o, 1], lengths))
+        surface = nearest - radius
+        ok = math.sqrt(dx * dx + dy * dy) <= near and surface >= CLEARANCE_SLACK
+        for i in range(3):
+            ok = ok and abs(step[n, i]) <= bound and qlim[i, 0] <= q[i] <= qlim[i, 1]
+        length = math.sqrt(step[n, 0] * step[n, 0] + step[n, 1] * step[n, 1] + step[n, 2] * step[n, 2])
+        cost[n] = length * (1.0 + astar.MARGIN_WEIGHT if surface < margin else 1.0) if ok else np.inf
+    return step, cost
 
 
 @numba.njit(cache=True)

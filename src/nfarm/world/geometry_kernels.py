@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 
 @numba.njit(cache=True, inline="always")
@@ -30,3 +31,27 @@ def nearest_on_segment(px, py, ax, ay, bx, by):  # pragma: no cover
     nx, ny = ax + t * abx, ay + t * aby
     dx, dy = nx - px, ny - py  # p to its nearest point: a caller's "away" from p is the same subtraction
     return nx, ny, math.sqrt(dx * dx + dy * dy)
+
+
+@numba.njit(cache=True)
+def joint_points(theta, lengths):  # pragma: no cover
+    """Joint positions p0..p3 (p3 the end-effector) of one configuration, (4, 2):
+    :func:`nfarm.world.task.fkine_all` for one row."""
+    p = np.zeros((4, 2))
+    angle = 0.0
+    for i in range(3):
+        angle += theta[i]
+        p[i + 1, 0] = p[i, 0] + math.cos(angle) * lengths[i]
+        p[i + 1, 1] = p[i, 1] + math.sin(angle) * lengths[i]
+    return p
+
+
+@numba.njit(cache=True)
+def clearance(theta, ox, oy, lengths):  # pragma: no cover
+    """:func:`nfarm.world.task.clearance` of one configuration: the obstacle centre's distance to the
+    nearest link."""
+    p = joint_points(theta, lengths)
+    best = np.inf
+    for s in range(3):
+        best = min(best, nearest_on_segment(ox, oy, p[s, 0], p[s, 1], p[s + 1, 0], p[s + 1, 1])[2])
+    return best

@@ -213,7 +213,7 @@ def fkine_all(theta: Any, lengths: Any, xp: Any = np) -> Any:
     """Joint positions p0, p1, p2 and end-effector e (..., 4, 2) of joint angles theta (..., 3) and
     link lengths (3,), in what NumPy and PyTorch share (``xp``, as :func:`nearest_on_segment`):
     :meth:`Task.fkine_all` and the ONNX graph's. The kernels' scalar copy is
-    ``nfarm.control.realtime._points``."""
+    :func:`nfarm.world.geometry_kernels.joint_points`."""
     absolute = theta.cumsum(-1)  # link angles from the base's x axis
     steps = xp.stack([xp.cos(absolute), xp.sin(absolute)], axis=-1) * lengths[:, None]
     points = steps.cumsum(-2)
