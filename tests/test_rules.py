@@ -9,10 +9,10 @@ import pytest
 from contract import judge_file
 
 from nfarm.apps.cli import main
-from nfarm.control.controllers import BESIDE_GOAL, Guarded, load_policy, with_heuristics
+from nfarm.control.controllers import Guarded, load_policy, with_heuristics
 from nfarm.control.heuristics import HEURISTICS, guard, parse_heuristics
 from nfarm.errors import InputError
-from nfarm.rules.base import BESIDE_FIRST, INPUTS, RuleBase
+from nfarm.rules.base import BESIDE_FIRST, BESIDE_GOAL, INPUTS, RuleBase
 from nfarm.rules.distill import DistillSettings, distill, escape_order, grow, refit, variables
 from nfarm.rules.fll import fll_text, load_fll, parse_fll, save_fll
 from nfarm.running.rollout import rollout
@@ -218,6 +218,31 @@ def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(line
         np.testing.assert_allclose(step, expected, atol=1e-12)
         assert not np.allclose(step, guarded.act(obs), atol=1e-3)  # another command than the rules' own
         np.testing.assert_array_equal(after[:, 2], driver)
+
+
+def test_any_policy_that_declares_escape_views_gets_them_as_drivers(obs):
+    """``Guarded`` asks the policy, not its type: a policy with ``escape_views`` drives with them after
+    the reactive step, or before it where its ``beside_first`` says so."""
+
+    class Viewed:
+        name, beside_first = "viewed", False
+
+        def act(self, o):
+            return np.full((len(o), 3), 0.01)
+
+        @property
+        def escape_views(self):
+            return (lambda o: np.full((len(o), 3), -0.01),)
+
+    for first in (False, True):
+        policy = Viewed()
+        policy.beside_first = first
+        guarded = with_heuristics(policy, HEURISTICS)
+        assert len(guarded.drivers) == 3
+        view = guarded.drivers[1 if first else 2](obs)
+        expected = guard(policy.escape_views[0], obs, guarded.layers, KELLY1996, guarded.margin)
+        np.testing.assert_array_equal(view, expected)
+        np.testing.assert_array_equal(guarded.drivers[2 if first else 1](obs), guarded.reactive_act(obs))
 
 
 def test_distillation_keeps_the_escape_order_that_succeeds_more_often(linear, tmp_path):

@@ -18,7 +18,6 @@ from nfarm.control.neurofuzzy import NeuroFuzzyController
 from nfarm.control.reactive import LAYER_SETTINGS, reactive_step
 from nfarm.errors import InputError
 from nfarm.expert.planner import Expert
-from nfarm.rules.base import RuleBase
 from nfarm.world.task import KELLY1996, Task, check_obs
 
 
@@ -65,35 +64,12 @@ def load_policy(name_or_path: str, task: Task = KELLY1996):
     return NeuroFuzzyController.load(path, task)
 
 
-BESIDE_GOAL = (20.0, 40.0)
-"""[degrees] ``escape``'s virtual goals for a rule base: after its rules stall, the same rules shown
-the goal's offset turned by +a, then -a degrees, for each a in turn (a network's committee members
-play that part for it). After the reactive step, so that a rule base that needs it (fnn7's) gets it
-at once; before it where the rule base's header says so (``RuleBase.beside_first``: distillation
-measures both orders and keeps the better). Not a field of ``LayerSettings``: no compiled kernel
-and no network reads it."""
-
-
-class AimedBeside:
-    """A policy shown the goal's offset turned by ``degrees`` about the end-effector: it drives
-    toward a virtual goal beside the real one."""
-
-    def __init__(self, policy, degrees: float):
-        self.policy, self.name = policy, policy.name
-        a = np.radians(degrees)
-        self.turn = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])  # row vectors @ turn
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        turned = obs.copy()
-        turned[:, 5:7] = obs[:, 5:7] @ self.turn
-        return self.policy.act(turned)
-
-
 class Guarded:
     """A policy run through exactly the named heuristics (:mod:`nfarm.control.heuristics`): the stateless
     layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
-    policy, the reactive step, and for a rule base its rules aiming beside the goal
-    (:data:`BESIDE_GOAL`) as drivers."""
+    policy, the reactive step and the policy's own other views (``escape_views``, commands such as
+    ``act``: a rule base's rules aiming beside the goal) as drivers, the views before the reactive
+    step where the policy's ``beside_first`` says so."""
 
     def __init__(
         self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = LAYER_SETTINGS.margin
@@ -103,9 +79,8 @@ class Guarded:
         self.layers = tuple(h for h in self.heuristics if h in LAYERS)
         self.name = policy.name
         self.reactive = PotentialField(task)
-        turns = BESIDE_GOAL if isinstance(policy, RuleBase) else ()
-        beside = [partial(self._guarded, AimedBeside(policy, sign * a).act) for a in turns for sign in (1, -1)]
-        after = [*beside, self.reactive_act] if getattr(policy, "beside_first", False) else [self.reactive_act, *beside]
+        views = [partial(self._guarded, view) for view in getattr(policy, "escape_views", ())]
+        after = [*views, self.reactive_act] if getattr(policy, "beside_first", False) else [self.reactive_act, *views]
         self.drivers = [self.act, *after]
 
     def _guarded(self, act, obs: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ compiled kernel (NumPy in :meth:`RuleBase.numpy_act`, the readable reference).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -33,6 +34,13 @@ BESIDE_FIRST = "escape: beside the goal first"
 """The header note (a comment line of the file) that puts a rule base's rules aimed beside the goal
 before the reactive step in ``escape``'s order (:class:`nfarm.control.controllers.Guarded`);
 distillation writes it where that order succeeded more often in its check."""
+BESIDE_GOAL = (20.0, 40.0)
+"""[degrees] ``escape``'s virtual goals for a rule base (:attr:`RuleBase.escape_views`): after its
+rules stall, the same rules shown the goal's offset turned by +a, then -a degrees, for each a in
+turn (a network's committee members play that part for it). After the reactive step, so that a rule
+base that needs it (fnn7's) gets it at once; before it where the rule base's header says so
+(:data:`BESIDE_FIRST`: distillation measures both orders and keeps the better). Not a field of
+``LayerSettings``: no compiled kernel and no network reads it."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,21 @@ class OutputVariable:
         return x @ self.coefficients[:, :-1].T + self.coefficients[:, -1]
 
 
+class AimedBeside:
+    """A policy shown the goal's offset turned by ``degrees`` about the end-effector: it drives
+    toward a virtual goal beside the real one."""
+
+    def __init__(self, policy: Any, degrees: float):
+        self.policy, self.name = policy, policy.name
+        a = np.radians(degrees)
+        self.turn = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])  # row vectors @ turn
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        turned = obs.copy()
+        turned[:, 5:7] = obs[:, 5:7] @ self.turn
+        return self.policy.act(turned)
+
+
 @dataclass(frozen=True)
 class RuleBase:
     """Rules ``IF x_i IS T AND ... THEN y_j IS C AND ...`` over the task's seven inputs and three outputs.
@@ -139,6 +162,12 @@ class RuleBase:
         """Whether ``escape`` hands a stalled run to these rules aimed beside the goal before the
         reactive step (a header note, :data:`BESIDE_FIRST`); else after it."""
         return any(note.startswith(BESIDE_FIRST) for note in self.notes)
+
+    @property
+    def escape_views(self) -> tuple[Callable[[np.ndarray], np.ndarray], ...]:
+        """``escape``'s drivers of these rules besides their own decision (``Guarded`` runs each through
+        the layers, which see the real goal): the rules aiming beside the goal, :data:`BESIDE_GOAL`."""
+        return tuple(AimedBeside(self, sign * degrees).act for degrees in BESIDE_GOAL for sign in (1, -1))
 
     # -- acting ---------------------------------------------------------------
 
