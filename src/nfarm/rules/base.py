@@ -30,7 +30,9 @@ OUTPUTS = ("dtheta1", "dtheta2", "dtheta3")
 """Its outputs, delta theta per joint [rad]."""
 CONJUNCTIONS = ("AlgebraicProduct", "Minimum")
 PARALLEL_ROWS = 16384  # batches at least this large run on all cores
-BESIDE_FIRST = "escape: beside the goal first"
+ORDER_REACTIVE_FIRST, ORDER_BESIDE_FIRST = "reactive step first", "beside the goal first"
+"""The two orders of ``escape``'s drivers after a rule base's own, as its header note names them."""
+BESIDE_FIRST = f"escape: {ORDER_BESIDE_FIRST}"
 """The header note (a comment line of the file) that puts a rule base's rules aimed beside the goal
 before the reactive step in ``escape``'s order (:class:`nfarm.control.controllers.Guarded`);
 distillation writes it where that order succeeded more often in its check."""

@@ -27,7 +27,17 @@ import numpy as np
 from nfarm import __version__
 from nfarm.control.fuzzy import concentrated_centres, input_normalizer, uniform_centres
 from nfarm.control.heuristics import HEURISTICS
-from nfarm.rules.base import BESIDE_FIRST, INPUTS, OUTPUTS, OutputVariable, RuleBase, constants, partition
+from nfarm.rules.base import (
+    BESIDE_FIRST,
+    INPUTS,
+    ORDER_BESIDE_FIRST,
+    ORDER_REACTIVE_FIRST,
+    OUTPUTS,
+    OutputVariable,
+    RuleBase,
+    constants,
+    partition,
+)
 from nfarm.world.scenarios import sample_scenarios
 from nfarm.world.task import KELLY1996, Task
 
@@ -470,15 +480,12 @@ def escape_order(rules: RuleBase, scenarios: Any, task: Task = KELLY1996) -> dic
     from nfarm.control.controllers import with_heuristics
     from nfarm.running.rollout import rollout
 
-    orders = {
-        "reactive step first": replace(rules, notes=()),
-        "beside the goal first": replace(rules, notes=(BESIDE_FIRST,)),
-    }
+    orders = {ORDER_REACTIVE_FIRST: replace(rules, notes=()), ORDER_BESIDE_FIRST: replace(rules, notes=(BESIDE_FIRST,))}
     success = {
         order: float(np.mean(rollout(with_heuristics(policy, HEURISTICS), scenarios, task=task).outcome == 0))
         for order, policy in orders.items()
     }
-    chosen, other = orders if success["reactive step first"] >= success["beside the goal first"] else reversed(orders)
+    chosen, other = orders if success[ORDER_REACTIVE_FIRST] >= success[ORDER_BESIDE_FIRST] else reversed(orders)
     note = (
         f"escape: {chosen} (success with the six layers on {len(scenarios)} fresh scenarios: "
         f"{100 * success[chosen]:.1f}%, {other} {100 * success[other]:.1f}%)"
