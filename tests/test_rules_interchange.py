@@ -96,7 +96,7 @@ def visited(distilled):
 
 
 VARIANTS = ("distilled", "distilled-minimum", "distilled-constant", "hand-made", "flagship-example")
-FLAGSHIP_RULES = Path(__file__).parents[1] / "examples" / "flagship_rules.fll"  # nfarm rules distill's defaults
+FLAGSHIP_RULES = Path(__file__).parents[1] / "examples" / "flagship_rules.fll"  # rules distill --scenarios 4000
 
 
 def _variant(name: str, distilled, distilled_constant):
