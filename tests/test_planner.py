@@ -119,9 +119,10 @@ def test_goal_nodes_are_every_node_one_step_from_the_goal():
 
 
 def test_the_final_step_onto_the_goal_is_the_tasks_own_checks_row_by_row(rng):
-    """``Expert._finish`` (one compiled pass) gives, bit for bit, the task's array functions' verdict on
+    """``Expert._finish`` (the search's own final step, row by row) gives, bit for bit, the task's array functions' verdict on
     the damped-least-squares step: reaching the goal, clear of the obstacles, inside limits and bound."""
-    from nfarm.expert.planner import EDGE_MARGIN, FINISH_ITERATIONS, GOAL_SLACK, _dls_kernel
+    from nfarm.expert.astar import FINISH_ITERATIONS, _dls_step
+    from nfarm.expert.planner import EDGE_MARGIN, GOAL_SLACK
 
     expert = Expert()
     goal, obstacles = np.array([1.2, 0.9]), np.array([[1.2, 0.48], [0.2, 1.0]])  # the first 0.22 m from the goal
@@ -131,7 +132,8 @@ def test_the_final_step_onto_the_goal_is_the_tasks_own_checks_row_by_row(rng):
     step, cost = expert._finish(theta, obstacles, goal)
 
     low, high = T.qlim[:, 0] + EDGE_MARGIN, T.qlim[:, 1] - EDGE_MARGIN
-    want = _dls_kernel(theta, *goal, np.asarray(T.link_lengths), T.max_step * (1 - 1e-9), low, high, FINISH_ITERATIONS)
+    lengths, bound = np.asarray(T.link_lengths), T.max_step * (1 - 1e-9)
+    want = np.array([_dls_step(*row, *goal, lengths, bound, low, high, FINISH_ITERATIONS) for row in theta])
     q = theta + want
     surface = T.clearance_among(q, obstacles) - T.obstacle_radius
     ok = (np.linalg.norm(T.fkine(q) - goal, axis=-1) <= GOAL_SLACK * T.goal_tolerance) & (

@@ -14,8 +14,9 @@ A state's best move is the minimum over its legal neighbour nodes of move length
 key in the heap: no unclosed neighbour can then reach it (a key lower-bounds cost-to-go +
 distance for every node not closed yet), so the answer equals a full-grid Dijkstra's,
 ties included. Goal-reaching nodes whose final step is not evaluated yet wait in the heap
-under their lower bound (distance alone); the search returns to Python to evaluate a batch
-of them when one comes first.
+under their lower bound (distance alone); when one comes first, the search evaluates its final
+step onto the goal (``final_step``) and pushes it again under its cost, so only the goal nodes
+the questions reach are evaluated.
 """
 
 from __future__ import annotations
@@ -25,13 +26,12 @@ import math
 import numba
 import numpy as np
 
-from nfarm.world.geometry_kernels import nearest_on_segment
+from nfarm.world.geometry_kernels import clearance_of_points, joint_points
 
 OPEN, CLOSED, BLOCKED = 1, 2, 3  # node states (0: not touched yet)
 STATE = 3  # the bits holding the state
 PENDING = 4  # a goal-reaching node whose final step is not evaluated yet
 MARK = 8  # scratch bit while the heap is rebuilt
-DONE, NEED_SOURCES = 0, 1  # what the search returns
 HEURISTIC_SLACK = 1e-9  # the heuristic is (1 - this) x distance: consistent despite rounding
 PROOF_MARGIN = 1e-9  # a best move is proven when it is this much below every unclosed bound
 SEARCH_AHEAD = 1e-6  # the search goes this far past a proof, so that the states that follow
@@ -40,6 +40,7 @@ CLEARANCE_SLACK = 1e-5  # [m] planned configurations keep this much more than th
 OBSTACLE_MARGIN = 0.15  # [m] soft margin around the obstacle surface
 OBSTACLE_WEIGHT = 3.0  # cost factor added at the obstacle surface
 MARGIN_WEIGHT = 30.0  # cost factor added inside the safety margin: the plan passes there only where it must
+FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step onto the goal
 
 
 @numba.njit(cache=True)
@@ -49,10 +50,7 @@ def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no c
     to an obstacle than the radius plus the slack."""
     best = np.inf
     for o in range(obstacles.shape[0]):
-        ox, oy = obstacles[o, 0], obstacles[o, 1]
-        for s in range(3):
-            ax, ay, bx, by = points[n, s, 0], points[n, s, 1], points[n, s + 1, 0], points[n, s + 1, 1]
-            best = min(best, nearest_on_segment(ox, oy, ax, ay, bx, by)[2])
+        best = min(best, clearance_of_points(points[n], obstacles[o, 0], obstacles[o, 1]))
     surface = best - radius
     if surface < CLEARANCE_SLACK:
         return np.inf
@@ -89,6 +87,82 @@ def goal_nodes(cells, tolerance, gx, gy, points, limit_term, obstacles, radius, 
             found[keep], near[keep], factors[keep] = n, math.sqrt(dx * dx + dy * dy), f
             keep += 1
     return found[:keep].copy(), near[:keep].copy(), factors[:keep].copy()
+
+
+@numba.njit(cache=True)
+def final_steps(theta, obstacles, radius, margin, finish):  # pragma: no cover
+    """:func:`final_step` of each row of ``theta`` (m, 3): (step (m, 3), cost (m,))."""
+    step, cost = np.empty_like(theta), np.empty(theta.shape[0])
+    for n in range(theta.shape[0]):
+        step[n, 0], step[n, 1], step[n, 2], cost[n] = final_step(
+            theta[n, 0], theta[n, 1], theta[n, 2], obstacles, radius, margin, finish
+        )
+    return step, cost
+
+
+@numba.njit(cache=True)
+def final_step(t0, t1, t2, obstacles, radius, margin, finish):  # pragma: no cover
+    """The final step from (t0, t1, t2) onto the goal and its cost: (s0, s1, s2, cost).
+
+    ``finish``: (gx, gy, link lengths (3,), step bound, low (3,), high (3,), joint limits qlim (3, 2),
+    near), as ``planner.Expert.finish_settings`` gives it. The step: damped least squares toward the
+    goal (gx, gy), :func:`_dls_step`. Its cost: its length, times 1 + MARGIN_WEIGHT where it ends inside
+    the safety ``margin`` of the nearest of the ``obstacles`` (K, 2); inf unless it ends ``near`` [m] of
+    the goal, CLEARANCE_SLACK clear of the obstacles' ``radius``, inside the limits and the step bound
+    (the task's own checks)."""
+    gx, gy, lengths, bound, low, high, qlim, near = finish
+    s0, s1, s2 = _dls_step(t0, t1, t2, gx, gy, lengths, bound * (1 - 1e-9), low, high, FINISH_ITERATIONS)
+    q = np.empty(3)
+    q[0], q[1], q[2] = t0 + s0, t1 + s1, t2 + s2
+    p = joint_points(q, lengths)
+    dx, dy = p[3, 0] - gx, p[3, 1] - gy
+    nearest = np.inf
+    for o in range(obstacles.shape[0]):
+        nearest = min(nearest, clearance_of_points(p, obstacles[o, 0], obstacles[o, 1]))
+    surface = nearest - radius
+    ok = math.sqrt(dx * dx + dy * dy) <= near and surface >= CLEARANCE_SLACK
+    ok = ok and abs(s0) <= bound and abs(s1) <= bound and abs(s2) <= bound
+    for i in range(3):
+        ok = ok and qlim[i, 0] <= q[i] <= qlim[i, 1]
+    if not ok:
+        return s0, s1, s2, np.inf
+    length = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    return s0, s1, s2, length * (1.0 + MARGIN_WEIGHT if surface < margin else 1.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _dls_step(t0, t1, t2, gx, gy, lengths, bound, low, high, iterations):  # pragma: no cover
+    """A damped-least-squares step from (t0, t1, t2) toward (gx, gy), kept inside the box
+    |step| <= bound and the limits [low, high].
+
+    The same formula as ``nfarm.control.realtime._step_onto_goal`` (damping 0.01) but not the same
+    arithmetic: the levers here are partial sums of the link vectors and the angles are summed in
+    another order, so the two round differently; one shared kernel would change the expert's plans
+    or the controller's (and DAgger's) numbers, so each keeps its own."""
+    s0 = s1 = s2 = 0.0
+    for _ in range(iterations):
+        a1 = t0 + s0
+        a2 = a1 + t1 + s1
+        a3 = a2 + t2 + s2
+        c1, c2, c3 = lengths[0] * math.cos(a1), lengths[1] * math.cos(a2), lengths[2] * math.cos(a3)
+        d1, d2, d3 = lengths[0] * math.sin(a1), lengths[1] * math.sin(a2), lengths[2] * math.sin(a3)
+        ex, ey = gx - (c1 + c2 + c3), gy - (d1 + d2 + d3)
+        # Jacobian columns: d e / d theta_j = (-y lever, x lever) from joint j to e
+        j0x, j0y = -(d1 + d2 + d3), c1 + c2 + c3
+        j1x, j1y = -(d2 + d3), c2 + c3
+        j2x, j2y = -d3, c3
+        a = j0x * j0x + j1x * j1x + j2x * j2x + 1e-4
+        b = j0x * j0y + j1x * j1y + j2x * j2y
+        d = j0y * j0y + j1y * j1y + j2y * j2y + 1e-4
+        det = a * d - b * b
+        wx, wy = (d * ex - b * ey) / det, (a * ey - b * ex) / det
+        s0 = min(max(s0 + j0x * wx + j0y * wy, -bound), bound)
+        s1 = min(max(s1 + j1x * wx + j1y * wy, -bound), bound)
+        s2 = min(max(s2 + j2x * wx + j2y * wy, -bound), bound)
+        s0 = min(max(t0 + s0, low[0]), high[0]) - t0
+        s1 = min(max(t1 + s1, low[1]), high[1]) - t1
+        s2 = min(max(t2 + s2, low[2]), high[2]) - t2
+    return s0, s1, s2
 
 
 @numba.njit(cache=True)
@@ -132,13 +206,6 @@ def push(keys, nodes, size, key, node):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def push_all(keys, nodes, size, new_keys, new_nodes):  # pragma: no cover
-    for e in range(new_keys.shape[0]):
-        keys, nodes, size = push(keys, nodes, size, new_keys[e], new_nodes[e])
-    return keys, nodes, size
-
-
-@numba.njit(cache=True)
 def _pop(keys, nodes, size):  # pragma: no cover
     size -= 1
     if size > 0:
@@ -147,16 +214,21 @@ def _pop(keys, nodes, size):  # pragma: no cover
     return size
 
 
-@numba.njit(cache=True)
-def _distance(v, s, low, step, padded):  # pragma: no cover
-    """Joint-space distance from padded node ``v`` to the configuration ``s``, shortened by the slack."""
+@numba.njit(cache=True, inline="always")
+def _configuration(v, low, step, padded):  # pragma: no cover
+    """The joint angles of padded node ``v``: (t0, t1, t2), as ``planner.Grid.nodes`` holds them."""
     plane = padded[1] * padded[2]
     i = v // plane
     j = (v - i * plane) // padded[2]
     k = v - i * plane - j * padded[2]
-    d0 = low[0] + (i - 1) * step[0] - s[0]
-    d1 = low[1] + (j - 1) * step[1] - s[1]
-    d2 = low[2] + (k - 1) * step[2] - s[2]
+    return low[0] + (i - 1) * step[0], low[1] + (j - 1) * step[1], low[2] + (k - 1) * step[2]
+
+
+@numba.njit(cache=True)
+def _distance(v, s, low, step, padded):  # pragma: no cover
+    """Joint-space distance from padded node ``v`` to the configuration ``s``, shortened by the slack."""
+    t0, t1, t2 = _configuration(v, low, step, padded)
+    d0, d1, d2 = t0 - s[0], t1 - s[1], t2 - s[2]
     return (1.0 - HEURISTIC_SLACK) * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
@@ -209,7 +281,6 @@ def search(
     size,
     ref,
     targets,
-    first,
     cand,
     cand_base,
     cand_length,
@@ -226,8 +297,9 @@ def search(
     offsets,
     flat_offsets,
     lengths,
+    finish,
 ):  # pragma: no cover
-    """Search until the best moves of ``targets[first:]`` (m, 3) are proven.
+    """Search until the best moves of ``targets`` (m, 3) are proven.
 
     ``cand`` (m, 125) holds each state's neighbour nodes (padded flat indices, the 5 x 5 x 5
     block from padded index ``cand_base`` (m, 3)), ``cand_length`` the move lengths to them,
@@ -236,11 +308,11 @@ def search(
     state is proven without re-keying when its best is below the keys toward ``ref`` less the
     distance from ``ref`` (the triangle inequality); the search runs SEARCH_AHEAD past each
     proof, so that along the best path from ``ref`` every later state is proven that way.
-    Returns (DONE or NEED_SOURCES, the target reached, keys, nodes, size); NEED_SOURCES when
-    a pending goal node tops the heap.
+    A pending goal node that tops the heap gets its final step evaluated (``finish``: see
+    :func:`final_step`). Returns (keys, nodes, size): the heap, grown when it had to be.
     """
     plane = padded[1] * padded[2]
-    for t in range(first, targets.shape[0]):
+    for t in range(targets.shape[0]):
         s = targets[t]
         best = _known_best(t, dist, factor, status, cand, cand_length, cand_legal)
         if size == 0:
@@ -253,12 +325,17 @@ def search(
             ref[:] = s
         while size > 0 and keys[0] <= best + SEARCH_AHEAD:
             code = nodes[0]
-            if code < 0:
-                if status[-code - 1] & PENDING:
-                    return NEED_SOURCES, t, keys, nodes, size
-                size = _pop(keys, nodes, size)
-                continue
             size = _pop(keys, nodes, size)
+            if code < 0:  # a goal node's entry under its lower bound
+                v = -code - 1
+                if status[v] & PENDING:
+                    status[v] &= ~PENDING
+                    t0, t1, t2 = _configuration(v, low, step, padded)
+                    cost = final_step(t0, t1, t2, obstacles, radius, margin, finish)[3]
+                    if cost < dist[v]:
+                        dist[v] = cost
+                        keys, nodes, size = push(keys, nodes, size, cost + _distance(v, s, low, step, padded), v)
+                continue
             u = code
             if (status[u] & STATE) != OPEN:
                 continue  # a stale entry
@@ -297,4 +374,4 @@ def search(
                 d2 = x2 + offsets[o, 2] * step[2]
                 h = (1.0 - HEURISTIC_SLACK) * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
                 keys, nodes, size = push(keys, nodes, size, candidate + h, v)
-    return DONE, targets.shape[0], keys, nodes, size
+    return keys, nodes, size

@@ -23,30 +23,25 @@ every obstacle, and in a moving world planned again every few steps (``act_in_wo
 
 from __future__ import annotations
 
-import math
 import mmap
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
-import numba
 import numpy as np
 
 from nfarm.control.heuristics import check_margin
 from nfarm.control.reactive import LAYER_SETTINGS
 from nfarm.expert import astar
 from nfarm.expert.astar import CLEARANCE_SLACK
-from nfarm.world.geometry_kernels import clearance, joint_points
 from nfarm.world.task import KELLY1996, Task, check_obs
 
 EDGE_MARGIN = 1e-6  # [rad] grid nodes stay this far inside the joint limits
 GOAL_SLACK = 0.9  # planned final configurations lie within this fraction of the tolerance
 LIMIT_MARGIN = 0.15  # [rad] soft margin inside the joint limits
 LIMIT_WEIGHT = 1.0  # cost factor added at a joint limit
-FINISH_ITERATIONS = 10  # damped-least-squares iterations of the final step
 ROUND_DIGITS = 6  # worlds are keyed (and planned) at this precision [m], by default
-SOURCE_BATCH = 0.5  # [rad] goal nodes get their final step evaluated in shells this deep
 BUCKET = 0.05  # [m] side of the squares the nodes are sorted into by end-effector position
 REPLAN_EVERY = 10  # steps a moving world's plan is held (a move it makes that the world then blocks: planned again)
 
@@ -138,22 +133,27 @@ class Expert:
         (m, 3), cost (m,)): its length, times 1 + MARGIN_WEIGHT where it ends inside the safety
         margin of the nearest obstacle; inf where invalid.
 
-        Damped least squares inside the step box and the joint limits.
+        Damped least squares inside the step box and the joint limits (``astar.final_step``).
         """
-        task = self.task
-        low, high = task.qlim[:, 0] + EDGE_MARGIN, task.qlim[:, 1] - EDGE_MARGIN
-        return _final_steps(
+        return astar.final_steps(
             np.ascontiguousarray(theta, dtype=float),
+            np.ascontiguousarray(obstacles, dtype=float).reshape(-1, 2),
+            self.task.obstacle_radius,
+            self.margin,
+            self.finish_settings(goal),
+        )
+
+    def finish_settings(self, goal: np.ndarray) -> tuple:
+        """What ``astar.final_step`` needs to know of the task and the ``goal`` (2,)."""
+        task = self.task
+        return (
             float(goal[0]),
             float(goal[1]),
             np.asarray(task.link_lengths, float),
-            task.max_step,
-            low,
-            high,
+            float(task.max_step),
+            task.qlim[:, 0] + EDGE_MARGIN,
+            task.qlim[:, 1] - EDGE_MARGIN,
             np.ascontiguousarray(task.qlim, dtype=float),
-            np.ascontiguousarray(obstacles, dtype=float).reshape(-1, 2),
-            task.obstacle_radius,
-            self.margin,
             GOAL_SLACK * task.goal_tolerance,
         )
 
@@ -379,7 +379,7 @@ class Field:
         self.nodes = np.zeros(len(self.keys), np.int64)
         self.nodes[: self.size] = np.where(done, padded, -padded - 1)  # a pending node's entry: -(node + 1)
         self.ref = np.full(3, np.nan)  # the state the heap is keyed toward
-        self._pending, self._pending_nodes = padded[~done], nodes[~done]
+        self.finish = expert.finish_settings(goal)
 
     def settle(
         self, theta: np.ndarray, cand: np.ndarray, cand_base: np.ndarray, length: np.ndarray, legal: np.ndarray
@@ -390,55 +390,33 @@ class Field:
         from ``cand_base`` (m, 3); length: the move lengths to them; legal: which moves are legal.
         """
         g, grid = self.geometry, self.expert.grid
-        first = 0
-        while True:
-            code, first, self.keys, self.nodes, self.size = astar.search(
-                self.dist,
-                self.factor,
-                self.status,
-                self.keys,
-                self.nodes,
-                self.size,
-                self.ref,
-                theta,
-                first,
-                cand,
-                cand_base,
-                length,
-                legal,
-                g.points,
-                g.limit_term,
-                self.obstacles,
-                self.expert.task.obstacle_radius,
-                self.expert.margin,
-                grid.low,
-                grid.step,
-                np.array(grid.shape),
-                np.array(self.status_shape),
-                g.offsets,
-                g.flat_offsets,
-                g.lengths,
-            )
-            if code == astar.DONE:
-                return
-            self._evaluate_sources()
-
-    def _evaluate_sources(self) -> None:
-        """The final step of the pending goal nodes nearest the heap's top: their cost to the goal."""
-        g = self.geometry
-        bound = (1 - astar.HEURISTIC_SLACK) * np.linalg.norm(g.nodes[self._pending_nodes] - self.ref, axis=-1)
-        take = (bound <= self.keys[0] + SOURCE_BATCH) | (self._pending == -self.nodes[0] - 1)
-        padded, bound = self._pending[take], bound[take]
-        _, cost = self.expert._finish(g.nodes[self._pending_nodes[take]], self.obstacles, self.goal)
-        self.status[padded] &= ~np.uint8(astar.PENDING)
-        ok = np.isfinite(cost)
-        cost, padded, bound = cost[ok], padded[ok], bound[ok]
-        lower = cost < self.dist[padded]
-        self.dist[padded[lower]] = cost[lower]
-        self.keys, self.nodes, self.size = astar.push_all(
-            self.keys, self.nodes, self.size, cost[lower] + bound[lower], padded[lower]
+        self.keys, self.nodes, self.size = astar.search(
+            self.dist,
+            self.factor,
+            self.status,
+            self.keys,
+            self.nodes,
+            self.size,
+            self.ref,
+            theta,
+            cand,
+            cand_base,
+            length,
+            legal,
+            g.points,
+            g.limit_term,
+            self.obstacles,
+            self.expert.task.obstacle_radius,
+            self.expert.margin,
+            grid.low,
+            grid.step,
+            np.array(grid.shape),
+            np.array(self.status_shape),
+            g.offsets,
+            g.flat_offsets,
+            g.lengths,
+            self.finish,
         )
-        self._pending, self._pending_nodes = self._pending[~take], self._pending_nodes[~take]
 
 
 def _untouched(size: int) -> np.ndarray:
@@ -497,70 +475,3 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
             nodes, points, end_effector, reach, limit_term, status, offsets, flat_offsets, lengths, cells
         )
     return _GEOMETRY[key]
-
-
-@numba.njit(cache=True)
-def _final_steps(theta, gx, gy, lengths, bound, low, high, qlim, obstacles, radius, margin, near):  # pragma: no cover
-    """``Expert._finish`` of each row of ``theta`` (m, 3): (step (m, 3), cost (m,)).
-
-    The step: damped least squares toward (gx, gy), :func:`_dls_kernel`. Its cost: its length, times
-    1 + MARGIN_WEIGHT where it ends inside the safety ``margin`` of the nearest of the ``obstacles``
-    (K, 2); inf unless it ends ``near`` [m] of the goal, CLEARANCE_SLACK clear of the obstacles'
-    ``radius``, inside the limits ``qlim`` (3, 2) and the step ``bound`` (the task's own checks, one row
-    at a time)."""
-    step = _dls_kernel(theta, gx, gy, lengths, bound * (1 - 1e-9), low, high, FINISH_ITERATIONS)
-    cost = np.empty(theta.shape[0])
-    q = np.empty(3)
-    for n in range(theta.shape[0]):
-        for i in range(3):
-            q[i] = theta[n, i] + step[n, i]
-        end = joint_points(q, lengths)[3]
-        dx, dy = end[0] - gx, end[1] - gy
-        nearest = np.inf
-        for o in range(obstacles.shape[0]):
-            nearest = min(nearest, clearance(q, obstacles[o, 0], obstacles[o, 1], lengths))
-        surface = nearest - radius
-        ok = math.sqrt(dx * dx + dy * dy) <= near and surface >= CLEARANCE_SLACK
-        for i in range(3):
-            ok = ok and abs(step[n, i]) <= bound and qlim[i, 0] <= q[i] <= qlim[i, 1]
-        length = math.sqrt(step[n, 0] * step[n, 0] + step[n, 1] * step[n, 1] + step[n, 2] * step[n, 2])
-        cost[n] = length * (1.0 + astar.MARGIN_WEIGHT if surface < margin else 1.0) if ok else np.inf
-    return step, cost
-
-
-@numba.njit(cache=True)
-def _dls_kernel(theta, gx, gy, lengths, bound, low, high, iterations):  # pragma: no cover
-    """Damped-least-squares steps toward (gx, gy) from each row of ``theta`` (m, 3),
-    kept inside the box |step| <= bound and the limits [low, high].
-
-    The same formula as ``nfarm.control.realtime._step_onto_goal`` (damping 0.01) but not the same
-    arithmetic: the levers here are partial sums of the link vectors and the angles are summed in
-    another order, so the two round differently; one shared kernel would change the expert's plans
-    or the controller's (and DAgger's) numbers, so each keeps its own."""
-    out = np.zeros_like(theta)
-    for n in range(theta.shape[0]):
-        s0 = s1 = s2 = 0.0
-        for _ in range(iterations):
-            a1 = theta[n, 0] + s0
-            a2 = a1 + theta[n, 1] + s1
-            a3 = a2 + theta[n, 2] + s2
-            c1, c2, c3 = lengths[0] * math.cos(a1), lengths[1] * math.cos(a2), lengths[2] * math.cos(a3)
-            d1, d2, d3 = lengths[0] * math.sin(a1), lengths[1] * math.sin(a2), lengths[2] * math.sin(a3)
-            ex, ey = gx - (c1 + c2 + c3), gy - (d1 + d2 + d3)
-            # Jacobian columns: d e / d theta_j = (-y lever, x lever) from joint j to e
-            j0x, j0y = -(d1 + d2 + d3), c1 + c2 + c3
-            j1x, j1y = -(d2 + d3), c2 + c3
-            j2x, j2y = -d3, c3
-            a = j0x * j0x + j1x * j1x + j2x * j2x + 1e-4
-            b = j0x * j0y + j1x * j1y + j2x * j2y
-            d = j0y * j0y + j1y * j1y + j2y * j2y + 1e-4
-            det = a * d - b * b
-            wx, wy = (d * ex - b * ey) / det, (a * ey - b * ex) / det
-            s0 = min(max(s0 + j0x * wx + j0y * wy, -bound), bound)
-            s1 = min(max(s1 + j1x * wx + j1y * wy, -bound), bound)
-            s2 = min(max(s2 + j2x * wx + j2y * wy, -bound), bound)
-            s0 = min(max(theta[n, 0] + s0, low[0]), high[0]) - theta[n, 0]
-            s1 = min(max(theta[n, 1] + s1, low[1]), high[1]) - theta[n, 1]
-            s2 = min(max(theta[n, 2] + s2, low[2]), high[2]) - theta[n, 2]
-        out[n, 0], out[n, 1], out[n, 2] = s0, s1, s2
-    return out

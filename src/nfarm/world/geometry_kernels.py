@@ -46,12 +46,18 @@ def joint_points(theta, lengths):  # pragma: no cover
     return p
 
 
-@numba.njit(cache=True)
-def clearance(theta, ox, oy, lengths):  # pragma: no cover
-    """:func:`nfarm.world.task.clearance` of one configuration: the obstacle centre's distance to the
-    nearest link."""
-    p = joint_points(theta, lengths)
+@numba.njit(cache=True, inline="always")
+def clearance_of_points(p, ox, oy):  # pragma: no cover
+    """The obstacle centre's distance to the nearest link of the arm whose joint positions are ``p``
+    (4, 2), as :func:`joint_points` gives them."""
     best = np.inf
     for s in range(3):
         best = min(best, nearest_on_segment(ox, oy, p[s, 0], p[s, 1], p[s + 1, 0], p[s + 1, 1])[2])
     return best
+
+
+@numba.njit(cache=True)
+def clearance(theta, ox, oy, lengths):  # pragma: no cover
+    """:func:`nfarm.world.task.clearance` of one configuration: the obstacle centre's distance to the
+    nearest link."""
+    return clearance_of_points(joint_points(theta, lengths), ox, oy)
