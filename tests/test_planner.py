@@ -98,24 +98,13 @@ def test_the_search_answers_like_a_dijkstra_over_the_whole_grid(rng):
 
 def test_goal_nodes_are_every_node_one_step_from_the_goal():
     """The squares ``goal_nodes`` looks in hold every node a brute-force scan finds, in node order."""
-    expert = Expert()
-    g = _geometry(T, expert.grid)
-    obstacle = np.array([-1.5, -1.0])
+    g = _geometry(T, Expert().grid)
     for goal in ([0.5, 0.5], [2.38, 0.1], [-0.3, 2.35], [0.0, 0.05], [-2.3, -0.6]):
-        nodes, near, factors = astar.goal_nodes(
-            g.cells, T.goal_tolerance, *goal, g.points, g.limit_term, obstacle[None], T.obstacle_radius, expert.margin
-        )
+        nodes = astar.goal_nodes(g.cells, T.goal_tolerance, *goal)
         d = g.end_effector - goal
         d = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        want = np.flatnonzero(d <= g.reach + T.goal_tolerance)
-        free = [
-            astar.factor_at(g.points, n, obstacle[None], T.obstacle_radius, expert.margin, g.limit_term) for n in want
-        ]
-        want = want[np.isfinite(free)]
-        np.testing.assert_array_equal(nodes, want)
-        np.testing.assert_array_equal(near, d[want])
-        np.testing.assert_array_equal(factors, np.asarray(free)[np.isfinite(free)])
-    assert len(nodes) > 0
+        np.testing.assert_array_equal(nodes, np.flatnonzero(d <= g.reach + T.goal_tolerance))
+        assert len(nodes) > 0
 
 
 def test_the_final_step_onto_the_goal_is_the_tasks_own_checks_row_by_row(rng):

@@ -1,11 +1,11 @@
 """The planner's search (numba kernels): exact A* backwards from the goal toward the queried states.
 
-Used by ``nfarm.expert.planner``. Nodes live in a grid padded with a blocked border, so that
-neighbours are flat offsets. Every node has a state (unknown, open, closed, blocked) and,
-once touched, its cost factor and tentative cost-to-go; closed nodes hold their exact
-(optimal) cost-to-go. The heuristic is the joint-space distance to the queried state, a
-little shortened: every edge costs its joint-space length times a factor >= 1, so it is
-consistent and a closed node's cost is final. The search resumes where it stopped for the
+Used by ``nfarm.expert.planner``. Nodes live in a grid padded with a border (blocked when the
+search first comes to it), so that neighbours are flat offsets. Every node has a state
+(unknown, open, closed, blocked) and, once touched, its cost factor and tentative cost-to-go;
+closed nodes hold their exact (optimal) cost-to-go. The heuristic is the joint-space distance
+to the queried state, a little shortened: every edge costs its joint-space length times a
+factor >= 1, so it is consistent and a closed node's cost is final. The search resumes where it stopped for the
 next state (the open nodes are re-keyed toward it), so one world is searched once, as far
 as all the questions asked of it need.
 
@@ -59,10 +59,10 @@ def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no c
 
 
 @numba.njit(cache=True)
-def goal_nodes(cells, tolerance, gx, gy, points, limit_term, obstacles, radius, margin):  # pragma: no cover
-    """The free nodes from which one step may reach the goal, in node order: (node indices,
-    end-effector distances to the goal [m], cost factors). Only the nodes whose end-effector
-    lies in the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
+def goal_nodes(cells, tolerance, gx, gy):  # pragma: no cover
+    """The nodes from which one step may reach the goal (gx, gy), in node order, free or not: the
+    search tells which are free when it comes to them. Only the nodes whose end-effector lies in
+    the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
     size, origin, shape, starts, order, end_effector, reach, most = cells
     r = most + tolerance + 1e-9  # no node farther than this reaches the goal
     i0, i1 = max(int(math.floor((gx - r - origin[0]) / size)), 0), int(math.floor((gx + r - origin[0]) / size))
@@ -77,16 +77,7 @@ def goal_nodes(cells, tolerance, gx, gy, points, limit_term, obstacles, radius, 
                 if math.sqrt(dx * dx + dy * dy) <= reach[e] + tolerance:
                     found[count] = order[e]
                     count += 1
-    found = np.sort(found[:count])
-    near, factors = np.empty(count), np.empty(count)
-    keep = 0
-    for n in found:
-        f = factor_at(points, n, obstacles, radius, margin, limit_term)
-        if f < np.inf:
-            dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
-            found[keep], near[keep], factors[keep] = n, math.sqrt(dx * dx + dy * dy), f
-            keep += 1
-    return found[:keep].copy(), near[:keep].copy(), factors[:keep].copy()
+    return np.sort(found[:count])
 
 
 @numba.njit(cache=True)
@@ -224,6 +215,28 @@ def _configuration(v, low, step, padded):  # pragma: no cover
     return low[0] + (i - 1) * step[0], low[1] + (j - 1) * step[1], low[2] + (k - 1) * step[2]
 
 
+@numba.njit(cache=True, inline="always")
+def _unpadded(v, shape, padded):  # pragma: no cover
+    """The node index (in the grid of ``shape``) of padded node ``v``."""
+    plane = padded[1] * padded[2]
+    i = v // plane
+    j = (v - i * plane) // padded[2]
+    k = v - i * plane - j * padded[2]
+    return ((i - 1) * shape[1] + j - 1) * shape[2] + k - 1
+
+
+@numba.njit(cache=True)
+def _source_cost(v, n, points, obstacles, radius, margin, low, step, padded, finish):  # pragma: no cover
+    """The cost of padded goal node ``v`` (node ``n``) to the goal: 0 where its end-effector is
+    already ``near`` enough, else its final step's (:func:`final_step`)."""
+    gx, gy, near = finish[0], finish[1], finish[7]
+    dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
+    if math.sqrt(dx * dx + dy * dy) <= near:
+        return 0.0
+    t0, t1, t2 = _configuration(v, low, step, padded)
+    return final_step(t0, t1, t2, obstacles, radius, margin, finish)[3]
+
+
 @numba.njit(cache=True)
 def _distance(v, s, low, step, padded):  # pragma: no cover
     """Joint-space distance from padded node ``v`` to the configuration ``s``, shortened by the slack."""
@@ -328,13 +341,22 @@ def search(
             size = _pop(keys, nodes, size)
             if code < 0:  # a goal node's entry under its lower bound
                 v = -code - 1
-                if status[v] & PENDING:
-                    status[v] &= ~PENDING
-                    t0, t1, t2 = _configuration(v, low, step, padded)
-                    cost = final_step(t0, t1, t2, obstacles, radius, margin, finish)[3]
-                    if cost < dist[v]:
-                        dist[v] = cost
-                        keys, nodes, size = push(keys, nodes, size, cost + _distance(v, s, low, step, padded), v)
+                if not status[v] & PENDING:
+                    continue
+                status[v] &= ~PENDING
+                n = _unpadded(v, shape, padded)
+                if (status[v] & STATE) == 0:  # not touched yet
+                    fv = factor_at(points, n, obstacles, radius, margin, limit_term)
+                    if fv == np.inf:
+                        status[v] = BLOCKED
+                        continue
+                    factor[v], dist[v], status[v] = fv, np.inf, OPEN
+                elif (status[v] & STATE) != OPEN:
+                    continue  # blocked
+                cost = _source_cost(v, n, points, obstacles, radius, margin, low, step, padded, finish)
+                if cost < dist[v]:
+                    dist[v] = cost
+                    keys, nodes, size = push(keys, nodes, size, cost + _distance(v, s, low, step, padded), v)
                 continue
             u = code
             if (status[u] & STATE) != OPEN:
@@ -358,14 +380,17 @@ def search(
                 if state >= CLOSED:  # closed or blocked
                     continue
                 candidate = g + lengths[o] * f  # the arm moves v -> u, entering u
-                if state == 0:
+                if state == 0:  # not touched yet: beyond the grid, blocked or free
                     vi, vj, vk = ui - 1 + offsets[o, 0], uj - 1 + offsets[o, 1], uk - 1 + offsets[o, 2]
-                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, obstacles, radius, margin, limit_term)
-                    if fv == np.inf:
+                    if not (0 <= vi < shape[0] and 0 <= vj < shape[1] and 0 <= vk < shape[2]):
                         status[v] = BLOCKED
                         continue
+                    fv = factor_at(points, (vi * shape[1] + vj) * shape[2] + vk, obstacles, radius, margin, limit_term)
+                    if fv == np.inf:
+                        status[v] |= BLOCKED  # a pending goal node stays pending: its entry is dropped
+                        continue
                     factor[v] = fv
-                    status[v] = OPEN
+                    status[v] |= OPEN
                 elif candidate >= dist[v]:
                     continue
                 dist[v] = candidate

@@ -23,6 +23,7 @@ every obstacle, and in a moving world planned again every few steps (``act_in_wo
 
 from __future__ import annotations
 
+import math
 import mmap
 from collections import OrderedDict
 from collections.abc import Callable
@@ -349,35 +350,24 @@ class Field:
         task, grid = expert.task, expert.grid
         self.expert, self.obstacles, self.goal = expert, np.ascontiguousarray(obstacles, dtype=float), goal
         self.geometry = geometry = _geometry(task, grid)
-        self.status_shape = geometry.status.shape
+        self.status_shape = tuple(n + 2 for n in grid.shape)  # the grid and its border
         if spare is None:
-            self.status = geometry.status.copy().reshape(-1)  # the border is blocked
+            self.status = _untouched(math.prod(self.status_shape), np.uint8)  # 0: not touched yet
             self.dist = _untouched(self.status.size)  # valid where touched: closed or open
             self.factor = _untouched(self.status.size)
         else:
             self.status, self.dist, self.factor = spare.status, spare.dist, spare.factor
-            self.status[:] = geometry.status.reshape(-1)
+            self.status[:] = 0
             spare.status = spare.dist = spare.factor = None
-        nodes, near, factors = astar.goal_nodes(
-            geometry.cells,
-            task.goal_tolerance,
-            float(goal[0]),
-            float(goal[1]),
-            geometry.points,
-            geometry.limit_term,
-            self.obstacles,
-            task.obstacle_radius,
-            expert.margin,
-        )
-        padded = np.ravel_multi_index(tuple(np.add(np.unravel_index(nodes, grid.shape), 1)), self.status_shape)
-        done = near <= GOAL_SLACK * task.goal_tolerance  # already there: cost 0
-        self.dist[padded] = np.where(done, 0.0, np.inf)
-        self.factor[padded] = factors
-        self.status[padded] = np.where(done, astar.OPEN, astar.OPEN | astar.PENDING)
+        nodes = astar.goal_nodes(geometry.cells, task.goal_tolerance, float(goal[0]), float(goal[1]))
+        plane = grid.shape[1] * grid.shape[2]
+        i, j, k = nodes // plane, nodes // grid.shape[2] % grid.shape[1], nodes % grid.shape[2]
+        padded = ((i + 1) * self.status_shape[1] + j + 1) * self.status_shape[2] + k + 1
+        self.status[padded] = astar.PENDING  # the search evaluates each when it comes first
         self.size = len(padded)  # the heap, keyed toward the first state asked about
         self.keys = np.zeros(max(self.size, 1024))
         self.nodes = np.zeros(len(self.keys), np.int64)
-        self.nodes[: self.size] = np.where(done, padded, -padded - 1)  # a pending node's entry: -(node + 1)
+        self.nodes[: self.size] = -padded - 1  # a goal node's entry: -(node + 1)
         self.ref = np.full(3, np.nan)  # the state the heap is keyed toward
         self.finish = expert.finish_settings(goal)
 
@@ -419,13 +409,13 @@ class Field:
         )
 
 
-def _untouched(size: int) -> np.ndarray:
-    """A float64 array of ``size`` in memory mapped page by page as the search touches it.
+def _untouched(size: int, dtype: type = np.float64) -> np.ndarray:
+    """A zero array of ``size`` in memory mapped page by page as the search touches it.
 
     NumPy asks the kernel for huge pages for arrays of 4 MB or more, and the first touch of each
     then clears 2 MB; the search touches a small part of the grid, scattered, so a field's fresh
     arrays took longer to touch than to search (a plan's median 14.1 ms with them, 9.0 without; docs/performance.md)."""
-    return np.frombuffer(mmap.mmap(-1, 8 * size), dtype=np.float64)
+    return np.frombuffer(mmap.mmap(-1, np.dtype(dtype).itemsize * size), dtype=dtype)
 
 
 @dataclass(frozen=True)
@@ -437,7 +427,6 @@ class _Geometry:
     end_effector: np.ndarray  # (N, 2) [m]
     reach: np.ndarray  # (N,) how far one step can move the end-effector [m]
     limit_term: np.ndarray  # (N,) cost factor 1 + joint-limit margin term
-    status: np.ndarray  # (*shape + 2) uint8 node states of a fresh search: the padding border blocked
     offsets: np.ndarray  # (26, 3) the neighbour moves, in grid steps
     flat_offsets: np.ndarray  # (26,) the same in the padded grid's flat indices
     lengths: np.ndarray  # (26,) their joint-space lengths [rad]
@@ -459,10 +448,10 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
         reach = task.max_step * np.linalg.norm(end_effector[:, None] - points[:, :3], axis=-1).sum(-1)
         to_limit = np.min(np.minimum(nodes - task.qlim[:, 0], task.qlim[:, 1] - nodes), axis=-1)
         limit_term = 1.0 + LIMIT_WEIGHT * np.clip(1 - to_limit / LIMIT_MARGIN, 0, 1)
-        status = np.pad(np.zeros(grid.shape, np.uint8), 1, constant_values=astar.BLOCKED)
+        padded = tuple(n + 2 for n in grid.shape)  # the grid and its border
         offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
         offsets = offsets[np.any(offsets != 0, axis=1)]
-        flat_offsets = offsets @ np.array([status.shape[1] * status.shape[2], status.shape[2], 1])
+        flat_offsets = offsets @ np.array([padded[1] * padded[2], padded[2], 1])
         lengths = np.linalg.norm(offsets * grid.step, axis=1)
         origin = end_effector.min(axis=0)
         square = np.floor((end_effector - origin) / BUCKET).astype(np.int64)
@@ -472,6 +461,6 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
         starts = np.searchsorted(flat[order], np.arange(squares.prod() + 1))
         cells = (BUCKET, origin, squares, starts, order, end_effector[order], reach[order], float(reach.max()))
         _GEOMETRY[key] = _Geometry(
-            nodes, points, end_effector, reach, limit_term, status, offsets, flat_offsets, lengths, cells
+            nodes, points, end_effector, reach, limit_term, offsets, flat_offsets, lengths, cells
         )
     return _GEOMETRY[key]
