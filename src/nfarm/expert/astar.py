@@ -147,12 +147,15 @@ def _dls_step(t0, t1, t2, gx, gy, lengths, bound, low, high, iterations):  # pra
         d = j0y * j0y + j1y * j1y + j2y * j2y + 1e-4
         det = a * d - b * b
         wx, wy = (d * ex - b * ey) / det, (a * ey - b * ex) / det
-        s0 = min(max(s0 + j0x * wx + j0y * wy, -bound), bound)
-        s1 = min(max(s1 + j1x * wx + j1y * wy, -bound), bound)
-        s2 = min(max(s2 + j2x * wx + j2y * wy, -bound), bound)
-        s0 = min(max(t0 + s0, low[0]), high[0]) - t0
-        s1 = min(max(t1 + s1, low[1]), high[1]) - t1
-        s2 = min(max(t2 + s2, low[2]), high[2]) - t2
+        n0 = min(max(s0 + j0x * wx + j0y * wy, -bound), bound)
+        n1 = min(max(s1 + j1x * wx + j1y * wy, -bound), bound)
+        n2 = min(max(s2 + j2x * wx + j2y * wy, -bound), bound)
+        n0 = min(max(t0 + n0, low[0]), high[0]) - t0
+        n1 = min(max(t1 + n1, low[1]), high[1]) - t1
+        n2 = min(max(t2 + n2, low[2]), high[2]) - t2
+        if n0 == s0 and n1 == s1 and n2 == s2:
+            break  # a fixed point: the iterations left would give the same step
+        s0, s1, s2 = n0, n1, n2
     return s0, s1, s2
 
 

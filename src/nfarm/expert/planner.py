@@ -186,11 +186,10 @@ class Expert:
         """(rows, obstacles (K, 2), goal) of each world among the worlds (n, K, 2) and (n, 2), the world as it
         is planned."""
         keys = np.round(np.concatenate([obstacles.reshape(len(goal), -1), goal], axis=-1), self.world_digits)
-        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-        group = group.reshape(-1)
-        return [
-            (np.flatnonzero(group == g), keys[row, :-2].reshape(-1, 2), keys[row, -2:]) for g, row in enumerate(first)
-        ]
+        rows: dict[tuple, list[int]] = {}
+        for row, key in enumerate(keys.tolist()):
+            rows.setdefault(tuple(key), []).append(row)
+        return [(np.array(r), np.array(key[:-2]).reshape(-1, 2), np.array(key[-2:])) for key, r in rows.items()]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Delta theta of shape (n, 3) for observations of shape (n, 7)."""
