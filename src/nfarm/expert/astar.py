@@ -60,8 +60,8 @@ def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no c
 
 @numba.njit(cache=True)
 def goal_nodes(cells, tolerance, gx, gy):  # pragma: no cover
-    """The nodes from which one step may reach the goal (gx, gy), in node order, free or not: the
-    search tells which are free when it comes to them. Only the nodes whose end-effector lies in
+    """The nodes from which one step may reach the goal (gx, gy), free or not (the search tells which
+    are free when it comes to them), square by square. Only the nodes whose end-effector lies in
     the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
     size, origin, shape, starts, order, end_effector, reach, most = cells
     r = most + tolerance + 1e-9  # no node farther than this reaches the goal
@@ -77,7 +77,19 @@ def goal_nodes(cells, tolerance, gx, gy):  # pragma: no cover
                 if math.sqrt(dx * dx + dy * dy) <= reach[e] + tolerance:
                     found[count] = order[e]
                     count += 1
-    return np.sort(found[:count])
+    return found[:count].copy()
+
+
+@numba.njit(cache=True)
+def seed(goal_nodes, shape, padded, status, entries):  # pragma: no cover
+    """Mark the ``goal_nodes`` (indices in the grid of ``shape``) pending in ``status`` (the grid
+    padded to ``padded``) and write their heap entries, -(padded index + 1), into ``entries``."""
+    for e in range(goal_nodes.shape[0]):
+        n = goal_nodes[e]
+        i, j, k = n // (shape[1] * shape[2]), n // shape[2] % shape[1], n % shape[2]
+        v = ((i + 1) * padded[1] + j + 1) * padded[2] + k + 1
+        status[v] = PENDING
+        entries[e] = -v - 1
 
 
 @numba.njit(cache=True)

@@ -358,15 +358,12 @@ class Field:
             self.status, self.dist, self.factor = spare.status, spare.dist, spare.factor
             self.status[:] = 0
             spare.status = spare.dist = spare.factor = None
-        nodes = astar.goal_nodes(geometry.cells, task.goal_tolerance, float(goal[0]), float(goal[1]))
-        plane = grid.shape[1] * grid.shape[2]
-        i, j, k = nodes // plane, nodes // grid.shape[2] % grid.shape[1], nodes % grid.shape[2]
-        padded = ((i + 1) * self.status_shape[1] + j + 1) * self.status_shape[2] + k + 1
-        self.status[padded] = astar.PENDING  # the search evaluates each when it comes first
-        self.size = len(padded)  # the heap, keyed toward the first state asked about
+        goal_nodes = astar.goal_nodes(geometry.cells, task.goal_tolerance, float(goal[0]), float(goal[1]))
+        self.size = len(goal_nodes)  # the heap, keyed toward the first state asked about
         self.keys = np.zeros(max(self.size, 1024))
         self.nodes = np.zeros(len(self.keys), np.int64)
-        self.nodes[: self.size] = -padded - 1  # a goal node's entry: -(node + 1)
+        # each pending, its entry -(node + 1): the search evaluates each when it comes first
+        astar.seed(goal_nodes, np.array(grid.shape), np.array(self.status_shape), self.status, self.nodes)
         self.ref = np.full(3, np.nan)  # the state the heap is keyed toward
         self.finish = expert.finish_settings(goal)
 
