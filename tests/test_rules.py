@@ -195,7 +195,7 @@ def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(line
     real goal); with the header note BESIDE_FIRST the turned rules before the reactive step. A
     baseline has itself and the reactive step."""
     rules = replace(linear, notes=(BESIDE_FIRST,) if beside_first else ())
-    assert rules.beside_first == beside_first
+    assert rules.escape_views_first == beside_first
     guarded = with_heuristics(rules, HEURISTICS)
     turns = [sign * degrees for degrees in BESIDE_GOAL for sign in (1, -1)]
     assert len(turns) == 4 and len(guarded.drivers) == 2 + len(turns)
@@ -222,10 +222,10 @@ def test_a_stalled_rule_base_hands_over_to_its_rules_aiming_beside_the_goal(line
 
 def test_any_policy_that_declares_escape_views_gets_them_as_drivers(obs):
     """``Guarded`` asks the policy, not its type: a policy with ``escape_views`` drives with them after
-    the reactive step, or before it where its ``beside_first`` says so."""
+    the reactive step, or before it where its ``escape_views_first`` says so."""
 
     class Viewed:
-        name, beside_first = "viewed", False
+        name, escape_views_first = "viewed", False
 
         def act(self, o):
             return np.full((len(o), 3), 0.01)
@@ -236,7 +236,7 @@ def test_any_policy_that_declares_escape_views_gets_them_as_drivers(obs):
 
     for first in (False, True):
         policy = Viewed()
-        policy.beside_first = first
+        policy.escape_views_first = first
         guarded = with_heuristics(policy, HEURISTICS)
         assert len(guarded.drivers) == 3
         view = guarded.drivers[1 if first else 2](obs)
@@ -260,7 +260,7 @@ def test_distillation_keeps_the_escape_order_that_succeeds_more_often(linear, tm
     assert linear.notes[-1].startswith("escape: ")  # distil's own check, on scenarios of its seed
     for note in (BESIDE_FIRST + " (measured)", "escape: reactive step first (measured)"):
         saved = load_fll(save_fll(tmp_path / "e.fll", replace(linear, notes=(*linear.notes[:-1], note))))
-        assert saved.beside_first == note.startswith(BESIDE_FIRST) and saved.notes[-1] == note
+        assert saved.escape_views_first == note.startswith(BESIDE_FIRST) and saved.notes[-1] == note
 
 
 def test_parse_heuristics():

@@ -69,7 +69,7 @@ class Guarded:
     layers around every command, keeping ``margin`` [m] of clearance, and, with ``escape``, the
     policy, the reactive step and the policy's own other views (``escape_views``, commands such as
     ``act``: a rule base's rules aiming beside the goal) as drivers, the views before the reactive
-    step where the policy's ``beside_first`` says so."""
+    step where the policy's ``escape_views_first`` says so."""
 
     def __init__(
         self, policy, heuristics: tuple[str, ...], task: Task = KELLY1996, margin: float = LAYER_SETTINGS.margin
@@ -80,8 +80,8 @@ class Guarded:
         self.name = policy.name
         self.reactive = PotentialField(task)
         views = [partial(self._guarded, view) for view in getattr(policy, "escape_views", ())]
-        after = [*views, self.reactive_act] if getattr(policy, "beside_first", False) else [self.reactive_act, *views]
-        self.drivers = [self.act, *after]
+        first = getattr(policy, "escape_views_first", False)
+        self.drivers = [self.act, *([*views, self.reactive_act] if first else [self.reactive_act, *views])]
 
     def _guarded(self, act, obs: np.ndarray) -> np.ndarray:
         """``act``'s commands through this policy's stateless layers."""

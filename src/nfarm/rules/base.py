@@ -160,7 +160,7 @@ class RuleBase:
         return len(self.antecedents)
 
     @property
-    def beside_first(self) -> bool:
+    def escape_views_first(self) -> bool:
         """Whether ``escape`` hands a stalled run to these rules aimed beside the goal before the
         reactive step (a header note, :data:`BESIDE_FIRST`); else after it."""
         return any(note.startswith(BESIDE_FIRST) for note in self.notes)
