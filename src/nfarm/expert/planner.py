@@ -107,6 +107,7 @@ class Expert:
         self._cache: OrderedDict[tuple, Field] = OrderedDict()
         offsets = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
         self._offsets = offsets  # candidate nodes around a state: floor index + offset
+        self._one_step_reach = _one_step_reach(task)
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_cache": OrderedDict()}  # worker processes plan afresh
@@ -317,7 +318,7 @@ class Expert:
         """Grid moves and costs in one world (obstacles (K, 2), goal) with the final step onto the
         goal taken where it is cheaper; zero moves where the goal cannot be reached."""
         task = self.task
-        near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= _one_step_reach(task) + task.goal_tolerance
+        near = np.linalg.norm(task.fkine(theta) - goal, axis=-1) <= self._one_step_reach + task.goal_tolerance
         if np.any(near):
             step, finish_cost = self._finish(theta[near], obstacles, goal)
             take = finish_cost <= costs[near]
