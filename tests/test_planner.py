@@ -97,13 +97,17 @@ def test_the_search_answers_like_a_dijkstra_over_the_whole_grid(rng):
 
 
 def test_goal_nodes_are_every_node_one_step_from_the_goal():
-    """The squares ``goal_nodes`` looks in hold every node a brute-force scan finds, each once."""
-    g = _geometry(T, Expert().grid)
+    """The squares ``goal_nodes`` looks in hold every node a brute-force scan finds, each once (as an
+    index into the grid padded with its border)."""
+    grid = Expert().grid
+    g = _geometry(T, grid)
     for goal in ([0.5, 0.5], [2.38, 0.1], [-0.3, 2.35], [0.0, 0.05], [-2.3, -0.6]):
         nodes = astar.goal_nodes(g.cells, T.goal_tolerance, *goal)
         d = g.end_effector - goal
         d = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-        np.testing.assert_array_equal(np.sort(nodes), np.flatnonzero(d <= g.reach + T.goal_tolerance))
+        want = np.flatnonzero(d <= g.reach + T.goal_tolerance)
+        padded = np.ravel_multi_index(tuple(np.add(np.unravel_index(want, grid.shape), 1)), np.add(grid.shape, 2))
+        np.testing.assert_array_equal(np.sort(nodes), padded)
         assert len(nodes) > 0
 
 

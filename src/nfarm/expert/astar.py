@@ -61,13 +61,14 @@ def factor_at(points, n, obstacles, radius, margin, limit_term):  # pragma: no c
 @numba.njit(cache=True)
 def goal_nodes(cells, tolerance, gx, gy):  # pragma: no cover
     """The nodes from which one step may reach the goal (gx, gy), free or not (the search tells which
-    are free when it comes to them), square by square. Only the nodes whose end-effector lies in
-    the squares near the goal are tried (``cells``: ``planner._Geometry.cells``)."""
-    size, origin, shape, starts, order, end_effector, reach, most = cells
+    are free when it comes to them), square by square, as indices into the padded grid. Only the
+    nodes whose end-effector lies in the squares near the goal are tried (``cells``:
+    ``planner._Geometry.cells``)."""
+    size, origin, shape, starts, padded_nodes, end_effector, reach, most = cells
     r = most + tolerance + 1e-9  # no node farther than this reaches the goal
     i0, i1 = max(int(math.floor((gx - r - origin[0]) / size)), 0), int(math.floor((gx + r - origin[0]) / size))
     j0, j1 = max(int(math.floor((gy - r - origin[1]) / size)), 0), int(math.floor((gy + r - origin[1]) / size))
-    found = np.empty(order.shape[0], np.int64)
+    found = np.empty(padded_nodes.shape[0], np.int64)
     count = 0
     for i in range(i0, min(i1, shape[0] - 1) + 1):
         for j in range(j0, min(j1, shape[1] - 1) + 1):
@@ -75,21 +76,9 @@ def goal_nodes(cells, tolerance, gx, gy):  # pragma: no cover
             for e in range(starts[cell], starts[cell + 1]):
                 dx, dy = end_effector[e, 0] - gx, end_effector[e, 1] - gy
                 if math.sqrt(dx * dx + dy * dy) <= reach[e] + tolerance:
-                    found[count] = order[e]
+                    found[count] = padded_nodes[e]
                     count += 1
     return found[:count].copy()
-
-
-@numba.njit(cache=True)
-def seed(goal_nodes, shape, padded, status, entries):  # pragma: no cover
-    """Mark the ``goal_nodes`` (indices in the grid of ``shape``) pending in ``status`` (the grid
-    padded to ``padded``) and write their heap entries, -(padded index + 1), into ``entries``."""
-    for e in range(goal_nodes.shape[0]):
-        n = goal_nodes[e]
-        i, j, k = n // (shape[1] * shape[2]), n // shape[2] % shape[1], n % shape[2]
-        v = ((i + 1) * padded[1] + j + 1) * padded[2] + k + 1
-        status[v] = PENDING
-        entries[e] = -v - 1
 
 
 @numba.njit(cache=True)

@@ -351,20 +351,20 @@ class Field:
         self.expert, self.obstacles, self.goal = expert, np.ascontiguousarray(obstacles, dtype=float), goal
         self.geometry = geometry = _geometry(task, grid)
         self.status_shape = tuple(n + 2 for n in grid.shape)  # the grid and its border
+        # fresh, 0 (not touched yet) everywhere: zeroing a used one would touch every page
+        self.status = _untouched(math.prod(self.status_shape), np.uint8)
         if spare is None:
-            self.status = _untouched(math.prod(self.status_shape), np.uint8)  # 0: not touched yet
             self.dist = _untouched(self.status.size)  # valid where touched: closed or open
             self.factor = _untouched(self.status.size)
         else:
-            self.status, self.dist, self.factor = spare.status, spare.dist, spare.factor
-            self.status[:] = 0
+            self.dist, self.factor = spare.dist, spare.factor
             spare.status = spare.dist = spare.factor = None
         goal_nodes = astar.goal_nodes(geometry.cells, task.goal_tolerance, float(goal[0]), float(goal[1]))
+        self.status[goal_nodes] = astar.PENDING  # the search evaluates each when it comes first
         self.size = len(goal_nodes)  # the heap, keyed toward the first state asked about
         self.keys = np.zeros(max(self.size, 1024))
         self.nodes = np.zeros(len(self.keys), np.int64)
-        # each pending, its entry -(node + 1): the search evaluates each when it comes first
-        astar.seed(goal_nodes, np.array(grid.shape), np.array(self.status_shape), self.status, self.nodes)
+        self.nodes[: self.size] = -goal_nodes - 1  # a goal node's entry: -(node + 1)
         self.ref = np.full(3, np.nan)  # the state the heap is keyed toward
         self.finish = expert.finish_settings(goal)
 
@@ -429,7 +429,8 @@ class _Geometry:
     lengths: np.ndarray  # (26,) their joint-space lengths [rad]
     cells: tuple  # the nodes sorted into squares by end-effector position, for ``astar.goal_nodes``: (square
     # side [m], the first square's corner (2,) [m], squares (2,), where each square starts in the order (squares + 1,),
-    # the nodes in that order (N,), their end-effectors (N, 2) [m] and reach (N,), the largest reach [m])
+    # the nodes in that order as padded-grid indices (N,), their end-effectors (N, 2) [m] and reach (N,), the largest
+    # reach [m])
 
 
 _GEOMETRY: dict[tuple, _Geometry] = {}
@@ -456,7 +457,8 @@ def _geometry(task: Task, grid: Grid) -> _Geometry:
         flat = square[:, 0] * squares[1] + square[:, 1]
         order = np.argsort(flat, kind="stable")
         starts = np.searchsorted(flat[order], np.arange(squares.prod() + 1))
-        cells = (BUCKET, origin, squares, starts, order, end_effector[order], reach[order], float(reach.max()))
+        padded_index = np.ravel_multi_index(tuple(np.add(np.unravel_index(order, grid.shape), 1)), padded)
+        cells = (BUCKET, origin, squares, starts, padded_index, end_effector[order], reach[order], float(reach.max()))
         _GEOMETRY[key] = _Geometry(
             nodes, points, end_effector, reach, limit_term, offsets, flat_offsets, lengths, cells
         )
