@@ -74,7 +74,7 @@ class DistillSettings:
     grow_rounds: int = 5
     """Rounds after which the rules stop growing: each later round keeps them and refits only their
     consequents on all the data, so that the rule base moves little from one round to the next."""
-    scenarios: int = 1000
+    scenarios: int = 2000
     """Fresh scenarios the rules run per round. A share of them (``layered``) run with the safety layers."""
     layered: float = 0.75
     """Share of each round's runs made with the six safety layers (the rest without any)."""
