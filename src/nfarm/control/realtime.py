@@ -519,7 +519,7 @@ def _within_limits(theta, step, qlim, margin):  # pragma: no cover
 def _damped_step(p, gx, gy, damping):  # pragma: no cover
     """J^T (J J^T + damping^2 I)^-1 (goal - e) for joint positions p (4, 2): reactive.toward_goal.
 
-    Not the planner's ``_dls_kernel``: that one sums link vectors for the levers and angles in
+    Not the planner's ``astar._dls_step``: that one sums link vectors for the levers and angles in
     another order and so rounds otherwise; sharing either would change the other's numbers."""
     ex, ey = p[3, 0], p[3, 1]
     jx, jy = np.empty(3), np.empty(3)  # Jacobian rows: d ex / d theta, d ey / d theta

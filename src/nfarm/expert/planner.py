@@ -346,7 +346,8 @@ class Field:
     """
 
     def __init__(self, expert: Expert, obstacles: np.ndarray, goal: np.ndarray, spare: Field | None = None):
-        """``obstacles`` (K, 2); ``spare``: a field no longer needed, whose arrays this one takes over."""
+        """``obstacles`` (K, 2); ``spare``: a field no longer needed, whose cost-to-go and cost factor
+        arrays this one takes over (their pages already mapped)."""
         task, grid = expert.task, expert.grid
         self.expert, self.obstacles, self.goal = expert, np.ascontiguousarray(obstacles, dtype=float), goal
         self.geometry = geometry = _geometry(task, grid)
