@@ -210,43 +210,44 @@ def _pop(keys, nodes, size):  # pragma: no cover
 
 
 @numba.njit(cache=True, inline="always")
-def _configuration(v, low, step, padded):  # pragma: no cover
-    """The joint angles of padded node ``v``: (t0, t1, t2), as ``planner.Grid.nodes`` holds them."""
+def _indices(v, padded):  # pragma: no cover
+    """(i, j, k): the indices of padded node ``v`` in the padded grid of shape ``padded``."""
     plane = padded[1] * padded[2]
     i = v // plane
     j = (v - i * plane) // padded[2]
-    k = v - i * plane - j * padded[2]
+    return i, j, v - i * plane - j * padded[2]
+
+
+@numba.njit(cache=True, inline="always")
+def _configuration(i, j, k, low, step):  # pragma: no cover
+    """The joint angles of the node at padded indices (i, j, k), as ``planner.Grid.nodes`` holds them."""
     return low[0] + (i - 1) * step[0], low[1] + (j - 1) * step[1], low[2] + (k - 1) * step[2]
 
 
 @numba.njit(cache=True, inline="always")
-def _unpadded(v, shape, padded):  # pragma: no cover
-    """The node index (in the grid of ``shape``) of padded node ``v``."""
-    plane = padded[1] * padded[2]
-    i = v // plane
-    j = (v - i * plane) // padded[2]
-    k = v - i * plane - j * padded[2]
-    return ((i - 1) * shape[1] + j - 1) * shape[2] + k - 1
-
-
-@numba.njit(cache=True)
-def _source_cost(v, n, points, obstacles, radius, margin, low, step, padded, finish):  # pragma: no cover
-    """The cost of padded goal node ``v`` (node ``n``) to the goal: 0 where its end-effector is
-    already ``near`` enough, else its final step's (:func:`final_step`)."""
-    gx, gy, near = finish[0], finish[1], finish[7]
-    dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
-    if math.sqrt(dx * dx + dy * dy) <= near:
-        return 0.0
-    t0, t1, t2 = _configuration(v, low, step, padded)
-    return final_step(t0, t1, t2, obstacles, radius, margin, finish)[3]
+def _distance_to(t0, t1, t2, s):  # pragma: no cover
+    """Joint-space distance from (t0, t1, t2) to the configuration ``s``, shortened by the slack."""
+    d0, d1, d2 = t0 - s[0], t1 - s[1], t2 - s[2]
+    return (1.0 - HEURISTIC_SLACK) * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
 @numba.njit(cache=True)
 def _distance(v, s, low, step, padded):  # pragma: no cover
     """Joint-space distance from padded node ``v`` to the configuration ``s``, shortened by the slack."""
-    t0, t1, t2 = _configuration(v, low, step, padded)
-    d0, d1, d2 = t0 - s[0], t1 - s[1], t2 - s[2]
-    return (1.0 - HEURISTIC_SLACK) * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    i, j, k = _indices(v, padded)
+    t0, t1, t2 = _configuration(i, j, k, low, step)
+    return _distance_to(t0, t1, t2, s)
+
+
+@numba.njit(cache=True)
+def _source_cost(t0, t1, t2, n, points, obstacles, radius, margin, finish):  # pragma: no cover
+    """The cost of goal node ``n`` at (t0, t1, t2) to the goal: 0 where its end-effector is already
+    ``near`` enough, else its final step's (:func:`final_step`)."""
+    gx, gy, near = finish[0], finish[1], finish[7]
+    dx, dy = points[n, 3, 0] - gx, points[n, 3, 1] - gy
+    if math.sqrt(dx * dx + dy * dy) <= near:
+        return 0.0
+    return final_step(t0, t1, t2, obstacles, radius, margin, finish)[3]
 
 
 @numba.njit(cache=True)
@@ -328,7 +329,6 @@ def search(
     A pending goal node that tops the heap gets its final step evaluated (``finish``: see
     :func:`final_step`). Returns (keys, nodes, size): the heap, grown when it had to be.
     """
-    plane = padded[1] * padded[2]
     for t in range(targets.shape[0]):
         s = targets[t]
         best = _known_best(t, dist, factor, status, cand, cand_length, cand_legal)
@@ -348,7 +348,8 @@ def search(
                 if not status[v] & PENDING:
                     continue
                 status[v] &= ~PENDING
-                n = _unpadded(v, shape, padded)
+                i, j, k = _indices(v, padded)
+                n = ((i - 1) * shape[1] + j - 1) * shape[2] + k - 1  # its index in the grid
                 if (status[v] & STATE) == 0:  # not touched yet
                     fv = factor_at(points, n, obstacles, radius, margin, limit_term)
                     if fv == np.inf:
@@ -357,18 +358,17 @@ def search(
                     factor[v], dist[v], status[v] = fv, np.inf, OPEN
                 elif (status[v] & STATE) != OPEN:
                     continue  # blocked
-                cost = _source_cost(v, n, points, obstacles, radius, margin, low, step, padded, finish)
+                t0, t1, t2 = _configuration(i, j, k, low, step)
+                cost = _source_cost(t0, t1, t2, n, points, obstacles, radius, margin, finish)
                 if cost < dist[v]:
                     dist[v] = cost
-                    keys, nodes, size = push(keys, nodes, size, cost + _distance(v, s, low, step, padded), v)
+                    keys, nodes, size = push(keys, nodes, size, cost + _distance_to(t0, t1, t2, s), v)
                 continue
             u = code
             if (status[u] & STATE) != OPEN:
                 continue  # a stale entry
             status[u] = CLOSED
-            ui = u // plane
-            uj = (u - ui * plane) // padded[2]
-            uk = u - ui * plane - uj * padded[2]
+            ui, uj, uk = _indices(u, padded)
             di, dj, dk = ui - cand_base[t, 0], uj - cand_base[t, 1], uk - cand_base[t, 2]
             if 0 <= di < 5 and 0 <= dj < 5 and 0 <= dk < 5:
                 c = (di * 5 + dj) * 5 + dk
