@@ -188,10 +188,10 @@ def test_a_committee_shared_out_between_the_cores_decides_as_one_core_does(rng, 
     np.testing.assert_array_equal(shared, alone)
     np.testing.assert_array_equal(compiled.act_with_memory(obs, memory)[0], alone)
     np.testing.assert_array_equal(compiled.act_with_memory(obs[7:8], memory[7:8])[0], alone[7:8])
-    assert compiled._kernel(1, all_cores=False).func is realtime._act_split
+    assert compiled._kernel(1, all_cores=False) == (realtime._act_split, (min(3, numba.get_num_threads()),))
     assert compiled.shares() == min(3, numba.get_num_threads())
     monkeypatch.setattr(parallel, "_forked", True)
-    assert compiled._kernel(PARALLEL_ROWS, all_cores=True) is realtime._act_serial
+    assert compiled._kernel(PARALLEL_ROWS, all_cores=True) == (realtime._act_serial, ())
     assert compiled.shares() == 1
 
 

@@ -49,6 +49,8 @@ TILE = 4  # rows the kernels take through the rule bases together, each weight r
 REACTIVE = -1
 """A row's driver in the kernels: 0 the controller (a committee's average), k > 0 its k-th rule base
 alone, REACTIVE the reactive step; escape's memory numbers them 0, 1..members, members + 1."""
+EXACT_DIVISION = {"nnan", "ninf", "nsz", "contract", "reassoc", "afn"}
+"""fastmath's flags but ``arcp``: a division stays a division, not a reciprocal's estimate."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,8 @@ class CompiledController:
         """(n, 7) checked observations -> (n, 3) delta theta, float64; ``all_cores`` spreads even a
         small batch over the cores (numba's threads: not for a process that forks workers that act);
         ``reactive`` puts the reactive step in the network's place (escape's last driver)."""
-        return self._act(obs, np.full(len(obs), REACTIVE if reactive else 0), guarded, all_cores)
+        which = np.full(len(obs), REACTIVE) if reactive else np.zeros(len(obs), np.int64)
+        return self._act(obs, which, guarded, all_cores)
 
     def act_with_memory(
         self, obs: np.ndarray, memory: np.ndarray, *, all_cores: bool = False
@@ -112,32 +115,35 @@ class CompiledController:
         if not _filter_front(obs, memory, settings, escape, self.layers, self.layout, filtered, which, after):
             return None
         command, action = np.empty((len(obs), 3)), np.empty((len(obs), 3))
-        self._kernel(len(obs), False)(
-            filtered, which, self.params, self.layers, self.weights, self.layout, True, command
-        )
+        self._run(filtered, which, True, False, command)
         _filter_settle(after, command, settings, action)
         return action, after
 
     def _act(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool) -> np.ndarray:
-        obs = np.ascontiguousarray(obs, dtype=np.float64)
         out = np.empty((len(obs), 3))
-        kernel = self._kernel(len(obs), all_cores)
-        kernel(obs, which, self.params, self.layers, self.weights, self.layout, guarded, out)
+        self._run(np.ascontiguousarray(obs, dtype=np.float64), which, guarded, all_cores, out)
         return out
 
-    def _kernel(self, rows: int, all_cores: bool) -> Callable[..., None]:
-        """The kernel for a call of ``rows`` rows. A committee shares its rule bases out between the
-        cores at any batch size (:func:`_act_split`), another controller spreads large batches
-        (``all_cores``: any) tile by tile; in a forked worker everything runs on one core (GNU
-        OpenMP, numba's threads here, does not survive a fork, and the workers fill the cores), and
-        with ``numba.set_num_threads(1)`` (``NUMBA_NUM_THREADS=1``) everywhere: the shared-out call
-        waits for every core, a busy one included (docs/performance.md)."""
-        if in_worker():
-            return _act_serial
+    def _run(self, obs: np.ndarray, which: np.ndarray, guarded: bool, all_cores: bool, out: np.ndarray) -> None:
+        """The decisions into ``out`` by this call's kernel (:meth:`_kernel`), its arguments by
+        position: numba's dispatch of a keyword argument costs microseconds at batch 1."""
+        kernel, extra = self._kernel(len(obs), all_cores)
+        kernel(obs, which, self.params, self.layers, self.weights, self.layout, guarded, out, *extra)
+
+    def _kernel(self, rows: int, all_cores: bool) -> tuple[Callable[..., None], tuple[int, ...]]:
+        """The kernel for a call of ``rows`` rows and its arguments after ``out``. A committee shares
+        its rule bases out between the cores at any batch size (:func:`_act_split`), another
+        controller spreads large batches (``all_cores``: any) tile by tile; in a forked worker
+        everything runs on one core (GNU OpenMP, numba's threads here, does not survive a fork, and
+        the workers fill the cores), and with ``numba.set_num_threads(1)`` (``NUMBA_NUM_THREADS=1``)
+        everywhere: the shared-out call waits for every core, a busy one included
+        (docs/performance.md)."""
         shares = self.shares()
         if shares > 1:
-            return functools.partial(_act_split, groups=shares)
-        return _act_parallel if all_cores or rows >= PARALLEL_ROWS else _act_serial
+            return _act_split, (shares,)
+        if in_worker() or not (all_cores or rows >= PARALLEL_ROWS):
+            return _act_serial, ()
+        return _act_parallel, ()
 
     def shares(self) -> int:
         """How many cores a call shares this controller's rule bases out between (:func:`_act_split`):
@@ -296,16 +302,18 @@ def _unpack_weights(weights, layout):  # pragma: no cover
 # -- the network (float32) -------------------------------------------------------
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=EXACT_DIVISION, error_model="numpy")
 def _sigmoids(v, scale):  # pragma: no cover
     """v <- 1 / (1 + exp(-v)) in place, float32, in loops the compiler vectorises (numba's
     ``math.exp`` is a call per element): Cephes' expf, exp(x) = 2^n exp(r) with n = round(x / ln 2),
     |r| <= ln 2 / 2 and exp(r) a degree-7 polynomial (within 2 float32 ulps of the true value);
-    2^n is built in ``scale`` (float32 scratch as long as v) from its exponent bits."""
+    2^n is built in ``scale`` (float32 scratch as long as v) from its exponent bits. All of it in
+    float32 (``np.floor``: ``math.floor`` gives an integer, which took the polynomial to float64),
+    and the division without numba's check for zero (``error_model``), which kept it scalar."""
     bits = scale[: v.shape[0]].view(np.int32)
     for h in range(v.shape[0]):
         x = min(max(-v[h], np.float32(-87.0)), np.float32(87.0))  # exp(87) is float32's largest power of e
-        n = math.floor(x * np.float32(1.44269504088896341) + np.float32(0.5))
+        n = np.floor(x * np.float32(1.44269504088896341) + np.float32(0.5))
         r = x - n * np.float32(0.693359375) - n * np.float32(-2.12194440e-4)  # ln 2 in two parts
         p = np.float32(1.9875691500e-4)
         p = p * r + np.float32(1.3981999507e-3)
@@ -400,8 +408,9 @@ def _fuzzify_rows(obs, net):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _member(m, fuzzified, weights, parts):  # pragma: no cover
-    """Rule base m's output memberships, before their sigmoid, of a tile's fuzzified rows
-    (:func:`_fuzzify_rows`, r <= TILE of them), into parts[:, m] (r, M, P)."""
+    """Rule base m's output memberships of a tile's fuzzified rows (:func:`_fuzzify_rows`, r <= TILE
+    of them), into parts[:, m] (r, M, P), float64: their sigmoid is taken in float64, so that
+    saturated memberships keep their order (and on the core that computed the rule base)."""
     rows, values, counts = fuzzified
     w1t, b1, wh, bh, w2, b2 = weights
     per, width, n = w2.shape[1], w2.shape[2], counts.shape[0]
@@ -415,7 +424,9 @@ def _member(m, fuzzified, weights, parts):  # pragma: no cover
         for r in range(n):
             _sigmoids(hidden[r], scale)
     _layer(w2[m], b2[m * per : (m + 1) * per], hidden, memberships)
-    parts[:, m] = memberships
+    for r in range(n):
+        for k in range(per):
+            parts[r, m, k] = 1.0 / (1.0 + math.exp(-np.float64(memberships[r, k])))
 
 
 @numba.njit(cache=True)
@@ -426,8 +437,8 @@ def _wanted(which, m):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _memberships(obs, which, net, weights, parts):  # pragma: no cover
-    """Each rule base's output memberships of a tile of observations (r <= TILE, 7), before their
-    sigmoid, into parts (r, M, P): the rule bases some row's driver takes."""
+    """Each rule base's output memberships of a tile of observations (r <= TILE, 7) into parts
+    (r, M, P) (:func:`_member`): the rule bases some row's driver takes."""
     fuzzified = _fuzzify_rows(obs, net)
     for m in range(parts.shape[1]):
         if _wanted(which, m):
@@ -436,16 +447,15 @@ def _memberships(obs, which, net, weights, parts):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _decode(parts, which, net, local, max_step, out):  # pragma: no cover
-    """The clipped command (3,) of each rule base's output memberships (M, P) before their sigmoid
-    (taken in float64, so that saturated memberships keep their order): their average (which 0)
-    or rule base which - 1's, defuzzified; into out."""
+    """The clipped command (3,) of each rule base's output memberships (M, P) (:func:`_member`):
+    their average (which 0) or rule base which - 1's, defuzzified; into out."""
     out_centres, out_low, out_span = net[3], net[4], net[5]
     n_sets = out_centres.shape[1]
     mu = np.zeros(parts.shape[1])
     first, last = (0, parts.shape[0]) if which == 0 else (which - 1, which)
     for m in range(first, last):
         for k in range(mu.shape[0]):
-            mu[k] += 1.0 / (1.0 + math.exp(-np.float64(parts[m, k])))
+            mu[k] += parts[m, k]
     mu /= last - first
     for joint in range(3):
         if n_sets == 0:
@@ -473,7 +483,7 @@ def _network(obs, which, net, weights, local, max_step, out):  # pragma: no cove
     """A tile of observations (r, 7) -> each row's command by its rule base(s), into out (r, 3)
     (the reactive driver's rows untouched)."""
     w2 = weights[4]
-    parts = np.empty((obs.shape[0], w2.shape[0], w2.shape[1]), np.float32)
+    parts = np.empty((obs.shape[0], w2.shape[0], w2.shape[1]))
     _memberships(obs, which, net, weights, parts)
     _commands(parts, which, net, local, max_step, out)
 
@@ -799,7 +809,7 @@ def _act_split(obs, which, params, layers, weights, layout, guarded, out, groups
         end = min(start + SPLIT_BLOCK, obs.shape[0])
         block, drivers, n = obs[start:end], which[start:end], end - start
         layered = _layered(drivers, flags)
-        command, after, parts = np.zeros((n, 3)), np.zeros((n, 3)), np.empty((n, members, per), np.float32)
+        command, after, parts = np.zeros((n, 3)), np.zeros((n, 3)), np.empty((n, members, per))
         for ahead in range(2 if flags[0] else 1):  # oscillation: the same rule bases one step ahead
             fuzzified = _fuzzify_rows(_looks(block, command, world[0]) if ahead else block, net)
             for group in numba.prange(groups):

@@ -185,7 +185,7 @@ def check_obs(obs: object) -> np.ndarray:
         obs = obs[None]
     if obs.ndim != 2 or obs.shape[1] != 7:
         raise InputError(f"observations must have shape (n, 7), got {raw.shape}")
-    if not np.all(np.isfinite(obs)):
+    if not np.isfinite(obs).all():  # the method, not np.all: 2 us less at batch 1
         raise InputError("observations must be finite (no NaN or infinity)")
     return obs
 
