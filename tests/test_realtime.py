@@ -94,9 +94,9 @@ def torch_act(model, obs):
     return decode_outputs(model.spec, y.reshape(len(y), model.spec.members, -1).mean(axis=1))
 
 
-def test_the_float32_sigmoid_is_within_float32_rounding_of_the_true_one(rng):
-    """The hidden layers' vectorised sigmoid, all in float32, against float64's, saturated inputs
-    and the clamp at +-87 included; a vector of any length, its scratch longer than it."""
+def test_the_vectorised_sigmoid_is_within_float32_rounding_of_the_true_one(rng):
+    """The hidden layers' sigmoid (float32 in and out) against float64's, saturated inputs and the
+    clamp at +-87 included; a vector of any length, its scratch longer than it."""
     x = np.concatenate([rng.normal(0, 10, 100_000), np.linspace(-100, 100, 2001), [0.0, 87.0, -87.0, 1e30, -1e30]])
     v = x.astype(np.float32)
     realtime._sigmoids(v, np.empty(len(v) + 3, np.float32))

@@ -307,13 +307,14 @@ def _sigmoids(v, scale):  # pragma: no cover
     """v <- 1 / (1 + exp(-v)) in place, float32, in loops the compiler vectorises (numba's
     ``math.exp`` is a call per element): Cephes' expf, exp(x) = 2^n exp(r) with n = round(x / ln 2),
     |r| <= ln 2 / 2 and exp(r) a degree-7 polynomial (within 2 float32 ulps of the true value);
-    2^n is built in ``scale`` (float32 scratch as long as v) from its exponent bits. All of it in
-    float32 (``np.floor``: ``math.floor`` gives an integer, which took the polynomial to float64),
-    and the division without numba's check for zero (``error_model``), which kept it scalar."""
+    2^n is built in ``scale`` (float32 scratch as long as v) from its exponent bits. n is a float64
+    (``math.floor`` gives an integer, whose conversion to float64 these vectors do not have, so the
+    loop stayed scalar), r and the polynomial float64 as they were, and the division runs without
+    numba's check for zero (``error_model``), which kept it scalar too."""
     bits = scale[: v.shape[0]].view(np.int32)
     for h in range(v.shape[0]):
         x = min(max(-v[h], np.float32(-87.0)), np.float32(87.0))  # exp(87) is float32's largest power of e
-        n = np.floor(x * np.float32(1.44269504088896341) + np.float32(0.5))
+        n = np.float64(np.floor(x * np.float32(1.44269504088896341) + np.float32(0.5)))
         r = x - n * np.float32(0.693359375) - n * np.float32(-2.12194440e-4)  # ln 2 in two parts
         p = np.float32(1.9875691500e-4)
         p = p * r + np.float32(1.3981999507e-3)
